@@ -1,0 +1,246 @@
+"""The ``tinydrive`` command line: parses arguments and calls the library.
+
+Errors are printed to stderr as one clear message with a non-zero exit code;
+``--debug`` (or ``TINYDRIVE_DEBUG=1``) shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Optional
+
+import typer
+
+from tinydrive.errors import DatasetError, TinydriveError
+
+app = typer.Typer(
+    help="tinydrive: tiny CNNs that drive a line-scan mini-vehicle robustly.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+data_app = typer.Typer(help="Inspect datasets in the published layout.", no_args_is_help=True)
+app.add_typer(data_app, name="data")
+
+_state = {"debug": bool(os.environ.get("TINYDRIVE_DEBUG"))}
+
+#: The three published training sets the paper combines (Dset-All without the I-sets).
+DEFAULT_TRAIN_SETS = ("Dset-2.0", "Dset-1.5", "Dset-1.0")
+
+
+def default_data_dir() -> Path:
+    """Return where the published recordings are looked for: ``$TINYDRIVE_DATA`` or ../shared/data/robust-navigation."""
+    return Path(os.environ.get("TINYDRIVE_DATA", "../shared/data/robust-navigation"))
+
+
+def _published(name: str) -> Path:
+    """Return the archive (or folder) of a published set in the default data folder."""
+    root = default_data_dir()
+    for candidate in (root / f"{name}.tar.gz", root / name):
+        if candidate.exists():
+            return candidate
+    raise DatasetError(f"no --data given and {name} was not found in {root} (looked for {name}.tar.gz and "
+                       f"{name}/); set TINYDRIVE_DATA to the folder holding the published datasets, or pass --data")
+
+
+def _print_json(obj: Any) -> None:
+    typer.echo(json.dumps(obj, indent=1))
+
+
+def _err(message: str) -> None:
+    typer.echo(message, err=True)
+
+
+@app.callback()
+def _main(debug: bool = typer.Option(False, "--debug", help="Show tracebacks on errors.")) -> None:
+    if debug:
+        _state["debug"] = True
+
+
+# --------------------------------------------------------------------------
+# models
+
+
+@app.command()
+def models(as_json: bool = typer.Option(False, "--json", help="Machine-readable output.")) -> None:
+    """The five networks: parameters, MACs, activation memory, and the paper's Table I."""
+    from tinydrive.nets import MODEL_NAMES, model_cost
+
+    costs = [model_cost(name) for name in MODEL_NAMES]
+    if as_json:
+        _print_json([c.to_json() for c in costs])
+        return
+    typer.echo(f"{'model':<8}{'params':>9}{'paper':>9}{'MACs':>10}{'paper KMAC':>12}{'act int8 B':>12}"
+               f"{'act f32 B':>11}")
+    for c in costs:
+        typer.echo(f"{c.name:<8}{c.params:>9,}{c.paper_kparams:>8.2f}K{c.macs:>10,}{c.paper_kmacs:>12.2f}"
+                   f"{c.activation_peak_bytes_int8:>12,}{c.activation_peak_bytes_float32:>11,}")
+    typer.echo("MACs: conv+FC multiply-accumulates (bias, ReLU, pooling not counted); the paper's Table I counts "
+               "more.\nactivation: largest input+output pair of one layer (ping-pong buffers, in-place ReLU).")
+
+
+# --------------------------------------------------------------------------
+# data
+
+
+@data_app.command("audit")
+def data_audit(
+    paths: list[Path] = typer.Argument(..., help="Dataset folders or .tar.gz archives."),
+    as_json: bool = typer.Option(False, "--json", help="Machine-readable output."),
+    no_cache: bool = typer.Option(False, "--no-cache", help="Decode every file again."),
+) -> None:
+    """Counts per split and state, duplicate rows, train/test leakage, and every bad file.
+
+    Exits with status 1 when any file is bad.
+    """
+    from tinydrive.data import LoadConfig
+    from tinydrive.data.audit import audit
+
+    report = audit(paths, LoadConfig(cache=not no_cache))
+    if as_json:
+        _print_json(report.to_json())
+    else:
+        typer.echo(report.render())
+    if not report.ok:
+        raise typer.Exit(1)
+
+
+# --------------------------------------------------------------------------
+# train
+
+
+def _parse_seeds(text: str) -> tuple[int, ...]:
+    try:
+        seeds = tuple(int(s) for s in text.split(",") if s.strip())
+    except ValueError:
+        raise typer.BadParameter(f"{text!r}: expected comma-separated integers such as 0,1,2") from None
+    if not seeds:
+        raise typer.BadParameter("expected at least one seed")
+    return seeds
+
+
+def _load(paths: list[Path], skip_bad: bool):
+    from tinydrive.data import LoadConfig, load_dataset
+
+    config = LoadConfig(skip_bad=skip_bad)
+    loaded = []
+    for path in paths:
+        dataset = load_dataset(path, config)
+        for problem in dataset.skipped:
+            _err(f"skipped {problem}")
+        loaded.append((str(path), dataset))
+    return loaded
+
+
+@app.command()
+def train(
+    model: str = typer.Option("vnn4", "--model", "-m", help="vnn1, vnn2, vnn3, vnn4 or lenet5."),
+    data: Optional[list[Path]] = typer.Option(
+        None, "--data", "-d", help="Dataset folder or .tar.gz; repeat to combine (default: the published "
+        "Dset-2.0, Dset-1.5 and Dset-1.0 from $TINYDRIVE_DATA)."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Run directory (default runs/<model>-<time>)."),
+    seeds: str = typer.Option("0,1,2", "--seeds", help="Comma-separated seeds, one network each."),
+    schedule: str = typer.Option("fast", "--schedule", help="fast (default) or paper (1000 epochs, lr 0.001)."),
+    epochs: Optional[int] = typer.Option(None, "--epochs", help="Override the schedule's epochs."),
+    lr: Optional[float] = typer.Option(None, "--lr", help="Override the (peak) learning rate."),
+    batch_size: Optional[int] = typer.Option(None, "--batch-size", help="Override the batch size."),
+    no_augment: bool = typer.Option(False, "--no-augment", help="Train on the lines as recorded."),
+    backend: str = typer.Option("auto", "--backend", help="auto, fused (C kernels) or torch."),
+    threads: int = typer.Option(0, "--threads", help="Worker threads (0 = one per core)."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the interrupted run in --out."),
+    skip_bad: bool = typer.Option(False, "--skip-bad", help="Load the good files, list the bad ones."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    """Train a network from scratch (several seeds at once) and write a run directory."""
+    from tinydrive.data import combine
+    from tinydrive.train import AugmentConfig, TrainConfig, load_run, preset
+    from tinydrive.train import train as run_training
+
+    if resume and out is None:
+        raise typer.BadParameter("--resume needs --out RUN")
+    if resume and (out / "run.json").is_file():
+        stored = load_run(out).meta
+        config = TrainConfig.from_json(stored["config"])
+        if backend != "auto":
+            config.backend = backend
+        if not data:
+            data = [Path(s["path"]) for s in stored["data"]["sources"]]
+    else:
+        config = TrainConfig(
+            model=model,
+            seeds=_parse_seeds(seeds),
+            schedule=preset(schedule, epochs=epochs, lr=lr, batch_size=batch_size),
+            augment=AugmentConfig(enabled=not no_augment),
+            backend=backend,
+            threads=threads,
+        )
+    paths = list(data) if data else [_published(name) for name in DEFAULT_TRAIN_SETS]
+    loaded = _load(paths, skip_bad)
+    dataset = combine([d for _, d in loaded], name="+".join(d.name for _, d in loaded) if len(loaded) > 1 else None)
+    if out is None:
+        out = Path("runs") / f"{config.model}-{time.strftime('%Y%m%d-%H%M%S')}"
+    split = dataset.split("training")
+    _err(f"training {config.model} seeds {list(config.seeds)} on {dataset.name} ({len(split)} training rows) "
+         f"-> {out}")
+    run = run_training(config, dataset, out, resume=resume, progress=not quiet)
+    metrics = run.meta.get("metrics", {})
+    sps = metrics.get("samples_per_second")
+    _err(f"done: {out} ({run.meta['engine']} engine, {metrics.get('train_seconds', 0):.1f} s"
+         + (f", {sps:,.0f} samples/s" if sps else "") + ")")
+    typer.echo(str(out))
+
+
+# --------------------------------------------------------------------------
+# eval
+
+
+@app.command("eval")
+def evaluate(
+    run_dir: Path = typer.Argument(..., metavar="RUN", help="A run directory written by `tinydrive train`."),
+    data: Optional[list[Path]] = typer.Option(
+        None, "--data", "-d", help="Dataset folder or .tar.gz; repeat for several (default: the run's own "
+        "training sources that have the split)."),
+    split: str = typer.Option("test", "--split", help="Which split to evaluate."),
+    dedupe: bool = typer.Option(False, "--dedupe", help="Drop rows that also occur in the run's training data."),
+    skip_bad: bool = typer.Option(False, "--skip-bad", help="Load the good files, list the bad ones."),
+    as_json: bool = typer.Option(False, "--json", help="Machine-readable output."),
+) -> None:
+    """Accuracy per dataset and state, and the confusion matrix, over the run's seeds."""
+    from tinydrive.data.dataset import SPLIT_ALIASES
+    from tinydrive.train import load_run
+    from tinydrive.train.evaluate import evaluate_run, render_eval
+
+    run = load_run(run_dir)
+    if not data:
+        sources = [Path(s["path"]) for s in run.meta["data"]["sources"]]
+        want = SPLIT_ALIASES.get(split, split)
+        data = [p for p, s in zip(sources, run.meta["data"]["sources"]) if want in s.get("rows", {})]
+        if not data:
+            raise DatasetError(f"{run_dir}: none of the run's training sources has a {split!r} split; pass --data")
+    report = evaluate_run(run, _load(list(data), skip_bad), split=split, dedupe=dedupe)
+    if as_json:
+        _print_json(report)
+    else:
+        typer.echo(render_eval(report))
+
+
+def main() -> None:
+    """Entry point of the ``tinydrive`` console script."""
+    try:
+        app()
+    except TinydriveError as exc:
+        if _state["debug"]:
+            raise
+        _err(f"error: {exc}")
+        sys.exit(1)
+    except KeyboardInterrupt:
+        _err("interrupted")
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,68 @@
+"""Typed exceptions of tinydrive: every error the package raises on purpose.
+
+Each message names the file, field or value that was wrong and what was
+expected. The CLI prints ``str(error)`` to stderr and exits non-zero.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+class TinydriveError(Exception):
+    """Base class of every error tinydrive raises deliberately."""
+
+
+class ConfigError(TinydriveError, ValueError):
+    """A configuration value is out of range or of the wrong kind."""
+
+
+class UnknownStateError(TinydriveError, KeyError):
+    """A state name or index that is not one of the seven states."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One thing wrong with a dataset: where it is and why it is wrong."""
+
+    file: str
+    reason: str
+
+    def __str__(self) -> str:
+        return f"{self.file}: {self.reason}"
+
+    def to_json(self) -> dict[str, str]:
+        """Return ``{"file": ..., "reason": ...}``."""
+        return {"file": self.file, "reason": self.reason}
+
+
+class DatasetError(TinydriveError):
+    """A dataset could not be read as the published layout.
+
+    ``problems`` lists every bad file or folder found (not only the first).
+    """
+
+    def __init__(self, message: str, problems: list[Problem] | None = None):
+        self.problems = list(problems or [])
+        self.message = message
+        super().__init__(self._render())
+
+    def _render(self) -> str:
+        if not self.problems:
+            return self.message
+        shown = self.problems[:20]
+        lines = [self.message] + [f"  {p}" for p in shown]
+        if len(self.problems) > len(shown):
+            lines.append(f"  ... and {len(self.problems) - len(shown)} more")
+        return "\n".join(lines)
+
+
+class ModelError(TinydriveError):
+    """An unknown network, or weights that do not fit the network."""
+
+
+class RunError(TinydriveError):
+    """A run directory is missing, incomplete or inconsistent."""

@@ -1,0 +1,217 @@
+"""Data augmentation designed for line scans, vectorized over a batch (numpy).
+
+Each transform mimics something the real camera sees (reference/
+track-camera-expert.md, data README):
+
+- **mirror**: the line flipped left-right, LeftTurn and RightTurn swapped.
+  Columns 0, 1 and 142 (nearly constant, about 255, in the published
+  files) stay where they are; only the 140 inner pixels move.
+- **shift**: a small lateral displacement of the car on the track
+  (inner pixels moved by up to ``max_shift_px``, edges replicated).
+- **exposure**: a shorter or longer integration time. The published files
+  went through a contrast lookup table (raw ``r < 89`` kept, above mapped to
+  ``min(255, r + 106)``), so the line is taken back to raw values, scaled by
+  the exposure ratio, and put through the table again: this is how a 1.0 ms
+  line relates to a 2.0 ms one, and it changes contrast, not only level.
+- **gain / offset**: a per-recording light level and floor brightness.
+- **noise**: sensor noise, Gaussian with a random sigma.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tinydrive.errors import ConfigError
+from tinydrive.states import LINE_WIDTH, MIRROR_INDEX
+
+#: Columns that move under mirroring and shifting (0, 1 and 142 are fixed).
+INNER = slice(2, LINE_WIDTH - 1)
+INNER_WIDTH = LINE_WIDTH - 3
+
+#: The published files' contrast lookup table (data README, measured):
+#: y = r for raw r < 89, y = min(255, r + 106) above; no y lies in 95..187.
+LUT_KNEE = 89
+LUT_OFFSET = 106
+LUT_SPLIT = 141  # midpoint of the empty band 95..187: below it y is raw
+
+
+def raw_from_recorded(lines: np.ndarray) -> np.ndarray:
+    """Return raw sensor values (float) from recorded values, inverting the lookup table."""
+    lines = lines.astype(np.float32)
+    return np.where(lines < LUT_SPLIT, lines, lines - LUT_OFFSET)
+
+
+def recorded_from_raw(raw: np.ndarray) -> np.ndarray:
+    """Return recorded values (float, 0..255) from raw values, applying the lookup table."""
+    return np.clip(np.where(raw < LUT_KNEE, raw, raw + LUT_OFFSET), 0.0, 255.0)
+
+
+@dataclass
+class AugmentConfig:
+    """Which transforms apply, how often, and how strongly.
+
+    Set ``enabled=False`` (CLI ``--no-augment``) to train on the lines as
+    recorded.
+    """
+
+    enabled: bool = True
+    p_mirror: float = 0.5
+    p_shift: float = 0.5
+    max_shift_px: int = 6
+    p_exposure: float = 0.5
+    exposure_ratio: tuple[float, float] = (0.5, 1.3)
+    p_gain: float = 0.5
+    gain: tuple[float, float] = (0.85, 1.15)
+    offset: tuple[float, float] = (-15.0, 15.0)
+    p_noise: float = 0.5
+    noise_sigma: tuple[float, float] = (0.0, 6.0)
+
+    def __post_init__(self) -> None:
+        for name in ("p_mirror", "p_shift", "p_exposure", "p_gain", "p_noise"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ConfigError(f"augment.{name} = {value}: expected a probability in [0, 1]")
+        if not 0 <= self.max_shift_px < INNER_WIDTH // 2:
+            raise ConfigError(f"augment.max_shift_px = {self.max_shift_px}: expected 0..{INNER_WIDTH // 2 - 1}")
+        for name in ("exposure_ratio", "gain", "offset", "noise_sigma"):
+            low, high = getattr(self, name)
+            if low > high:
+                raise ConfigError(f"augment.{name} = ({low}, {high}): expected low <= high")
+        if self.exposure_ratio[0] <= 0:
+            raise ConfigError(f"augment.exposure_ratio = {self.exposure_ratio}: expected positive ratios")
+
+
+#: Bits of :attr:`AugmentParams.flags`.
+FLAG_MIRROR = 1
+FLAG_EXPOSURE = 2
+
+_MASK64 = np.uint64(0xFFFFFFFFFFFFFFFF)
+
+
+def _splitmix64(x: np.ndarray) -> np.ndarray:
+    """Vectorized splitmix64 (wrapping uint64 arithmetic), as in ``_kernels.c``."""
+    with np.errstate(over="ignore"):
+        x = x + np.uint64(0x9E3779B97F4A7C15)
+        x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        return x ^ (x >> np.uint64(31))
+
+
+def gaussian_noise(noise_seed: int, samples: np.ndarray) -> np.ndarray:
+    """Return standard normal noise ``(len(samples), 143)``, a pure function of the seed and sample indices.
+
+    Each value is one Box-Muller draw from a counter hash of (seed, sample,
+    pixel); the C kernels compute the very same values, so the fused
+    trainer and the numpy reference augment identically.
+    """
+    samples = np.asarray(samples, dtype=np.uint64)
+    with np.errstate(over="ignore"):
+        base = _splitmix64(np.uint64(noise_seed) ^ _splitmix64(samples * np.uint64(0x632BE59BD9B4E019)))
+        r = _splitmix64(base[:, None] + np.arange(LINE_WIDTH, dtype=np.uint64)[None, :])
+    u1 = ((r >> np.uint64(40)).astype(np.float64) + 1.0) * (1.0 / 16777216.0)  # (0, 1]
+    u2 = ((r >> np.uint64(16)) & np.uint64(0xFFFFFF)).astype(np.float64) * (1.0 / 16777216.0)
+    return (np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)).astype(np.float32)
+
+
+@dataclass
+class AugmentParams:
+    """The random draws of one batch: what :func:`apply_augment` (or the C kernel) applies.
+
+    Per sample: ``flags`` (FLAG_MIRROR, FLAG_EXPOSURE), ``shift`` (pixels),
+    ``ratio`` (exposure), ``gain`` and ``offset`` (identity 1 and 0) and the
+    noise ``sigma`` (0 = none); ``noise_seed`` seeds the batch's noise.
+    """
+
+    flags: np.ndarray
+    shift: np.ndarray
+    ratio: np.ndarray
+    gain: np.ndarray
+    offset: np.ndarray
+    sigma: np.ndarray
+    noise_seed: int
+
+    def packed(self) -> np.ndarray:
+        """Return the ``(B, 6)`` float32 table the C kernel reads."""
+        return np.ascontiguousarray(np.stack(
+            [self.flags, self.shift, self.ratio, self.gain, self.offset, self.sigma], axis=1).astype(np.float32))
+
+
+def draw_augment(states: np.ndarray, rng: np.random.Generator,
+                 config: AugmentConfig) -> tuple[AugmentParams, np.ndarray]:
+    """Draw the augmentation of a batch; return the draws and the states they imply.
+
+    Mirrored LeftTurn and RightTurn lines swap states.
+    """
+    batch = len(states)
+    states = np.asarray(states, dtype=np.int64).copy()
+    flags = np.zeros(batch, dtype=np.int64)
+    shift = np.zeros(batch, dtype=np.int64)
+    ratio = np.ones(batch, dtype=np.float32)
+    gain = np.ones(batch, dtype=np.float32)
+    offset = np.zeros(batch, dtype=np.float32)
+    sigma = np.zeros(batch, dtype=np.float32)
+    if not config.enabled:
+        return AugmentParams(flags, shift, ratio, gain, offset, sigma, 0), states
+    mirror = rng.random(batch) < config.p_mirror
+    flags[mirror] |= FLAG_MIRROR
+    states[mirror] = np.asarray(MIRROR_INDEX)[states[mirror]]
+    if config.max_shift_px:
+        shift = rng.integers(-config.max_shift_px, config.max_shift_px + 1, batch)
+        shift[rng.random(batch) >= config.p_shift] = 0
+    exposure = rng.random(batch) < config.p_exposure
+    flags[exposure] |= FLAG_EXPOSURE
+    low, high = np.log(config.exposure_ratio)
+    ratio[exposure] = np.exp(rng.uniform(low, high, int(exposure.sum())))
+    light = rng.random(batch) < config.p_gain
+    gain[light] = rng.uniform(*config.gain, int(light.sum()))
+    offset[light] = rng.uniform(*config.offset, int(light.sum()))
+    noisy = rng.random(batch) < config.p_noise
+    sigma[noisy] = rng.uniform(*config.noise_sigma, int(noisy.sum()))
+    noise_seed = int(rng.integers(0, 2**63))
+    return AugmentParams(flags, shift, ratio, gain, offset, sigma, noise_seed), states
+
+
+def apply_augment(lines: np.ndarray, params: AugmentParams, sample_base: int = 0) -> np.ndarray:
+    """Return the network inputs (float32 in [0, 1]) of uint8 lines under ``params``.
+
+    This is the reference definition; the fused C kernel must agree with it.
+    Order: mirror, shift, exposure (through the lookup table), gain and
+    offset, noise, clip to 0..255, divide by 255.
+    """
+    x = lines.astype(np.float32)
+    batch = len(x)
+    rows = np.arange(batch)[:, None]
+    inner = np.arange(INNER_WIDTH)[None, :]
+    source = np.clip(inner - params.shift[:, None], 0, INNER_WIDTH - 1)
+    mirror = (params.flags & FLAG_MIRROR).astype(bool)
+    source = np.where(mirror[:, None], INNER_WIDTH - 1 - source, source)
+    x[:, INNER] = x[:, INNER][rows, source]
+    exposure = (params.flags & FLAG_EXPOSURE).astype(bool)
+    if exposure.any():
+        x[exposure] = recorded_from_raw(raw_from_recorded(x[exposure]) * params.ratio[exposure, None])
+    x = x * params.gain[:, None] + params.offset[:, None]
+    noisy = params.sigma > 0
+    if noisy.any():
+        index = np.flatnonzero(noisy)
+        x[index] += gaussian_noise(params.noise_seed, sample_base + index) * params.sigma[index, None]
+    np.clip(x, 0.0, 255.0, out=x)
+    x *= np.float32(1.0 / 255.0)
+    return x
+
+
+def augment_batch(lines: np.ndarray, states: np.ndarray, rng: np.random.Generator,
+                  config: AugmentConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Return augmented network inputs and their states for a batch.
+
+    Args:
+        lines: ``(B, 143)`` uint8 lines as recorded.
+        states: ``(B,)`` class indices.
+
+    Returns:
+        ``(B, 143)`` float32 inputs in [0, 1] (pixel / 255), and the states
+        (mirroring swaps LeftTurn and RightTurn).
+    """
+    params, states = draw_augment(states, rng, config)
+    return apply_augment(lines, params), states

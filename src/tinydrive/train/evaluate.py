@@ -1,0 +1,158 @@
+"""Evaluate trained networks: accuracy per set, per state, confusion, over seeds.
+
+Accuracies are fractions. Over several seeds a figure is given as the mean
+and the sample standard deviation (ddof = 1; 0 for a single seed).
+``dedupe`` drops the evaluated rows whose exact line occurs in the run's
+training data (the published Dset-2.0 test set shares 1129 of its 2567 rows
+with Dset-2.0 training), and the result says how many it dropped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from tinydrive.data.dataset import Dataset, Split, row_hashes
+from tinydrive.errors import RunError
+from tinydrive.nets.models import LineNet, lines_to_input
+from tinydrive.states import NUM_STATES, STATES
+from tinydrive.train.run import Run
+
+
+def _mean_std(values: list[float]) -> tuple[float, float]:
+    arr = np.asarray(values, dtype=np.float64)
+    return float(arr.mean()), float(arr.std(ddof=1)) if len(arr) > 1 else 0.0
+
+
+@torch.no_grad()
+def predict(model: LineNet, lines: np.ndarray, batch_size: int = 4096) -> np.ndarray:
+    """Return the predicted state index of every uint8 line (the argmax of the logits)."""
+    model.eval()
+    out = []
+    for start in range(0, len(lines), batch_size):
+        x = lines_to_input(torch.from_numpy(np.ascontiguousarray(lines[start:start + batch_size])))
+        out.append(model(x).argmax(1).numpy())
+    return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
+
+
+def confusion_matrix(states: np.ndarray, predicted: np.ndarray) -> np.ndarray:
+    """Return the 7 x 7 count matrix: row = true state, column = predicted state."""
+    return np.bincount(states * NUM_STATES + predicted, minlength=NUM_STATES * NUM_STATES).reshape(
+        NUM_STATES, NUM_STATES)
+
+
+@dataclass
+class SetResult:
+    """One model family (all seeds) on one dataset split."""
+
+    data: str
+    name: str
+    split: str
+    n: int
+    seeds: list[int]
+    accuracy: list[float]
+    confusion: list[np.ndarray]
+    dedupe: bool = False
+    dropped: int = 0
+    state_counts: dict[str, int] = field(default_factory=dict)
+
+    def per_state(self) -> dict[str, dict[str, Any]]:
+        """Return per state: rows, and mean / std / per-seed accuracy (recall)."""
+        out = {}
+        for i, state in enumerate(STATES):
+            n = int(self.confusion[0][i].sum())
+            if n == 0:
+                continue
+            accs = [float(c[i, i] / n) for c in self.confusion]
+            mean, std = _mean_std(accs)
+            out[state] = {"n": n, "accuracy_mean": mean, "accuracy_std": std, "accuracy_per_seed": accs}
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        """Return the JSON-ready form (the stable shape of ``eval --json`` results)."""
+        mean, std = _mean_std(self.accuracy)
+        return {
+            "data": self.data,
+            "name": self.name,
+            "split": self.split,
+            "n": self.n,
+            "dedupe": {"used": self.dedupe, "dropped": self.dropped},
+            "accuracy_mean": mean,
+            "accuracy_std": std,
+            "accuracy_per_seed": dict(zip(map(str, self.seeds), self.accuracy)),
+            "per_state": self.per_state(),
+            "confusion": np.sum(self.confusion, axis=0).astype(int).tolist(),
+            "confusion_per_seed": [c.astype(int).tolist() for c in self.confusion],
+            "confusion_axes": {"rows": "true state", "columns": "predicted state", "order": list(STATES)},
+        }
+
+
+def evaluate_split(models: dict[int, LineNet], split: Split, data: str, name: str, split_name: str,
+                   train_hashes: np.ndarray | None = None) -> SetResult:
+    """Evaluate every seed's model on one split (deduplicated against ``train_hashes`` if given).
+
+    Raises:
+        RunError: if nothing is left to evaluate.
+    """
+    dropped = 0
+    if train_hashes is not None:
+        keep = ~np.isin(row_hashes(split.lines), train_hashes)
+        dropped = int((~keep).sum())
+        split = split.select(keep)
+    if len(split) == 0:
+        raise RunError(f"{data}: no {split_name} rows left to evaluate (dropped {dropped} seen in training)")
+    accuracy, confusion = [], []
+    for seed, model in models.items():
+        predicted = predict(model, split.lines)
+        accuracy.append(float((predicted == split.states).mean()))
+        confusion.append(confusion_matrix(split.states, predicted))
+    return SetResult(data=data, name=name, split=split_name, n=len(split), seeds=list(models),
+                     accuracy=accuracy, confusion=confusion, dedupe=train_hashes is not None, dropped=dropped,
+                     state_counts=split.counts())
+
+
+def evaluate_run(run: Run, datasets: list[tuple[str, Dataset]], split: str = "test",
+                 dedupe: bool = False) -> dict[str, Any]:
+    """Evaluate a run's seeds on the ``split`` of each dataset.
+
+    Args:
+        datasets: (the path as the user gave it, the loaded dataset).
+
+    Returns:
+        ``{"model", "seeds", "split", "dedupe", "results": [SetResult.to_json(), ...]}``.
+
+    Raises:
+        RunError: for an incomplete run, missing weights, or (with
+            ``dedupe``) missing training-row hashes.
+        DatasetError: if a dataset lacks ``split``.
+    """
+    models = run.load_models()
+    hashes = run.train_row_hashes() if dedupe else None
+    results = [
+        evaluate_split(models, ds.split(split), path, ds.name, split, hashes).to_json() for path, ds in datasets
+    ]
+    return {"model": run.model, "seeds": run.seeds, "run": str(run.path), "split": split, "dedupe": dedupe,
+            "results": results}
+
+
+def render_eval(report: dict[str, Any]) -> str:
+    """Return an evaluation report as text: accuracy, per state, confusion matrix."""
+    lines = [f"{report['model']}  seeds {report['seeds']}  run {report['run']}"]
+    for res in report["results"]:
+        pct = f"{100 * res['accuracy_mean']:.2f} % +- {100 * res['accuracy_std']:.2f}"
+        dd = res["dedupe"]
+        note = f", dedupe dropped {dd['dropped']} rows seen in training" if dd["used"] else ", no dedupe"
+        lines.append("")
+        lines.append(f"{res['data']} ({res['name']}/{res['split']}, n={res['n']}{note}): accuracy {pct}")
+        for state, st in res["per_state"].items():
+            lines.append(f"  {state:<16} n={st['n']:<5} {100 * st['accuracy_mean']:6.2f} % +- "
+                         f"{100 * st['accuracy_std']:.2f}")
+        lines.append("  confusion (rows true, columns predicted; summed over seeds):")
+        short = [s[:6] for s in STATES]
+        lines.append("  " + " " * 16 + "".join(f"{s:>8}" for s in short))
+        for state, row in zip(STATES, res["confusion"]):
+            lines.append(f"  {state:<16}" + "".join(f"{v:>8}" for v in row))
+    return "\n".join(lines)

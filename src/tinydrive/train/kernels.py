@@ -1,0 +1,354 @@
+"""ctypes bindings of the fused C training kernels (``_kernels.c``).
+
+The C source ships with the package and is compiled on first use with the
+system C compiler (``$CC``, else ``cc``/``gcc``) into the cache folder, keyed
+by the hash of the source and the flags, like a JIT. Where no compiler works,
+:func:`available` is False and the trainer falls back to plain PyTorch.
+
+:class:`FusedNet` holds one network's layer spec and converts parameters
+between PyTorch's layouts and the kernel's flat channels-last layout.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from tinydrive.nets.models import Conv, Dense, LineNet, Pool, architecture, conv_out_length
+from tinydrive.states import LINE_WIDTH
+
+SPEC_W = 8
+_SOURCE = Path(__file__).with_name("_kernels.c")
+_FLAGS = ["-O3", "-march=native", "-ffp-contract=fast", "-shared", "-fPIC", "-std=c99"]
+_FALLBACK_FLAGS = ["-O3", "-ffp-contract=fast", "-shared", "-fPIC", "-std=c99"]
+
+_lib: ctypes.CDLL | None = None
+_lib_error: str | None = None
+_lock = threading.Lock()
+
+
+def _cache_dir() -> Path:
+    env = os.environ.get("TINYDRIVE_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "tinydrive"
+
+
+def _compile(flags: list[str]) -> Path:
+    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if not compiler:
+        raise OSError("no C compiler found (set CC or install gcc)")
+    source = _SOURCE.read_bytes()
+    key = hashlib.sha256(source + " ".join([compiler, *flags]).encode()).hexdigest()[:16]
+    for folder in (_cache_dir(), Path(tempfile.gettempdir()) / "tinydrive"):
+        target = folder / f"kernels-{key}.so"
+        if target.is_file():
+            return target
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=folder, suffix=".so")
+            os.close(fd)
+            result = subprocess.run([compiler, *flags, "-o", tmp, str(_SOURCE), "-lm"],
+                                    capture_output=True, text=True)
+            if result.returncode != 0:
+                os.unlink(tmp)
+                raise OSError(f"{compiler} failed: {result.stderr.strip()[:500]}")
+            os.replace(tmp, target)
+            return target
+        except PermissionError:
+            continue
+    raise OSError("no writable folder for the compiled kernels")
+
+
+def _load() -> ctypes.CDLL | None:
+    global _lib, _lib_error
+    with _lock:
+        if _lib is not None or _lib_error is not None:
+            return _lib
+        if os.environ.get("TINYDRIVE_NO_KERNELS"):
+            _lib_error = "disabled by TINYDRIVE_NO_KERNELS"
+            return None
+        errors = []
+        for flags in (_FLAGS, _FALLBACK_FLAGS):
+            try:
+                lib = ctypes.CDLL(str(_compile(flags)))
+                break
+            except OSError as exc:
+                errors.append(str(exc))
+        else:
+            _lib_error = "; ".join(errors)
+            return None
+        i32p = ctypes.POINTER(ctypes.c_int32)
+        f32p = ctypes.POINTER(ctypes.c_float)
+        lib.td_param_count.argtypes = [i32p, ctypes.c_int]
+        lib.td_param_count.restype = ctypes.c_int
+        lib.td_train.argtypes = [i32p, ctypes.c_int, f32p, f32p, f32p, i32p, ctypes.c_int, ctypes.c_float,
+                                 ctypes.c_uint64, ctypes.c_int64, ctypes.c_float,
+                                 ctypes.POINTER(ctypes.c_double), f32p]
+        lib.td_train.restype = ctypes.c_int
+        u8p = ctypes.POINTER(ctypes.c_uint8)
+        lib.td_train_lines.argtypes = [i32p, ctypes.c_int, f32p, f32p, u8p, f32p, ctypes.c_uint64, i32p, ctypes.c_int,
+                                       ctypes.c_float, ctypes.c_uint64, ctypes.c_int64, ctypes.c_float,
+                                       ctypes.POINTER(ctypes.c_double)]
+        lib.td_train_lines.restype = ctypes.c_int
+        lib.td_sgd.argtypes = [f32p, f32p, f32p, ctypes.c_int, ctypes.c_int, ctypes.c_float, ctypes.c_float,
+                               ctypes.c_float, ctypes.c_int]
+        lib.td_sgd.restype = None
+        lib.td_augment.argtypes = [u8p, ctypes.c_int, f32p, ctypes.c_uint64, ctypes.c_int64, ctypes.c_int, f32p]
+        lib.td_augment.restype = None
+        lib.td_forward.argtypes = [i32p, ctypes.c_int, f32p, f32p, ctypes.c_int, f32p]
+        lib.td_forward.restype = ctypes.c_int
+        _lib = lib
+        return lib
+
+
+def available() -> bool:
+    """Return True when the fused kernels compiled and loaded."""
+    return _load() is not None
+
+
+def unavailable_reason() -> str | None:
+    """Return why the kernels are unavailable, or None when they work."""
+    _load()
+    return _lib_error
+
+
+def augment(lines: np.ndarray, aug: np.ndarray, noise_seed: int, sample_base: int = 0) -> np.ndarray:
+    """Return the kernel's augmented inputs of uint8 lines (the C twin of ``apply_augment``)."""
+    lib = _load()
+    if lib is None:
+        raise RuntimeError(f"fused kernels unavailable: {_lib_error}")
+    lines = np.ascontiguousarray(lines, dtype=np.uint8)
+    aug = np.ascontiguousarray(aug, dtype=np.float32)
+    out = np.zeros(lines.shape, dtype=np.float32)
+    lib.td_augment(_ptr(lines, ctypes.c_uint8), lines.shape[1], _ptr(aug, ctypes.c_float),
+                   int(noise_seed) & 0xFFFFFFFFFFFFFFFF, sample_base, len(lines), _ptr(out, ctypes.c_float))
+    return out
+
+
+def _ptr(array: np.ndarray, ctype):
+    return array.ctypes.data_as(ctypes.POINTER(ctype))
+
+
+_pools: dict[int, ThreadPoolExecutor] = {}
+
+
+def _pool(threads: int) -> ThreadPoolExecutor:
+    if threads not in _pools:
+        _pools[threads] = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="tinydrive-kernel")
+    return _pools[threads]
+
+
+@dataclass
+class Batch:
+    """One training batch for the kernels: float inputs ``x``, or uint8 ``lines``
+    with an augmentation table ``aug`` (``AugmentParams.packed()``) and its
+    ``noise_seed``; and int32 ``labels``."""
+
+    labels: np.ndarray
+    x: np.ndarray | None = None
+    lines: np.ndarray | None = None
+    aug: np.ndarray | None = None
+    noise_seed: int = 0
+
+    def __post_init__(self) -> None:
+        self.labels = np.ascontiguousarray(self.labels, dtype=np.int32)
+        if self.x is not None:
+            self.x = np.ascontiguousarray(self.x, dtype=np.float32)
+        if self.lines is not None:
+            self.lines = np.ascontiguousarray(self.lines, dtype=np.uint8)
+            self.aug = np.ascontiguousarray(self.aug, dtype=np.float32)
+        if (self.x is None) == (self.lines is None):
+            raise ValueError("a Batch needs exactly one of x or lines")
+
+
+class FusedNet:
+    """One network in the kernel's layout: layer spec, parameter conversion, calls."""
+
+    def __init__(self, name: str):
+        self.name = name
+        rows: list[list[int]] = []
+        channels, length, width = 1, LINE_WIDTH, None
+        self.torch_shapes: list[tuple[str, tuple[int, ...]]] = []
+        for layer in architecture(name):
+            if isinstance(layer, Conv):
+                out_len = conv_out_length(length, layer.kernel, layer.stride)
+                rows.append([0, channels, layer.out_channels, layer.kernel, layer.stride, length, out_len, 1])
+                channels, length = layer.out_channels, out_len
+            elif isinstance(layer, Pool):
+                out_len = conv_out_length(length, layer.kernel, layer.stride)
+                rows.append([1, channels, layer.kernel, layer.stride, length, out_len, 0, 0])
+                length = out_len
+            elif isinstance(layer, Dense):
+                fan_in = width if width is not None else channels * length
+                rows.append([2, fan_in, layer.out_features, int(layer.relu), 1, 0, 0, 0])
+                width = layer.out_features
+        self.spec = np.ascontiguousarray(np.array(rows, dtype=np.int32).reshape(-1))
+        self.n_layers = len(rows)
+        self._rows = rows
+        # (channels, length) feeding the first dense layer, for the flatten order.
+        self._feature_shape = (channels, length)
+        self.n_params = sum(
+            r[3] * r[1] * r[2] + r[2] if r[0] == 0 else (r[1] * r[2] + r[2] if r[0] == 2 else 0) for r in rows
+        )
+
+    # -- layout conversion -------------------------------------------------
+
+    def from_module(self, module: LineNet) -> np.ndarray:
+        """Return the module's parameters as one flat float32 vector in kernel layout."""
+        convs = [m for m in module.features if isinstance(m, torch.nn.Conv1d)]
+        denses = [m for m in module.classifier if isinstance(m, torch.nn.Linear)]
+        parts: list[np.ndarray] = []
+        ci = di = 0
+        for row in self._rows:
+            if row[0] == 0:
+                conv = convs[ci]
+                ci += 1
+                parts += [conv.weight.detach().permute(2, 1, 0).reshape(-1).numpy(), conv.bias.detach().numpy()]
+            elif row[0] == 2:
+                dense = denses[di]
+                w = dense.weight.detach()
+                if di == 0:
+                    c, length = self._feature_shape
+                    w = w.reshape(w.shape[0], c, length).permute(2, 1, 0).reshape(c * length, -1)
+                else:
+                    w = w.t()
+                di += 1
+                parts += [w.reshape(-1).numpy(), dense.bias.detach().numpy()]
+        return np.ascontiguousarray(np.concatenate(parts), dtype=np.float32)
+
+    def to_module(self, flat: np.ndarray, module: LineNet) -> LineNet:
+        """Copy a flat kernel-layout vector into the module's parameters; return it."""
+        convs = [m for m in module.features if isinstance(m, torch.nn.Conv1d)]
+        denses = [m for m in module.classifier if isinstance(m, torch.nn.Linear)]
+        flat_t = torch.from_numpy(np.asarray(flat, dtype=np.float32))
+        offset = ci = di = 0
+
+        def take(n: int) -> torch.Tensor:
+            nonlocal offset
+            out = flat_t[offset:offset + n]
+            offset += n
+            return out
+
+        with torch.no_grad():
+            for row in self._rows:
+                if row[0] == 0:
+                    conv = convs[ci]
+                    ci += 1
+                    _, cin, cout, k = row[:4]
+                    conv.weight.copy_(take(k * cin * cout).reshape(k, cin, cout).permute(2, 1, 0))
+                    conv.bias.copy_(take(cout))
+                elif row[0] == 2:
+                    dense = denses[di]
+                    nin, nout = row[1], row[2]
+                    w = take(nin * nout).reshape(nin, nout)
+                    if di == 0:
+                        c, length = self._feature_shape
+                        w = w.reshape(length, c, nout).permute(2, 1, 0).reshape(nout, c * length)
+                    else:
+                        w = w.t()
+                    di += 1
+                    dense.weight.copy_(w)
+                    dense.bias.copy_(take(nout))
+        return module
+
+    # -- calls ---------------------------------------------------------------
+
+    def _train_tasks(self, params: list[np.ndarray], batches: list["Batch"], dropout: float, seeds: list[int],
+                     threads: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Run forward and backward of every batch, split into slices over the threads.
+
+        Returns per copy a ``(slices, n_params)`` array of slice gradients and
+        the summed ``[loss, correct]``.
+        """
+        lib = _load()
+        if lib is None:
+            raise RuntimeError(f"fused kernels unavailable: {_lib_error}")
+        spec = _ptr(self.spec, ctypes.c_int32)
+        tasks, grads = [], []
+        for s, batch in enumerate(batches):
+            n = len(batch.labels)
+            chunks = max(1, min(threads, n // 16))
+            bounds = np.linspace(0, n, chunks + 1).astype(int)
+            grads.append(np.empty((chunks, self.n_params), dtype=np.float32))
+            tasks += [(s, c, int(a), int(b)) for c, (a, b) in enumerate(zip(bounds[:-1], bounds[1:]))]
+        stats = np.zeros((len(tasks), 2), dtype=np.float64)
+
+        def run(t: int) -> None:
+            s, c, a, b = tasks[t]
+            batch = batches[s]
+            g = grads[s][c]
+            tail = (_ptr(batch.labels[a:b], ctypes.c_int32), b - a, float(dropout),
+                    int(seeds[s]) & 0xFFFFFFFFFFFFFFFF, a, 1.0 / len(batch.labels))
+            if batch.lines is not None:
+                rc = lib.td_train_lines(spec, self.n_layers, _ptr(params[s], ctypes.c_float), _ptr(g, ctypes.c_float),
+                                        _ptr(batch.lines[a:b], ctypes.c_uint8), _ptr(batch.aug[a:b], ctypes.c_float),
+                                        int(batch.noise_seed) & 0xFFFFFFFFFFFFFFFF, *tail, _ptr(stats[t], ctypes.c_double))
+            else:
+                rc = lib.td_train(spec, self.n_layers, _ptr(params[s], ctypes.c_float), _ptr(g, ctypes.c_float),
+                                  _ptr(batch.x[a:b], ctypes.c_float), *tail, _ptr(stats[t], ctypes.c_double), None)
+            if rc != 0:
+                raise RuntimeError(f"fused training step failed for {self.name} (out of memory?)")
+
+        list(_pool(threads).map(run, range(len(tasks))))
+        sums = [stats[[i for i, t in enumerate(tasks) if t[0] == s]].sum(axis=0) for s in range(len(batches))]
+        return grads, sums
+
+    def train_batches(self, params: list[np.ndarray], batches: list["Batch"], dropout: float,
+                      seeds: list[int], threads: int = 2) -> tuple[list[np.ndarray], list[float], list[int]]:
+        """Forward and backward one batch per network copy, in parallel threads.
+
+        ``params[s]`` and ``batches[s]`` belong to copy ``s``; ``seeds[s]``
+        seeds its dropout. Returns per copy: the gradient of the mean
+        cross-entropy (kernel layout), the summed loss and the number of
+        correct predictions.
+        """
+        grads, sums = self._train_tasks(params, batches, dropout, seeds, threads)
+        return [g.sum(axis=0) for g in grads], [float(t[0]) for t in sums], [int(t[1]) for t in sums]
+
+    def sgd_step(self, params: list[np.ndarray], velocity: list[np.ndarray], batches: list["Batch"],
+                 dropout: float, seeds: list[int], lr: float, momentum: float, weight_decay: float,
+                 nesterov: bool, threads: int = 2) -> tuple[list[float], list[int]]:
+        """One SGD-with-momentum step of every copy, updating ``params`` and ``velocity`` in place.
+
+        Returns per copy the summed loss and the number of correct predictions.
+        """
+        lib = _load()
+        grads, sums = self._train_tasks(params, batches, dropout, seeds, threads)
+
+        def update(s: int) -> None:
+            lib.td_sgd(_ptr(params[s], ctypes.c_float), _ptr(velocity[s], ctypes.c_float),
+                       _ptr(grads[s], ctypes.c_float), len(grads[s]), self.n_params, float(lr), float(momentum),
+                       float(weight_decay), int(bool(nesterov)))
+
+        list(_pool(threads).map(update, range(len(params))))
+        return [float(t[0]) for t in sums], [int(t[1]) for t in sums]
+
+    def forward(self, params: np.ndarray, inputs: np.ndarray, threads: int = 2) -> np.ndarray:
+        """Return the ``(N, 7)`` logits of float32 inputs (no dropout)."""
+        lib = _load()
+        if lib is None:
+            raise RuntimeError(f"fused kernels unavailable: {_lib_error}")
+        inputs = np.ascontiguousarray(inputs, dtype=np.float32)
+        n = len(inputs)
+        out = np.zeros((n, 7), dtype=np.float32)
+        bounds = np.linspace(0, n, max(1, min(threads, n // 64)) + 1).astype(int)
+
+        def run(ab):
+            a, b = ab
+            rc = lib.td_forward(_ptr(self.spec, ctypes.c_int32), self.n_layers, _ptr(params, ctypes.c_float),
+                                _ptr(inputs[a:b], ctypes.c_float), int(b - a), _ptr(out[a:b], ctypes.c_float))
+            if rc != 0:
+                raise RuntimeError(f"td_forward failed for {self.name}")
+
+        list(_pool(threads).map(run, zip(bounds[:-1], bounds[1:])))
+        return out
