@@ -101,6 +101,11 @@ typedef float vf __attribute__((vector_size(VW * 4)));
 static inline vf loadv(const float *p) { vf v; memcpy(&v, p, sizeof v); return v; }
 static inline void storev(float *p, vf v) { memcpy(p, &v, sizeof v); }
 
+/* Short copies inline (a libc memcpy call per conv row costs more than the copy). */
+static inline void copy_floats(float *restrict dst, const float *restrict src, int n) {
+    for (int i = 0; i < n; i++) dst[i] = src[i];
+}
+
 /* One row of C, full vectors only (N a multiple of VW). */
 static void gemm_row(int N, int K, const float *a, int a_cs, const float *B, int ldb, float *c) {
     int n = 0;
@@ -175,6 +180,21 @@ static void gemm_blocks(int M, int NV, int K, const float *A, int a_rs, int a_cs
     }
 }
 
+/* A per-thread scratch buffer that grows as needed (never shrinks, never freed
+ * while the thread lives: the Python side keeps a fixed pool of threads). */
+static __thread float *tl_scratch = NULL;
+static __thread size_t tl_scratch_n = 0;
+
+static float *scratch(size_t n) {
+    if (n > tl_scratch_n) {
+        free(tl_scratch);
+        tl_scratch = malloc(sizeof(float) * n);
+        if (!tl_scratch) abort();
+        tl_scratch_n = n;
+    }
+    return tl_scratch;
+}
+
 static void gemm_acc(int M, int N, int K, const float *A, int a_rs, int a_cs, const float *B, int ldb,
                      float *C, int ldc) {
     const int nv = N - N % VW, rest = N - nv;
@@ -183,14 +203,12 @@ static void gemm_acc(int M, int N, int K, const float *A, int a_rs, int a_cs, co
     if (!rest) return;
     /* The last N % VW columns: copy them into zero-padded VW-wide scratch, so
      * they run through the vector kernel too instead of a scalar loop. */
-    float *bp = calloc((size_t)K * VW, sizeof(float)), *cp = calloc((size_t)M * VW, sizeof(float));
-    if (!bp || !cp) { free(bp); free(cp); abort(); }
-    for (int k = 0; k < K; k++) memcpy(bp + (size_t)k * VW, B + (size_t)k * ldb + nv, sizeof(float) * rest);
-    for (int m = 0; m < M; m++) memcpy(cp + (size_t)m * VW, C + (size_t)m * ldc + nv, sizeof(float) * rest);
+    float *bp = scratch((size_t)(K + M) * VW), *cp = bp + (size_t)K * VW;
+    memset(bp, 0, sizeof(float) * (size_t)(K + M) * VW);
+    for (int k = 0; k < K; k++) copy_floats(bp + (size_t)k * VW, B + (size_t)k * ldb + nv, rest);
+    for (int m = 0; m < M; m++) copy_floats(cp + (size_t)m * VW, C + (size_t)m * ldc + nv, rest);
     gemm_blocks(M, VW, K, A, a_rs, a_cs, bp, VW, cp, VW);
-    for (int m = 0; m < M; m++) memcpy(C + (size_t)m * ldc + nv, cp + (size_t)m * VW, sizeof(float) * rest);
-    free(bp);
-    free(cp);
+    for (int m = 0; m < M; m++) copy_floats(C + (size_t)m * ldc + nv, cp + (size_t)m * VW, rest);
 }
 
 static void relu_inplace(float *x, int n) {
@@ -206,7 +224,7 @@ static void conv_forward(const int32_t *L, const float *W, const float *in, floa
     const int cin = L[1], cout = L[2], k = L[3], s = L[4], lout = L[6];
     const int kc = k * cin;
     const float *b = W + kc * cout;
-    for (int l = 0; l < lout; l++) memcpy(out + l * cout, b, sizeof(float) * cout);
+    for (int l = 0; l < lout; l++) copy_floats(out + l * cout, b, cout);
     /* Y[l][co] += sum_j window_l[j] * W[j][co]; window_l starts at in + l * s * cin */
     gemm_acc(lout, cout, kc, in, s * cin, 1, W, cout, out, cout);
     if (L[7]) relu_inplace(out, lout * cout);
@@ -240,12 +258,16 @@ static void pool_forward(const int32_t *L, const float *in, float *out, int32_t 
         float *y = out + l * c;
         int32_t *a = arg + l * c;
         const int start = l * s;
-        memcpy(y, in + start * c, sizeof(float) * c);
+        copy_floats(y, in + start * c, c);
         for (int ch = 0; ch < c; ch++) a[ch] = start;
         for (int kk = 1; kk < k; kk++) {
             const float *x = in + (start + kk) * c;
-            for (int ch = 0; ch < c; ch++)
-                if (x[ch] > y[ch]) { y[ch] = x[ch]; a[ch] = start + kk; }
+            const int32_t pos = start + kk;
+            for (int ch = 0; ch < c; ch++) { /* branch-free, so it vectorizes; first maximum wins */
+                const int gt = x[ch] > y[ch];
+                y[ch] = gt ? x[ch] : y[ch];
+                a[ch] = gt ? pos : a[ch];
+            }
         }
     }
 }
@@ -260,7 +282,7 @@ static void pool_backward(const int32_t *L, const int32_t *arg, const float *dy,
 /* Per-call buffers: for activation a (a = 0 the input, a = i + 1 the output of
  * layer i), sb samples of size[a] floats each, sample-major. */
 typedef struct {
-    int *size, *par_off, *wt_off;
+    int *size, *par_off;
     float **act, **grad, **drop, **mask;
     int32_t **arg;
     float *wt, *tmp;
@@ -276,7 +298,7 @@ static void work_free(work_t *w) {
         if (w->arg) free(w->arg[a]);
     }
     free(w->act); free(w->grad); free(w->drop); free(w->mask); free(w->arg);
-    free(w->size); free(w->par_off); free(w->wt_off); free(w->wt); free(w->tmp);
+    free(w->size); free(w->par_off); free(w->wt); free(w->tmp);
 }
 
 static int work_alloc(work_t *w, const int32_t *spec, int n, int need_backward) {
@@ -284,27 +306,24 @@ static int work_alloc(work_t *w, const int32_t *spec, int n, int need_backward) 
     w->n_act = n + 1;
     w->size = malloc(sizeof(int) * (n + 1));
     w->par_off = malloc(sizeof(int) * (n + 1));
-    w->wt_off = malloc(sizeof(int) * (n + 1));
     w->act = calloc(n + 1, sizeof(float *));
     w->grad = calloc(n + 1, sizeof(float *));
     w->drop = calloc(n + 1, sizeof(float *));
     w->mask = calloc(n + 1, sizeof(float *));
     w->arg = calloc(n + 1, sizeof(int32_t *));
-    if (!w->size || !w->par_off || !w->wt_off || !w->act || !w->grad || !w->drop || !w->mask || !w->arg)
+    if (!w->size || !w->par_off || !w->act || !w->grad || !w->drop || !w->mask || !w->arg)
         return -1;
     int p = 0, t = 0, tmp = 1;
     w->size[0] = in_size(spec);
     for (int i = 0; i < n; i++) {
         const int32_t *L = spec + i * SPEC_W;
         w->par_off[i] = p;
-        w->wt_off[i] = t;
         p += param_size(L);
         t += param_size(L);
         w->size[i + 1] = out_size(L);
         if (L[0] == L_CONV && L[6] * L[3] * L[1] > tmp) tmp = L[6] * L[3] * L[1];
     }
     w->par_off[n] = p;
-    w->wt_off[n] = t;
     size_t per_sample = 0;
     for (int a = 0; a <= n; a++) per_sample += (size_t)w->size[a] * sizeof(float) * (need_backward ? 3 : 2);
     int sb = (int)(BLOCK_BYTES / (per_sample ? per_sample : 1));
@@ -337,18 +356,47 @@ static int work_alloc(work_t *w, const int32_t *spec, int n, int need_backward) 
 }
 
 /* wt[co][j] = W[j][co] for convs and dense layers (used by the backward pass). */
-static void transpose_weights(work_t *w, const int32_t *spec, int n, const float *params) {
+static void transpose_weights(const int32_t *spec, int n, const float *params, float *wt) {
+    int off = 0;
     for (int i = 0; i < n; i++) {
         const int32_t *L = spec + i * SPEC_W;
         int rows, cols;
         if (L[0] == L_CONV) { rows = L[3] * L[1]; cols = L[2]; }
         else if (L[0] == L_DENSE) { rows = L[1]; cols = L[2]; }
         else continue;
-        const float *W = params + w->par_off[i];
-        float *T = w->wt + w->wt_off[i];
+        const float *W = params + off;
+        float *T = wt + off;
         for (int r = 0; r < rows; r++)
             for (int c = 0; c < cols; c++) T[c * rows + r] = W[r * cols + c];
+        off += param_size(L);
     }
+}
+
+/* The transposed weights (n_params floats, same offsets as the parameters): compute
+ * once per optimisation step and pass to td_train_lines. Returns 0 or -1. */
+int td_transpose(const int32_t *spec, int n_layers, const float *params, float *wt) {
+    if (td_param_count(spec, n_layers) < 0) return -1;
+    transpose_weights(spec, n_layers, params, wt);
+    return 0;
+}
+
+/* Each thread keeps the workspace of the last network it ran (one for training,
+ * one for inference), so a call allocates nothing. */
+static __thread work_t tl_work[2];
+static __thread int32_t *tl_spec[2] = {NULL, NULL};
+static __thread int tl_layers[2] = {0, 0};
+
+static work_t *get_work(const int32_t *spec, int n, int need_backward) {
+    const int i = need_backward ? 1 : 0;
+    const size_t bytes = sizeof(int32_t) * (size_t)n * SPEC_W;
+    if (tl_spec[i] && tl_layers[i] == n && memcmp(tl_spec[i], spec, bytes) == 0) return &tl_work[i];
+    if (tl_spec[i]) { work_free(&tl_work[i]); free(tl_spec[i]); tl_spec[i] = NULL; }
+    if (work_alloc(&tl_work[i], spec, n, need_backward) != 0) { work_free(&tl_work[i]); return NULL; }
+    tl_spec[i] = malloc(bytes);
+    if (!tl_spec[i]) { work_free(&tl_work[i]); return NULL; }
+    memcpy(tl_spec[i], spec, bytes);
+    tl_layers[i] = n;
+    return &tl_work[i];
 }
 
 /* Forward ns <= w->sb samples (inputs already in act[0]); sample0 is the global index of the first. */
@@ -382,16 +430,15 @@ static void forward_block(const int32_t *spec, int n, const float *params, work_
                 }
                 src = w->drop[i];
             }
-            for (int s = 0; s < ns; s++) memcpy(out + s * nout, W + nin * nout, sizeof(float) * nout);
+            for (int s = 0; s < ns; s++) copy_floats(out + s * nout, W + nin * nout, nout);
             gemm_acc(ns, nout, nin, src, nin, 1, W, nout, out, nout);
             if (L[3]) relu_inplace(out, ns * nout);
         }
     }
 }
 
-static void backward_block(const int32_t *spec, int n, const float *params, work_t *w, int ns,
+static void backward_block(const int32_t *spec, int n, const float *wt, work_t *w, int ns,
                            float dropout, float *grad) {
-    (void)params;
     for (int i = n - 1; i >= 0; i--) {
         const int32_t *L = spec + i * SPEC_W;
         const int si = w->size[i], so = w->size[i + 1];
@@ -399,7 +446,7 @@ static void backward_block(const int32_t *spec, int n, const float *params, work
         float *dout = w->grad[i + 1];
         float *din = i > 0 ? w->grad[i] : NULL;
         float *dW = grad + w->par_off[i];
-        const float *WT = w->wt + w->wt_off[i];
+        const float *WT = wt + w->par_off[i];
         if (L[0] == L_CONV) {
             if (L[7]) relu_backward(out, dout, ns * so);
             for (int s = 0; s < ns; s++)
@@ -463,10 +510,11 @@ static void augment_line(const uint8_t *line, int width, const float *p, uint64_
     if (sigma > 0.f) {
         const uint64_t base = splitmix64(noise_seed ^ splitmix64((uint64_t)sample * 0x632BE59BD9B4E019ULL));
         for (int i = 0; i < width; i++) {
+            /* Irwin-Hall: four 16-bit uniforms of one hash, centred and scaled to unit variance */
             const uint64_t r = splitmix64(base + (uint64_t)i);
-            const double u1 = ((double)(r >> 40) + 1.0) * (1.0 / 16777216.0);
-            const double u2 = (double)((r >> 16) & 0xFFFFFFULL) * (1.0 / 16777216.0);
-            const float z = (float)(sqrt(-2.0 * log(u1)) * cos(6.283185307179586 * u2));
+            const float u = (float)(r & 0xFFFF) + (float)((r >> 16) & 0xFFFF) + (float)((r >> 32) & 0xFFFF) +
+                            (float)(r >> 48);
+            const float z = (u * (1.f / 65536.f) - 2.f) * 1.7320508f;
             x[i] += z * sigma;
         }
     }
@@ -484,30 +532,33 @@ static void augment_line(const uint8_t *line, int width, const float *p, uint64_
  *   logits: n x n_classes outputs, or NULL.
  * Returns 0, or -1 if memory could not be allocated or the spec is inconsistent.
  */
-static int train_core(const int32_t *spec, int n_layers, const float *params, float *grad, const float *x,
-                      const uint8_t *lines, const float *aug, uint64_t noise_seed,
+static int train_core(const int32_t *spec, int n_layers, const float *params, const float *wt, float *grad,
+                      const float *x, const uint8_t *lines, const float *aug, uint64_t noise_seed,
                       const int32_t *labels, int n, float dropout, uint64_t seed, int64_t sample_base,
                       float grad_scale, double *stats, float *logits) {
     const int n_params = td_param_count(spec, n_layers);
     if (n_params < 0) return -1;
-    work_t w;
-    if (work_alloc(&w, spec, n_layers, 1) != 0) { work_free(&w); return -1; }
+    work_t *w = get_work(spec, n_layers, 1);
+    if (!w) return -1;
     memset(grad, 0, sizeof(float) * (size_t)n_params);
-    transpose_weights(&w, spec, n_layers, params);
-    const int l_in = w.size[0], n_out = w.size[n_layers];
+    if (!wt) {
+        transpose_weights(spec, n_layers, params, w->wt);
+        wt = w->wt;
+    }
+    const int l_in = w->size[0], n_out = w->size[n_layers];
     double loss_sum = 0.0, correct = 0.0;
-    for (int s0 = 0; s0 < n; s0 += w.sb) {
-        const int ns = n - s0 < w.sb ? n - s0 : w.sb;
+    for (int s0 = 0; s0 < n; s0 += w->sb) {
+        const int ns = n - s0 < w->sb ? n - s0 : w->sb;
         if (lines)
             for (int s = 0; s < ns; s++)
                 augment_line(lines + (size_t)(s0 + s) * l_in, l_in, aug + (size_t)(s0 + s) * 6, noise_seed,
-                             sample_base + s0 + s, w.act[0] + s * l_in);
+                             sample_base + s0 + s, w->act[0] + s * l_in);
         else
-            memcpy(w.act[0], x + (size_t)s0 * l_in, sizeof(float) * ns * l_in);
-        forward_block(spec, n_layers, params, &w, ns, dropout, seed, sample_base + s0);
+            memcpy(w->act[0], x + (size_t)s0 * l_in, sizeof(float) * ns * l_in);
+        forward_block(spec, n_layers, params, w, ns, dropout, seed, sample_base + s0);
         for (int s = 0; s < ns; s++) {
-            const float *z = w.act[n_layers] + s * n_out;
-            float *dz = w.grad[n_layers] + s * n_out;
+            const float *z = w->act[n_layers] + s * n_out;
+            float *dz = w->grad[n_layers] + s * n_out;
             if (logits) memcpy(logits + (size_t)(s0 + s) * n_out, z, sizeof(float) * n_out);
             int best = 0;
             float m = z[0];
@@ -522,27 +573,26 @@ static int train_core(const int32_t *spec, int n_layers, const float *params, fl
                 dz[o] = (float)((p - (o == y ? 1.0 : 0.0)) * grad_scale);
             }
         }
-        backward_block(spec, n_layers, params, &w, ns, dropout, grad);
+        backward_block(spec, n_layers, wt, w, ns, dropout, grad);
     }
     stats[0] += loss_sum;
     stats[1] += correct;
-    work_free(&w);
     return 0;
 }
 
 int td_train(const int32_t *spec, int n_layers, const float *params, float *grad, const float *x,
              const int32_t *labels, int n, float dropout, uint64_t seed, int64_t sample_base,
              float grad_scale, double *stats, float *logits) {
-    return train_core(spec, n_layers, params, grad, x, NULL, NULL, 0, labels, n, dropout, seed, sample_base,
+    return train_core(spec, n_layers, params, NULL, grad, x, NULL, NULL, 0, labels, n, dropout, seed, sample_base,
                       grad_scale, stats, logits);
 }
 
 /* As td_train, but from uint8 lines augmented on the fly: aug is n x 6 (see augment_line);
- * sample_base also indexes the noise. */
-int td_train_lines(const int32_t *spec, int n_layers, const float *params, float *grad, const uint8_t *lines,
-                   const float *aug, uint64_t noise_seed, const int32_t *labels, int n, float dropout,
-                   uint64_t seed, int64_t sample_base, float grad_scale, double *stats) {
-    return train_core(spec, n_layers, params, grad, NULL, lines, aug, noise_seed, labels, n, dropout, seed,
+ * sample_base also indexes the noise. wt: the weights transposed by td_transpose, or NULL. */
+int td_train_lines(const int32_t *spec, int n_layers, const float *params, const float *wt, float *grad,
+                   const uint8_t *lines, const float *aug, uint64_t noise_seed, const int32_t *labels, int n,
+                   float dropout, uint64_t seed, int64_t sample_base, float grad_scale, double *stats) {
+    return train_core(spec, n_layers, params, wt, grad, NULL, lines, aug, noise_seed, labels, n, dropout, seed,
                       sample_base, grad_scale, stats, NULL);
 }
 
@@ -576,15 +626,14 @@ void td_augment(const uint8_t *lines, int width, const float *aug, uint64_t nois
 int td_forward(const int32_t *spec, int n_layers, const float *params, const float *x, int n,
                float *logits) {
     if (td_param_count(spec, n_layers) < 0) return -1;
-    work_t w;
-    if (work_alloc(&w, spec, n_layers, 0) != 0) { work_free(&w); return -1; }
-    const int l_in = w.size[0], n_out = w.size[n_layers];
-    for (int s0 = 0; s0 < n; s0 += w.sb) {
-        const int ns = n - s0 < w.sb ? n - s0 : w.sb;
-        memcpy(w.act[0], x + (size_t)s0 * l_in, sizeof(float) * ns * l_in);
-        forward_block(spec, n_layers, params, &w, ns, 0.f, 0, 0);
-        memcpy(logits + (size_t)s0 * n_out, w.act[n_layers], sizeof(float) * ns * n_out);
+    work_t *w = get_work(spec, n_layers, 0);
+    if (!w) return -1;
+    const int l_in = w->size[0], n_out = w->size[n_layers];
+    for (int s0 = 0; s0 < n; s0 += w->sb) {
+        const int ns = n - s0 < w->sb ? n - s0 : w->sb;
+        memcpy(w->act[0], x + (size_t)s0 * l_in, sizeof(float) * ns * l_in);
+        forward_block(spec, n_layers, params, w, ns, 0.f, 0, 0);
+        memcpy(logits + (size_t)s0 * n_out, w->act[n_layers], sizeof(float) * ns * n_out);
     }
-    work_free(&w);
     return 0;
 }

@@ -100,19 +100,21 @@ def _splitmix64(x: np.ndarray) -> np.ndarray:
 
 
 def gaussian_noise(noise_seed: int, samples: np.ndarray) -> np.ndarray:
-    """Return standard normal noise ``(len(samples), 143)``, a pure function of the seed and sample indices.
+    """Return unit-variance noise ``(len(samples), 143)``, a pure function of the seed and sample indices.
 
-    Each value is one Box-Muller draw from a counter hash of (seed, sample,
-    pixel); the C kernels compute the very same values, so the fused
-    trainer and the numpy reference augment identically.
+    Each value is an Irwin-Hall draw (the sum of the four 16-bit parts of
+    one counter hash of (seed, sample, pixel), centred and scaled: nearly
+    Gaussian, bounded at +-3.46). The C kernels compute the very same values,
+    so the fused trainer and this numpy reference augment identically.
     """
     samples = np.asarray(samples, dtype=np.uint64)
     with np.errstate(over="ignore"):
         base = _splitmix64(np.uint64(noise_seed) ^ _splitmix64(samples * np.uint64(0x632BE59BD9B4E019)))
         r = _splitmix64(base[:, None] + np.arange(LINE_WIDTH, dtype=np.uint64)[None, :])
-    u1 = ((r >> np.uint64(40)).astype(np.float64) + 1.0) * (1.0 / 16777216.0)  # (0, 1]
-    u2 = ((r >> np.uint64(16)) & np.uint64(0xFFFFFF)).astype(np.float64) * (1.0 / 16777216.0)
-    return (np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)).astype(np.float32)
+    mask = np.uint64(0xFFFF)
+    u = ((r & mask).astype(np.float32) + ((r >> np.uint64(16)) & mask).astype(np.float32)
+         + ((r >> np.uint64(32)) & mask).astype(np.float32) + (r >> np.uint64(48)).astype(np.float32))
+    return (u * np.float32(1.0 / 65536.0) - np.float32(2.0)) * np.float32(1.7320508)
 
 
 @dataclass

@@ -96,9 +96,11 @@ def _load() -> ctypes.CDLL | None:
                                  ctypes.POINTER(ctypes.c_double), f32p]
         lib.td_train.restype = ctypes.c_int
         u8p = ctypes.POINTER(ctypes.c_uint8)
-        lib.td_train_lines.argtypes = [i32p, ctypes.c_int, f32p, f32p, u8p, f32p, ctypes.c_uint64, i32p, ctypes.c_int,
-                                       ctypes.c_float, ctypes.c_uint64, ctypes.c_int64, ctypes.c_float,
+        lib.td_train_lines.argtypes = [i32p, ctypes.c_int, f32p, f32p, f32p, u8p, f32p, ctypes.c_uint64, i32p,
+                                       ctypes.c_int, ctypes.c_float, ctypes.c_uint64, ctypes.c_int64, ctypes.c_float,
                                        ctypes.POINTER(ctypes.c_double)]
+        lib.td_transpose.argtypes = [i32p, ctypes.c_int, f32p, f32p]
+        lib.td_transpose.restype = ctypes.c_int
         lib.td_train_lines.restype = ctypes.c_int
         lib.td_sgd.argtypes = [f32p, f32p, f32p, ctypes.c_int, ctypes.c_int, ctypes.c_float, ctypes.c_float,
                                ctypes.c_float, ctypes.c_int]
@@ -263,8 +265,19 @@ class FusedNet:
 
     # -- calls ---------------------------------------------------------------
 
+    def transpose(self, params: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Return the transposed weights the backward pass reads (computed once per step)."""
+        lib = _load()
+        if lib is None:
+            raise RuntimeError(f"fused kernels unavailable: {_lib_error}")
+        out = np.empty(self.n_params, dtype=np.float32) if out is None else out
+        lib.td_transpose(_ptr(self.spec, ctypes.c_int32), self.n_layers, _ptr(params, ctypes.c_float),
+                         _ptr(out, ctypes.c_float))
+        return out
+
     def _train_tasks(self, params: list[np.ndarray], batches: list["Batch"], dropout: float, seeds: list[int],
-                     threads: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+                     threads: int, transposed: list[np.ndarray] | None = None
+                     ) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """Run forward and backward of every batch, split into slices over the threads.
 
         Returns per copy a ``(slices, n_params)`` array of slice gradients and
@@ -290,7 +303,9 @@ class FusedNet:
             tail = (_ptr(batch.labels[a:b], ctypes.c_int32), b - a, float(dropout),
                     int(seeds[s]) & 0xFFFFFFFFFFFFFFFF, a, 1.0 / len(batch.labels))
             if batch.lines is not None:
-                rc = lib.td_train_lines(spec, self.n_layers, _ptr(params[s], ctypes.c_float), _ptr(g, ctypes.c_float),
+                wt = _ptr(transposed[s], ctypes.c_float) if transposed is not None else None
+                rc = lib.td_train_lines(spec, self.n_layers, _ptr(params[s], ctypes.c_float), wt,
+                                        _ptr(g, ctypes.c_float),
                                         _ptr(batch.lines[a:b], ctypes.c_uint8), _ptr(batch.aug[a:b], ctypes.c_float),
                                         int(batch.noise_seed) & 0xFFFFFFFFFFFFFFFF, *tail, _ptr(stats[t], ctypes.c_double))
             else:
@@ -315,20 +330,26 @@ class FusedNet:
         grads, sums = self._train_tasks(params, batches, dropout, seeds, threads)
         return [g.sum(axis=0) for g in grads], [float(t[0]) for t in sums], [int(t[1]) for t in sums]
 
-    def sgd_step(self, params: list[np.ndarray], velocity: list[np.ndarray], batches: list["Batch"],
-                 dropout: float, seeds: list[int], lr: float, momentum: float, weight_decay: float,
-                 nesterov: bool, threads: int = 2) -> tuple[list[float], list[int]]:
-        """One SGD-with-momentum step of every copy, updating ``params`` and ``velocity`` in place.
+    def sgd_step(self, params: list[np.ndarray], velocity: list[np.ndarray], transposed: list[np.ndarray],
+                 batches: list["Batch"], dropout: float, seeds: list[int], lr: float, momentum: float,
+                 weight_decay: float, nesterov: bool, threads: int = 2) -> tuple[list[float], list[int]]:
+        """One SGD-with-momentum step of every copy, updating ``params``, ``velocity`` and
+        ``transposed`` (the transposed weights, see :meth:`transpose`) in place.
 
-        Returns per copy the summed loss and the number of correct predictions.
+        Batches of uint8 lines only. Returns per copy the summed loss and the
+        number of correct predictions.
         """
         lib = _load()
-        grads, sums = self._train_tasks(params, batches, dropout, seeds, threads)
+        if any(b.lines is None for b in batches):
+            raise ValueError("sgd_step trains from uint8 lines (Batch.lines)")
+        grads, sums = self._train_tasks(params, batches, dropout, seeds, threads, transposed)
+        spec = _ptr(self.spec, ctypes.c_int32)
 
         def update(s: int) -> None:
             lib.td_sgd(_ptr(params[s], ctypes.c_float), _ptr(velocity[s], ctypes.c_float),
                        _ptr(grads[s], ctypes.c_float), len(grads[s]), self.n_params, float(lr), float(momentum),
                        float(weight_decay), int(bool(nesterov)))
+            lib.td_transpose(spec, self.n_layers, _ptr(params[s], ctypes.c_float), _ptr(transposed[s], ctypes.c_float))
 
         list(_pool(threads).map(update, range(len(params))))
         return [float(t[0]) for t in sums], [int(t[1]) for t in sums]

@@ -140,6 +140,7 @@ class _FusedEngine:
         self.net = kernels.FusedNet(model)
         self.params = [self.net.from_module(build(model, seed)) for seed in seeds]
         self.velocity = [np.zeros_like(p) for p in self.params]
+        self.transposed = [self.net.transpose(p) for p in self.params]
 
     def step(self, batches: list[tuple[np.ndarray, AugmentParams, np.ndarray]], lr: float,
              dropout_seeds: list[int]) -> tuple[list[float], list[int]]:
@@ -147,8 +148,8 @@ class _FusedEngine:
         # Augmentation runs inside the kernel threads, from the uint8 lines.
         work = [kernels.Batch(labels=y, lines=lines, aug=aug.packed(), noise_seed=aug.noise_seed)
                 for lines, aug, y in batches]
-        return self.net.sgd_step(self.params, self.velocity, work, sch.dropout, dropout_seeds, lr, sch.momentum,
-                                 sch.weight_decay, sch.nesterov, self.threads)
+        return self.net.sgd_step(self.params, self.velocity, self.transposed, work, sch.dropout, dropout_seeds, lr,
+                                 sch.momentum, sch.weight_decay, sch.nesterov, self.threads)
 
     def modules(self) -> list[LineNet]:
         return [self.net.to_module(p, build(self.model)).eval() for p in self.params]
@@ -172,6 +173,7 @@ class _FusedEngine:
             self.params[i] = self.net.from_module(module)
             module.load_state_dict(momentum)
             self.velocity[i] = self.net.from_module(module)
+            self.transposed[i] = self.net.transpose(self.params[i])
 
 
 class _TorchEngine:
@@ -204,7 +206,7 @@ class _TorchEngine:
             for group in opt.param_groups:
                 group["lr"] = lr
             opt.step()
-            losses.append(float(loss) * len(y))
+            losses.append(loss.item() * len(y))
             correct.append(int((logits.argmax(1) == target).sum()))
         return losses, correct
 
@@ -348,7 +350,7 @@ class Trainer:
 
     def _resume(self, run: Run) -> None:
         stored = run.meta
-        mine = self.config.to_json()
+        mine = json.loads(json.dumps(self.config.to_json()))  # tuples as JSON lists, like the stored run
         for key in ("model", "seeds", "schedule", "augment"):
             if stored["config"].get(key) != mine[key]:
                 raise RunError(f"{self.out}: cannot resume: {key} differs from the stored run "

@@ -1,0 +1,145 @@
+"""Training: both engines learn, agree with each other, leave a complete run directory, and resume exactly."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import make_tree
+from tinydrive.data import LoadConfig, load_dataset
+from tinydrive.errors import RunError
+from tinydrive.nets.io import load_weights
+from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, kernels, load_run, train
+from tinydrive.train.evaluate import predict
+
+FUSED = pytest.mark.skipif(not kernels.available(), reason=f"kernels: {kernels.unavailable_reason()}")
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    root = make_tree(tmp_path_factory.mktemp("toy") / "Toy", {"training": 40, "test": 15})
+    return load_dataset(root, LoadConfig(cache=False))
+
+
+def _config(backend, **schedule):
+    base = dict(epochs=4, batch_size=32, lr=0.05, warmup_epochs=0.5)
+    base.update(schedule)
+    # The toy lines are not mirror-symmetric, so mirroring would contradict their labels.
+    return TrainConfig(model="vnn2", seeds=(0, 1), schedule=Schedule(**base), backend=backend,
+                       augment=AugmentConfig(p_mirror=0.0))
+
+
+@pytest.mark.parametrize("backend", [pytest.param("fused", marks=FUSED), "torch"])
+def test_each_engine_learns_a_separable_task(toy, tmp_path, backend):
+    run = train(_config(backend), toy, tmp_path / "run", progress=False)
+    test = toy.split("test")
+    for seed, model in run.load_models().items():
+        accuracy = (predict(model, test.lines) == test.states).mean()
+        assert accuracy > 0.9, (seed, accuracy)
+    assert run.meta["engine"] == backend
+
+
+@FUSED
+def test_fused_and_torch_engines_take_the_same_sgd_steps(toy, tmp_path):
+    # No augmentation and no dropout: both engines see identical batches, so their
+    # weights may differ only by float rounding after a whole epoch.
+    config = dict(epochs=1, batch_size=16, lr=0.02, dropout=0.0, weight_decay=1e-3, nesterov=True)
+    weights = {}
+    for backend in ("fused", "torch"):
+        cfg = _config(backend, **config)
+        cfg.augment = AugmentConfig(enabled=False)
+        run = train(cfg, toy, tmp_path / backend, progress=False)
+        weights[backend] = run.load_models()[0].state_dict()
+    for key in weights["torch"]:
+        torch.testing.assert_close(weights["fused"][key], weights["torch"][key], rtol=1e-4, atol=1e-5)
+
+
+def test_the_run_directory_holds_everything_and_no_pickle(toy, tmp_path):
+    out = tmp_path / "run"
+    train(_config("auto"), toy, out, progress=False)
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["checkpoint.safetensors", "run.json", "seed-0.safetensors", "seed-1.safetensors",
+                     "train-rows.safetensors"]
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["format"] == "tinydrive-run/1" and meta["status"] == "complete"
+    assert meta["model"] == "vnn2" and meta["seeds"] == [0, 1]
+    assert meta["config"]["schedule"]["epochs"] == 4 and "augment" in meta["config"]
+    assert meta["data"]["rows"] == 280 and len(meta["data"]["sources"][0]["sha256"]) == 64
+    assert meta["tinydrive_version"] and meta["torch_version"]
+    assert len(meta["history"]) == 4 and len(meta["history"][0]["loss"]) == 2
+    assert meta["metrics"]["samples_per_second"] > 0
+    for path in out.iterdir():
+        assert b"\x80\x04\x95" not in path.read_bytes()[:16]  # no pickle header
+    assert load_weights(out / "seed-1.safetensors").name == "vnn2"
+
+
+class _Interrupt(Exception):
+    pass
+
+
+@pytest.mark.parametrize("backend", [pytest.param("fused", marks=FUSED), "torch"])
+def test_an_interrupted_run_resumes_to_the_same_weights(toy, tmp_path, backend):
+    config = _config(backend)
+    straight = train(config, toy, tmp_path / "straight", progress=False).load_models()
+
+    def stop_after_two(trainer, record):
+        if record.epoch == 3:
+            raise _Interrupt  # raised before epoch 3 is checkpointed: resume redoes it
+
+    with pytest.raises(_Interrupt):
+        train(config, toy, tmp_path / "resumed", progress=False, callbacks=[stop_after_two])
+    assert load_run(tmp_path / "resumed").meta["status"] == "running"
+    assert load_run(tmp_path / "resumed").meta["epochs_done"] == 2
+    resumed = train(config, toy, tmp_path / "resumed", resume=True, progress=False).load_models()
+    for seed in straight:
+        for key, value in straight[seed].state_dict().items():
+            assert torch.equal(value, resumed[seed].state_dict()[key]), (seed, key)
+    assert len(load_run(tmp_path / "resumed").meta["history"]) == 4
+
+
+def test_a_stored_run_is_never_overwritten(toy, tmp_path):
+    out = tmp_path / "run"
+    train(_config("auto", epochs=1), toy, out, progress=False)
+    before = (out / "seed-0.safetensors").read_bytes()
+    with pytest.raises(RunError, match="already holds a run .*--resume"):
+        train(_config("auto", epochs=1), toy, out, progress=False)
+    with pytest.raises(RunError, match="cannot resume: schedule differs"):
+        train(_config("auto", epochs=2), toy, out, resume=True, progress=False)
+    assert (out / "seed-0.safetensors").read_bytes() == before
+    # Resuming a complete run changes nothing.
+    train(_config("auto", epochs=1), toy, out, resume=True, progress=False)
+    assert (out / "seed-0.safetensors").read_bytes() == before
+
+
+def test_resume_needs_a_run(toy, tmp_path):
+    with pytest.raises(RunError, match="no run to resume"):
+        Trainer(_config("auto"), toy, tmp_path / "none", resume=True, progress=False)
+
+
+def test_cli_train_then_resume_then_eval_json(tmp_path):
+    root = make_tree(tmp_path / "Toy", {"training": 20, "test": 10})
+    out = tmp_path / "run"
+    base = [sys.executable, "-m", "tinydrive.cli"]
+    done = subprocess.run(base + ["train", "--model", "vnn1", "--data", str(root), "--out", str(out), "--epochs",
+                                  "2", "--seeds", "3,4", "--quiet"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    again = subprocess.run(base + ["train", "--out", str(out), "--resume", "--quiet"], capture_output=True,
+                           text=True)
+    assert again.returncode == 0, again.stderr
+    result = subprocess.run(base + ["eval", str(out), "--data", str(root), "--json"], capture_output=True,
+                            text=True)
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["model"] == "vnn1" and report["seeds"] == [3, 4]
+    (res,) = report["results"]
+    assert res["data"] == str(root) and res["split"] == "test" and res["n"] == 70
+    assert 0 <= res["accuracy_std"] and 0 <= res["accuracy_mean"] <= 1
+    assert np.array(res["confusion"]).sum() == 2 * 70
+    assert set(res["per_state"]) == {"Crossing", "EndSpeedLimit", "FinishLine", "LeftTurn", "RightTurn",
+                                     "StartSpeedLimit", "Straight"}
+    assert res["dedupe"] == {"used": False, "dropped": 0}
