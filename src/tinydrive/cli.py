@@ -138,20 +138,23 @@ def _load(paths: list[Path], skip_bad: bool):
 
 @app.command()
 def train(
-    model: str = typer.Option("vnn4", "--model", "-m", help="vnn1, vnn2, vnn3, vnn4 or lenet5."),
+    model: Optional[str] = typer.Option(None, "--model", "-m", help="vnn1, vnn2, vnn3, vnn4 (default) or lenet5."),
     data: Optional[list[Path]] = typer.Option(
         None, "--data", "-d", help="Dataset folder or .tar.gz; repeat to combine (default: the published "
         "Dset-2.0, Dset-1.5 and Dset-1.0 from $TINYDRIVE_DATA)."),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Run directory (default runs/<model>-<time>)."),
-    seeds: str = typer.Option("0,1,2", "--seeds", help="Comma-separated seeds, one network each."),
-    schedule: str = typer.Option("fast", "--schedule", help="fast (default) or paper (1000 epochs, lr 0.001)."),
+    seeds: Optional[str] = typer.Option(None, "--seeds", help="Comma-separated seeds, one network each "
+                                        "(default 0,1,2)."),
+    schedule: Optional[str] = typer.Option(None, "--schedule", help="fast (default) or paper (1000 epochs, "
+                                           "lr 0.001)."),
     epochs: Optional[int] = typer.Option(None, "--epochs", help="Override the schedule's epochs."),
     lr: Optional[float] = typer.Option(None, "--lr", help="Override the (peak) learning rate."),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", help="Override the batch size."),
     no_augment: bool = typer.Option(False, "--no-augment", help="Train on the lines as recorded."),
     backend: str = typer.Option("auto", "--backend", help="auto, fused (C kernels) or torch."),
     threads: int = typer.Option(0, "--threads", help="Worker threads (0 = one per core)."),
-    resume: bool = typer.Option(False, "--resume", help="Continue the interrupted run in --out."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the interrupted run in --out, with the "
+                                "configuration and data stored in its run.json."),
     skip_bad: bool = typer.Option(False, "--skip-bad", help="Load the good files, list the bad ones."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
@@ -165,15 +168,21 @@ def train(
     if resume and (out / "run.json").is_file():
         stored = load_run(out).meta
         config = TrainConfig.from_json(stored["config"])
+        given = {"--model": model, "--seeds": seeds, "--schedule": schedule, "--epochs": epochs, "--lr": lr,
+                 "--batch-size": batch_size, "--no-augment": no_augment or None}
+        conflicting = [flag for flag, value in given.items() if value is not None]
+        if conflicting:
+            raise typer.BadParameter(f"--resume continues {out} with its stored configuration; drop "
+                                     f"{', '.join(conflicting)} (or train into a new --out)")
         if backend != "auto":
             config.backend = backend
         if not data:
             data = [Path(s["path"]) for s in stored["data"]["sources"]]
     else:
         config = TrainConfig(
-            model=model,
-            seeds=_parse_seeds(seeds),
-            schedule=preset(schedule, epochs=epochs, lr=lr, batch_size=batch_size),
+            model=model or "vnn4",
+            seeds=_parse_seeds(seeds or "0,1,2"),
+            schedule=preset(schedule or "fast", epochs=epochs, lr=lr, batch_size=batch_size),
             augment=AugmentConfig(enabled=not no_augment),
             backend=backend,
             threads=threads,

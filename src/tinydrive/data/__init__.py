@@ -3,23 +3,27 @@
 - :func:`load_dataset` / :func:`load_datasets`: read the published layout
   from a folder or a ``.tar.gz`` (cached by content hash).
 - :func:`write_dataset`: write the same layout back (PIL JPEG quality 75).
-- :func:`audit`: counts, duplicates, leakage and every bad file.
+- :func:`tinydrive.data.audit.audit`: counts, duplicates, leakage and every bad file.
 """
 
 from tinydrive.data.dataset import SPLITS, Dataset, Split, combine, frame_number, name_metadata, row_hashes
 from tinydrive.data.reader import LoadConfig, decode_line, load_dataset, load_datasets, scan
+from tinydrive.data.writer import JPEG_QUALITY, encode_line, write_dataset
 
 __all__ = [
+    "JPEG_QUALITY",
     "SPLITS",
     "Dataset",
     "LoadConfig",
     "Split",
     "combine",
     "decode_line",
+    "encode_line",
     "frame_number",
     "load_dataset",
     "load_datasets",
     "name_metadata",
     "row_hashes",
     "scan",
+    "write_dataset",
 ]

@@ -37,6 +37,7 @@ from tinydrive.progress import epoch_progress
 from tinydrive.states import STATES
 from tinydrive.train import kernels
 from tinydrive.train.augment import AugmentConfig, AugmentParams, apply_augment, draw_augment
+from tinydrive.train.init import INIT_POLICIES, revive_dead_units
 from tinydrive.train.run import (
     CHECKPOINT,
     RUN_FORMAT,
@@ -65,6 +66,9 @@ class TrainConfig:
         backend: ``auto`` (fused kernels if they compile, else torch),
             ``fused`` or ``torch``.
         threads: worker threads of the fused engine (0 = one per core).
+        init: ``revive`` (PyTorch's default initialisation, then ReLU units
+            that are dead on the training data re-drawn, see
+            :mod:`tinydrive.train.init`) or ``torch`` (the default alone).
     """
 
     model: str = "vnn4"
@@ -73,6 +77,7 @@ class TrainConfig:
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     backend: str = "auto"
     threads: int = 0
+    init: str = "revive"
 
     def __post_init__(self) -> None:
         architecture(self.model)  # raises ModelError for an unknown name
@@ -84,6 +89,8 @@ class TrainConfig:
             raise ConfigError(f"seeds {list(self.seeds)}: expected distinct seeds")
         if self.backend not in BACKENDS:
             raise ConfigError(f"backend {self.backend!r}: expected one of {', '.join(BACKENDS)}")
+        if self.init not in INIT_POLICIES:
+            raise ConfigError(f"init {self.init!r}: expected one of {', '.join(INIT_POLICIES)}")
         if self.threads < 0:
             raise ConfigError(f"threads = {self.threads}: expected 0 (one per core) or more")
 
@@ -96,6 +103,7 @@ class TrainConfig:
             "augment": asdict(self.augment),
             "backend": self.backend,
             "threads": self.threads,
+            "init": self.init,
         }
 
     @classmethod
@@ -112,6 +120,7 @@ class TrainConfig:
             augment=AugmentConfig(**augment),
             backend=data.get("backend", "auto"),
             threads=data.get("threads", 0),
+            init=data.get("init", "torch"),
         )
 
 
@@ -135,10 +144,10 @@ def resolve_backend(backend: str) -> str:
 
 
 class _FusedEngine:
-    def __init__(self, model: str, seeds: tuple[int, ...], schedule: Schedule, threads: int):
+    def __init__(self, model: str, initial: list[LineNet], schedule: Schedule, threads: int):
         self.model, self.schedule, self.threads = model, schedule, threads
         self.net = kernels.FusedNet(model)
-        self.params = [self.net.from_module(build(model, seed)) for seed in seeds]
+        self.params = [self.net.from_module(net) for net in initial]
         self.velocity = [np.zeros_like(p) for p in self.params]
         self.transposed = [self.net.transpose(p) for p in self.params]
 
@@ -177,9 +186,9 @@ class _FusedEngine:
 
 
 class _TorchEngine:
-    def __init__(self, model: str, seeds: tuple[int, ...], schedule: Schedule, threads: int):
+    def __init__(self, model: str, initial: list[LineNet], schedule: Schedule, threads: int):
         self.model, self.schedule = model, schedule
-        self.nets = [build(model, seed) for seed in seeds]
+        self.nets = initial
         for net in self.nets:
             for module in net.classifier:
                 if isinstance(module, torch.nn.Dropout):
@@ -303,8 +312,13 @@ class Trainer:
         self.data = _data_record(dataset, self.split)
         self.backend = resolve_backend(config.backend)
         self.threads = config.threads or os.cpu_count() or 1
+        initial = [build(config.model, seed) for seed in config.seeds]
+        self.revived: dict[str, dict[str, int]] = {}
+        if config.init == "revive" and not (resume and (self.out / CHECKPOINT).is_file()):
+            for seed, net in zip(config.seeds, initial):
+                self.revived[str(seed)] = revive_dead_units(net, self.split.lines, seed)
         engine_cls = _FusedEngine if self.backend == "fused" else _TorchEngine
-        self.engine = engine_cls(config.model, config.seeds, config.schedule, self.threads)
+        self.engine = engine_cls(config.model, initial, config.schedule, self.threads)
         self.rngs = [np.random.Generator(np.random.PCG64(seed)) for seed in config.seeds]
         self.history: list[dict[str, Any]] = []
         self.start_epoch = 0
@@ -323,6 +337,7 @@ class Trainer:
             "config": self.config.to_json(),
             "engine": self.backend,
             "threads": self.threads,
+            "init_revived_units": self.revived,
             "data": self.data,
             "status": status,
             "epochs_done": len(self.history),
@@ -378,6 +393,7 @@ class Trainer:
                             if k.startswith(f"seed{seed}/m/")}
                 state.append((weights, momentum))
         self.engine.load_state(state)
+        self.revived = stored.get("init_revived_units", {})
         rng_states = json.loads(meta["rng_states"])
         for rng, st in zip(self.rngs, rng_states):
             rng.bit_generator.state = st
