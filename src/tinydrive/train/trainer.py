@@ -322,6 +322,7 @@ class Trainer:
         self.rngs = [np.random.Generator(np.random.PCG64(seed)) for seed in config.seeds]
         self.history: list[dict[str, Any]] = []
         self.start_epoch = 0
+        self.already_complete = False
         self._prepare_directory(resume)
 
     # -- run directory -------------------------------------------------------
@@ -366,8 +367,8 @@ class Trainer:
     def _resume(self, run: Run) -> None:
         stored = run.meta
         mine = json.loads(json.dumps(self.config.to_json()))  # tuples as JSON lists, like the stored run
-        for key in ("model", "seeds", "schedule", "augment"):
-            if stored["config"].get(key) != mine[key]:
+        for key in ("model", "seeds", "schedule", "augment", "init"):
+            if stored["config"].get(key, "torch" if key == "init" else None) != mine[key]:
                 raise RunError(f"{self.out}: cannot resume: {key} differs from the stored run "
                                f"({stored['config'].get(key)} vs {mine[key]})")
         old = [s["sha256"] for s in stored["data"]["sources"]]
@@ -378,7 +379,7 @@ class Trainer:
         self.history = list(stored.get("history", []))
         if stored.get("status") == "complete":
             self.start_epoch = self.config.schedule.epochs
-            self._complete_meta = stored
+            self.already_complete = True
             return
         checkpoint = self.out / CHECKPOINT
         if not checkpoint.is_file():
@@ -424,7 +425,7 @@ class Trainer:
         Writes a checkpoint and ``run.json`` after every epoch, and the
         final weights of every seed at the end.
         """
-        if getattr(self, "_complete_meta", None):
+        if self.already_complete:
             return load_run(self.out)
         sch = self.config.schedule
         n = len(self.split)
