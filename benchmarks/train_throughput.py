@@ -15,7 +15,8 @@ on the Dset-1.0 test set after every epoch (evaluation time excluded), until
 97.0 %; and the baseline trained the paper's way for ``--baseline-epochs``.
 
 Usage: python benchmarks/train_throughput.py [--repeats 3] [--baseline-epochs 20]
-Figures are medians over repeats; the machine is noisy.
+The three throughputs are measured in interleaved rounds; figures are medians
+over rounds, ratios the median of the per-round ratios (the machine is noisy).
 """
 
 from __future__ import annotations
@@ -69,44 +70,47 @@ def baseline_epoch(model, loader, opt):
     return n
 
 
-def measure_baseline(name, files, repeats):
-    rates = []
+def baseline_rate(name, files, seed):
+    model = build(name, seed=seed)
+    opt = torch.optim.SGD(model.parameters(), lr=0.001, momentum=0.9)
+    loader = torch.utils.data.DataLoader(JpegFolder(files), batch_size=128, shuffle=True)
+    start = time.perf_counter()
+    n = baseline_epoch(model, loader, opt)
+    return n / (time.perf_counter() - start)
+
+
+def plain_rate(name, lines, states, seed):
+    x_all, y_all = torch.from_numpy(lines), torch.from_numpy(states)
+    model = build(name, seed=seed).train()
+    opt = torch.optim.SGD(model.parameters(), lr=0.001, momentum=0.9)
+    perm = torch.randperm(len(x_all))
+    start = time.perf_counter()
+    for i in range(0, len(perm), 128):
+        idx = perm[i:i + 128]
+        opt.zero_grad()
+        F.cross_entropy(model(lines_to_input(x_all[idx])), y_all[idx]).backward()
+        opt.step()
+    return len(perm) / (time.perf_counter() - start)
+
+
+def tinydrive_rate(name, data, workdir, tag, epochs=2):
+    config = TrainConfig(model=name, schedule=Schedule(epochs=epochs))
+    run = Trainer(config, data, Path(workdir) / f"tp-{name}-{tag}", progress=False).fit()
+    return run.meta["metrics"]["samples_per_second"], run.meta["engine"]
+
+
+def measure(name, files, train, data, workdir, repeats):
+    """Interleave the three measurements, so each round's ratio compares the same minute of a noisy machine."""
+    rounds = []
     for r in range(repeats):
-        model = build(name, seed=r)
-        opt = torch.optim.SGD(model.parameters(), lr=0.001, momentum=0.9)
-        loader = torch.utils.data.DataLoader(JpegFolder(files), batch_size=128, shuffle=True)
-        start = time.perf_counter()
-        n = baseline_epoch(model, loader, opt)
-        rates.append(n / (time.perf_counter() - start))
-    return statistics.median(rates)
-
-
-def measure_plain(name, lines, states, repeats):
-    x_all = torch.from_numpy(lines)
-    y_all = torch.from_numpy(states)
-    rates = []
-    for r in range(repeats):
-        model = build(name, seed=r).train()
-        opt = torch.optim.SGD(model.parameters(), lr=0.001, momentum=0.9)
-        perm = torch.randperm(len(x_all))
-        start = time.perf_counter()
-        for i in range(0, len(perm), 128):
-            idx = perm[i:i + 128]
-            opt.zero_grad()
-            F.cross_entropy(model(lines_to_input(x_all[idx])), y_all[idx]).backward()
-            opt.step()
-        rates.append(len(perm) / (time.perf_counter() - start))
-    return statistics.median(rates)
-
-
-def measure_tinydrive(name, data, repeats, workdir, epochs=2):
-    rates = []
-    for r in range(repeats):
-        config = TrainConfig(model=name, schedule=Schedule(epochs=epochs))
-        run = Trainer(config, data, Path(workdir) / f"tp-{name}-{r}", progress=False).fit()
-        rates.append(run.meta["metrics"]["samples_per_second"])
-        engine = run.meta["engine"]
-    return statistics.median(rates), engine
+        base = baseline_rate(name, files, r)
+        plain = plain_rate(name, train.lines, train.states, r)
+        ours, engine = tinydrive_rate(name, data, workdir, r)
+        rounds.append((base, plain, ours))
+    base, plain, ours = (statistics.median(col) for col in zip(*rounds))
+    ratio = statistics.median(o / b for b, _, o in rounds)
+    plain_ratio = statistics.median(p / b for b, p, _ in rounds)
+    return base, plain, ours, ratio, plain_ratio, engine, rounds
 
 
 def time_to_accuracy(data, test, workdir, seeds):
@@ -171,12 +175,12 @@ def main() -> int:
         print("\n== throughput (training samples per second, median of", args.repeats, "runs)")
         print(f"{'model':<8}{'baseline':>12}{'plain':>12}{'tinydrive':>12}{'tiny/base':>11}{'plain/base':>11}")
         for name in args.models.split(","):
-            base = measure_baseline(name, files, args.repeats)
-            plain = measure_plain(name, train.lines, train.states, args.repeats)
-            ours, engine = measure_tinydrive(name, data, args.repeats, tmp)
-            print(f"{name:<8}{base:>12,.0f}{plain:>12,.0f}{ours:>12,.0f}{ours / base:>10.1f}x{plain / base:>10.1f}x"
+            base, plain, ours, ratio, plain_ratio, engine, rounds = measure(name, files, train, data, tmp,
+                                                                            args.repeats)
+            print(f"{name:<8}{base:>12,.0f}{plain:>12,.0f}{ours:>12,.0f}{ratio:>10.1f}x{plain_ratio:>10.1f}x"
                   f"   (tinydrive: 3 seeds, {engine} engine, augmentation on)", flush=True)
-
+            print("        rounds (baseline, plain, tinydrive): "
+                  + "; ".join(f"{b:,.0f}, {p:,.0f}, {o:,.0f}" for b, p, o in rounds))
         print(f"\n== time to {100 * TARGET:.1f} % on the Dset-1.0 test set, VNN4 from scratch (default schedule)")
         for seeds in ((0,), (0, 1, 2)):
             state = time_to_accuracy(data, test, tmp, seeds)

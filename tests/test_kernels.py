@@ -104,3 +104,25 @@ def test_the_c_augmentation_equals_the_numpy_reference():
     fused = kernels.augment(lines, params.packed(), params.noise_seed, sample_base=10)
     np.testing.assert_allclose(fused, reference, atol=2e-6)
     assert reference.min() >= 0 and reference.max() <= 1
+
+
+def test_the_portable_8_wide_build_passes_the_same_checks(tmp_path):
+    """Machines without AVX-512 compile the 8-wide path: run this module's checks on that build."""
+    import os
+    import subprocess
+    import sys
+
+    import platform
+
+    if os.environ.get("TINYDRIVE_KERNEL_CFLAGS"):
+        pytest.skip("already running under a custom kernel build")
+    if platform.machine() not in ("x86_64", "AMD64"):
+        pytest.skip("the -mno-avx512f build is an x86-64 flag")
+    env = dict(os.environ, TINYDRIVE_KERNEL_CFLAGS="-O2 -mno-avx512f -ffp-contract=fast",
+               TINYDRIVE_CACHE=str(tmp_path))
+    probe = subprocess.run([sys.executable, "-c", "from tinydrive.train import kernels; print(kernels.vector_width())"],
+                           env=env, capture_output=True, text=True, check=True)
+    assert probe.stdout.strip() == "8"
+    result = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", __file__, "-k",
+                             "not portable"], env=env, capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout[-2000:]

@@ -98,12 +98,23 @@ int td_param_count(const int32_t *spec, int n_layers) {
 #endif
 typedef float vf __attribute__((vector_size(VW * 4)));
 
+/* The vector width this build uses, in floats (16 with AVX-512, else 8). */
+int td_vector_width(void) { return VW; }
+
 static inline vf loadv(const float *p) { vf v; memcpy(&v, p, sizeof v); return v; }
 static inline void storev(float *p, vf v) { memcpy(p, &v, sizeof v); }
 
-/* Short copies inline (a libc memcpy call per conv row costs more than the copy). */
-static inline void copy_floats(float *restrict dst, const float *restrict src, int n) {
-    for (int i = 0; i < n; i++) dst[i] = src[i];
+/* Short copies inline (a libc memcpy call per conv row costs more than the copy);
+ * GCC would turn the loop back into a memmove call unless told not to. */
+#if defined(__GNUC__) && !defined(__clang__)
+#define NO_MEMCPY_IDIOM __attribute__((optimize("no-tree-loop-distribute-patterns")))
+#else
+#define NO_MEMCPY_IDIOM
+#endif
+static inline NO_MEMCPY_IDIOM void copy_floats(float *restrict dst, const float *restrict src, int n) {
+    int i = 0;
+    for (; i + VW <= n; i += VW) storev(dst + i, loadv(src + i));
+    for (; i < n; i++) dst[i] = src[i];
 }
 
 /* One row of C, full vectors only (N a multiple of VW). */

@@ -2,8 +2,10 @@
 
 The C source ships with the package and is compiled on first use with the
 system C compiler (``$CC``, else ``cc``/``gcc``) into the cache folder, keyed
-by the hash of the source and the flags, like a JIT. Where no compiler works,
-:func:`available` is False and the trainer falls back to plain PyTorch.
+by the hash of the source and the flags, like a JIT: ``-O3 -march=native``,
+else ``-O3`` alone; ``$TINYDRIVE_KERNEL_CFLAGS`` replaces them. Where no
+compiler works, :func:`available` is False and the trainer falls back to plain
+PyTorch (``TINYDRIVE_NO_KERNELS=1`` forces that).
 
 :class:`FusedNet` holds one network's layer spec and converts parameters
 between PyTorch's layouts and the kernel's flat channels-last layout.
@@ -21,6 +23,7 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -30,8 +33,9 @@ from tinydrive.states import LINE_WIDTH
 
 SPEC_W = 8
 _SOURCE = Path(__file__).with_name("_kernels.c")
-_FLAGS = ["-O3", "-march=native", "-ffp-contract=fast", "-shared", "-fPIC", "-std=c99"]
-_FALLBACK_FLAGS = ["-O3", "-ffp-contract=fast", "-shared", "-fPIC", "-std=c99"]
+_LINK = ["-shared", "-fPIC", "-std=c99"]
+_FLAGS = ["-O3", "-march=native", "-ffp-contract=fast", *_LINK]
+_FALLBACK_FLAGS = ["-O3", "-ffp-contract=fast", *_LINK]
 
 _lib: ctypes.CDLL | None = None
 _lib_error: str | None = None
@@ -78,7 +82,9 @@ def _load() -> ctypes.CDLL | None:
             _lib_error = "disabled by TINYDRIVE_NO_KERNELS"
             return None
         errors = []
-        for flags in (_FLAGS, _FALLBACK_FLAGS):
+        override = os.environ.get("TINYDRIVE_KERNEL_CFLAGS")
+        candidates = [[*override.split(), *_LINK]] if override else [_FLAGS, _FALLBACK_FLAGS]
+        for flags in candidates:
             try:
                 lib = ctypes.CDLL(str(_compile(flags)))
                 break
@@ -102,6 +108,8 @@ def _load() -> ctypes.CDLL | None:
         lib.td_transpose.argtypes = [i32p, ctypes.c_int, f32p, f32p]
         lib.td_transpose.restype = ctypes.c_int
         lib.td_train_lines.restype = ctypes.c_int
+        lib.td_vector_width.argtypes = []
+        lib.td_vector_width.restype = ctypes.c_int
         lib.td_sgd.argtypes = [f32p, f32p, f32p, ctypes.c_int, ctypes.c_int, ctypes.c_float, ctypes.c_float,
                                ctypes.c_float, ctypes.c_int]
         lib.td_sgd.restype = None
@@ -111,6 +119,12 @@ def _load() -> ctypes.CDLL | None:
         lib.td_forward.restype = ctypes.c_int
         _lib = lib
         return lib
+
+
+def vector_width() -> int:
+    """Return the vector width (floats) the compiled kernels use, 0 when unavailable."""
+    lib = _load()
+    return lib.td_vector_width() if lib is not None else 0
 
 
 def available() -> bool:
@@ -148,6 +162,21 @@ def _pool(threads: int) -> ThreadPoolExecutor:
     if threads not in _pools:
         _pools[threads] = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="tinydrive-kernel")
     return _pools[threads]
+
+
+class PendingStep:
+    """A training step running in the worker threads; :meth:`result` waits for it."""
+
+    def __init__(self, futures, grads, stats, owner, copies):
+        self._futures, self.grads, self._stats, self._owner, self._copies = futures, grads, stats, owner, copies
+
+    def result(self) -> tuple[list[float], list[int]]:
+        """Wait; return per copy the summed loss and the number of correct predictions."""
+        for future in self._futures:
+            future.result()
+        owner = np.asarray(self._owner)
+        sums = [self._stats[owner == s].sum(axis=0) for s in range(self._copies)]
+        return [float(t[0]) for t in sums], [int(t[1]) for t in sums]
 
 
 @dataclass
@@ -275,13 +304,13 @@ class FusedNet:
                          _ptr(out, ctypes.c_float))
         return out
 
-    def _train_tasks(self, params: list[np.ndarray], batches: list["Batch"], dropout: float, seeds: list[int],
-                     threads: int, transposed: list[np.ndarray] | None = None
-                     ) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """Run forward and backward of every batch, split into slices over the threads.
+    def _submit(self, params: list[np.ndarray], batches: list["Batch"], dropout: float, seeds: list[int],
+                threads: int, transposed: list[np.ndarray] | None = None,
+                on_copy_done: Callable[[int, np.ndarray], None] | None = None) -> "PendingStep":
+        """Start forward and backward of every batch, split into slices over the threads.
 
-        Returns per copy a ``(slices, n_params)`` array of slice gradients and
-        the summed ``[loss, correct]``.
+        ``on_copy_done(s, slice_gradients)`` runs in the worker thread that
+        finishes the last slice of copy ``s`` (e.g. its SGD update).
         """
         lib = _load()
         if lib is None:
@@ -295,6 +324,8 @@ class FusedNet:
             grads.append(np.empty((chunks, self.n_params), dtype=np.float32))
             tasks += [(s, c, int(a), int(b)) for c, (a, b) in enumerate(zip(bounds[:-1], bounds[1:]))]
         stats = np.zeros((len(tasks), 2), dtype=np.float64)
+        pending = [len(g) for g in grads]
+        lock = threading.Lock()
 
         def run(t: int) -> None:
             s, c, a, b = tasks[t]
@@ -313,10 +344,15 @@ class FusedNet:
                                   _ptr(batch.x[a:b], ctypes.c_float), *tail, _ptr(stats[t], ctypes.c_double), None)
             if rc != 0:
                 raise RuntimeError(f"fused training step failed for {self.name} (out of memory?)")
+            with lock:
+                pending[s] -= 1
+                last = pending[s] == 0
+            if last and on_copy_done is not None:
+                on_copy_done(s, grads[s])
 
-        list(_pool(threads).map(run, range(len(tasks))))
-        sums = [stats[[i for i, t in enumerate(tasks) if t[0] == s]].sum(axis=0) for s in range(len(batches))]
-        return grads, sums
+        futures = [_pool(threads).submit(run, t) for t in range(len(tasks))]
+        owner = [t[0] for t in tasks]
+        return PendingStep(futures, grads, stats, owner, len(batches))
 
     def train_batches(self, params: list[np.ndarray], batches: list["Batch"], dropout: float,
                       seeds: list[int], threads: int = 2) -> tuple[list[np.ndarray], list[float], list[int]]:
@@ -327,32 +363,32 @@ class FusedNet:
         cross-entropy (kernel layout), the summed loss and the number of
         correct predictions.
         """
-        grads, sums = self._train_tasks(params, batches, dropout, seeds, threads)
-        return [g.sum(axis=0) for g in grads], [float(t[0]) for t in sums], [int(t[1]) for t in sums]
+        step = self._submit(params, batches, dropout, seeds, threads)
+        losses, correct = step.result()
+        return [g.sum(axis=0) for g in step.grads], losses, correct
 
     def sgd_step(self, params: list[np.ndarray], velocity: list[np.ndarray], transposed: list[np.ndarray],
                  batches: list["Batch"], dropout: float, seeds: list[int], lr: float, momentum: float,
-                 weight_decay: float, nesterov: bool, threads: int = 2) -> tuple[list[float], list[int]]:
-        """One SGD-with-momentum step of every copy, updating ``params``, ``velocity`` and
-        ``transposed`` (the transposed weights, see :meth:`transpose`) in place.
+                 weight_decay: float, nesterov: bool, threads: int = 2) -> "PendingStep":
+        """Start one SGD-with-momentum step of every copy; ``.result()`` waits for it.
 
-        Batches of uint8 lines only. Returns per copy the summed loss and the
-        number of correct predictions.
+        Updates ``params``, ``velocity`` and ``transposed`` (the transposed
+        weights, see :meth:`transpose`) in place, each copy as soon as its own
+        gradient is complete. Batches of uint8 lines only. ``result()``
+        returns per copy the summed loss and the number of correct predictions.
         """
         lib = _load()
         if any(b.lines is None for b in batches):
             raise ValueError("sgd_step trains from uint8 lines (Batch.lines)")
-        grads, sums = self._train_tasks(params, batches, dropout, seeds, threads, transposed)
         spec = _ptr(self.spec, ctypes.c_int32)
 
-        def update(s: int) -> None:
+        def update(s: int, grads: np.ndarray) -> None:
             lib.td_sgd(_ptr(params[s], ctypes.c_float), _ptr(velocity[s], ctypes.c_float),
-                       _ptr(grads[s], ctypes.c_float), len(grads[s]), self.n_params, float(lr), float(momentum),
+                       _ptr(grads, ctypes.c_float), len(grads), self.n_params, float(lr), float(momentum),
                        float(weight_decay), int(bool(nesterov)))
             lib.td_transpose(spec, self.n_layers, _ptr(params[s], ctypes.c_float), _ptr(transposed[s], ctypes.c_float))
 
-        list(_pool(threads).map(update, range(len(params))))
-        return [float(t[0]) for t in sums], [int(t[1]) for t in sums]
+        return self._submit(params, batches, dropout, seeds, threads, transposed, on_copy_done=update)
 
     def forward(self, params: np.ndarray, inputs: np.ndarray, threads: int = 2) -> np.ndarray:
         """Return the ``(N, 7)`` logits of float32 inputs (no dropout)."""

@@ -151,8 +151,8 @@ class _FusedEngine:
         self.velocity = [np.zeros_like(p) for p in self.params]
         self.transposed = [self.net.transpose(p) for p in self.params]
 
-    def step(self, batches: list[tuple[np.ndarray, AugmentParams, np.ndarray]], lr: float,
-             dropout_seeds: list[int]) -> tuple[list[float], list[int]]:
+    def start(self, batches: list[tuple[np.ndarray, AugmentParams, np.ndarray]], lr: float,
+              dropout_seeds: list[int]) -> kernels.PendingStep:
         sch = self.schedule
         # Augmentation runs inside the kernel threads, from the uint8 lines.
         work = [kernels.Batch(labels=y, lines=lines, aug=aug.packed(), noise_seed=aug.noise_seed)
@@ -185,6 +185,16 @@ class _FusedEngine:
             self.transposed[i] = self.net.transpose(self.params[i])
 
 
+class _Done:
+    """A step that has already finished (the torch engine runs synchronously)."""
+
+    def __init__(self, value: tuple[list[float], list[int]]):
+        self._value = value
+
+    def result(self) -> tuple[list[float], list[int]]:
+        return self._value
+
+
 class _TorchEngine:
     def __init__(self, model: str, initial: list[LineNet], schedule: Schedule, threads: int):
         self.model, self.schedule = model, schedule
@@ -199,8 +209,8 @@ class _TorchEngine:
             for net in self.nets
         ]
 
-    def step(self, batches: list[tuple[np.ndarray, AugmentParams, np.ndarray]], lr: float,
-             dropout_seeds: list[int]) -> tuple[list[float], list[int]]:
+    def start(self, batches: list[tuple[np.ndarray, AugmentParams, np.ndarray]], lr: float,
+              dropout_seeds: list[int]) -> "_Done":
         losses, correct = [], []
         for net, opt, (lines, aug, y), dseed in zip(self.nets, self.optimizers, batches, dropout_seeds):
             x = apply_augment(lines, aug)
@@ -217,7 +227,7 @@ class _TorchEngine:
             opt.step()
             losses.append(loss.item() * len(y))
             correct.append(int((logits.argmax(1) == target).sum()))
-        return losses, correct
+        return _Done((losses, correct))
 
     def modules(self) -> list[LineNet]:
         out = []
@@ -442,15 +452,23 @@ class Trainer:
                 loss_sum = np.zeros(n_seeds)
                 correct = np.zeros(n_seeds)
                 lr = sch.lr
-                for step in range(steps):
-                    lr = sch.lr_at(epoch * steps + step, steps)
+                def batches_of(step: int) -> tuple[list, list[int]]:
                     batches, dseeds = [], []
                     for rng, perm in zip(self.rngs, perms):
                         index = perm[step * sch.batch_size:(step + 1) * sch.batch_size]
                         aug, y = draw_augment(states[index], rng, self.config.augment)
                         batches.append((lines[index], aug, y))
                         dseeds.append(int(rng.integers(0, 2**62)))
-                    losses, right = self.engine.step(batches, lr, dseeds)
+                    return batches, dseeds
+
+                upcoming = batches_of(0)
+                for step in range(steps):
+                    lr = sch.lr_at(epoch * steps + step, steps)
+                    pending = self.engine.start(upcoming[0], lr, upcoming[1])
+                    # Draw the next batch while the kernels run (same random order as drawing it later).
+                    if step + 1 < steps:
+                        upcoming = batches_of(step + 1)
+                    losses, right = pending.result()
                     loss_sum += losses
                     correct += right
                 seconds = time.perf_counter() - start
