@@ -16,6 +16,7 @@ from typing import Any, Optional
 import typer
 
 from tinydrive.errors import DatasetError, TinydriveError
+from tinydrive.paths import data_dir
 
 app = typer.Typer(
     help="tinydrive: tiny CNNs that drive a line-scan mini-vehicle robustly.",
@@ -32,14 +33,9 @@ _state = {"debug": bool(os.environ.get("TINYDRIVE_DEBUG"))}
 DEFAULT_TRAIN_SETS = ("Dset-2.0", "Dset-1.5", "Dset-1.0")
 
 
-def default_data_dir() -> Path:
-    """Return where the published recordings are looked for: ``$TINYDRIVE_DATA`` or ../shared/data/robust-navigation."""
-    return Path(os.environ.get("TINYDRIVE_DATA", "../shared/data/robust-navigation"))
-
-
 def _published(name: str) -> Path:
     """Return the archive (or folder) of a published set in the default data folder."""
-    root = default_data_dir()
+    root = data_dir()
     for candidate in (root / f"{name}.tar.gz", root / name):
         if candidate.exists():
             return candidate

@@ -38,6 +38,7 @@ from tinydrive.data.dataset import (
     name_metadata,
 )
 from tinydrive.errors import DatasetError, Problem
+from tinydrive.paths import cache_dir
 from tinydrive.states import LINE_WIDTH, STATE_INDEX, STATES
 
 #: Bump when the scan result's meaning or the cache format changes.
@@ -65,10 +66,7 @@ class LoadConfig:
 
     def resolved_cache_dir(self) -> Path:
         """Return the cache folder this configuration uses."""
-        if self.cache_dir is not None:
-            return Path(self.cache_dir)
-        env = os.environ.get("TINYDRIVE_CACHE")
-        return Path(env) if env else Path.home() / ".cache" / "tinydrive"
+        return Path(self.cache_dir) if self.cache_dir is not None else cache_dir()
 
 
 @dataclass

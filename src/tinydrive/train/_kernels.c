@@ -27,6 +27,11 @@
  * hash of (seed, global sample index, layer, element), so results do not
  * depend on how the batch is split across threads.
  */
+#if defined(__GNUC__) && !defined(__clang__)
+/* Keep short copy loops inline: GCC would otherwise turn each into a memcpy call,
+ * which for rows of 6-32 floats costs more than the copy. */
+#pragma GCC optimize("no-tree-loop-distribute-patterns")
+#endif
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -104,14 +109,8 @@ int td_vector_width(void) { return VW; }
 static inline vf loadv(const float *p) { vf v; memcpy(&v, p, sizeof v); return v; }
 static inline void storev(float *p, vf v) { memcpy(p, &v, sizeof v); }
 
-/* Short copies inline (a libc memcpy call per conv row costs more than the copy);
- * GCC would turn the loop back into a memmove call unless told not to. */
-#if defined(__GNUC__) && !defined(__clang__)
-#define NO_MEMCPY_IDIOM __attribute__((optimize("no-tree-loop-distribute-patterns")))
-#else
-#define NO_MEMCPY_IDIOM
-#endif
-static inline NO_MEMCPY_IDIOM void copy_floats(float *restrict dst, const float *restrict src, int n) {
+/* Short copies inline (a libc memcpy call per conv row costs more than the copy). */
+static inline void copy_floats(float *restrict dst, const float *restrict src, int n) {
     int i = 0;
     for (; i + VW <= n; i += VW) storev(dst + i, loadv(src + i));
     for (; i < n; i++) dst[i] = src[i];

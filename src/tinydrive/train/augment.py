@@ -133,11 +133,21 @@ class AugmentParams:
     offset: np.ndarray
     sigma: np.ndarray
     noise_seed: int
+    _table: np.ndarray | None = None
 
     def packed(self) -> np.ndarray:
         """Return the ``(B, 6)`` float32 table the C kernel reads."""
-        return np.ascontiguousarray(np.stack(
-            [self.flags, self.shift, self.ratio, self.gain, self.offset, self.sigma], axis=1).astype(np.float32))
+        if self._table is None:
+            self._table = np.ascontiguousarray(np.stack(
+                [self.flags, self.shift, self.ratio, self.gain, self.offset, self.sigma], axis=1).astype(np.float32))
+        return self._table
+
+    def rows(self, start: int, stop: int, noise_seed: int) -> "AugmentParams":
+        """Return the draws of rows ``start:stop`` (views, packed table included) with another noise seed."""
+        table = self.packed()[start:stop]
+        return AugmentParams(self.flags[start:stop], self.shift[start:stop], self.ratio[start:stop],
+                             self.gain[start:stop], self.offset[start:stop], self.sigma[start:stop],
+                             noise_seed, table)
 
 
 def draw_augment(states: np.ndarray, rng: np.random.Generator,

@@ -28,6 +28,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from tinydrive.paths import cache_dir
 from tinydrive.nets.models import Conv, Dense, LineNet, Pool, architecture, conv_out_length
 from tinydrive.states import LINE_WIDTH
 
@@ -42,18 +43,13 @@ _lib_error: str | None = None
 _lock = threading.Lock()
 
 
-def _cache_dir() -> Path:
-    env = os.environ.get("TINYDRIVE_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "tinydrive"
-
-
 def _compile(flags: list[str]) -> Path:
     compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if not compiler:
         raise OSError("no C compiler found (set CC or install gcc)")
     source = _SOURCE.read_bytes()
     key = hashlib.sha256(source + " ".join([compiler, *flags]).encode()).hexdigest()[:16]
-    for folder in (_cache_dir(), Path(tempfile.gettempdir()) / "tinydrive"):
+    for folder in (cache_dir(), Path(tempfile.gettempdir()) / "tinydrive"):
         target = folder / f"kernels-{key}.so"
         if target.is_file():
             return target
@@ -224,6 +220,7 @@ class FusedNet:
                 rows.append([2, fan_in, layer.out_features, int(layer.relu), 1, 0, 0, 0])
                 width = layer.out_features
         self.spec = np.ascontiguousarray(np.array(rows, dtype=np.int32).reshape(-1))
+        self._grad_buffers: dict[tuple[int, int], np.ndarray] = {}
         self.n_layers = len(rows)
         self._rows = rows
         # (channels, length) feeding the first dense layer, for the flatten order.
@@ -294,6 +291,17 @@ class FusedNet:
 
     # -- calls ---------------------------------------------------------------
 
+    def _grad_buffer(self, copy: int, chunks: int) -> np.ndarray:
+        """Return the reusable ``(chunks, n_params)`` slice-gradient buffer of a copy.
+
+        Reused from step to step: fresh large arrays would cost page faults
+        every step. The kernels overwrite it, so it is never cleared here.
+        """
+        key = (copy, chunks)
+        if key not in self._grad_buffers:
+            self._grad_buffers[key] = np.empty((chunks, self.n_params), dtype=np.float32)
+        return self._grad_buffers[key]
+
     def transpose(self, params: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Return the transposed weights the backward pass reads (computed once per step)."""
         lib = _load()
@@ -321,7 +329,7 @@ class FusedNet:
             n = len(batch.labels)
             chunks = max(1, min(threads, n // 16))
             bounds = np.linspace(0, n, chunks + 1).astype(int)
-            grads.append(np.empty((chunks, self.n_params), dtype=np.float32))
+            grads.append(self._grad_buffer(s, chunks))
             tasks += [(s, c, int(a), int(b)) for c, (a, b) in enumerate(zip(bounds[:-1], bounds[1:]))]
         stats = np.zeros((len(tasks), 2), dtype=np.float64)
         pending = [len(g) for g in grads]

@@ -448,24 +448,31 @@ class Trainer:
                             sch.epochs, self.start_epoch) as bar:
             for epoch in range(self.start_epoch, sch.epochs):
                 start = time.perf_counter()
-                perms = [rng.permutation(n) for rng in self.rngs]
+                # Everything random of the epoch is drawn here, per seed, vectorized: the
+                # order of the lines, their augmentation, the noise and dropout seeds of
+                # every step. A step then only slices (cheap Python per step matters:
+                # the main thread shares the cores with the kernel threads).
+                plans = []
+                for rng in self.rngs:
+                    perm = rng.permutation(n)
+                    aug, y = draw_augment(states[perm], rng, self.config.augment)
+                    noise_seeds = rng.integers(0, 2**63, size=steps)
+                    dropout_seeds = rng.integers(0, 2**62, size=steps)
+                    plans.append((np.ascontiguousarray(lines[perm]), aug, y, noise_seeds, dropout_seeds))
                 loss_sum = np.zeros(n_seeds)
                 correct = np.zeros(n_seeds)
                 lr = sch.lr
+
                 def batches_of(step: int) -> tuple[list, list[int]]:
-                    batches, dseeds = [], []
-                    for rng, perm in zip(self.rngs, perms):
-                        index = perm[step * sch.batch_size:(step + 1) * sch.batch_size]
-                        aug, y = draw_augment(states[index], rng, self.config.augment)
-                        batches.append((lines[index], aug, y))
-                        dseeds.append(int(rng.integers(0, 2**62)))
-                    return batches, dseeds
+                    a, b = step * sch.batch_size, min(n, (step + 1) * sch.batch_size)
+                    batches = [(ln[a:b], aug.rows(a, b, int(ns[step])), y[a:b]) for ln, aug, y, ns, _ in plans]
+                    return batches, [int(p[4][step]) for p in plans]
 
                 upcoming = batches_of(0)
                 for step in range(steps):
                     lr = sch.lr_at(epoch * steps + step, steps)
                     pending = self.engine.start(upcoming[0], lr, upcoming[1])
-                    # Draw the next batch while the kernels run (same random order as drawing it later).
+                    # Slice the next batch while the kernels run.
                     if step + 1 < steps:
                         upcoming = batches_of(step + 1)
                     losses, right = pending.result()
