@@ -147,6 +147,8 @@ def train(
     lr: Optional[float] = typer.Option(None, "--lr", help="Override the (peak) learning rate."),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", help="Override the batch size."),
     no_augment: bool = typer.Option(False, "--no-augment", help="Train on the lines as recorded."),
+    init: Optional[str] = typer.Option(None, "--init", help="revive (default: re-draw ReLU units dead on the "
+                                       "training data) or torch (PyTorch's initialisation alone)."),
     backend: str = typer.Option("auto", "--backend", help="auto, fused (C kernels) or torch."),
     threads: int = typer.Option(0, "--threads", help="Worker threads (0 = one per core)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the interrupted run in --out, with the "
@@ -165,7 +167,7 @@ def train(
         stored = load_run(out).meta
         config = TrainConfig.from_json(stored["config"])
         given = {"--model": model, "--seeds": seeds, "--schedule": schedule, "--epochs": epochs, "--lr": lr,
-                 "--batch-size": batch_size, "--no-augment": no_augment or None}
+                 "--batch-size": batch_size, "--no-augment": no_augment or None, "--init": init}
         conflicting = [flag for flag, value in given.items() if value is not None]
         if conflicting:
             raise typer.BadParameter(f"--resume continues {out} with its stored configuration; drop "
@@ -182,6 +184,7 @@ def train(
             augment=AugmentConfig(enabled=not no_augment),
             backend=backend,
             threads=threads,
+            init=init or "revive",
         )
     paths = list(data) if data else [_published(name) for name in DEFAULT_TRAIN_SETS]
     loaded = _load(paths, skip_bad)
