@@ -16,6 +16,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -28,8 +29,8 @@ from typing import Callable
 import numpy as np
 import torch
 
-from tinydrive.paths import cache_dir
 from tinydrive.nets.models import Conv, Dense, LineNet, Pool, architecture, conv_out_length
+from tinydrive.paths import cache_dir
 from tinydrive.states import LINE_WIDTH
 
 SPEC_W = 8
@@ -43,12 +44,22 @@ _lib_error: str | None = None
 _lock = threading.Lock()
 
 
+def _cpu_identity() -> str:
+    """Return what identifies this CPU's instruction set (a -march=native build must not be reused elsewhere)."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            flags = next((line for line in fh if line.startswith(("flags", "Features"))), "")
+    except OSError:
+        flags = ""
+    return f"{platform.machine()} {platform.processor()} {flags.strip()}"
+
+
 def _compile(flags: list[str]) -> Path:
     compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if not compiler:
         raise OSError("no C compiler found (set CC or install gcc)")
     source = _SOURCE.read_bytes()
-    key = hashlib.sha256(source + " ".join([compiler, *flags]).encode()).hexdigest()[:16]
+    key = hashlib.sha256(source + " ".join([compiler, *flags, _cpu_identity()]).encode()).hexdigest()[:16]
     for folder in (cache_dir(), Path(tempfile.gettempdir()) / "tinydrive"):
         target = folder / f"kernels-{key}.so"
         if target.is_file():
@@ -205,7 +216,6 @@ class FusedNet:
         self.name = name
         rows: list[list[int]] = []
         channels, length, width = 1, LINE_WIDTH, None
-        self.torch_shapes: list[tuple[str, tuple[int, ...]]] = []
         for layer in architecture(name):
             if isinstance(layer, Conv):
                 out_len = conv_out_length(length, layer.kernel, layer.stride)
