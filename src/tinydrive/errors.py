@@ -66,3 +66,11 @@ class ModelError(TinydriveError):
 
 class RunError(TinydriveError):
     """A run directory is missing, incomplete or inconsistent."""
+
+
+class TrackError(ConfigError):
+    """A circuit description that cannot be built: names the file, piece and field."""
+
+
+class SimError(TinydriveError):
+    """A simulator or expert used outside what it supports (bad shapes, unknown options)."""

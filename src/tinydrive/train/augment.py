@@ -23,30 +23,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tinydrive.data.lut import LUT_KNEE, LUT_OFFSET, LUT_SPLIT, raw_from_recorded, recorded_from_raw  # noqa: F401
 from tinydrive.errors import ConfigError
 from tinydrive.states import LINE_WIDTH, MIRROR_INDEX
 
 #: Columns that move under mirroring and shifting (0, 1 and 142 are fixed).
 INNER = slice(2, LINE_WIDTH - 1)
 INNER_WIDTH = LINE_WIDTH - 3
-
-#: The published files' contrast lookup table (data README, measured):
-#: y = r for raw r < 89, y = min(255, r + 106) above; no y lies in 95..187.
-LUT_KNEE = 89
-LUT_OFFSET = 106
-LUT_SPLIT = 141  # midpoint of the empty band 95..187: below it y is raw
-
-
-def raw_from_recorded(lines: np.ndarray) -> np.ndarray:
-    """Return raw sensor values (float) from recorded values, inverting the lookup table."""
-    lines = lines.astype(np.float32)
-    return np.where(lines < LUT_SPLIT, lines, lines - LUT_OFFSET)
-
-
-def recorded_from_raw(raw: np.ndarray) -> np.ndarray:
-    """Return recorded values (float, 0..255) from raw values, applying the lookup table."""
-    return np.clip(np.where(raw < LUT_KNEE, raw, raw + LUT_OFFSET), 0.0, 255.0)
-
 
 @dataclass
 class AugmentConfig:

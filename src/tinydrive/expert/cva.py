@@ -1,0 +1,388 @@
+"""The computer-vision expert (CVA): a streaming, derivative-based line-scan classifier.
+
+The algorithm of the classic NXP Cup line-scan code (HE-Arc 2013, Overdrivr
+2014, RIT 2020, Berkeley EECS192; reference/track-camera-expert.md section 6),
+vectorized over many streams (one per car):
+
+1. **Flat field.** Divide by a per-pixel gain measured on a uniform white
+   surface (p90 of ~200 frames, normalised to mean 1), then smooth (1-2-1).
+2. **Edges.** ``d_i = s_{i+1} - s_{i-1}`` in DN; an edge is a local extremum
+   (+-2 px) with ``|d| > edge_threshold_dn``. This absolute contrast gate is
+   what makes the expert need long exposures: tuned for the ~200 DN images
+   of the auto-exposed camera, it loses the weak edges of a 1 ms image, first
+   in the vignetted periphery (HE-Arc's "rescale only if max - min > 80").
+3. **Dark runs.** A falling edge followed by a rising edge with dark pixels
+   (``< dark_level`` of the frame's white, P95) between and white
+   (``> white_level``) within ``white_margin_px`` outside both is a marking
+   stripe: narrow (5-11 px) or wide (12-22 px).
+4. **Per-frame rules, in order.** narrow >= 4: StartSpeedLimit; narrow = 3:
+   EndSpeedLimit; wide >= 1 (and narrow <= 1): FinishLine; 1-2 narrow:
+   unclear. Otherwise the track boundaries: the leftmost rising edge with no
+   track white in the ``boundary_window_px`` to its left is the left boundary,
+   the rightmost falling edge with none to its right the right one. Both: Straight; only the right one:
+   LeftTurn; only the left one: RightTurn; no edge at all: uniform.
+5. **Temporal context.** Uniform is Crossing only soon after Straight, or
+   after Crossing (otherwise the track is lost); unclear and lost frames hold the last
+   output; a majority vote over the last ``vote_frames`` decisions; a
+   recognised marking stays latched while its stripes are in view (a latched
+   EndSpeedLimit becomes StartSpeedLimit when 4 or more stripes appear).
+6. **Steering.** The track centre (mid-boundaries, or one boundary minus
+   half the track width in turns) in output pixel indices; NaN when unknown.
+   The steering error is ``centre - 71`` (spec section 6).
+
+Published recordings went through a lookup table: pass
+``CVAConfig(input="published")`` to invert it first (spec section 0.2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tinydrive.data.lut import raw_from_recorded
+from tinydrive.errors import ConfigError, SimError
+from tinydrive.states import LINE_WIDTH, STATE_INDEX
+
+CROSSING = STATE_INDEX["Crossing"]
+END = STATE_INDEX["EndSpeedLimit"]
+FINISH = STATE_INDEX["FinishLine"]
+LEFT = STATE_INDEX["LeftTurn"]
+RIGHT = STATE_INDEX["RightTurn"]
+START = STATE_INDEX["StartSpeedLimit"]
+STRAIGHT = STATE_INDEX["Straight"]
+#: Per-frame outcomes that are not states.
+UNIFORM, UNCLEAR, LOST = -2, -3, -1
+_MARKINGS = (START, END, FINISH)
+
+
+@dataclass(frozen=True)
+class CVAConfig:
+    """Thresholds of the expert; defaults tuned on the simulator at auto-exposure (target 200 DN).
+
+    Attributes:
+        input: ``"raw"`` (sensor values) or ``"published"`` (lines through the
+            published lookup table, inverted first).
+        first_px, last_px: output columns used (spec: 2..140 for the published data).
+        edge_threshold_dn: minimum |s[i+1] - s[i-1]| of an edge, in DN.
+        dark_level, white_level: fractions of the frame's white level (P95)
+            for a stripe's inside and outside (spec section 6: 0.45, 0.65).
+        boundary_white_level: what counts as track white when looking for
+            the track boundaries; above the brightest floors (0.7 of white).
+        boundary_window_px: how far outside a track boundary must be free of
+            track white (the edge line is 3.5 px; beyond it lies the floor).
+        white_margin_px: white must lie this close outside a stripe.
+        narrow_px, wide_px: stripe width ranges (inclusive).
+        vote_frames: length of the majority vote.
+        half_width_px: half the track interior in pixels (78 px / 2, spec section 2).
+        turn_offset_px: from the one visible (outer) boundary to the centreline
+            in a turn; the scan line cuts the curved band obliquely, so this is
+            more than half the width (47 px at 0.6 m radius).
+        crossing_memory_frames: uniform frames count as Crossing within this
+            many frames of the last Straight.
+        latch_release_frames: frames without stripes before a latched marking ends.
+        min_white_dn: below this white level the frame is too dark to read (lost).
+    """
+
+    input: str = "raw"
+    first_px: int = 2
+    last_px: int = 140
+    edge_threshold_dn: float = 50.0
+    dark_level: float = 0.45
+    white_level: float = 0.65
+    boundary_white_level: float = 0.80
+    boundary_window_px: int = 10
+    white_margin_px: int = 4
+    narrow_px: tuple[int, int] = (5, 11)
+    wide_px: tuple[int, int] = (12, 22)
+    vote_frames: int = 3
+    half_width_px: float = 39.0
+    turn_offset_px: float = 47.0
+    crossing_memory_frames: int = 100
+    latch_release_frames: int = 1
+    min_white_dn: float = 20.0
+
+    def __post_init__(self) -> None:
+        if self.input not in ("raw", "published"):
+            raise ConfigError(f"CVAConfig.input = {self.input!r}: expected 'raw' or 'published'")
+        if not 0 <= self.first_px < self.last_px < LINE_WIDTH:
+            raise ConfigError(f"CVAConfig.first_px/last_px = {self.first_px}/{self.last_px}: expected "
+                              f"0 <= first < last < {LINE_WIDTH}")
+        if not 0 < self.dark_level < self.white_level <= self.boundary_white_level <= 1.5:
+            raise ConfigError(f"CVAConfig.dark_level/white_level/boundary_white_level = {self.dark_level}/"
+                              f"{self.white_level}/{self.boundary_white_level}: expected 0 < dark < white <= "
+                              f"boundary_white <= 1.5")
+        if not (isinstance(self.vote_frames, int) and self.vote_frames >= 1):
+            raise ConfigError(f"CVAConfig.vote_frames = {self.vote_frames!r}: expected an integer >= 1")
+        if self.edge_threshold_dn <= 0:
+            raise ConfigError(f"CVAConfig.edge_threshold_dn = {self.edge_threshold_dn!r}: expected > 0")
+
+
+@dataclass
+class FrameAnalysis:
+    """What the per-frame stage found in a batch of lines (arrays of length N)."""
+
+    decision: np.ndarray  # state index, or UNIFORM / UNCLEAR / LOST
+    centre_px: np.ndarray  # track centre in output pixels, NaN if unknown
+    narrow: np.ndarray
+    wide: np.ndarray
+    white_dn: np.ndarray
+
+
+def _shift(a: np.ndarray, k: int, fill) -> np.ndarray:
+    """``out[:, i] = a[:, i - k]`` (k > 0 shifts right), filled at the ends."""
+    out = np.full_like(a, fill)
+    if k > 0:
+        out[:, k:] = a[:, :-k]
+    elif k < 0:
+        out[:, :k] = a[:, -k:]
+    else:
+        out[:] = a
+    return out
+
+
+class CVA:
+    """Streaming expert for ``streams`` cars at once: ``reset()``, then ``update(lines)`` every frame.
+
+    Example::
+
+        cva = CVA(streams=1)
+        cva.calibrate(white_lines)           # (frames, 143) on a uniform white surface
+        state, centre = cva.update(line)     # one line (143,) -> int, float
+    """
+
+    def __init__(self, streams: int = 1, config: CVAConfig | None = None):
+        if not (isinstance(streams, (int, np.integer)) and streams >= 1):
+            raise ConfigError(f"streams = {streams!r}: expected an integer >= 1")
+        self.config = config or CVAConfig()
+        self.streams = int(streams)
+        width = self.config.last_px - self.config.first_px + 1
+        self.gain = np.ones((self.streams, width), dtype=np.float32)
+        self.reset()
+
+    # ------------------------------------------------------------------ set-up
+
+    def calibrate(self, white_lines: np.ndarray) -> None:
+        """Measure the flat field from lines of a uniform white surface.
+
+        ``white_lines``: ``(frames, 143)`` for every stream alike, or
+        ``(frames, streams, 143)`` per stream. The gain is the per-pixel p90,
+        normalised to mean 1 (it corrects shape, not level: thresholds stay in DN).
+
+        Raises:
+            SimError: wrong shape, or a white level too dark to calibrate on.
+        """
+        lines = np.asarray(white_lines)
+        if lines.ndim == 2:
+            lines = lines[:, None, :]
+        if lines.ndim != 3 or lines.shape[2] != LINE_WIDTH or lines.shape[1] not in (1, self.streams):
+            raise SimError(f"calibration lines have shape {np.asarray(white_lines).shape}: expected "
+                           f"(frames, {LINE_WIDTH}) or (frames, {self.streams}, {LINE_WIDTH})")
+        x = self._inner(lines.reshape(-1, LINE_WIDTH)).reshape(lines.shape[0], lines.shape[1], -1)
+        p90 = np.percentile(x, 90, axis=0)
+        mean = p90.mean(axis=1, keepdims=True)
+        if np.any(mean < self.config.min_white_dn):
+            raise SimError(f"calibration lines are too dark (mean white {float(mean.min()):.1f} DN < "
+                           f"{self.config.min_white_dn} DN): use a white surface and a longer exposure")
+        gain = np.clip(p90 / mean, 0.05, None).astype(np.float32)
+        self.gain = np.broadcast_to(gain, (self.streams, gain.shape[1])).copy()
+
+    def reset(self) -> None:
+        """Forget the stream history (start of a new recording)."""
+        n, v = self.streams, self.config.vote_frames
+        self.history = np.full((n, v), LOST, dtype=np.int64)
+        self.output = np.full(n, LOST, dtype=np.int64)
+        self.latched = np.full(n, LOST, dtype=np.int64)
+        self.latch_missing = np.zeros(n, dtype=np.int64)
+        self.centre_px = np.full(n, np.nan)
+        self.since_straight = np.zeros(n, dtype=np.int64)
+
+    # ------------------------------------------------------------------ per frame
+
+    def _inner(self, lines: np.ndarray) -> np.ndarray:
+        c = self.config
+        x = lines[:, c.first_px:c.last_px + 1]
+        return raw_from_recorded(x) if c.input == "published" else x.astype(np.float32)
+
+    def analyse(self, lines: np.ndarray) -> FrameAnalysis:
+        """The per-frame stage (steps 1-4 of the module docstring) on lines (N, 143), no history."""
+        c = self.config
+        x = self._inner(lines) / self.gain[: lines.shape[0]]
+        s = x.copy()
+        s[:, 1:-1] = 0.25 * x[:, :-2] + 0.5 * x[:, 1:-1] + 0.25 * x[:, 2:]
+        n, width = s.shape
+        k95 = int(round(0.95 * (width - 1)))
+        white_dn = np.partition(s, k95, axis=1)[:, k95]
+        level = s / np.maximum(white_dn, 1.0)[:, None]
+        d = np.zeros_like(s)
+        d[:, 1:-1] = s[:, 2:] - s[:, :-2]
+        t = c.edge_threshold_dn
+        peak = np.maximum.reduce([_shift(d, k, -np.inf) for k in (-2, -1, 1, 2)])
+        trough = np.minimum.reduce([_shift(d, k, np.inf) for k in (-2, -1, 1, 2)])
+        rise = (d > t) & (d > _shift(d, 1, -np.inf)) & (d >= peak)
+        fall = (d < -t) & (d < _shift(d, 1, np.inf)) & (d <= trough)
+        white = level > c.white_level
+        track_white = level > c.boundary_white_level
+        dark = level < c.dark_level
+
+        # marking stripes: consecutive fall -> rise pairs with dark inside, white outside
+        rows, cols = np.nonzero(rise | fall)
+        is_rise = rise[rows, cols]
+        narrow = np.zeros(n, dtype=np.int64)
+        wide = np.zeros(n, dtype=np.int64)
+        stripe_lo = np.full(n, width, dtype=np.int64)
+        stripe_hi = np.full(n, -1, dtype=np.int64)
+        if rows.size > 1:
+            a, b = cols[:-1], cols[1:]
+            pair = (rows[:-1] == rows[1:]) & ~is_rise[:-1] & is_rise[1:]
+            m = c.white_margin_px
+            white_left = np.zeros_like(white)
+            white_right = np.zeros_like(white)
+            for k in range(1, m + 1):
+                white_left |= _shift(white, k, False)  # white within m px to the left of i
+                white_right |= _shift(white, -k, False)
+            dark_cum = np.concatenate([np.zeros((n, 1), np.int64), np.cumsum(dark, axis=1)], axis=1)
+            r = rows[:-1]
+            ok = pair & white_left[r, a] & white_right[r, b] & (dark_cum[r, b + 1] - dark_cum[r, a] > 0)
+            w = b - a
+            is_narrow = ok & (w >= c.narrow_px[0]) & (w <= c.narrow_px[1])
+            is_wide = ok & (w >= c.wide_px[0]) & (w <= c.wide_px[1])
+            narrow = np.bincount(r[is_narrow], minlength=n)
+            wide = np.bincount(r[is_wide], minlength=n)
+            stripe = is_narrow | is_wide
+            np.minimum.at(stripe_lo, r[stripe], a[stripe])
+            np.maximum.at(stripe_hi, r[stripe], b[stripe])
+
+        # track boundaries
+        idx = np.arange(width)
+        any_white = track_white.any(axis=1)
+        first_white = np.where(any_white, track_white.argmax(axis=1), width)
+        last_white = np.where(any_white, width - 1 - track_white[:, ::-1].argmax(axis=1), -1)
+        has_rise, has_fall = rise.any(axis=1), fall.any(axis=1)
+        # the boundary is the edge line's inner side: no track white in the
+        # window just outside it (the black line, then floor or whatever lies
+        # beyond: the published Straight frames show bright floor far out)
+        win = c.boundary_window_px
+        white_cum = np.concatenate([np.zeros((n, 1), np.int64), np.cumsum(track_white, axis=1)], axis=1)
+        rise_pos = np.nonzero(rise)
+        fall_pos = np.nonzero(fall)
+        lo = np.clip(rise_pos[1] - 2 - win, 0, width)
+        hi = np.clip(rise_pos[1] - 1, 0, width)
+        ok_rise = white_cum[rise_pos[0], hi] - white_cum[rise_pos[0], lo] == 0
+        lo = np.clip(fall_pos[1] + 2, 0, width)
+        hi = np.clip(fall_pos[1] + 3 + win, 0, width)
+        ok_fall = white_cum[fall_pos[0], hi] - white_cum[fall_pos[0], lo] == 0
+        left_rise = np.full(n, width, dtype=np.int64)
+        np.minimum.at(left_rise, rise_pos[0][ok_rise], rise_pos[1][ok_rise])
+        right_fall = np.full(n, -1, dtype=np.int64)
+        np.maximum.at(right_fall, fall_pos[0][ok_fall], fall_pos[1][ok_fall])
+        left_ok = left_rise < width
+        right_ok = right_fall >= 0
+        del idx, first_white, last_white, any_white
+
+        decision = np.full(n, LOST, dtype=np.int64)
+        decision[left_ok & right_ok] = STRAIGHT
+        decision[~left_ok & right_ok] = LEFT
+        decision[left_ok & ~right_ok] = RIGHT
+        uniform = ~has_rise & ~has_fall & (white_dn >= c.min_white_dn)
+        decision[uniform] = UNIFORM
+        decision[(narrow >= 1) & (narrow <= 2) & (wide == 0)] = UNCLEAR
+        decision[(wide >= 1) & (narrow <= 1)] = FINISH
+        decision[narrow == 3] = END
+        decision[narrow >= 4] = START
+        decision[white_dn < c.min_white_dn] = LOST
+
+        first = c.first_px
+        centre = np.full(n, np.nan)
+        both = left_ok & right_ok
+        centre[both] = (left_rise[both] + right_fall[both]) / 2 + first
+        only_r = ~left_ok & right_ok
+        centre[only_r] = right_fall[only_r] - c.turn_offset_px + first
+        only_l = left_ok & ~right_ok
+        centre[only_l] = left_rise[only_l] + c.turn_offset_px + first
+        marked = np.isin(decision, _MARKINGS) & ~both & (stripe_hi >= 0)
+        centre[marked] = (stripe_lo[marked] + stripe_hi[marked]) / 2 + first
+        return FrameAnalysis(decision=decision, centre_px=centre, narrow=narrow, wide=wide, white_dn=white_dn)
+
+    # ------------------------------------------------------------------ streaming
+
+    def update(self, lines: np.ndarray):
+        """Feed the next frame of every stream; return ``(states, centres)``.
+
+        ``lines``: ``(streams, 143)`` (or ``(143,)`` when ``streams == 1``,
+        then scalars are returned). States are indices of
+        :data:`tinydrive.states.STATES`; before the first readable frame the
+        expert says Straight. Centres are output pixel positions, NaN when the
+        expert does not see the track.
+
+        Raises:
+            SimError: lines of the wrong shape.
+        """
+        lines = np.asarray(lines)
+        single = lines.ndim == 1
+        if single:
+            lines = lines[None, :]
+        if lines.shape != (self.streams, LINE_WIDTH):
+            raise SimError(f"lines have shape {lines.shape}: expected ({self.streams}, {LINE_WIDTH})"
+                           + (" or (143,)" if self.streams == 1 else ""))
+        fa = self.analyse(lines)
+        dec = fa.decision.copy()
+        prev = self.output
+        self.since_straight = np.where(prev == STRAIGHT, 0, self.since_straight + 1)
+        crossing_ok = ((self.since_straight <= self.config.crossing_memory_frames) | (prev == CROSSING)
+                       | (prev == LOST))
+        dec = np.where(dec == UNIFORM, np.where(crossing_ok, CROSSING, LOST), dec)
+        dec = np.where(dec == UNCLEAR, LOST, dec)
+        self.history = np.roll(self.history, -1, axis=1)
+        self.history[:, -1] = dec
+        voted = _majority(self.history)
+        out = np.where(voted == LOST, prev, voted)
+        # latch: a marking stays until its stripes have been out of view for a few frames
+        stripes = np.where(self.latched == FINISH, fa.wide > 0, fa.narrow > 0)
+        self.latch_missing = np.where(stripes, 0, self.latch_missing + 1)
+        holding = np.isin(self.latched, _MARKINGS) & (self.latch_missing < self.config.latch_release_frames)
+        new_marking = np.isin(out, _MARKINGS)
+        # a latched EndSpeedLimit seen at the start of a StartSpeedLimit (3 of its
+        # 5 stripes in view) gives way when the per-frame stage sees >= 4 stripes
+        upgrade = holding & (self.latched == END) & (fa.decision == START)
+        out = np.where(upgrade, START, out)
+        new_marking = new_marking | upgrade
+        out = np.where(holding & ~new_marking, self.latched, out)
+        self.latched = np.where(new_marking, out, np.where(holding, self.latched, LOST))
+        self.latch_missing = np.where(new_marking, 0, self.latch_missing)
+        self.output = out
+        self.centre_px = fa.centre_px
+        states = np.where(out == LOST, STRAIGHT, out)
+        if single:
+            return int(states[0]), float(fa.centre_px[0])
+        return states, fa.centre_px.copy()
+
+
+def _majority(history: np.ndarray) -> np.ndarray:
+    """Most frequent state per row, ignoring LOST; ties go to the most recent; all LOST gives LOST."""
+    n, v = history.shape
+    counts = np.zeros((n, 7), dtype=np.int64)
+    for j in range(v):
+        h = history[:, j]
+        ok = h >= 0
+        # later frames weigh a little more, so that ties go to the most recent
+        np.add.at(counts, (np.flatnonzero(ok), h[ok]), v + 1 + j)
+    best = counts.argmax(axis=1)
+    return np.where(counts.max(axis=1) > 0, best, LOST)
+
+
+def classify_sequence(lines: np.ndarray, config: CVAConfig | None = None,
+                      calibration: np.ndarray | None = None) -> np.ndarray:
+    """Run one expert stream over a recording (frames in time order): the state of every frame.
+
+    ``lines``: ``(frames, 143)``; ``calibration``: optional white lines for
+    the flat field (see :meth:`CVA.calibrate`).
+    """
+    cva = CVA(1, config)
+    if calibration is not None:
+        cva.calibrate(calibration)
+    lines = np.asarray(lines)
+    out = np.empty(len(lines), dtype=np.int64)
+    for i, line in enumerate(lines):
+        out[i] = cva.update(line[None, :])[0][0]
+    return out

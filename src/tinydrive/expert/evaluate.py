@@ -1,0 +1,101 @@
+"""How well the expert does: on the simulated stream against the map, and on published recordings.
+
+* :func:`stream_accuracy` drives a fleet with the expert at the wheel and
+  compares its state, frame by frame, with the true state from the map.
+* :func:`published_accuracy` feeds a published split to one expert stream per
+  state, frames in file-number order (each state was recorded as one
+  continuous run), after taking the flat field from the training split's
+  Crossing frames (uniform white, spec section 6).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from tinydrive.data.dataset import Dataset
+from tinydrive.errors import DatasetError
+from tinydrive.expert.cva import CVA, CVAConfig
+from tinydrive.expert.drive import DriveConfig, ExpertDrive
+from tinydrive.sim.world import VectorWorld, WorldConfig
+from tinydrive.states import NUM_STATES, STATE_INDEX, STATES
+
+
+@dataclass
+class ExpertScore:
+    """A confusion matrix (rows: truth, columns: expert) and what follows from it."""
+
+    confusion: np.ndarray
+
+    @property
+    def frames(self) -> int:
+        """Number of frames scored."""
+        return int(self.confusion.sum())
+
+    @property
+    def accuracy(self) -> float:
+        """Fraction of frames where the expert's state is the true one."""
+        return float(np.trace(self.confusion) / max(1, self.confusion.sum()))
+
+    def per_state(self) -> dict[str, float | None]:
+        """Recall per true state (None where a state has no frames)."""
+        rows = self.confusion.sum(axis=1)
+        return {STATES[i]: (float(self.confusion[i, i] / rows[i]) if rows[i] else None) for i in range(NUM_STATES)}
+
+    def to_json(self) -> dict:
+        """Accuracy, frames, per-state recall and the confusion matrix."""
+        return {"accuracy": self.accuracy, "frames": self.frames, "per_state": self.per_state(),
+                "confusion": self.confusion.tolist(), "states": list(STATES)}
+
+
+def stream_accuracy(world_config: WorldConfig | None = None, drive_config: DriveConfig | None = None,
+                    cars: int = 32, frames: int = 3000, seed: int = 0) -> ExpertScore:
+    """Drive ``cars`` cars for ``frames`` frames with the expert steering; score its states against the map."""
+    drive = ExpertDrive(VectorWorld(cars, world_config or WorldConfig(), seed=seed), drive_config)
+    step = drive.reset()
+    confusion = np.zeros((NUM_STATES, NUM_STATES), dtype=np.int64)
+    for _ in range(frames):
+        np.add.at(confusion, (step.frame.truth, step.expert_state), 1)
+        step = drive.step()
+    return ExpertScore(confusion)
+
+
+def fixed_exposure(exposure_ms: float, drive_config: DriveConfig | None = None,
+                   world_config: WorldConfig | None = None) -> tuple[WorldConfig, DriveConfig]:
+    """Configs for an expert camera held at ``exposure_ms`` (no auto-exposure)."""
+    world_config = replace(world_config or WorldConfig(), expert_exposure_ms=float(exposure_ms))
+    drive_config = replace(drive_config or DriveConfig(), auto_exposure=False)
+    return world_config, drive_config
+
+
+def published_accuracy(dataset: Dataset, split: str = "test", calibration_split: str = "training",
+                       config: CVAConfig | None = None) -> ExpertScore:
+    """Run the expert over a published split, one stream per state in file-number order.
+
+    The flat field is the p90 of the ``calibration_split``'s Crossing frames
+    (never the scored split unless asked). ``config`` defaults to
+    ``CVAConfig(input="published")``: the lookup table is inverted first.
+
+    Raises:
+        DatasetError: the dataset lacks the split or its calibration split has no Crossing frames.
+    """
+    config = config or CVAConfig(input="published")
+    scored = dataset.split(split)
+    calib = dataset.split(calibration_split)
+    white = calib.lines[calib.states == STATE_INDEX["Crossing"]]
+    if len(white) == 0:
+        raise DatasetError(f"{dataset.name}: the {calibration_split!r} split has no Crossing frames to take the "
+                           f"expert's flat field from")
+    confusion = np.zeros((NUM_STATES, NUM_STATES), dtype=np.int64)
+    order = scored.stream_order()
+    for state in range(NUM_STATES):
+        rows = order[scored.states[order] == state]
+        if rows.size == 0:
+            continue
+        cva = CVA(1, config)
+        cva.calibrate(white)
+        for line in scored.lines[rows]:
+            predicted = cva.update(line[None, :])[0][0]
+            confusion[state, predicted] += 1
+    return ExpertScore(confusion)

@@ -1,0 +1,425 @@
+"""The vectorized track world: many cars on one circuit, two cameras each, as numpy arrays.
+
+Per frame and car the world renders the scan line once (floor map lookup at
+4 points per pixel, box + PSF optics, vignetting, illumination) and reads it
+out through two sensors on the same view, as in the paper:
+
+* **Cam-VNN** (``student``): fixed short exposure (1.0 ms by default), what the
+  student network sees;
+* **Cam-CVA** (``expert``): the exposure the caller sets each step (the
+  expert's PID auto-exposure, :mod:`tinydrive.expert.exposure`), longer and
+  clear.
+
+The true state of each frame comes from the map: the state of the piece
+under the centre of the scan line, followed along the chain. The world does
+not know the expert; whoever drives passes the line centre it sees (and may
+pass the states it recognised, for the speed-limit zones) to :meth:`step`.
+
+Example::
+
+    world = VectorWorld(num_cars=64, seed=0)
+    frame = world.reset()
+    for _ in range(1000):
+        frame = world.step()            # follows the true line centre
+    frame.student.shape, frame.truth.shape   # (64, 143) uint8, (64,) int
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tinydrive.errors import ConfigError, SimError
+from tinydrive.sim.camera import (
+    SENSOR_PIXELS,
+    CameraConfig,
+    SceneRanges,
+    Sensor,
+    blur,
+    expose,
+    flicker_gain,
+    psf_weights,
+)
+from tinydrive.sim.track import BLACK, FLOOR, MARKING_CODES, PIECE_STATES, STRIPES, WHITE, Circuit, circuit_by_name
+from tinydrive.sim.vehicle import VehicleConfig, integrate, steer_towards
+from tinydrive.states import STATE_INDEX
+
+_START = STATE_INDEX["StartSpeedLimit"]
+_STRAIGHT = STATE_INDEX["Straight"]
+_PAD_PX = 2  # pixels rendered beyond each end of the sensor (camera._PAD)
+#: marking code in Circuit.stripe_map -> (state, number of stripes)
+_MARKINGS = {MARKING_CODES[t]: (STATE_INDEX[PIECE_STATES[t]], STRIPES[t][2]) for t in MARKING_CODES}
+_MARKING_STATES = tuple(state for state, _ in _MARKINGS.values())
+_POPCOUNT = np.array([bin(i).count("1") for i in range(256)])
+_CROSSING = STATE_INDEX["Crossing"]
+_LEFT = STATE_INDEX["LeftTurn"]
+_RIGHT = STATE_INDEX["RightTurn"]
+_END = STATE_INDEX["EndSpeedLimit"]
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Everything that defines a world, with defaults from the spec.
+
+    Attributes:
+        circuit: a built-in circuit name or a .yaml/.json file.
+        camera: geometry, optics and sensor (shared by both cameras' models).
+        scene: per-session randomisation ranges (light, floor, shadows, ...).
+        vehicle: dynamics, controller and frame period.
+        student_exposure_ms: Cam-VNN's fixed exposure (paper: 1 ms).
+        expert_exposure_ms: Cam-CVA's exposure until the caller sets another.
+        start_lateral_m: std of the lateral start offset.
+    """
+
+    circuit: str = "figure-eight"
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    scene: SceneRanges = field(default_factory=SceneRanges)
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    student_exposure_ms: float = 1.0
+    expert_exposure_ms: float = 2.0
+    start_lateral_m: float = 0.03
+
+    def __post_init__(self) -> None:
+        for name in ("student_exposure_ms", "expert_exposure_ms"):
+            value = getattr(self, name)
+            # MLX75306 integration time 10 us - 94.4 ms (spec 3.1)
+            if not 0.01 <= value <= 94.4:
+                raise ConfigError(f"WorldConfig.{name} = {value!r}: expected 0.01 <= exposure <= 94.4 ms "
+                                  f"(the MLX75306's integration range)")
+
+
+@dataclass
+class Frame:
+    """One frame of every car (arrays of length N along the first axis).
+
+    Attributes:
+        student: Cam-VNN raw lines (N, 143) uint8.
+        expert: Cam-CVA raw lines (N, 143) uint8.
+        truth: true state index per car, from the map (see :meth:`VectorWorld._truth`).
+        piece_state: the state of the piece under the centre of the scan line.
+        true_centre_px: where the track centreline crosses the scan line (output pixel index).
+        student_exposure_ms, expert_exposure_ms: the exposures of these frames.
+        light_dn_per_ms: the light level of each car's session at this frame.
+        time_s: time since reset.
+        x_m, y_m, heading_rad, speed_m_s: the car's pose and speed when the frame was taken.
+        piece: the piece index under the car; lap: completed laps.
+        off_track: the car's centre is off the track surface.
+    """
+
+    student: np.ndarray
+    expert: np.ndarray
+    truth: np.ndarray
+    piece_state: np.ndarray
+    true_centre_px: np.ndarray
+    student_exposure_ms: np.ndarray
+    expert_exposure_ms: np.ndarray
+    light_dn_per_ms: np.ndarray
+    time_s: float
+    x_m: np.ndarray
+    y_m: np.ndarray
+    heading_rad: np.ndarray
+    speed_m_s: np.ndarray
+    piece: np.ndarray
+    lap: np.ndarray
+    off_track: np.ndarray
+
+
+class VectorWorld:
+    """``num_cars`` independent cars (each its own recording session) on one circuit.
+
+    All randomness comes from one ``numpy.random.Generator`` seeded by
+    ``seed``; the same seed and the same sequence of calls give the same
+    frames, byte for byte.
+    """
+
+    def __init__(self, num_cars: int = 1, config: WorldConfig | None = None, seed: int | None = 0,
+                 circuit: Circuit | None = None):
+        if not (isinstance(num_cars, (int, np.integer)) and num_cars >= 1):
+            raise ConfigError(f"num_cars = {num_cars!r}: expected an integer >= 1")
+        self.config = config or WorldConfig()
+        self.circuit = circuit or circuit_by_name(self.config.circuit)
+        self.num_cars = int(num_cars)
+        cam = self.config.camera
+        self._offsets = cam.sample_offsets_m().astype(np.float32)
+        self._res = self.circuit.resolution_m
+        self._rows, self._cols = self.circuit.shape
+        # floor map as per-cell codes that sum without carries over a pixel's
+        # subsamples: white counts in the low nibble, black in the high one
+        codes = np.zeros(3, dtype=np.uint8)
+        codes[WHITE], codes[BLACK] = 1, 16
+        self._codes = codes[self.circuit.floor_map.ravel()]
+        # stripe bits per marking type at pixel resolution, for the true state
+        stripe = self.circuit.stripe_map.ravel()
+        self._stripe_type = (stripe >> 4).astype(np.uint8)
+        self._stripe_bit = np.where(stripe > 0, np.left_shift(1, (stripe & 15).astype(np.int32) - 1), 0
+                                    ).astype(np.uint8)
+        x_min, y_min, _, _ = self.circuit.extent
+        self._origin = (x_min, y_min)
+        u = (np.arange(1, SENSOR_PIXELS + 1, dtype=np.float32) - cam.centre_px) / (SENSOR_PIXELS / 2)
+        self._u = u
+        self._pixel_index = np.arange(1, SENSOR_PIXELS + 1, dtype=np.float32)
+        self.reset(seed)
+
+    # ------------------------------------------------------------------ sessions
+
+    def reset(self, seed: int | None = None) -> Frame:
+        """Start new sessions: random positions on the lap, lighting, floor, sensors. Returns the first frame."""
+        if seed is not None or not hasattr(self, "rng"):
+            self.rng = np.random.default_rng(seed)
+        rng, n, sc = self.rng, self.num_cars, self.config.scene
+        circuit = self.circuit
+        a = circuit.arrays
+        s_lap = rng.uniform(0.0, circuit.length_m, n)
+        piece = np.clip(np.searchsorted(a["cum_s"], s_lap, side="right") - 1, 0, len(circuit.pieces) - 1)
+        s_local = s_lap - a["cum_s"][piece]
+        lateral = self.config.start_lateral_m * rng.standard_normal(n)
+        x, y, h = np.empty(n), np.empty(n), np.empty(n)
+        for i in range(n):
+            pose = circuit.pieces[piece[i]].pose_at(float(s_local[i]))
+            x[i] = pose.x_m - lateral[i] * math.sin(pose.heading_rad)
+            y[i] = pose.y_m + lateral[i] * math.cos(pose.heading_rad)
+            h[i] = pose.heading_rad
+        self.x, self.y, self.heading = x, y, h
+        self.piece = piece.astype(np.int64)
+        self.lap = np.zeros(n, dtype=np.int64)
+        self.speed = np.full(n, self.config.vehicle.speed_m_s * 0.5)
+        self.steer = np.zeros(n)
+        self.sway = self.config.vehicle.sway_px * rng.standard_normal(n)
+        self.limited = a["speed_limited"][self.piece].copy()
+        self.time_s = 0.0
+
+        def draw(span):
+            return rng.uniform(span[0], span[1], n).astype(np.float32)
+
+        self.light = draw(sc.light_dn_per_ms)
+        self.floor_refl = draw(sc.floor_reflectance)
+        self.tape_refl = draw(sc.tape_reflectance)
+        vq, vt = draw(sc.vignetting_quad), draw(sc.vignetting_tilt)
+        g1, g2 = draw(sc.gradient_linear), draw(sc.gradient_quad)
+        u = self._u[None, :]
+        self._static_gain = ((1.0 - vq[:, None] * u ** 2 - vt[:, None] * u) *
+                             (1.0 + g1[:, None] * u + g2[:, None] * u ** 2)).astype(np.float32)
+        self._psf = psf_weights(draw(sc.psf_sigma_px))
+        self.shadow_on = rng.uniform(size=n) < sc.shadow_probability
+        self.shadow_depth = draw(sc.shadow_depth) * self.shadow_on
+        self.shadow_sigma = draw(sc.shadow_width_px) / 2.3548
+        self.shadow_centre = rng.uniform(1, SENSOR_PIXELS, n).astype(np.float32)
+        self.shadow_velocity = np.zeros(n, dtype=np.float32)
+        self.flicker_depth = draw(sc.flicker_depth)
+        self.flicker_phase = rng.uniform(0, 2 * np.pi, n).astype(np.float32)
+        cam = self.config.camera
+        self.student_sensor = Sensor.draw(rng, n, cam)
+        self.expert_sensor = Sensor.draw(rng, n, cam)
+        self.student_exposure_ms = np.full(n, self.config.student_exposure_ms, dtype=np.float32)
+        self.expert_exposure_ms = np.full(n, self.config.expert_exposure_ms, dtype=np.float32)
+        return self.observe()
+
+    # ------------------------------------------------------------------ rendering
+
+    def _scan_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """Floor-map cell coordinates (col, row) of every subsample of every car's scan line."""
+        la = self.config.camera.lookahead_m
+        c, s = np.cos(self.heading), np.sin(self.heading)
+        x0, y0 = self._origin
+        base_c = ((self.x + la * c - x0) / self._res).astype(np.float32)
+        base_r = ((self.y + la * s - y0) / self._res).astype(np.float32)
+        step_c = (-s / self._res).astype(np.float32)
+        step_r = (c / self._res).astype(np.float32)
+        col = base_c[:, None] + step_c[:, None] * self._offsets[None, :]
+        row = base_r[:, None] + step_r[:, None] * self._offsets[None, :]
+        return col, row
+
+    def render_irradiance(self, uniform_white: bool = False) -> np.ndarray:
+        """Relative irradiance on each car's pixels (N, 142), 1.0 = white at the centre, before exposure.
+
+        With ``uniform_white`` the camera looks at a uniform white target (for
+        the expert's flat-field calibration) under the same optics and light,
+        without the passing shadows (one calibrates in steady light).
+        """
+        n = self.num_cars
+        k = self.config.camera.subsamples
+        if uniform_white:
+            scene = np.ones((n, SENSOR_PIXELS + 4), dtype=np.float32)
+        else:
+            col, row = self._scan_points()
+            ci = col.astype(np.int32)
+            ri = row.astype(np.int32)
+            # points outside the map read floor; the map has a 1 m margin so this is rare
+            np.clip(ci, 0, self._cols - 1, out=ci)
+            np.clip(ri, 0, self._rows - 1, out=ri)
+            ri *= np.int32(self._cols)
+            ri += ci
+            codes = np.take(self._codes, ri)
+            centres = ri.reshape(n, SENSOR_PIXELS + 4, k)[:, _PAD_PX:-_PAD_PX, k // 2]
+            self._last_stripe_type = np.take(self._stripe_type, centres)
+            self._last_stripe_bit = np.take(self._stripe_bit, centres)
+            if k == 4:
+                # the 4 subsample codes of a pixel are 4 consecutive bytes: their sum
+                # is the top byte of (word * 0x01010101) (no byte sum exceeds 4 * 16 + 4)
+                words = codes.view(np.uint32)
+                sums = ((words * np.uint32(0x01010101)) >> np.uint32(24)).astype(np.uint8)
+            else:
+                sums = codes.reshape(n, SENSOR_PIXELS + 4, k).sum(axis=2, dtype=np.uint8)
+            self._last_sums = sums
+            white = (sums & np.uint8(15)).astype(np.float32)
+            black = (sums >> np.uint8(4)).astype(np.float32)
+            floor = self.floor_refl[:, None]
+            scene = white * ((1.0 - floor) / k)
+            scene += black * ((self.tape_refl[:, None] - floor) / k)
+            scene += floor
+        irr = blur(scene, self._psf)
+        irr *= self._static_gain
+        shaded = np.flatnonzero(self.shadow_on & (not uniform_white))
+        if shaded.size:
+            z = (self._pixel_index[None, :] - self.shadow_centre[shaded, None]) / self.shadow_sigma[shaded, None]
+            irr[shaded] *= 1.0 - self.shadow_depth[shaded, None] * np.exp(-0.5 * z * z)
+        return irr
+
+    def _truth(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """True state, piece state and centreline pixel of each car's scan line (after a render).
+
+        The piece state is the state of the piece under the centre of the scan
+        line, followed along the chain. On plain track (straights and arcs)
+        and on crossings the true state is what the scan line crosses, read
+        from the map without noise or optics, as the published classes are
+        defined (spec section 2): white reaching both borders is Crossing (on
+        a crossing piece), white reaching the left border and not the right
+        is LeftTurn, the mirror RightTurn, neither Straight. A crossing seen
+        at a slant therefore starts and ends with a few turn-like frames.
+        A marking is the true state when the scan line crosses at least half
+        of its stripes (3 of StartSpeedLimit's 5, 2 of EndSpeedLimit's 3, 1 of
+        FinishLine's 2), whichever piece its centre is on.
+        """
+        la = self.config.camera.lookahead_m
+        px = self.x + la * np.cos(self.heading)
+        py = self.y + la * np.sin(self.heading)
+        piece, s, d = self.circuit.advance(self.piece, px, py, steps=4)
+        # d: the scan-line centre lies d metres left of the centreline, so the
+        # centreline is d metres to its right: a larger pixel index
+        centre = self.config.camera.centre_px + d / self.config.camera.pixel_m
+        piece_state = self.circuit.arrays["state"][piece]
+        k = self.config.camera.subsamples
+        white = self._last_sums & np.uint8(15)
+        # output pixels 1..4 and 139..142 (the padded render starts at pixel -1)
+        left_white = white[:, 2:6].sum(axis=1) > 2 * k
+        right_white = white[:, -6:-2].sum(axis=1) > 2 * k
+        visual = np.where(left_white & ~right_white, _LEFT, np.where(right_white & ~left_white, _RIGHT,
+                          np.where(left_white & right_white, piece_state, _STRAIGHT)))
+        truth = np.where(np.isin(piece_state, (_STRAIGHT, _LEFT, _RIGHT, _CROSSING)), visual, piece_state)
+        truth = np.where(np.isin(piece_state, _MARKING_STATES), visual, truth)
+        # a marking is in view when the scan line crosses at least half of its stripes
+        best = np.zeros(self.num_cars)
+        for code, (state, count) in _MARKINGS.items():
+            bits = np.bitwise_or.reduce(np.where(self._last_stripe_type == code, self._last_stripe_bit, 0), axis=1)
+            seen = _POPCOUNT[bits] / count
+            take = (seen >= 0.5) & (seen > best)
+            truth = np.where(take, state, truth)
+            best = np.where(take, seen, best)
+        return truth, piece_state, centre
+
+    def observe(self) -> Frame:
+        """Render both cameras at the current poses (advances the noise generator)."""
+        irr = self.render_irradiance()
+        t = self.time_s
+        cam = self.config.camera
+        student_light = self.light * flicker_gain(self.flicker_depth, self.flicker_phase, t, self.student_exposure_ms)
+        expert_light = self.light * flicker_gain(self.flicker_depth, self.flicker_phase, t, self.expert_exposure_ms)
+        student = expose(irr, self.student_exposure_ms, student_light, self.student_sensor, cam, self.rng)
+        expert = expose(irr, self.expert_exposure_ms, expert_light, self.expert_sensor, cam, self.rng)
+        truth, piece_state, centre = self._truth()
+        self._last_centre = centre
+        _, _, d_car = self.circuit.advance(self.piece, self.x, self.y, steps=0)
+        return Frame(student=student, expert=expert, truth=truth, piece_state=piece_state, true_centre_px=centre,
+                     student_exposure_ms=self.student_exposure_ms.copy(),
+                     expert_exposure_ms=self.expert_exposure_ms.copy(), light_dn_per_ms=self.light.copy(),
+                     time_s=t, x_m=self.x.copy(), y_m=self.y.copy(), heading_rad=self.heading.copy(),
+                     speed_m_s=self.speed.copy(), piece=self.piece.copy(), lap=self.lap.copy(),
+                     off_track=np.abs(d_car) > self.circuit.track_width_m / 2)
+
+    def calibration_lines(self, frames: int = 200, camera: str = "expert") -> np.ndarray:
+        """Lines of one camera looking at a uniform white target, ``(frames, N, 143)`` uint8.
+
+        This is how the expert's flat field is taken (spec section 6: p90 of
+        ~200 frames on a uniform white surface). Uses the camera's current exposure.
+        """
+        if camera not in ("expert", "student"):
+            raise SimError(f"camera = {camera!r}: expected 'expert' or 'student'")
+        sensor = self.expert_sensor if camera == "expert" else self.student_sensor
+        exposure = self.expert_exposure_ms if camera == "expert" else self.student_exposure_ms
+        irr = self.render_irradiance(uniform_white=True)
+        return np.stack([expose(irr, exposure, self.light, sensor, self.config.camera, self.rng)
+                         for _ in range(frames)])
+
+    # ------------------------------------------------------------------ dynamics
+
+    def step(self, line_centre_px: np.ndarray | None = None, states: np.ndarray | None = None,
+             expert_exposure_ms: np.ndarray | float | None = None) -> Frame:
+        """Drive every car one frame period and return the next frame.
+
+        Args:
+            line_centre_px: where the driver sees the track centre on the scan
+                line (output pixel index), per car; NaN steers straight on.
+                None follows the true centreline (an oracle driver).
+            states: the states the driver recognised in the last frame; a
+                StartSpeedLimit / EndSpeedLimit opens / closes the speed-limit
+                zone. None uses the map's zones.
+            expert_exposure_ms: Cam-CVA's exposure for the next frame (the
+                expert's auto-exposure); None keeps the current one.
+        """
+        n, vc, cam = self.num_cars, self.config.vehicle, self.config.camera
+        dt = vc.dt_s
+        if line_centre_px is None:
+            centre = self._last_centre
+        else:
+            centre = np.asarray(line_centre_px, dtype=np.float64)
+            if centre.shape != (n,):
+                raise SimError(f"line_centre_px has shape {centre.shape}: expected ({n},), one per car")
+        if states is None:
+            self.limited = self.circuit.arrays["speed_limited"][self.piece]
+        else:
+            states = np.asarray(states)
+            if states.shape != (n,):
+                raise SimError(f"states has shape {states.shape}: expected ({n},), one per car")
+            self.limited = np.where(states == _START, True, np.where(states == _END, False, self.limited))
+        if expert_exposure_ms is not None:
+            exp = np.broadcast_to(np.asarray(expert_exposure_ms, dtype=np.float32), (n,))
+            if not np.all((exp >= 0.01) & (exp <= 94.4)):
+                raise SimError("expert_exposure_ms outside the MLX75306's 0.01-94.4 ms integration range")
+            self.expert_exposure_ms = exp.copy()
+        # sway: Ornstein-Uhlenbeck aim offset
+        rng = self.rng
+        decay = math.exp(-dt / vc.sway_tau_s)
+        self.sway = self.sway * decay + vc.sway_px * math.sqrt(1 - decay ** 2) * rng.standard_normal(n)
+        known = np.isfinite(centre)
+        aim_px = np.where(known, centre, cam.centre_px) + self.sway
+        target = steer_towards(-(aim_px - cam.centre_px) * cam.pixel_m, cam.lookahead_m, vc)
+        # a driver that does not see the track goes straight on (through a crossing)
+        target = np.where(known, target, 0.0)
+        self.steer += (target - self.steer) * min(1.0, dt / vc.steer_tau_s)
+        v_target = np.where(self.limited, vc.limited_speed_m_s, vc.speed_m_s)
+        self.speed += (v_target - self.speed) * min(1.0, dt / vc.speed_tau_s)
+        self.x, self.y, self.heading = integrate(self.x, self.y, self.heading, self.speed, self.steer, dt,
+                                                 vc.wheelbase_m)
+        before = self.piece
+        self.piece, _, _ = self.circuit.advance(self.piece, self.x, self.y, steps=2)
+        self.lap += (self.piece < before) & (before - self.piece > len(self.circuit.pieces) // 2)
+        self.time_s += dt
+        self._drift_scene()
+        return self.observe()
+
+    def _drift_scene(self) -> None:
+        """Slow changes within a session: light steps, floor reflectance, shadow motion."""
+        rng, n, sc = self.rng, self.num_cars, self.config.scene
+        steps = rng.uniform(size=n) < sc.light_step_per_frame
+        if np.any(steps):
+            factor = rng.uniform(sc.light_step_factor[0], sc.light_step_factor[1], n).astype(np.float32)
+            lo, hi = sc.light_dn_per_ms
+            self.light = np.where(steps, np.clip(self.light * factor, 0.5 * lo, 2.0 * hi), self.light)
+        lo, hi = sc.floor_reflectance
+        self.floor_refl = np.clip(self.floor_refl + sc.floor_drift_per_frame *
+                                  rng.standard_normal(n, dtype=np.float32), lo, hi)
+        self.shadow_velocity = np.clip(self.shadow_velocity + 0.05 * rng.standard_normal(n, dtype=np.float32),
+                                       -0.5, 0.5)
+        self.shadow_centre = np.mod(self.shadow_centre + self.shadow_velocity, SENSOR_PIXELS + 40) - 20
