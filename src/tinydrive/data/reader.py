@@ -227,6 +227,10 @@ def _find_root(entries: list[tuple[str, bytes]], path: Path, kind: str) -> tuple
     )
 
 
+#: Files a dataset root may hold beside its split folders; they are not images.
+SIDECAR_FILES = frozenset({"manifest.csv", "generate.json", "README.md", "README.txt", "README"})
+
+
 def _scan_entries(entries: list[tuple[str, bytes]], name: str, locate: Callable[[str], str]) -> ScanResult:
     """Decode every entry ``ROOT/split/State/file`` and collect every problem.
 
@@ -238,6 +242,8 @@ def _scan_entries(entries: list[tuple[str, bytes]], name: str, locate: Callable[
     columns: dict[str, tuple[list, list, list, list]] = {}
     for rel, data in entries:
         parts = rel.split("/")
+        if len(parts) == 2 and parts[1] in SIDECAR_FILES:
+            continue  # the dataset's own description (tinydrive sim generate writes these)
         if len(parts) != 4:
             problems.append(Problem(locate(rel), f"file outside a state folder: expected {EXPECTED_LAYOUT}"))
             continue

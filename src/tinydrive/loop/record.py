@@ -1,0 +1,198 @@
+"""Datasets from the world, in the published layout: ``tinydrive sim generate``.
+
+A fleet of cars drives the circuit with the expert at the wheel (Cam-CVA
+auto-exposed); Cam-VNN records every car's view at the set's fixed exposure
+(``--exposure-ms``: 1.0 gives a Dset-1.0-like set). Each state's frames are
+kept until its quota is met and written as consecutive file numbers, car by
+car in time order, like the published recordings where every state is one
+continuous run. The training and test splits come from different sessions
+(different cars, lighting and sensors), so the test split shares nothing
+with the training split.
+
+The output directory::
+
+    DIR/
+      training/<State>/<n>Image.jpeg    143 x 1 grayscale JPEG, quality 75
+      test/<State>/<n>Image.jpeg
+      manifest.csv                      one row per file: split, state, file, car, step,
+                                        time_s, exposure_ms, expert_exposure_ms,
+                                        light_dn_per_ms, truth, expert, seed
+      generate.json                     the configuration and the counts
+
+The same configuration and seed give byte-identical files.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from tinydrive import __version__
+from tinydrive.data.dataset import Dataset, Split
+from tinydrive.data.lut import apply_published_lut
+from tinydrive.data.writer import write_dataset
+from tinydrive.errors import ConfigError, SimError
+from tinydrive.expert.drive import DriveConfig, ExpertDrive
+from tinydrive.sim.world import VectorWorld, WorldConfig
+from tinydrive.states import NUM_STATES, STATES
+
+_SPLITS = ("training", "test")
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """What ``tinydrive sim generate`` makes.
+
+    Attributes:
+        exposure_ms: Cam-VNN's fixed exposure for the whole set.
+        per_class, test_per_class: frames per state in the training / test split.
+        seed: everything random derives from it.
+        cars: cars driving at once (sessions per split).
+        stride: keep every ``stride``-th frame of a car (5 ms frames are nearly identical).
+        label: state folder from the map (``"truth"``) or from the expert (``"expert"``).
+        published_lut: store lines through the published lookup table, like
+            the published files (``False``: raw sensor values).
+        max_steps: frames per car before giving up on a state's quota.
+        world, drive: the world and how the expert drives.
+    """
+
+    exposure_ms: float = 1.0
+    per_class: int = 1000
+    test_per_class: int = 300
+    seed: int = 0
+    cars: int = 64
+    stride: int = 4
+    label: str = "truth"
+    published_lut: bool = True
+    max_steps: int = 20000
+    world: WorldConfig = field(default_factory=WorldConfig)
+    drive: DriveConfig = field(default_factory=DriveConfig)
+
+    def __post_init__(self) -> None:
+        if self.per_class < 1 or self.test_per_class < 0:
+            raise ConfigError(f"per_class = {self.per_class}, test_per_class = {self.test_per_class}: expected "
+                              f"per_class >= 1 and test_per_class >= 0")
+        if self.label not in ("truth", "expert"):
+            raise ConfigError(f"label = {self.label!r}: expected 'truth' or 'expert'")
+        if self.cars < 1 or self.stride < 1 or self.max_steps < 1:
+            raise ConfigError("cars, stride and max_steps must be >= 1")
+        replace(self.world, student_exposure_ms=self.exposure_ms)  # validates the exposure
+
+
+@dataclass
+class GeneratedSplit:
+    """The frames collected for one split, in file order."""
+
+    lines: np.ndarray
+    states: np.ndarray
+    columns: dict[str, np.ndarray]
+
+
+def collect(config: GenerateConfig, split: str, seed: int, quota: int, progress=None) -> GeneratedSplit:
+    """Drive one fleet until every state has ``quota`` frames; return them in file order.
+
+    Raises:
+        SimError: some state did not reach its quota within ``max_steps``
+            frames per car (the circuit may lack it); names the states and counts.
+    """
+    world = VectorWorld(config.cars, replace(config.world, student_exposure_ms=config.exposure_ms), seed=seed)
+    drive = ExpertDrive(world, config.drive)
+    step = drive.reset()
+    counts = np.zeros(NUM_STATES, dtype=np.int64)
+    kept: list[dict[str, np.ndarray]] = []
+    for t in range(config.max_steps):
+        if t % config.stride == 0:
+            f = step.frame
+            label = f.truth if config.label == "truth" else step.expert_state
+            take = np.zeros(config.cars, dtype=bool)
+            for car in range(config.cars):  # in car order, so the quota cut is deterministic
+                if counts[label[car]] < quota:
+                    counts[label[car]] += 1
+                    take[car] = True
+            if np.any(take):
+                idx = np.flatnonzero(take)
+                kept.append({"line": f.student[idx], "state": label[idx], "car": idx,
+                             "step": np.full(idx.size, t), "time_s": np.full(idx.size, f.time_s),
+                             "exposure_ms": f.student_exposure_ms[idx],
+                             "expert_exposure_ms": f.expert_exposure_ms[idx],
+                             "light_dn_per_ms": f.light_dn_per_ms[idx], "truth": f.truth[idx],
+                             "expert": step.expert_state[idx]})
+            if progress is not None:
+                progress(split, int(counts.sum()), quota * NUM_STATES)
+            if np.all(counts >= quota):
+                break
+        step = drive.step()
+    if not np.all(counts >= quota):
+        short = ", ".join(f"{STATES[i]} {counts[i]}/{quota}" for i in range(NUM_STATES) if counts[i] < quota)
+        raise SimError(f"{split}: after {config.max_steps} frames per car some states are short of their quota "
+                       f"({short}); does the circuit {config.world.circuit!r} contain them? raise max_steps or "
+                       f"cars")
+    cols = {k: np.concatenate([b[k] for b in kept]) for k in kept[0]}
+    # file order: by state, then car, then time: each car's visit is one continuous run
+    order = np.lexsort((cols["step"], cols["car"], cols["state"]))
+    cols = {k: v[order] for k, v in cols.items()}
+    lines = cols.pop("line")
+    if config.published_lut:
+        lines = apply_published_lut(lines)
+    return GeneratedSplit(lines=lines, states=cols["state"].astype(np.int64), columns=cols)
+
+
+def generate(config: GenerateConfig, out: str | Path, progress=None) -> dict:
+    """Write a dataset from the world into ``out`` (see the module docstring); return its summary.
+
+    Raises:
+        SimError: ``out`` already holds a generated set, or a state's quota was not met.
+        DatasetError: a file to be written already exists (nothing is overwritten).
+    """
+    out = Path(out)
+    if (out / "manifest.csv").exists() or (out / "generate.json").exists():
+        raise SimError(f"{out}: already holds a generated dataset (manifest.csv); choose a new --out")
+    seeds = np.random.SeedSequence(config.seed).spawn(len(_SPLITS))
+    quotas = {"training": config.per_class, "test": config.test_per_class}
+    splits, generated = {}, {}
+    for name, ss in zip(_SPLITS, seeds):
+        if quotas[name] == 0:
+            continue
+        g = collect(config, name, int(ss.generate_state(1)[0]), quotas[name], progress)
+        generated[name] = g
+        frames = np.zeros(len(g.states), dtype=np.int64)
+        for state in range(NUM_STATES):  # file numbers count up within each state folder
+            rows = np.flatnonzero(g.states == state)
+            frames[rows] = np.arange(rows.size)
+        g.columns["frame"] = frames
+        splits[name] = Split(g.lines, g.states, [""] * len(g.states), frames)
+    dataset = Dataset(name=out.name, splits=splits)
+    paths = write_dataset(dataset, out, keep_names=False)
+    with open(out / "manifest.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["split", "state", "file", "car", "step", "time_s", "exposure_ms", "expert_exposure_ms",
+                         "light_dn_per_ms", "truth", "expert", "seed"])
+        k = 0
+        for name in splits:
+            c = generated[name].columns
+            for i in range(len(generated[name].states)):
+                writer.writerow([name, STATES[c["state"][i]], paths[k].relative_to(out).as_posix(), int(c["car"][i]),
+                                 int(c["step"][i]), f"{c['time_s'][i]:.4f}", f"{c['exposure_ms'][i]:.4f}",
+                                 f"{c['expert_exposure_ms'][i]:.4f}", f"{c['light_dn_per_ms'][i]:.3f}",
+                                 STATES[c["truth"][i]], STATES[c["expert"][i]], config.seed])
+                k += 1
+    summary = {"tinydrive": __version__, "config": _jsonable(asdict(config)),
+               "counts": {name: s.counts() for name, s in splits.items()},
+               "expert_agreement": {name: float(np.mean(generated[name].columns["truth"]
+                                                        == generated[name].columns["expert"]))
+                                    for name in splits},
+               "files": len(paths)}
+    (out / "generate.json").write_text(json.dumps(summary, indent=1) + "\n")
+    return summary
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    return obj
