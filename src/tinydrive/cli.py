@@ -26,6 +26,12 @@ app = typer.Typer(
 )
 data_app = typer.Typer(help="Inspect datasets in the published layout.", no_args_is_help=True)
 app.add_typer(data_app, name="data")
+sim_app = typer.Typer(help="The track world: generate datasets, look at what the car sees, check circuits.",
+                      no_args_is_help=True)
+app.add_typer(sim_app, name="sim")
+expert_app = typer.Typer(help="The handcrafted expert (CVA): its accuracy on recordings and on the track.",
+                         no_args_is_help=True)
+app.add_typer(expert_app, name="expert")
 
 _state = {"debug": bool(os.environ.get("TINYDRIVE_DEBUG"))}
 
@@ -234,6 +240,201 @@ def evaluate(
         _print_json(report)
     else:
         typer.echo(render_eval(report))
+
+
+# --------------------------------------------------------------------------
+# sim
+
+
+def _progress_bar(label: str, quiet: bool):
+    """A rich progress callback ``(task, done, total)`` on stderr, or None when quiet."""
+    if quiet:
+        return None, None
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from rich.console import Console
+
+    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                   console=Console(stderr=True), transient=False)
+    tasks: dict[str, int] = {}
+
+    def update(task: str, done: int, total: int) -> None:
+        if task not in tasks:
+            tasks[task] = bar.add_task(f"{label} {task}", total=total)
+        bar.update(tasks[task], completed=done)
+
+    return bar, update
+
+
+def _world_config(circuit: str, light: Optional[str], frame_ms: Optional[float] = None, **changes):
+    from dataclasses import replace
+
+    from tinydrive.sim.camera import SceneRanges
+    from tinydrive.sim.track import circuit_by_name
+    from tinydrive.sim.vehicle import VehicleConfig
+    from tinydrive.sim.world import WorldConfig
+
+    circuit_by_name(circuit)  # validate early, with the file's own error
+    scene = SceneRanges()
+    if light:
+        try:
+            parts = [float(x) for x in light.split(",")]
+        except ValueError:
+            raise typer.BadParameter(f"--light {light!r}: expected DN/ms as a number or LOW,HIGH") from None
+        if len(parts) not in (1, 2):
+            raise typer.BadParameter(f"--light {light!r}: expected one number or LOW,HIGH")
+        scene = scene.with_light(parts[0] if len(parts) == 1 else (parts[0], parts[1]))
+    vehicle = VehicleConfig() if frame_ms is None else VehicleConfig(frame_period_ms=frame_ms)
+    return replace(WorldConfig(circuit=circuit, scene=scene, vehicle=vehicle), **changes)
+
+
+@sim_app.command("generate")
+def sim_generate(
+    out: Path = typer.Option(..., "--out", "-o", help="Output folder (the dataset root, e.g. sets/Dset-1.0)."),
+    exposure_ms: float = typer.Option(1.0, "--exposure-ms", help="Cam-VNN's fixed exposure for the set."),
+    per_class: int = typer.Option(1000, "--per-class", help="Training frames per state."),
+    test_per_class: int = typer.Option(300, "--test-per-class", help="Test frames per state (0: no test split)."),
+    seed: int = typer.Option(0, "--seed", help="Everything random derives from it."),
+    circuit: str = typer.Option("figure-eight", "--circuit", help="Built-in circuit name or a .yaml/.json file."),
+    light: Optional[str] = typer.Option(None, "--light", help="White level in DN per ms: a number or LOW,HIGH "
+                                        "(default 85,125)."),
+    cars: int = typer.Option(64, "--cars", help="Cars (recording sessions) per split."),
+    stride: int = typer.Option(4, "--stride", help="Keep every n-th frame of a car."),
+    label: str = typer.Option("truth", "--label", help="State folders from the map (truth) or the expert."),
+    raw: bool = typer.Option(False, "--raw", help="Store raw sensor values, not through the published lookup "
+                             "table."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    """Write a dataset from the world in the published layout, with a manifest."""
+    from tinydrive.loop.record import GenerateConfig, generate
+
+    config = GenerateConfig(exposure_ms=exposure_ms, per_class=per_class, test_per_class=test_per_class,
+                            seed=seed, cars=cars, stride=stride, label=label, published_lut=not raw,
+                            world=_world_config(circuit, light))
+    start = time.perf_counter()
+    bar, update = _progress_bar("collecting", quiet)
+    if bar is not None:
+        with bar:
+            summary = generate(config, out, progress=update)
+    else:
+        summary = generate(config, out)
+    agreement = ", ".join(f"{k} {100 * v:.1f} %" for k, v in summary["expert_agreement"].items())
+    _err(f"wrote {summary['files']} files to {out} in {time.perf_counter() - start:.1f} s "
+         f"(expert agrees with the map on {agreement})")
+    typer.echo(str(out))
+
+
+@sim_app.command("show")
+def sim_show(
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Write a PNG here instead of opening a window."),
+    frames: int = typer.Option(3000, "--frames", help="Frames to drive (5 ms each)."),
+    seed: int = typer.Option(0, "--seed"),
+    circuit: str = typer.Option("figure-eight", "--circuit", help="Built-in circuit name or a .yaml/.json file."),
+    exposure_ms: float = typer.Option(1.0, "--exposure-ms", help="Cam-VNN's fixed exposure."),
+    light: Optional[str] = typer.Option(None, "--light", help="White level in DN per ms (number or LOW,HIGH)."),
+) -> None:
+    """Draw the track map with the car's path and a waterfall of both cameras with the states."""
+    import matplotlib
+
+    from tinydrive.report.show import ShowConfig, show
+
+    if out is None and matplotlib.get_backend().lower() in ("agg", "pdf", "svg", "ps", "cairo", "template"):
+        out = Path("sim-show.png")
+        _err(f"no display (matplotlib backend {matplotlib.get_backend()}): writing {out}")
+    written = show(ShowConfig(frames=frames, seed=seed,
+                              world=_world_config(circuit, light, student_exposure_ms=exposure_ms)), out)
+    if written is not None:
+        typer.echo(str(written))
+
+
+@sim_app.command("check")
+def sim_check(
+    circuit: str = typer.Argument("figure-eight", help="Built-in circuit name or a .yaml/.json file."),
+    as_json: bool = typer.Option(False, "--json", help="Machine-readable output."),
+) -> None:
+    """Validate a circuit file and list its pieces (errors name the piece and field)."""
+    import math
+
+    from tinydrive.sim.track import circuit_by_name
+
+    c = circuit_by_name(circuit)
+    if as_json:
+        _print_json(c.to_json())
+        return
+    typer.echo(f"{c.name}: {len(c.pieces)} pieces, lap {c.length_m:.2f} m, track {c.track_width_m} m "
+               f"(from {c.source})")
+    for p in c.pieces:
+        typer.echo(f"  {p.index:>3} {p.type:<18} {p.length_m:6.3f} m  starts at ({p.start.x_m:7.3f}, "
+                   f"{p.start.y_m:7.3f}) heading {math.degrees(p.start.heading_rad):7.1f} deg  -> {p.state}")
+
+
+# --------------------------------------------------------------------------
+# expert
+
+
+@expert_app.command("eval")
+def expert_eval(
+    data: Optional[list[Path]] = typer.Option(None, "--data", "-d", help="Published-layout dataset(s); default: "
+                                              "Dset-2.0, Dset-1.5 and Dset-1.0 from TINYDRIVE_DATA."),
+    split: str = typer.Option("test", "--split", help="Split to score."),
+    raw: bool = typer.Option(False, "--raw", help="The lines are raw sensor values (no published lookup table)."),
+    skip_bad: bool = typer.Option(False, "--skip-bad", help="Load the good files, list the bad ones."),
+    as_json: bool = typer.Option(False, "--json", help="Machine-readable output."),
+) -> None:
+    """The expert (CVA) on recorded sets: one stream per state in file-number order, accuracy per state."""
+    from tinydrive.expert.cva import CVAConfig
+    from tinydrive.expert.evaluate import published_accuracy
+    from tinydrive.states import STATES
+
+    paths = list(data) if data else [_published(name) for name in DEFAULT_TRAIN_SETS]
+    results = []
+    for path, ds in _load(paths, skip_bad):
+        score = published_accuracy(ds, split=split, config=CVAConfig(input="raw" if raw else "published"))
+        results.append({"data": str(path), "name": ds.name, **score.to_json()})
+    if as_json:
+        _print_json(results)
+        return
+    typer.echo(f"{'set':<14}{'frames':>7}{'acc %':>8}  " + " ".join(f"{s[:8]:>8}" for s in STATES))
+    for r in results:
+        per = " ".join(f"{100 * v:8.1f}" if v is not None else f"{'-':>8}" for v in r["per_state"].values())
+        typer.echo(f"{r['name']:<14}{r['frames']:>7}{100 * r['accuracy']:8.2f}  {per}")
+
+
+@expert_app.command("stream")
+def expert_stream(
+    exposure: str = typer.Option("auto", "--exposure", help="auto (PID) or a fixed Cam-CVA exposure in ms."),
+    cars: int = typer.Option(32, "--cars"),
+    frames: int = typer.Option(3000, "--frames", help="Frames per car (5 ms each)."),
+    seed: int = typer.Option(0, "--seed"),
+    circuit: str = typer.Option("figure-eight", "--circuit"),
+    light: Optional[str] = typer.Option("100", "--light", help="White level in DN per ms (number or LOW,HIGH); "
+                                        "default nominal 100."),
+    as_json: bool = typer.Option(False, "--json", help="Machine-readable output."),
+) -> None:
+    """The expert driving the simulated track: its accuracy against the map, on the stream."""
+    from tinydrive.expert.drive import DriveConfig
+    from tinydrive.expert.evaluate import fixed_exposure, stream_accuracy
+    from tinydrive.sim.camera import SceneRanges
+
+    world = _world_config(circuit, light)
+    if light == "100":
+        from dataclasses import replace
+
+        world = replace(world, scene=SceneRanges.nominal())
+    drive = DriveConfig()
+    if exposure != "auto":
+        try:
+            world, drive = fixed_exposure(float(exposure), drive, world)
+        except ValueError:
+            raise typer.BadParameter(f"--exposure {exposure!r}: expected auto or a number of ms") from None
+    score = stream_accuracy(world, drive, cars=cars, frames=frames, seed=seed)
+    if as_json:
+        _print_json({"exposure": exposure, "light": light, **score.to_json()})
+        return
+    typer.echo(f"expert on {score.frames:,} frames ({cars} cars x {frames}), exposure {exposure}: "
+               f"{100 * score.accuracy:.2f} %")
+    for state, recall in score.per_state().items():
+        typer.echo(f"  {state:<16} {'-' if recall is None else f'{100 * recall:.2f} %'}")
 
 
 def main() -> None:

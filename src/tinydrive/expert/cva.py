@@ -23,8 +23,9 @@ vectorized over many streams (one per car):
    LeftTurn; only the left one: RightTurn; no edge at all: uniform.
 5. **Temporal context.** Uniform is Crossing only soon after Straight, or
    after Crossing (otherwise the track is lost); unclear and lost frames hold the last
-   output; a majority vote over the last ``vote_frames`` decisions; a
-   recognised marking stays latched while its stripes are in view (a latched
+   output; a majority vote over the last ``vote_frames`` decisions (changes
+   among Straight and the turns take effect at once); a
+   recognised marking stays latched while half its stripes are in view (a latched
    EndSpeedLimit becomes StartSpeedLimit when 4 or more stripes appear).
 6. **Steering.** The track centre (mid-boundaries, or one boundary minus
    half the track width in turns) in output pixel indices; NaN when unknown.
@@ -54,6 +55,7 @@ STRAIGHT = STATE_INDEX["Straight"]
 #: Per-frame outcomes that are not states.
 UNIFORM, UNCLEAR, LOST = -2, -3, -1
 _MARKINGS = (START, END, FINISH)
+_TRACK = (STRAIGHT, LEFT, RIGHT)
 
 
 @dataclass(frozen=True)
@@ -63,7 +65,8 @@ class CVAConfig:
     Attributes:
         input: ``"raw"`` (sensor values) or ``"published"`` (lines through the
             published lookup table, inverted first).
-        first_px, last_px: output columns used (spec: 2..140 for the published data).
+        first_px, last_px: output columns used (default: 1..142 for raw lines,
+            2..140 for published ones, whose columns 0, 1 and 142 are constant).
         edge_threshold_dn: minimum |s[i+1] - s[i-1]| of an edge, in DN.
         dark_level, white_level: fractions of the frame's white level (P95)
             for a stripe's inside and outside (spec section 6: 0.45, 0.65).
@@ -74,6 +77,8 @@ class CVAConfig:
         white_margin_px: white must lie this close outside a stripe.
         narrow_px, wide_px: stripe width ranges (inclusive).
         vote_frames: length of the majority vote.
+        direct_track_states: changes between Straight, LeftTurn and RightTurn
+            take effect at once, without the vote.
         half_width_px: half the track interior in pixels (78 px / 2, spec section 2).
         turn_offset_px: from the one visible (outer) boundary to the centreline
             in a turn; the scan line cuts the curved band obliquely, so this is
@@ -81,12 +86,14 @@ class CVAConfig:
         crossing_memory_frames: uniform frames count as Crossing within this
             many frames of the last Straight.
         latch_release_frames: frames without stripes before a latched marking ends.
+        end_offset_px: 3 stripes further than this from the track centre are
+            not an EndSpeedLimit (they are part of a StartSpeedLimit).
         min_white_dn: below this white level the frame is too dark to read (lost).
     """
 
     input: str = "raw"
-    first_px: int = 2
-    last_px: int = 140
+    first_px: int | None = None
+    last_px: int | None = None
     edge_threshold_dn: float = 50.0
     dark_level: float = 0.45
     white_level: float = 0.65
@@ -96,15 +103,23 @@ class CVAConfig:
     narrow_px: tuple[int, int] = (5, 11)
     wide_px: tuple[int, int] = (12, 22)
     vote_frames: int = 3
+    direct_track_states: bool = True
     half_width_px: float = 39.0
     turn_offset_px: float = 47.0
     crossing_memory_frames: int = 100
     latch_release_frames: int = 1
+    end_offset_px: float = 8.0
     min_white_dn: float = 20.0
 
     def __post_init__(self) -> None:
         if self.input not in ("raw", "published"):
             raise ConfigError(f"CVAConfig.input = {self.input!r}: expected 'raw' or 'published'")
+        # raw lines: every sensor pixel (1..142); published lines: 2..140, as
+        # columns 0, 1 and 142 are constants there (spec section 0.2, 6)
+        if self.first_px is None:
+            object.__setattr__(self, "first_px", 1 if self.input == "raw" else 2)
+        if self.last_px is None:
+            object.__setattr__(self, "last_px", LINE_WIDTH - 1 if self.input == "raw" else LINE_WIDTH - 3)
         if not 0 <= self.first_px < self.last_px < LINE_WIDTH:
             raise ConfigError(f"CVAConfig.first_px/last_px = {self.first_px}/{self.last_px}: expected "
                               f"0 <= first < last < {LINE_WIDTH}")
@@ -268,10 +283,16 @@ class CVA:
         fall_pos = np.nonzero(fall)
         lo = np.clip(rise_pos[1] - 2 - win, 0, width)
         hi = np.clip(rise_pos[1] - 1, 0, width)
-        ok_rise = white_cum[rise_pos[0], hi] - white_cum[rise_pos[0], lo] == 0
+        # ... and the black line itself in view (not only its blur at the border)
+        dark_cum = np.concatenate([np.zeros((n, 1), np.int64), np.cumsum(dark, axis=1)], axis=1)
+        lo_d = np.clip(rise_pos[1] - 6, 0, width)
+        ok_rise = ((white_cum[rise_pos[0], hi] - white_cum[rise_pos[0], lo] == 0)
+                   & (dark_cum[rise_pos[0], hi + 1] - dark_cum[rise_pos[0], lo_d] > 0))
         lo = np.clip(fall_pos[1] + 2, 0, width)
         hi = np.clip(fall_pos[1] + 3 + win, 0, width)
-        ok_fall = white_cum[fall_pos[0], hi] - white_cum[fall_pos[0], lo] == 0
+        hi_d = np.clip(fall_pos[1] + 6, 0, width)
+        ok_fall = ((white_cum[fall_pos[0], hi] - white_cum[fall_pos[0], lo] == 0)
+                   & (dark_cum[fall_pos[0], hi_d] - dark_cum[fall_pos[0], fall_pos[1]] > 0))
         left_rise = np.full(n, width, dtype=np.int64)
         np.minimum.at(left_rise, rise_pos[0][ok_rise], rise_pos[1][ok_rise])
         right_fall = np.full(n, -1, dtype=np.int64)
@@ -289,12 +310,16 @@ class CVA:
         decision[(narrow >= 1) & (narrow <= 2) & (wide == 0)] = UNCLEAR
         decision[(wide >= 1) & (narrow <= 1)] = FINISH
         decision[narrow == 3] = END
+        # EndSpeedLimit's 3 stripes are centred on the track (spec: offset -1..0 px);
+        # 3 stripes off-centre are the first or last of a StartSpeedLimit's 5
+        both = left_ok & right_ok
+        offset = (stripe_lo + stripe_hi) / 2 - (left_rise + right_fall) / 2
+        decision[(narrow == 3) & both & (np.abs(offset) > c.end_offset_px)] = UNCLEAR
         decision[narrow >= 4] = START
         decision[white_dn < c.min_white_dn] = LOST
 
         first = c.first_px
         centre = np.full(n, np.nan)
-        both = left_ok & right_ok
         centre[both] = (left_rise[both] + right_fall[both]) / 2 + first
         only_r = ~left_ok & right_ok
         centre[only_r] = right_fall[only_r] - c.turn_offset_px + first
@@ -336,9 +361,16 @@ class CVA:
         self.history = np.roll(self.history, -1, axis=1)
         self.history[:, -1] = dec
         voted = _majority(self.history)
+        if self.config.direct_track_states:
+            # between Straight and the turns the boundaries alone decide, frame by
+            # frame: they do not flicker, and a vote would only add lag
+            direct = np.isin(dec, _TRACK) & np.isin(prev, _TRACK)
+            voted = np.where(direct, dec, voted)
         out = np.where(voted == LOST, prev, voted)
         # latch: a marking stays until its stripes have been out of view for a few frames
-        stripes = np.where(self.latched == FINISH, fa.wide > 0, fa.narrow > 0)
+        # ... while at least half of its stripes are in view (3 of 5, 2 of 3, 1 of 2)
+        stripes = np.where(self.latched == FINISH, fa.wide >= 1,
+                           np.where(self.latched == START, fa.narrow >= 3, fa.narrow >= 2))
         self.latch_missing = np.where(stripes, 0, self.latch_missing + 1)
         holding = np.isin(self.latched, _MARKINGS) & (self.latch_missing < self.config.latch_release_frames)
         new_marking = np.isin(out, _MARKINGS)

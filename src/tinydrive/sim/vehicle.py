@@ -42,7 +42,7 @@ class VehicleConfig:
     speed_tau_s: float = 0.3
     steer_tau_s: float = 0.05
     frame_period_ms: float = 5.0
-    sway_px: float = 8.0
+    sway_px: float = 6.0
     sway_tau_s: float = 2.0
 
     def __post_init__(self) -> None:

@@ -286,7 +286,8 @@ class VectorWorld:
         from the map without noise or optics, as the published classes are
         defined (spec section 2): white reaching both borders is Crossing (on
         a crossing piece), white reaching the left border and not the right
-        is LeftTurn, the mirror RightTurn, neither Straight. A crossing seen
+        is LeftTurn (most of pixels 1-3 on white, no edge line in pixels
+        1-2), the mirror RightTurn, neither Straight. A crossing seen
         at a slant therefore starts and ends with a few turn-like frames.
         A marking is the true state when the scan line crosses at least half
         of its stripes (3 of StartSpeedLimit's 5, 2 of EndSpeedLimit's 3, 1 of
@@ -302,9 +303,11 @@ class VectorWorld:
         piece_state = self.circuit.arrays["state"][piece]
         k = self.config.camera.subsamples
         white = self._last_sums & np.uint8(15)
-        # output pixels 1..4 and 139..142 (the padded render starts at pixel -1)
-        left_white = white[:, 2:6].sum(axis=1) > 2 * k
-        right_white = white[:, -6:-2].sum(axis=1) > 2 * k
+        black = self._last_sums >> np.uint8(4)
+        # output pixels 1..3 and 140..142 (the padded render starts at pixel -1);
+        # an edge line touching pixel 1 or 2 means the white does not reach the border
+        left_white = (white[:, 2:5].sum(axis=1) > 3 * k // 2) & (black[:, 2:4].sum(axis=1) == 0)
+        right_white = (white[:, -5:-2].sum(axis=1) > 3 * k // 2) & (black[:, -4:-2].sum(axis=1) == 0)
         visual = np.where(left_white & ~right_white, _LEFT, np.where(right_white & ~left_white, _RIGHT,
                           np.where(left_white & right_white, piece_state, _STRAIGHT)))
         truth = np.where(np.isin(piece_state, (_STRAIGHT, _LEFT, _RIGHT, _CROSSING)), visual, piece_state)

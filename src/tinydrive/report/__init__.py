@@ -1,0 +1,1 @@
+"""Figures and reports: what the car sees, how the models compare."""
