@@ -85,6 +85,8 @@ class CVAConfig:
             more than half the width (47 px at 0.6 m radius).
         crossing_memory_frames: uniform frames count as Crossing within this
             many frames of the last Straight.
+        crossing_max_frames: a crossing is crossed in well under this many
+            frames (61 cm at 5 mm per frame is 122); uniform beyond it is lost.
         latch_release_frames: frames without stripes before a latched marking ends.
         end_offset_px: 3 stripes further than this from the track centre are
             not an EndSpeedLimit (they are part of a StartSpeedLimit).
@@ -107,6 +109,7 @@ class CVAConfig:
     half_width_px: float = 39.0
     turn_offset_px: float = 47.0
     crossing_memory_frames: int = 100
+    crossing_max_frames: int = 300
     latch_release_frames: int = 1
     end_offset_px: float = 8.0
     min_white_dn: float = 20.0
@@ -211,6 +214,7 @@ class CVA:
         self.latch_missing = np.zeros(n, dtype=np.int64)
         self.centre_px = np.full(n, np.nan)
         self.since_straight = np.zeros(n, dtype=np.int64)
+        self.crossing_frames = np.zeros(n, dtype=np.int64)
 
     # ------------------------------------------------------------------ per frame
 
@@ -354,8 +358,9 @@ class CVA:
         dec = fa.decision.copy()
         prev = self.output
         self.since_straight = np.where(prev == STRAIGHT, 0, self.since_straight + 1)
+        self.crossing_frames = np.where(prev == CROSSING, self.crossing_frames + 1, 0)
         crossing_ok = ((self.since_straight <= self.config.crossing_memory_frames) | (prev == CROSSING)
-                       | (prev == LOST))
+                       | (prev == LOST)) & (self.crossing_frames < self.config.crossing_max_frames)
         dec = np.where(dec == UNIFORM, np.where(crossing_ok, CROSSING, LOST), dec)
         dec = np.where(dec == UNCLEAR, LOST, dec)
         self.history = np.roll(self.history, -1, axis=1)
@@ -367,6 +372,8 @@ class CVA:
             direct = np.isin(dec, _TRACK) & np.isin(prev, _TRACK)
             voted = np.where(direct, dec, voted)
         out = np.where(voted == LOST, prev, voted)
+        # a crossing that goes on too long is not one: the track is lost
+        out = np.where((out == CROSSING) & (self.crossing_frames >= self.config.crossing_max_frames), LOST, out)
         # latch: a marking stays until its stripes have been out of view for a few frames
         # ... while at least half of its stripes are in view (3 of 5, 2 of 3, 1 of 2)
         stripes = np.where(self.latched == FINISH, fa.wide >= 1,
