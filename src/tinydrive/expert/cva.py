@@ -90,6 +90,10 @@ class CVAConfig:
         latch_release_frames: frames without stripes before a latched marking ends.
         end_offset_px: 3 stripes further than this from the track centre are
             not an EndSpeedLimit (they are part of a StartSpeedLimit).
+        end_clean_white: EndSpeedLimit leaves about 18 px of clean white
+            between its stripes and each track boundary; 3 stripes with less
+            than this fraction of white on a side are a StartSpeedLimit whose
+            outer stripes merged into the edge lines.
         min_white_dn: below this white level the frame is too dark to read (lost).
     """
 
@@ -112,6 +116,7 @@ class CVAConfig:
     crossing_max_frames: int = 300
     latch_release_frames: int = 1
     end_offset_px: float = 8.0
+    end_clean_white: float = 0.6
     min_white_dn: float = 20.0
 
     def __post_init__(self) -> None:
@@ -319,6 +324,17 @@ class CVA:
         both = left_ok & right_ok
         offset = (stripe_lo + stripe_hi) / 2 - (left_rise + right_fall) / 2
         decision[(narrow == 3) & both & (np.abs(offset) > c.end_offset_px)] = UNCLEAR
+        # StartSpeedLimit nearly fills the interior: with its outer stripes merged
+        # into the edge lines its inner 3 look like EndSpeedLimit's, but the white
+        # between them and the boundaries is broken by the merged stripes, where
+        # EndSpeedLimit leaves ~18 px of clean white on each side
+        rows_n = np.arange(n)
+        lo_l, hi_l = np.clip(left_rise, 0, width), np.clip(stripe_lo, 0, width)
+        lo_r, hi_r = np.clip(stripe_hi + 1, 0, width), np.clip(right_fall + 1, 0, width)
+        clean_l = (white_cum[rows_n, hi_l] - white_cum[rows_n, lo_l]) / np.maximum(hi_l - lo_l, 1)
+        clean_r = (white_cum[rows_n, hi_r] - white_cum[rows_n, lo_r]) / np.maximum(hi_r - lo_r, 1)
+        broken = (np.minimum(clean_l, clean_r) < c.end_clean_white) & (stripe_hi >= 0)
+        decision[(narrow == 3) & both & broken] = START
         decision[narrow >= 4] = START
         decision[white_dn < c.min_white_dn] = LOST
 

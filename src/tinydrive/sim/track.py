@@ -18,7 +18,7 @@ type                          fields                                  state it s
 
 The markings are lengthwise black stripes over the whole piece, as measured
 on the published recordings (spec section 2): StartSpeedLimit 5 stripes of
-5.5 cm with 5 cm gaps, EndSpeedLimit 3 of 5.8 cm with 6.5 cm gaps,
+5.8 cm with 6 cm gaps, EndSpeedLimit 3 of 5.8 cm with 6.5 cm gaps,
 FinishLine 2 of 11 cm with a 10 cm gap, all centred. A crossing is a white
 square without edge lines; a figure-eight passes it twice, at right angles.
 
@@ -70,12 +70,13 @@ PIECE_STATES: dict[str, str] = {
 
 #: Lengthwise stripes of the marking pieces: (stripe width m, gap m, count),
 #: reconstructed from the published frames at 0.72 cm/px (spec section 2:
-#: Start 5 x 8 px (IQR 7-9) with 8-9 px gaps and 4-12 px of white to the edge
-#: lines, End 3 x 8 px with 8-10 px gaps, Finish 2 x 15 px with a 12-16 px
-#: gap). Start's stripes are taken at 7.6 px with 7 px gaps so that its span
-#: (66 px) leaves the measured white margin inside the 78 px interior.
+#: Start 5 x 8 px (IQR 7-9) with 8-9 px gaps, spanning 72 px of the 78 px
+#: interior, so that an outer stripe often merges with an edge line; End
+#: 3 x 8 px with 8-10 px gaps; Finish 2 x 15 px with a 12-16 px gap).
+#: Re-measured on the training splits: Start stripes 8 px, gaps 8-9 px,
+#: span 72-74 px (Dset-1.5 / Dset-2.0).
 STRIPES: dict[str, tuple[float, float, int]] = {
-    "start_speed_limit": (0.055, 0.050, 5),
+    "start_speed_limit": (0.058, 0.060, 5),
     "end_speed_limit": (0.058, 0.065, 3),
     "finish_line": (0.11, 0.10, 2),
 }

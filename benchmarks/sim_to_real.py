@@ -1,0 +1,66 @@
+"""Sim-to-real: VNN4 trained only on simulated sets, evaluated on the published test sets.
+
+Usage: python benchmarks/sim_to_real.py [--sim runs/sim2real] [--seeds 0,1,2] [--model vnn4]
+
+Generates (once, under --sim) three sets with ``tinydrive sim generate``
+defaults: Dset-2.0-, Dset-1.5- and Dset-1.0-like (exposures 2.0 / 1.5 / 1.0
+ms; 1000 training frames per state each, labelled from the map), trains the
+network on their training splits exactly as ``tinydrive train`` does (fast
+schedule, augmentation on), and evaluates it on the published Dset-2.0 / 1.5
+/ 1.0 test sets it never saw. Goal (issue 3): >= 80 % on each, stretch 90 %.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+from tinydrive.data import load_dataset, load_datasets
+from tinydrive.loop.record import GenerateConfig, generate
+from tinydrive.train import TrainConfig, load_run, train
+from tinydrive.train.evaluate import evaluate_run
+
+SETS = (("Dset-2.0", 2.0, 10), ("Dset-1.5", 1.5, 11), ("Dset-1.0", 1.0, 12))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", default=os.environ.get("TINYDRIVE_DATA", "../shared/data/robust-navigation"))
+    parser.add_argument("--sim", default="runs/sim2real")
+    parser.add_argument("--seeds", default="0,1,2")
+    parser.add_argument("--model", default="vnn4")
+    args = parser.parse_args()
+    sim, root = Path(args.sim), Path(args.data)
+    start = time.perf_counter()
+    paths = []
+    for name, exposure, seed in SETS:
+        out = sim / name
+        if not (out / "generate.json").is_file():
+            generate(GenerateConfig(exposure_ms=exposure, seed=seed), out)
+        paths.append(out)
+    generated = time.perf_counter() - start
+    seeds = tuple(int(s) for s in args.seeds.split(","))
+    run_dir = sim / f"{args.model}-seeds{'-'.join(map(str, seeds))}"
+    if (run_dir / "run.json").is_file() and load_run(run_dir).complete:
+        run = load_run(run_dir)
+    else:
+        run = train(TrainConfig(model=args.model, seeds=seeds), load_datasets(paths, name="sim"), run_dir,
+                    resume=(run_dir / "run.json").is_file(), progress=False)
+    tests = [(name, load_dataset(root / f"{name}.tar.gz")) for name, _, _ in SETS]
+    report = evaluate_run(run, tests)
+    print(f"{args.model} trained on simulated Dset-2.0/1.5/1.0-like sets only (seeds {list(seeds)}; "
+          f"generation {generated:.0f} s), published test sets:")
+    for r in report["results"]:
+        per = "  ".join(f"{s[:8]} {100 * v['accuracy_mean']:.1f}" for s, v in r["per_state"].items())
+        print(f"  {r['name']}  {100 * r['accuracy_mean']:5.1f} +- {100 * r['accuracy_std']:.1f} %   {per}")
+    worst = min(r["accuracy_mean"] for r in report["results"])
+    print(f"goal >= 80 % on each: {'met' if worst >= 0.8 else 'NOT met'} (worst {100 * worst:.1f} %); "
+          f"stretch 90 %: {'met' if worst >= 0.9 else 'not met'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
