@@ -49,6 +49,12 @@ def _published(name: str) -> Path:
                        f"{name}/); set TINYDRIVE_DATA to the folder holding the published datasets, or pass --data")
 
 
+def _published_available() -> bool:
+    """Whether all of the published training sets are in the data folder."""
+    root = data_dir()
+    return all((root / f"{n}.tar.gz").exists() or (root / n).exists() for n in DEFAULT_TRAIN_SETS)
+
+
 def _print_json(obj: Any) -> None:
     typer.echo(json.dumps(obj, indent=1))
 
@@ -160,6 +166,8 @@ def train(
     resume: bool = typer.Option(False, "--resume", help="Continue the interrupted run in --out, with the "
                                 "configuration and data stored in its run.json."),
     skip_bad: bool = typer.Option(False, "--skip-bad", help="Load the good files, list the bad ones."),
+    sim: bool = typer.Option(False, "--sim", help="Train on simulated Dset-2.0/1.5/1.0-like sets from the "
+                             "built-in track world (the default when the published data is not found)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """Train a network from scratch (several seeds at once) and write a run directory."""
@@ -192,7 +200,22 @@ def train(
             threads=threads,
             init=init or "revive",
         )
-    paths = list(data) if data else [_published(name) for name in DEFAULT_TRAIN_SETS]
+    if data:
+        paths = list(data)
+    elif sim or not _published_available():
+        from tinydrive.loop.record import default_sim_sets
+
+        if not sim:
+            _err(f"the published datasets are not in {data_dir()} (set TINYDRIVE_DATA): training on simulated "
+                 f"Dset-2.0/1.5/1.0-like sets from the built-in track world instead")
+        bar, update = _progress_bar("simulating", quiet)
+        if bar is not None:
+            with bar:
+                paths = default_sim_sets(progress=update)
+        else:
+            paths = default_sim_sets()
+    else:
+        paths = [_published(name) for name in DEFAULT_TRAIN_SETS]
     loaded = _load(paths, skip_bad)
     dataset = combine([d for _, d in loaded], name="+".join(d.name for _, d in loaded) if len(loaded) > 1 else None)
     if out is None:

@@ -92,8 +92,8 @@ class CVAConfig:
             not an EndSpeedLimit (they are part of a StartSpeedLimit).
         end_clean_white: EndSpeedLimit leaves about 18 px of clean white
             between its stripes and each track boundary; 3 stripes with less
-            than this fraction of white on a side are a StartSpeedLimit whose
-            outer stripes merged into the edge lines.
+            than this fraction of white on both sides are a StartSpeedLimit
+            whose outer stripes merged into the edge lines.
         min_white_dn: below this white level the frame is too dark to read (lost).
     """
 
@@ -333,7 +333,7 @@ class CVA:
         lo_r, hi_r = np.clip(stripe_hi + 1, 0, width), np.clip(right_fall + 1, 0, width)
         clean_l = (white_cum[rows_n, hi_l] - white_cum[rows_n, lo_l]) / np.maximum(hi_l - lo_l, 1)
         clean_r = (white_cum[rows_n, hi_r] - white_cum[rows_n, lo_r]) / np.maximum(hi_r - lo_r, 1)
-        broken = (np.minimum(clean_l, clean_r) < c.end_clean_white) & (stripe_hi >= 0)
+        broken = (np.maximum(clean_l, clean_r) < c.end_clean_white) & (stripe_hi >= 0)
         decision[(narrow == 3) & both & broken] = START
         decision[narrow >= 4] = START
         decision[white_dn < c.min_white_dn] = LOST

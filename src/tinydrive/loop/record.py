@@ -196,3 +196,33 @@ def _jsonable(obj):
     if isinstance(obj, (list, tuple)):
         return [_jsonable(v) for v in obj]
     return obj
+
+
+#: The simulated stand-ins for the published training sets: (name, exposure ms, seed).
+SIM_SETS = (("Dset-2.0", 2.0, 10), ("Dset-1.5", 1.5, 11), ("Dset-1.0", 1.0, 12))
+
+
+def default_sim_sets(root: str | Path | None = None, progress=None) -> list[Path]:
+    """Simulated Dset-2.0/1.5/1.0-like sets with the default configuration, generated once and cached.
+
+    They live under ``root`` (default ``$TINYDRIVE_CACHE/sim-sets/<version>``);
+    a set is generated into a temporary folder and renamed when complete, so
+    an interrupted run never leaves half a set behind. Returns their folders.
+    """
+    import shutil
+
+    from tinydrive.paths import cache_dir
+
+    base = Path(root) if root is not None else cache_dir() / "sim-sets" / __version__
+    paths = []
+    for name, exposure, seed in SIM_SETS:
+        final = base / name
+        if not (final / "generate.json").is_file():
+            partial = base / f".{name}.partial"
+            shutil.rmtree(partial, ignore_errors=True)
+            generate(GenerateConfig(exposure_ms=exposure, seed=seed), partial / name, progress=progress)
+            shutil.rmtree(final, ignore_errors=True)
+            (partial / name).rename(final)
+            shutil.rmtree(partial, ignore_errors=True)
+        paths.append(final)
+    return paths
