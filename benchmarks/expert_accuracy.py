@@ -56,26 +56,30 @@ def main() -> int:
     out["auto"], out["fixed_2.0"] = auto.to_json(), fixed2.to_json()
     for label, score in (("auto-exposure", auto), ("fixed 2.0 ms", fixed2)):
         per = "  ".join(f"{s[:8]} {100 * v:.1f}" for s, v in score.per_state().items() if v is not None)
-        print(f"   {label:<14} {100 * score.accuracy:6.2f} %  ({score.frames:,} frames)  {per}")
+        print(f"   {label:<14} {100 * score.accuracy:6.2f} %  ({score.frames:,} frames, off track "
+              f"{100 * score.off_track:.1f} %)  {per}")
     print(f"   curve against exposure ({args.cars} cars x {args.curve_frames} frames each):")
     curve = []
     for e in EXPOSURES:
         w, d = fixed_exposure(e, world_config=nominal)
-        acc = stream_accuracy(w, d, cars=args.cars, frames=args.curve_frames, seed=args.seed).accuracy
+        score = stream_accuracy(w, d, cars=args.cars, frames=args.curve_frames, seed=args.seed)
+        acc = score.accuracy
         curve.append(acc)
-        print(f"     {e:4.2f} ms  {100 * acc:6.2f} %")
+        print(f"     {e:4.2f} ms  {100 * acc:6.2f} %   (car off the track in {100 * score.off_track:5.1f} % of frames)")
     out["exposure_curve"] = dict(zip(map(str, EXPOSURES), curve))
 
     print("2. against the light level (DN per ms of white at the centre):")
     light_auto, light_1 = [], []
     for light in LIGHTS:
         world = replace(nominal, scene=nominal.scene.with_light(light))
-        a = stream_accuracy(world, cars=args.cars, frames=args.curve_frames, seed=args.seed).accuracy
+        sa = stream_accuracy(world, cars=args.cars, frames=args.curve_frames, seed=args.seed)
         w, d = fixed_exposure(1.0, world_config=world)
-        f = stream_accuracy(w, d, cars=args.cars, frames=args.curve_frames, seed=args.seed).accuracy
+        sf = stream_accuracy(w, d, cars=args.cars, frames=args.curve_frames, seed=args.seed)
+        a, f = sa.accuracy, sf.accuracy
         light_auto.append(a)
         light_1.append(f)
-        print(f"     {light:5.0f} DN/ms  auto {100 * a:6.2f} %   fixed 1.0 ms {100 * f:6.2f} %")
+        print(f"     {light:5.0f} DN/ms  auto {100 * a:6.2f} % (off track {100 * sa.off_track:4.1f} %)   fixed 1.0 ms "
+              f"{100 * f:6.2f} % (off track {100 * sf.off_track:4.1f} %)")
     out["light_curve"] = {"light": list(LIGHTS), "auto": light_auto, "fixed_1.0": light_1}
 
     print("3. published test sets (one stream per state, file-number order):")

@@ -91,3 +91,26 @@ def test_cli_generate_and_check(tmp_path):
     assert load_dataset(out).split("test").counts() == {s: 5 for s in STATES}
     result = runner.invoke(app, ["sim", "check", "--json"])
     assert result.exit_code == 0 and '"pieces": 22' in result.output
+
+
+def test_cli_show_writes_a_png_of_the_map_and_both_waterfalls(tmp_path):
+    out = tmp_path / "show.png"
+    result = CliRunner().invoke(app, ["sim", "show", "--frames", "300", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    from PIL import Image
+
+    image = Image.open(out)
+    assert image.format == "PNG" and image.size[0] > 1000
+
+
+def test_cli_reports_a_bad_circuit_by_piece_and_field(tmp_path):
+    import subprocess
+    import sys
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("pieces:\n  - {type: straight, length_m: 1.0}\n  - {type: left_arc, radius_m: 0.1, angle_deg: 90}\n")
+    proc = subprocess.run([sys.executable, "-m", "tinydrive.cli", "sim", "check", str(bad)], capture_output=True,
+                          text=True)
+    assert proc.returncode == 1
+    assert "piece 1 (left_arc): field 'radius_m' = 0.1 is out of range" in proc.stderr
+    assert "Traceback" not in proc.stderr

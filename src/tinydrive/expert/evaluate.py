@@ -27,6 +27,7 @@ class ExpertScore:
     """A confusion matrix (rows: truth, columns: expert) and what follows from it."""
 
     confusion: np.ndarray
+    off_track: float = 0.0  # fraction of frames with the car off the track surface (stream only)
 
     @property
     def frames(self) -> int:
@@ -45,7 +46,8 @@ class ExpertScore:
 
     def to_json(self) -> dict:
         """Accuracy, frames, per-state recall and the confusion matrix."""
-        return {"accuracy": self.accuracy, "frames": self.frames, "per_state": self.per_state(),
+        return {"accuracy": self.accuracy, "frames": self.frames, "off_track": self.off_track,
+                "per_state": self.per_state(),
                 "confusion": self.confusion.tolist(), "states": list(STATES)}
 
 
@@ -55,10 +57,12 @@ def stream_accuracy(world_config: WorldConfig | None = None, drive_config: Drive
     drive = ExpertDrive(VectorWorld(cars, world_config or WorldConfig(), seed=seed), drive_config)
     step = drive.reset()
     confusion = np.zeros((NUM_STATES, NUM_STATES), dtype=np.int64)
+    off = 0
     for _ in range(frames):
         np.add.at(confusion, (step.frame.truth, step.expert_state), 1)
+        off += int(step.frame.off_track.sum())
         step = drive.step()
-    return ExpertScore(confusion)
+    return ExpertScore(confusion, off_track=off / (cars * frames))
 
 
 def fixed_exposure(exposure_ms: float, drive_config: DriveConfig | None = None,
