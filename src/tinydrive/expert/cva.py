@@ -74,6 +74,9 @@ class CVAConfig:
             the track boundaries; above the brightest floors (0.7 of white).
         boundary_window_px: how far outside a track boundary must be free of
             track white (the edge line is 3.5 px; beyond it lies the floor).
+        thin_line_px, thin_line_contrast: a dark line at most this wide is
+            also a boundary when the track beside it is brighter, by this
+            fraction of white, than what lies beyond it (bright floors).
         white_margin_px: white must lie this close outside a stripe.
         narrow_px, wide_px: stripe width ranges (inclusive).
         vote_frames: length of the majority vote.
@@ -105,6 +108,8 @@ class CVAConfig:
     white_level: float = 0.65
     boundary_white_level: float = 0.80
     boundary_window_px: int = 10
+    thin_line_px: int = 6
+    thin_line_contrast: float = 0.05
     white_margin_px: int = 4
     narrow_px: tuple[int, int] = (5, 11)
     wide_px: tuple[int, int] = (12, 22)
@@ -302,6 +307,27 @@ class CVA:
         hi_d = np.clip(fall_pos[1] + 6, 0, width)
         ok_fall = ((white_cum[fall_pos[0], hi] - white_cum[fall_pos[0], lo] == 0)
                    & (dark_cum[fall_pos[0], hi_d] - dark_cum[fall_pos[0], fall_pos[1]] > 0))
+        # or a thin dark line (an edge line, <= thin_line_px wide) with the track
+        # brighter on its inner side than the floor on its outer side: a floor
+        # nearly as bright as the track (Dset-2.0's, whose white is clipped) is
+        # not dark, but it is darker than the track
+        t_px = c.thin_line_px
+        fall_cum = np.concatenate([np.zeros((n, 1), np.int64), np.cumsum(fall, axis=1)], axis=1)
+        rise_cum = np.concatenate([np.zeros((n, 1), np.int64), np.cumsum(rise, axis=1)], axis=1)
+        level_cum = np.concatenate([np.zeros((n, 1)), np.cumsum(level, axis=1)], axis=1)
+
+        def mean_level(rows, lo, hi):
+            lo, hi = np.clip(lo, 0, width), np.clip(hi, 0, width)
+            return np.where(hi > lo, (level_cum[rows, hi] - level_cum[rows, lo]) / np.maximum(hi - lo, 1), np.nan)
+
+        q, r = rise_pos
+        thin = fall_cum[q, r] - fall_cum[q, np.clip(r - t_px, 0, width)] > 0
+        brighter = mean_level(q, r + 2, r + 10) > mean_level(q, r - t_px - 9, r - t_px - 1) + c.thin_line_contrast
+        ok_rise |= thin & brighter
+        q, f = fall_pos
+        thin = rise_cum[q, np.clip(f + t_px + 1, 0, width)] - rise_cum[q, f + 1] > 0
+        brighter = mean_level(q, f - 9, f - 1) > mean_level(q, f + t_px + 2, f + t_px + 10) + c.thin_line_contrast
+        ok_fall |= thin & brighter
         left_rise = np.full(n, width, dtype=np.int64)
         np.minimum.at(left_rise, rise_pos[0][ok_rise], rise_pos[1][ok_rise])
         right_fall = np.full(n, -1, dtype=np.int64)
