@@ -19,7 +19,6 @@ import json
 import os
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +44,7 @@ def main() -> int:
     parser.add_argument("--png", default=None)
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
-    nominal = WorldConfig(scene=SceneRanges.nominal())
+    nominal = WorldConfig().with_scene(SceneRanges.nominal())
     out: dict = {"cars": args.cars, "frames": args.frames, "curve_frames": args.curve_frames, "seed": args.seed}
     start = time.perf_counter()
 
@@ -71,7 +70,7 @@ def main() -> int:
     print("2. against the light level (DN per ms of white at the centre):")
     light_auto, light_1 = [], []
     for light in LIGHTS:
-        world = replace(nominal, scene=nominal.scene.with_light(light))
+        world = nominal.with_scene(nominal.scene.with_light(light))
         sa = stream_accuracy(world, cars=args.cars, frames=args.curve_frames, seed=args.seed)
         w, d = fixed_exposure(1.0, world_config=world)
         sf = stream_accuracy(w, d, cars=args.cars, frames=args.curve_frames, seed=args.seed)

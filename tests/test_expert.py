@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -100,7 +99,7 @@ def test_bad_shapes_are_clear_errors():
 
 def test_auto_exposure_settles_at_the_target_in_any_light():
     for light in (50.0, 150.0):
-        w = VectorWorld(4, replace(WorldConfig(), scene=SceneRanges.nominal().with_light(light)), seed=0)
+        w = VectorWorld(4, WorldConfig().with_scene(SceneRanges.nominal().with_light(light)), seed=0)
         ae = AutoExposure(4)
         f = w.reset()
         w.expert_exposure_ms[:] = ae.exposure_ms
@@ -112,7 +111,7 @@ def test_auto_exposure_settles_at_the_target_in_any_light():
         assert np.allclose(f.expert_exposure_ms, 200 / light, rtol=0.25)
 
 
-NOMINAL = WorldConfig(scene=SceneRanges.nominal())
+NOMINAL = WorldConfig().with_scene(SceneRanges.nominal())
 
 
 @pytest.mark.slow

@@ -14,7 +14,7 @@ from tinydrive.sim.camera import CameraConfig, SceneRanges, flicker_gain, jpeg_r
 from tinydrive.sim.world import VectorWorld, WorldConfig
 from tinydrive.states import NUM_STATES, STATE_INDEX
 
-NOMINAL = WorldConfig(scene=SceneRanges.nominal())
+NOMINAL = WorldConfig().with_scene(SceneRanges.nominal())
 
 
 def _run(seed: int, steps: int = 60):

@@ -308,7 +308,7 @@ def _world_config(circuit: str, light: Optional[str], frame_ms: Optional[float] 
             raise typer.BadParameter(f"--light {light!r}: expected one number or LOW,HIGH")
         scene = scene.with_light(parts[0] if len(parts) == 1 else (parts[0], parts[1]))
     vehicle = VehicleConfig() if frame_ms is None else VehicleConfig(frame_period_ms=frame_ms)
-    return replace(WorldConfig(circuit=circuit, scene=scene, vehicle=vehicle), **changes)
+    return replace(WorldConfig(circuit=circuit, vehicle=vehicle).with_scene(scene), **changes)
 
 
 @sim_app.command("generate")
@@ -443,7 +443,7 @@ def expert_stream(
     if light == "100":
         from dataclasses import replace
 
-        world = replace(world, scene=SceneRanges.nominal())
+        world = world.with_scene(SceneRanges.nominal())
     drive = DriveConfig()
     if exposure != "auto":
         try:

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import io
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -43,7 +43,13 @@ _PAD = 2
 
 @dataclass(frozen=True)
 class CameraConfig:
-    """Fixed properties of one camera (geometry, optics, sensor); defaults from the spec.
+    """Every parameter of the camera and what it sees, with defaults from the spec.
+
+    The fixed properties (geometry, optics, sensor) are fields; what varies
+    from one recording session to the next (light level, gradient, shadows,
+    flicker, vignetting, PSF, floor and tape reflectance) is drawn per
+    session from the ranges in ``scene`` (:class:`SceneRanges`), the domain
+    randomisation.
 
     Attributes:
         height_m, lookahead_m: mounting height and look-ahead of the scan
@@ -61,6 +67,7 @@ class CameraConfig:
         dark_dn_per_ms: dark current (spec 4: 0.1-1 DN/ms).
         black_offset_dn: black level (spec 3.4: 0-5 DN).
         non_pixel_value: the byte at index 0 that is not a pixel.
+        scene: the per-session randomisation ranges.
     """
 
     height_m: float = 0.25
@@ -77,6 +84,7 @@ class CameraConfig:
     dark_dn_per_ms: float = 0.3
     black_offset_dn: float = 2.0
     non_pixel_value: int = 255
+    scene: "SceneRanges" = field(default_factory=lambda: SceneRanges())
 
     def __post_init__(self) -> None:
         for name in ("height_m", "lookahead_m", "pixel_pitch_um", "focal_mm", "gain_dn_per_e"):
@@ -168,7 +176,7 @@ class SceneRanges:
             if not 0 <= getattr(self, name) <= 1:
                 raise ConfigError(f"SceneRanges.{name} = {getattr(self, name)!r}: expected a probability 0..1")
 
-    def with_light(self, light_dn_per_ms: float | tuple[float, float]) -> "SceneRanges":
+    def with_light(self, light_dn_per_ms: float | tuple[float, float]) -> "SceneRanges":  # noqa: D401
         """A copy with the light level fixed (a number) or drawn from a new range."""
         span = light_dn_per_ms if isinstance(light_dn_per_ms, tuple) else (float(light_dn_per_ms),) * 2
         return _replace(self, light_dn_per_ms=span)

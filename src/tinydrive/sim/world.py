@@ -27,7 +27,7 @@ Example::
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -65,8 +65,8 @@ class WorldConfig:
 
     Attributes:
         circuit: a built-in circuit name or a .yaml/.json file.
-        camera: geometry, optics and sensor (shared by both cameras' models).
-        scene: per-session randomisation ranges (light, floor, shadows, ...).
+        camera: geometry, optics, sensor (both cameras alike) and, in
+            ``camera.scene``, the per-session randomisation ranges.
         vehicle: dynamics, controller and frame period.
         student_exposure_ms: Cam-VNN's fixed exposure (paper: 1 ms).
         expert_exposure_ms: Cam-CVA's exposure until the caller sets another.
@@ -75,11 +75,19 @@ class WorldConfig:
 
     circuit: str = "figure-eight"
     camera: CameraConfig = field(default_factory=CameraConfig)
-    scene: SceneRanges = field(default_factory=SceneRanges)
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     student_exposure_ms: float = 1.0
     expert_exposure_ms: float = 2.0
     start_lateral_m: float = 0.03
+
+    @property
+    def scene(self) -> SceneRanges:
+        """The per-session randomisation ranges (``camera.scene``)."""
+        return self.camera.scene
+
+    def with_scene(self, scene: SceneRanges) -> "WorldConfig":
+        """A copy whose camera draws its sessions from ``scene``."""
+        return replace(self, camera=replace(self.camera, scene=scene))
 
     def __post_init__(self) -> None:
         for name in ("student_exposure_ms", "expert_exposure_ms"):
