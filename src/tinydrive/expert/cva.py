@@ -283,10 +283,6 @@ class CVA:
             np.maximum.at(stripe_hi, r[stripe], b[stripe])
 
         # track boundaries
-        idx = np.arange(width)
-        any_white = track_white.any(axis=1)
-        first_white = np.where(any_white, track_white.argmax(axis=1), width)
-        last_white = np.where(any_white, width - 1 - track_white[:, ::-1].argmax(axis=1), -1)
         has_rise, has_fall = rise.any(axis=1), fall.any(axis=1)
         # the boundary is the edge line's inner side: no track white in the
         # window just outside it (the black line, then floor or whatever lies
@@ -334,7 +330,6 @@ class CVA:
         np.maximum.at(right_fall, fall_pos[0][ok_fall], fall_pos[1][ok_fall])
         left_ok = left_rise < width
         right_ok = right_fall >= 0
-        del idx, first_white, last_white, any_white
 
         decision = np.full(n, LOST, dtype=np.int64)
         decision[left_ok & right_ok] = STRAIGHT

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import io
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -176,21 +176,15 @@ class SceneRanges:
             if not 0 <= getattr(self, name) <= 1:
                 raise ConfigError(f"SceneRanges.{name} = {getattr(self, name)!r}: expected a probability 0..1")
 
-    def with_light(self, light_dn_per_ms: float | tuple[float, float]) -> "SceneRanges":  # noqa: D401
+    def with_light(self, light_dn_per_ms: float | tuple[float, float]) -> "SceneRanges":
         """A copy with the light level fixed (a number) or drawn from a new range."""
         span = light_dn_per_ms if isinstance(light_dn_per_ms, tuple) else (float(light_dn_per_ms),) * 2
-        return _replace(self, light_dn_per_ms=span)
+        return replace(self, light_dn_per_ms=span)
 
     @classmethod
     def nominal(cls) -> "SceneRanges":
         """Nominal light: 100 DN/ms, no light steps; the rest of the world stays random."""
         return cls(light_dn_per_ms=(100.0, 100.0), light_step_per_frame=0.0)
-
-
-def _replace(obj, **changes):
-    values = {f.name: getattr(obj, f.name) for f in fields(obj)}
-    values.update(changes)
-    return type(obj)(**values)
 
 
 @dataclass

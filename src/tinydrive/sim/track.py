@@ -284,7 +284,7 @@ class Circuit:
         Cell (r, c) covers ``x = x_min + (c + 0.5) * resolution``; crossings are
         drawn last so that they stay white where two passes meet.
         """
-        return self._rasterize()[0]
+        return self._raster[0]
 
     @cached_property
     def stripe_map(self) -> np.ndarray:
@@ -292,7 +292,7 @@ class Circuit:
 
         0 off the stripes, else ``(MARKING_CODES[type] << 4) | (stripe number + 1)``.
         """
-        return self._rasterize()[2]
+        return self._raster[2]
 
     def _cells(self, piece: Piece, pad_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Raster cells near a piece with their (s, d) relative to it."""
@@ -326,12 +326,6 @@ class Circuit:
 
     @cached_property
     def _raster(self) -> tuple[np.ndarray, list[tuple[int, int, int]], np.ndarray]:
-        return self._draw()
-
-    def _rasterize(self) -> tuple[np.ndarray, list[tuple[int, int, int]], np.ndarray]:
-        return self._raster
-
-    def _draw(self) -> tuple[np.ndarray, list[tuple[int, int, int]], np.ndarray]:
         """Draw the floor map and stripe map, and collect overlaps between pieces (piece i, piece j, cells)."""
         grid = np.full(self.shape, FLOOR, dtype=np.uint8)
         stripes = np.zeros(self.shape, dtype=np.uint8)
@@ -376,7 +370,7 @@ class Circuit:
 
     def overlaps(self) -> list[tuple[int, int, int]]:
         """Pairs of pieces that overlap where they may not: ``(piece i, piece j, cells)``."""
-        return self._rasterize()[1]
+        return self._raster[1]
 
     def material_at(self, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
         """Material code at world points (nearest cell; outside the map is floor)."""
