@@ -1,0 +1,1 @@
+"""Deployment: the int8 model as generated C, .tflite and .onnx."""
