@@ -237,7 +237,8 @@ def train(
 
 @app.command("eval")
 def evaluate(
-    run_dir: Path = typer.Argument(..., metavar="RUN", help="A run directory written by `tinydrive train`."),
+    run_dir: Path = typer.Argument(..., metavar="RUN", help="A run directory written by `tinydrive train`, or a "
+                                   "quantized run written by `tinydrive quantize` (evaluated by the int8 engine)."),
     data: Optional[list[Path]] = typer.Option(
         None, "--data", "-d", help="Dataset folder or .tar.gz; repeat for several (default: the run's own "
         "training sources that have the split)."),
@@ -251,14 +252,18 @@ def evaluate(
     from tinydrive.train import load_run
     from tinydrive.train.evaluate import evaluate_run, render_eval
 
-    run = load_run(run_dir)
-    if not data:
-        sources = [Path(s["path"]) for s in run.meta["data"]["sources"]]
-        want = SPLIT_ALIASES.get(split, split)
-        data = [p for p, s in zip(sources, run.meta["data"]["sources"]) if want in s.get("rows", {})]
+    if (run_dir / "quant.json").is_file():
+        report = _evaluate_quantized(run_dir, data, split, dedupe, skip_bad)
+    else:
+        run = load_run(run_dir)
         if not data:
-            raise DatasetError(f"{run_dir}: none of the run's training sources has a {split!r} split; pass --data")
-    report = evaluate_run(run, _load(list(data), skip_bad), split=split, dedupe=dedupe)
+            sources = [Path(s["path"]) for s in run.meta["data"]["sources"]]
+            want = SPLIT_ALIASES.get(split, split)
+            data = [p for p, s in zip(sources, run.meta["data"]["sources"]) if want in s.get("rows", {})]
+            if not data:
+                raise DatasetError(f"{run_dir}: none of the run's training sources has a {split!r} split; "
+                                   f"pass --data")
+        report = evaluate_run(run, _load(list(data), skip_bad), split=split, dedupe=dedupe)
     if as_json:
         _print_json(report)
     else:
@@ -458,6 +463,84 @@ def expert_stream(
                f"{100 * score.accuracy:.2f} %")
     for state, recall in score.per_state().items():
         typer.echo(f"  {state:<16} {'-' if recall is None else f'{100 * recall:.2f} %'}")
+
+
+def _evaluate_quantized(qdir: Path, data, split: str, dedupe: bool, skip_bad: bool) -> dict:
+    """``tinydrive eval Q``: the int8 models of a quantized run, through the integer engine."""
+    from tinydrive.quant.store import load_quantized
+    from tinydrive.train import load_run
+    from tinydrive.train.evaluate import evaluate_split
+
+    meta = json.loads((qdir / "quant.json").read_text())
+    models = load_quantized(qdir)
+    if not data:
+        data = [Path(s["path"]) for s in meta["calibration"]["data"] if s.get("path")]
+    hashes = load_run(meta["run"]).train_row_hashes() if dedupe else None
+    results = [evaluate_split(models, ds.split(split), str(path), ds.name, split, hashes).to_json()
+               for path, ds in _load(list(data), skip_bad)]
+    return {"model": meta["model"], "seeds": sorted(models), "run": str(qdir), "split": split, "dedupe": dedupe,
+            "int8": {"scheme": meta["scheme"]}, "results": results}
+
+
+# --------------------------------------------------------------------------
+# quantize, export
+
+
+@app.command("quantize")
+def quantize_command(
+    run_dir: Path = typer.Argument(..., metavar="RUN", help="A run directory written by `tinydrive train`."),
+    calib: list[Path] = typer.Option(..., "--calib", help="Dataset(s) whose TRAINING split calibrates the "
+                                     "activation ranges (never a test split); repeat for several."),
+    scheme: str = typer.Option("tflite", "--scheme", help="tflite (per-channel int8, Q31 multipliers) or pow2 "
+                               "(power-of-two Qm.n, shifts)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output directory for the int8 models."),
+    calibration: str = typer.Option("minmax", "--calibration", help="minmax or percentile."),
+    percentile: float = typer.Option(99.99, "--percentile", help="With --calibration percentile."),
+    skip_bad: bool = typer.Option(False, "--skip-bad", help="Load the good files, list the bad ones."),
+) -> None:
+    """Post-training int8 quantization of every seed of a run."""
+    from tinydrive.data import combine
+    from tinydrive.quant.quantize import QuantConfig
+    from tinydrive.quant.store import quantize_run
+    from tinydrive.train import load_run
+
+    config = QuantConfig(scheme=scheme, calibration=calibration, percentile=percentile)
+    run = load_run(run_dir)
+    loaded = _load(list(calib), skip_bad)
+    dataset = combine([d for _, d in loaded], name="+".join(d.name for _, d in loaded) if len(loaded) > 1 else None)
+    meta = quantize_run(run, dataset, config, out)
+    _err(f"quantized {meta['model']} seeds {meta['seeds']} ({meta['scheme']}, {meta['calibration']['method']} on "
+         f"{meta['calibration']['rows']} training rows) -> {out}; weights and tables {meta['weight_bytes']} bytes")
+    typer.echo(str(out))
+
+
+@app.command("export")
+def export_command(
+    quantized: Path = typer.Argument(..., metavar="Q", help="A quantized run (directory) or one .int8.safetensors."),
+    fmt: str = typer.Option("c", "--format", help="c (a C99 module)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output directory."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Which seed (default: the first)."),
+    as_json: bool = typer.Option(False, "--json", help="Machine-readable output."),
+) -> None:
+    """Export an int8 model for deployment; reports flash and RAM."""
+    from tinydrive.deploy.c_export import export_c
+    from tinydrive.errors import ModelError
+    from tinydrive.quant.store import load_quantized
+
+    models = load_quantized(quantized)
+    chosen = seed if seed is not None else sorted(models)[0]
+    if chosen not in models:
+        raise ModelError(f"{quantized}: no seed {chosen}; it has seeds {sorted(models)}")
+    if fmt != "c":
+        raise ModelError(f"--format {fmt!r}: expected c")
+    module = export_c(models[chosen], out)
+    if as_json:
+        _print_json({"seed": chosen, "scheme": models[chosen].scheme, **module.to_json()})
+        return
+    typer.echo(f"{module.source}\n{module.header}")
+    _err(f"{models[chosen].model} seed {chosen} ({models[chosen].scheme}): flash {module.flash_bytes} bytes "
+         f"(weights, biases, requantization tables), RAM {module.ram_bytes} bytes (activation arena); entry point "
+         f"{module.function}()")
 
 
 def main() -> None:

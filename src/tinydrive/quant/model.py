@@ -95,6 +95,12 @@ class QuantModel:
         """Zero point of the int8 logits."""
         return self.layers[-1].out_zero
 
+    def predict(self, lines) -> "np.ndarray":
+        """State index per uint8 line, by the integer reference engine."""
+        from tinydrive.quant.engine import predict
+
+        return predict(self, lines)
+
     def weight_bytes(self) -> int:
         """Bytes of int8 weights, int32 biases and int32 requantization tables."""
         total = 0

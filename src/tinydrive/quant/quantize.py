@@ -58,35 +58,37 @@ class QuantConfig:
             raise ModelError(f"percentile {self.percentile!r}: expected 50 < percentile <= 100")
 
 
-def _float_layers(net: LineNet) -> list[tuple[str, nn.Module, bool]]:
-    """The network as (kind, module, relu-after) in order; raises on anything else."""
-    out: list[tuple[str, nn.Module, bool]] = []
-    mods = list(net.features) + list(net.classifier)
-    for i, m in enumerate(mods):
-        follow_relu = i + 1 < len(mods) and isinstance(mods[i + 1], nn.ReLU)
+def _float_layers(net: LineNet) -> list[tuple[str, nn.Module, bool, str]]:
+    """The network as (kind, module, relu-after, module path) in order; raises on anything else."""
+    out: list[tuple[str, nn.Module, bool, str]] = []
+    mods = [(f"features.{i}", m) for i, m in enumerate(net.features)]
+    mods += [(f"classifier.{i}", m) for i, m in enumerate(net.classifier)]
+    for i, (path, m) in enumerate(mods):
+        where = f"{net.name}: layer {path} ({type(m).__name__})"
+        follow_relu = i + 1 < len(mods) and isinstance(mods[i + 1][1], nn.ReLU)
         if isinstance(m, nn.Conv1d):
             if m.padding not in ((0,), 0) or m.dilation != (1,) or m.groups != 1:
-                raise ModelError(f"{net.name}: layer {i} {m}: only unpadded, undilated, ungrouped conv1d is supported")
-            out.append(("conv", m, follow_relu))
+                raise ModelError(f"{where}: only unpadded, undilated, ungrouped conv1d is supported")
+            out.append(("conv", m, follow_relu, path))
         elif isinstance(m, nn.MaxPool1d):
             if m.padding not in (0, (0,)) or m.dilation not in (1, (1,)) or m.ceil_mode:
-                raise ModelError(f"{net.name}: layer {i} {m}: only unpadded floor-mode max-pooling is supported")
-            out.append(("pool", m, False))
+                raise ModelError(f"{where}: only unpadded floor-mode max-pooling is supported")
+            out.append(("pool", m, False, path))
         elif isinstance(m, nn.Linear):
-            out.append(("dense", m, follow_relu))
+            out.append(("dense", m, follow_relu, path))
         elif isinstance(m, (nn.ReLU, nn.Dropout, nn.Flatten)):
             continue  # fused (ReLU), identity at inference (dropout), a view (flatten)
         else:
-            raise ModelError(f"{net.name}: layer {i} ({type(m).__name__}) is not supported by the int8 "
-                             f"quantizer; supported: Conv1d+ReLU, MaxPool1d, Linear(+ReLU)")
+            raise ModelError(f"{where} is not supported by the int8 quantizer; supported: Conv1d+ReLU, "
+                             f"MaxPool1d, Linear(+ReLU)")
     return out
 
 
-def _check_finite(name: str, index: int, module: nn.Module) -> None:
+def _check_finite(name: str, path: str, module: nn.Module) -> None:
     for pname, p in module.named_parameters():
         if not torch.isfinite(p).all():
             bad = int((~torch.isfinite(p)).sum())
-            raise ModelError(f"{name}: layer {index} ({type(module).__name__}) {pname} has {bad} NaN or Inf "
+            raise ModelError(f"{name}: layer {path} ({type(module).__name__}) {pname} has {bad} NaN or Inf "
                              f"value(s): cannot quantize")
 
 
@@ -99,7 +101,7 @@ def activation_ranges(net: LineNet, lines: np.ndarray, config: QuantConfig) -> l
     samples: list[list[np.ndarray]] = [[] for _ in layers]
     for start in range(0, len(lines), 4096):
         x = lines_to_input(torch.from_numpy(np.ascontiguousarray(lines[start:start + 4096])))
-        for j, (kind, m, relu) in enumerate(layers):
+        for j, (kind, m, relu, _) in enumerate(layers):
             if kind == "dense":
                 x = x.reshape(x.shape[0], -1)
             x = m(x)
@@ -156,8 +158,8 @@ def quantize(net: LineNet, calibration_lines: np.ndarray, config: QuantConfig | 
             raise ModelError("calibration lines must hold pixel values 0..255")
         lines = lines.astype(np.uint8)
     float_layers = _float_layers(net)
-    for j, (_, m, _) in enumerate(float_layers):
-        _check_finite(net.name, j, m)
+    for _, m, _, path in float_layers:
+        _check_finite(net.name, path, m)
     ranges = activation_ranges(net, lines, config)
     tflite = config.scheme == "tflite"
 
@@ -169,7 +171,7 @@ def quantize(net: LineNet, calibration_lines: np.ndarray, config: QuantConfig | 
     n_in = 8  # pow2 fraction bits of the current activation
     shape: tuple[int, ...] = (1, LINE_WIDTH)
     layers: list[QLayer] = []
-    for j, (kind, m, relu) in enumerate(float_layers):
+    for j, (kind, m, relu, path) in enumerate(float_layers):
         lo, hi = ranges[j]
         if kind == "pool":
             k, s = int(np.ravel(m.kernel_size)[0]), int(np.ravel(m.stride)[0])
@@ -212,7 +214,7 @@ def quantize(net: LineNet, calibration_lines: np.ndarray, config: QuantConfig | 
             n_in = n_out
         qb = np.rint(b / bias_scale)
         if np.any(qb > INT32_MAX) or np.any(qb < INT32_MIN):
-            raise ModelError(f"{net.name}: layer {j} ({kind}) bias does not fit int32 at its scale")
+            raise ModelError(f"{net.name}: layer {path} ({kind}) bias does not fit int32 at its scale")
         layers.append(QLayer(kind, shape, out_shape, kernel=k, stride=s, relu=relu, weight=qw,
                              bias=qb.astype(np.int32), multiplier=multiplier, shift=shift, in_zero=in_zero,
                              out_zero=out_zero, act_min=max(-128, out_zero) if relu else -128, act_max=127,

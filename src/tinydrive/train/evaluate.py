@@ -106,7 +106,8 @@ def evaluate_split(models: dict[int, LineNet], split: Split, data: str, name: st
         raise RunError(f"{data}: no {split_name} rows left to evaluate (dropped {dropped} seen in training)")
     accuracy, confusion = [], []
     for seed, model in models.items():
-        predicted = predict(model, split.lines)
+        # int8 models (tinydrive.quant.QuantModel) bring their own integer engine
+        predicted = model.predict(split.lines) if hasattr(model, "predict") else predict(model, split.lines)
         accuracy.append(float((predicted == split.states).mean()))
         confusion.append(confusion_matrix(split.states, predicted))
     return SetResult(data=data, name=name, split=split_name, n=len(split), seeds=list(models),

@@ -1,0 +1,81 @@
+"""Generated C computes what the integer engine computes, bit for bit, for every network and scheme."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from tinydrive.data import load_dataset
+from tinydrive.deploy.c_export import export_c
+from tinydrive.nets import MODEL_NAMES
+from tinydrive.quant import QuantConfig, quantize
+from tinydrive.quant import run as run_int8
+from tinydrive.train import TrainConfig, preset, train
+
+HARNESS = r"""
+#include <stdio.h>
+#include <stdint.h>
+#include HEADER
+int main(int argc, char **argv)
+{
+    FILE *in, *out;
+    uint8_t line[143];
+    int8_t logits[7];
+    if (argc != 3) return 2;
+    in = fopen(argv[1], "rb");
+    out = fopen(argv[2], "wb");
+    if (!in || !out) return 2;
+    while (fread(line, 1, 143, in) == 143) {
+        int state = RUN(line, logits);
+        fwrite(logits, 1, 7, out);
+        fputc(state, out);
+    }
+    fclose(in);
+    fclose(out);
+    return 0;
+}
+"""
+
+
+@pytest.fixture(scope="module")
+def dset10(published):
+    return load_dataset(published / "Dset-1.0.tar.gz")
+
+
+@pytest.fixture(scope="module")
+def trained(dset10, tmp_path_factory):
+    """Each network briefly trained (5 epochs, seed 0) on Dset-1.0: real weights, real ranges."""
+    root = tmp_path_factory.mktemp("runs")
+    return {name: train(TrainConfig(model=name, seeds=(0,), schedule=preset("fast", epochs=5)), dset10,
+                        root / name, progress=False).load_models()[0] for name in MODEL_NAMES}
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+@pytest.mark.parametrize("scheme", ["tflite", "pow2"])
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_generated_c_equals_the_engine_on_the_whole_dset10_test_set(name, scheme, trained, dset10, tmp_path):
+    q = quantize(trained[name], dset10.split("training").lines, QuantConfig(scheme=scheme))
+    module = export_c(q, tmp_path / "c")
+    harness = tmp_path / "harness.c"
+    harness.write_text(HARNESS)
+    exe = tmp_path / "run"
+    build = subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2",
+                            f'-DHEADER="{module.header.name}"', f"-DRUN={module.function}",
+                            "-I", str(module.header.parent), str(harness), str(module.source), "-o", str(exe)],
+                           capture_output=True, text=True)
+    assert build.returncode == 0, build.stderr
+    code = re.sub(r"/\*.*?\*/", "", module.source.read_text(), flags=re.S)  # without comments
+    assert not re.search(r"\b(float|double|malloc|calloc|free)\b", code)
+    test = dset10.split("test")
+    assert len(test) == 2466
+    (tmp_path / "lines.bin").write_bytes(np.ascontiguousarray(test.lines).tobytes())
+    subprocess.run([str(exe), str(tmp_path / "lines.bin"), str(tmp_path / "out.bin")], check=True)
+    out = np.frombuffer((tmp_path / "out.bin").read_bytes(), dtype=np.int8).reshape(-1, 8)
+    expected = run_int8(q, test.lines)
+    assert np.array_equal(out[:, :7], expected)
+    assert np.array_equal(out[:, 7].astype(np.int64), expected.argmax(axis=1))
+    assert module.flash_bytes == q.weight_bytes()
