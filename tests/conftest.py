@@ -58,3 +58,22 @@ def make_tree(root: Path, per_state: dict[str, int], states=None, seed: int = 0)
             for n in range(count):
                 (folder / f"{n}Image.jpeg").write_bytes(encode_line(synthetic_line(STATES.index(state), rng)))
     return root
+
+
+@pytest.fixture(scope="session")
+def dset10(published):
+    """The published Dset-1.0 (training and test splits)."""
+    from tinydrive.data import load_dataset
+
+    return load_dataset(published / "Dset-1.0.tar.gz")
+
+
+@pytest.fixture(scope="session")
+def trained(dset10, tmp_path_factory):
+    """Each of the five networks briefly trained (5 epochs, seed 0) on Dset-1.0: real weights, real ranges."""
+    from tinydrive.nets import MODEL_NAMES
+    from tinydrive.train import TrainConfig, preset, train
+
+    root = tmp_path_factory.mktemp("runs")
+    return {name: train(TrainConfig(model=name, seeds=(0,), schedule=preset("fast", epochs=5)), dset10,
+                        root / name, progress=False).load_models()[0] for name in MODEL_NAMES}

@@ -9,12 +9,10 @@ import subprocess
 import numpy as np
 import pytest
 
-from tinydrive.data import load_dataset
 from tinydrive.deploy.c_export import export_c
 from tinydrive.nets import MODEL_NAMES
 from tinydrive.quant import QuantConfig, quantize
 from tinydrive.quant import run as run_int8
-from tinydrive.train import TrainConfig, preset, train
 
 HARNESS = r"""
 #include <stdio.h>
@@ -39,19 +37,6 @@ int main(int argc, char **argv)
     return 0;
 }
 """
-
-
-@pytest.fixture(scope="module")
-def dset10(published):
-    return load_dataset(published / "Dset-1.0.tar.gz")
-
-
-@pytest.fixture(scope="module")
-def trained(dset10, tmp_path_factory):
-    """Each network briefly trained (5 epochs, seed 0) on Dset-1.0: real weights, real ranges."""
-    root = tmp_path_factory.mktemp("runs")
-    return {name: train(TrainConfig(model=name, seeds=(0,), schedule=preset("fast", epochs=5)), dset10,
-                        root / name, progress=False).load_models()[0] for name in MODEL_NAMES}
 
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")

@@ -517,7 +517,8 @@ def quantize_command(
 @app.command("export")
 def export_command(
     quantized: Path = typer.Argument(..., metavar="Q", help="A quantized run (directory) or one .int8.safetensors."),
-    fmt: str = typer.Option("c", "--format", help="c (a C99 module)."),
+    fmt: str = typer.Option("c", "--format", help="c (a C99 module), tflite (int8 flatbuffer, tflite scheme) "
+                            "or onnx (the float model the int8 one came from)."),
     out: Path = typer.Option(..., "--out", "-o", help="Output directory."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Which seed (default: the first)."),
     as_json: bool = typer.Option(False, "--json", help="Machine-readable output."),
@@ -531,8 +532,27 @@ def export_command(
     chosen = seed if seed is not None else sorted(models)[0]
     if chosen not in models:
         raise ModelError(f"{quantized}: no seed {chosen}; it has seeds {sorted(models)}")
+    if fmt == "tflite":
+        from tinydrive.deploy.tflite_export import export_tflite
+
+        path = export_tflite(models[chosen], out)
+        info = {"seed": chosen, "scheme": models[chosen].scheme, "tflite": str(path), "bytes": path.stat().st_size}
+        _print_json(info) if as_json else typer.echo(str(path))
+        return
+    if fmt == "onnx":
+        from tinydrive.deploy.onnx_export import export_onnx
+        from tinydrive.train import load_run
+
+        source = models[chosen].source
+        if not source.get("run"):
+            raise ModelError(f"{quantized}: does not record the float run it came from; ONNX needs the float model")
+        net = load_run(source["run"]).load_models()[int(source.get("seed", chosen))]
+        path = export_onnx(net, out)
+        info = {"seed": chosen, "onnx": str(path), "bytes": path.stat().st_size, "float_run": source["run"]}
+        _print_json(info) if as_json else typer.echo(str(path))
+        return
     if fmt != "c":
-        raise ModelError(f"--format {fmt!r}: expected c")
+        raise ModelError(f"--format {fmt!r}: expected c, tflite or onnx")
     module = export_c(models[chosen], out)
     if as_json:
         _print_json({"seed": chosen, "scheme": models[chosen].scheme, **module.to_json()})

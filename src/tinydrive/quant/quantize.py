@@ -122,6 +122,11 @@ def activation_ranges(net: LineNet, lines: np.ndarray, config: QuantConfig) -> l
     return [(lo, hi) for lo, hi in ranges]
 
 
+def _f32(value: float) -> float:
+    """``value`` rounded to float32 (how a .tflite file stores a scale)."""
+    return float(np.float32(value))
+
+
 def _pow2_exponent(amax: float) -> int:
     """Largest n with amax * 2^n <= 127 (the Qm.n fraction bits); 7 for an all-zero tensor."""
     if amax <= 0 or not math.isfinite(amax):
@@ -164,7 +169,9 @@ def quantize(net: LineNet, calibration_lines: np.ndarray, config: QuantConfig | 
     tflite = config.scheme == "tflite"
 
     if tflite:
-        in_scale, in_zero = 1.0 / 255.0, INPUT_ZERO_TFLITE
+        # scales are stored as float32 in a .tflite file and TFLite derives the
+        # multipliers from those float32 values (in double): so do we
+        in_scale, in_zero = _f32(1.0 / 255.0), INPUT_ZERO_TFLITE
     else:
         in_scale, in_zero = 2.0 ** -8, 0
     input_scale, input_zero = in_scale, in_zero
@@ -194,9 +201,10 @@ def quantize(net: LineNet, calibration_lines: np.ndarray, config: QuantConfig | 
             out_shape = (w.shape[0],)
         if tflite:
             w_max = np.abs(w.reshape(w.shape[0], -1)).max(axis=1)
-            w_scale = np.where(w_max > 0, w_max / 127.0, 1.0)
+            w_scale = np.where(w_max > 0, w_max / 127.0, 1.0).astype(np.float32).astype(np.float64)
             qw = np.clip(np.rint(w / w_scale.reshape((-1,) + (1,) * (w.ndim - 1))), -127, 127).astype(np.int8)
             out_scale, out_zero = _affine(lo, hi)
+            out_scale = _f32(out_scale)
             bias_scale = in_scale * w_scale
             multipliers, shifts = zip(*(quantize_multiplier(float(bs / out_scale)) for bs in bias_scale))
             multiplier = np.array(multipliers, dtype=np.int32)
