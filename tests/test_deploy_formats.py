@@ -40,3 +40,37 @@ def test_onnx_matches_pytorch_within_1e5(name, trained, dset10):
     assert diff.max() <= 1e-5
     # float32 resolution: a few ULPs of the largest logit, whatever its size
     assert diff.max() <= 1e-6 * np.abs(reference).max()
+
+
+def test_cli_quantize_eval_and_export_every_format(dset10, published, tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from tinydrive.cli import app
+    from tinydrive.quant.store import load_quantized
+    from tinydrive.train import TrainConfig, preset, train
+
+    train(TrainConfig(model="vnn1", seeds=(0, 1), schedule=preset("fast", epochs=2)), dset10, tmp_path / "run",
+          progress=False)
+    runner = CliRunner()
+    data = str(published / "Dset-1.0.tar.gz")
+    result = runner.invoke(app, ["quantize", str(tmp_path / "run"), "--calib", data, "--scheme", "tflite",
+                                 "--out", str(tmp_path / "q")])
+    assert result.exit_code == 0, result.output
+    meta = json.loads((tmp_path / "q" / "quant.json").read_text())
+    assert meta["calibration"]["split"] == "training" and meta["seeds"] == [0, 1]
+    models = load_quantized(tmp_path / "q")
+    result = runner.invoke(app, ["eval", str(tmp_path / "q"), "--data", data, "--json"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.output)
+    test = dset10.split("test")
+    for seed, model in models.items():  # the saved models, reloaded, score what eval reports
+        accuracy = float((model.predict(test.lines) == test.states).mean())
+        assert report["results"][0]["accuracy_per_seed"][str(seed)] == accuracy
+    for fmt, suffix in (("c", ".c"), ("tflite", ".tflite"), ("onnx", ".onnx")):
+        result = runner.invoke(app, ["export", str(tmp_path / "q"), "--format", fmt, "--out", str(tmp_path / fmt)])
+        assert result.exit_code == 0, result.output
+        assert (tmp_path / fmt / f"tinydrive_vnn1{suffix}").is_file()
+    result = runner.invoke(app, ["quantize", str(tmp_path / "run"), "--calib", data, "--out", str(tmp_path / "q")])
+    assert result.exit_code != 0 and "already holds a quantized run" in str(result.exception)

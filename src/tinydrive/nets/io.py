@@ -34,11 +34,20 @@ def save_weights(module: LineNet, path: str | Path, metadata: dict[str, Any] | N
     for key, value in (metadata or {}).items():
         meta[key] = value if isinstance(value, str) else json.dumps(value)
     tensors = {k: v.detach().contiguous().clone() for k, v in module.state_dict().items()}
+    return write_atomically(path, lambda tmp: save_file(tensors, tmp, metadata=meta))
+
+
+def write_atomically(path: str | Path, write) -> Path:
+    """Call ``write(tmp_name)`` on a temporary file beside ``path``, then rename it to ``path``.
+
+    A reader never sees a half-written file, and a failed write leaves the old one.
+    """
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
     os.close(fd)
     try:
-        save_file(tensors, tmp, metadata=meta)
+        write(tmp)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

@@ -13,8 +13,6 @@ channel-major.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,6 +22,7 @@ from safetensors import SafetensorError, safe_open
 from safetensors.numpy import save_file
 
 from tinydrive.errors import ModelError
+from tinydrive.nets.io import write_atomically
 
 QUANT_FORMAT = "tinydrive-int8/1"
 SCHEMES = ("pow2", "tflite")
@@ -124,16 +123,7 @@ class QuantModel:
                                          "input_scale": self.input_scale, "input_zero": self.input_zero,
                                          "seed": self.seed, "calibration": self.calibration,
                                          "source": self.source})}
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        os.close(fd)
-        try:
-            save_file(tensors, tmp, metadata=meta)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-        return path
+        return write_atomically(path, lambda tmp: save_file(tensors, tmp, metadata=meta))
 
     @classmethod
     def load(cls, path: str | Path) -> "QuantModel":
