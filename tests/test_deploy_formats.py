@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tinydrive.deploy.onnx_export import onnx_bytes, onnxruntime_logits, torch_logits
+from tinydrive.deploy.onnx_export import onnx_bytes, onnxruntime_logits, qdq_onnx_bytes, torch_logits
 from tinydrive.deploy.tflite_export import run_litert, run_tflm, tflite_bytes
 from tinydrive.errors import ModelError
 from tinydrive.nets import MODEL_NAMES
@@ -68,9 +68,20 @@ def test_cli_quantize_eval_and_export_every_format(dset10, published, tmp_path):
     for seed, model in models.items():  # the saved models, reloaded, score what eval reports
         accuracy = float((model.predict(test.lines) == test.states).mean())
         assert report["results"][0]["accuracy_per_seed"][str(seed)] == accuracy
-    for fmt, suffix in (("c", ".c"), ("tflite", ".tflite"), ("onnx", ".onnx")):
+    for fmt, suffix in (("c", ".c"), ("tflite", ".tflite"), ("onnx", ".onnx"), ("onnx-qdq", ".int8-qdq.onnx")):
         result = runner.invoke(app, ["export", str(tmp_path / "q"), "--format", fmt, "--out", str(tmp_path / fmt)])
         assert result.exit_code == 0, result.output
         assert (tmp_path / fmt / f"tinydrive_vnn1{suffix}").is_file()
     result = runner.invoke(app, ["quantize", str(tmp_path / "run"), "--calib", data, "--out", str(tmp_path / "q")])
     assert result.exit_code != 0 and "already holds a quantized run" in str(result.exception)
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_qdq_onnx_is_within_one_step_of_the_engine(name, trained, dset10):
+    q = quantize(trained[name], dset10.split("training").lines, QuantConfig(scheme="tflite"))
+    test = dset10.split("test")
+    logits = onnxruntime_logits(qdq_onnx_bytes(q), test.lines)
+    steps = np.rint(logits / q.output_scale) + q.output_zero
+    expected = run_int8(q, test.lines)
+    assert np.abs(steps - expected).max() <= 1
+    assert (logits.argmax(1) == expected.argmax(1)).mean() >= 0.99

@@ -517,8 +517,9 @@ def quantize_command(
 @app.command("export")
 def export_command(
     quantized: Path = typer.Argument(..., metavar="Q", help="A quantized run (directory) or one .int8.safetensors."),
-    fmt: str = typer.Option("c", "--format", help="c (a C99 module), tflite (int8 flatbuffer, tflite scheme) "
-                            "or onnx (the float model the int8 one came from)."),
+    fmt: str = typer.Option("c", "--format", help="c (a C99 module), tflite (int8 flatbuffer, tflite scheme), "
+                            "onnx (the float model the int8 one came from) or onnx-qdq (the int8 model as "
+                            "QuantizeLinear/DequantizeLinear ONNX, tflite scheme)."),
     out: Path = typer.Option(..., "--out", "-o", help="Output directory."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Which seed (default: the first)."),
     as_json: bool = typer.Option(False, "--json", help="Machine-readable output."),
@@ -551,8 +552,17 @@ def export_command(
         info = {"seed": chosen, "onnx": str(path), "bytes": path.stat().st_size, "float_run": source["run"]}
         _print_json(info) if as_json else typer.echo(str(path))
         return
+    if fmt == "onnx-qdq":
+        from tinydrive.deploy.onnx_export import qdq_onnx_bytes
+
+        out.mkdir(parents=True, exist_ok=True)
+        path = out / f"tinydrive_{models[chosen].model}.int8-qdq.onnx"
+        path.write_bytes(qdq_onnx_bytes(models[chosen]))
+        info = {"seed": chosen, "onnx_qdq": str(path), "bytes": path.stat().st_size}
+        _print_json(info) if as_json else typer.echo(str(path))
+        return
     if fmt != "c":
-        raise ModelError(f"--format {fmt!r}: expected c, tflite or onnx")
+        raise ModelError(f"--format {fmt!r}: expected c, tflite, onnx or onnx-qdq")
     module = export_c(models[chosen], out)
     if as_json:
         _print_json({"seed": chosen, "scheme": models[chosen].scheme, **module.to_json()})

@@ -2,8 +2,8 @@
 
 The graph is PyTorch's own export of the float model the int8 model came
 from: input ``line`` float32 ``(batch, 1, 143)`` holding pixel values / 255,
-output ``logits`` ``(batch, 7)``; the batch axis is dynamic. A QDQ variant is
-not written.
+output ``logits`` ``(batch, 7)``; the batch axis is dynamic. :func:`qdq_onnx_bytes`
+writes the int8 model itself as a QDQ graph.
 """
 
 from __future__ import annotations
@@ -54,3 +54,78 @@ def onnxruntime_logits(model: bytes | str | Path, lines: np.ndarray) -> np.ndarr
 def torch_logits(net: LineNet, lines: np.ndarray) -> np.ndarray:
     """Float logits of uint8 lines from PyTorch, for comparison."""
     return net.eval()(lines_to_input(torch.from_numpy(np.ascontiguousarray(lines)))).numpy()
+
+
+def qdq_onnx_bytes(model) -> bytes:
+    """A QDQ ONNX graph of an int8 model (tflite scheme): the int8 tensors with QuantizeLinear/DequantizeLinear.
+
+    Input ``line`` float32 ``(batch, 1, 143)`` = pixel / 255 (quantized at once
+    to the model's int8 input), output ``logits`` float32 ``(batch, 7)`` =
+    the dequantized int8 logits. Weights are stored int8 (per output channel,
+    axis 0) and biases int32, as DORY / X-CUBE-AI / NNTool read them. Runtimes
+    requantize with their own rounding, so this is within an LSB of the
+    engine, not bit-exact (use the .tflite or the C for that).
+
+    Raises:
+        ModelError: a pow2 model (per-tensor power-of-two scales would do,
+            but the first layer folds the input offset, which QDQ cannot express).
+    """
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    from tinydrive.errors import ModelError
+
+    if model.scheme != "tflite":
+        raise ModelError(f"{model.model}: QDQ ONNX is written for the tflite scheme; this model is {model.scheme}")
+    nodes, inits = [], []
+
+    def const(name, array):
+        inits.append(numpy_helper.from_array(np.asarray(array), name))
+        return name
+
+    def qdq(x, scale, zero, tag):
+        s = const(f"{tag}.scale", np.float32(scale))
+        z = const(f"{tag}.zero", np.int8(zero))
+        nodes.append(helper.make_node("QuantizeLinear", [x, s, z], [f"{tag}.q"]))
+        nodes.append(helper.make_node("DequantizeLinear", [f"{tag}.q", s, z], [f"{tag}.dq"]))
+        return f"{tag}.dq"
+
+    x = qdq("line", model.input_scale, model.input_zero, "input")
+    for i, layer in enumerate(model.layers):
+        if layer.kind in ("conv", "dense"):
+            w_scale = np.asarray(layer.weight_scale, np.float32)
+            w = const(f"l{i}.w", layer.weight.astype(np.int8))
+            nodes.append(helper.make_node("DequantizeLinear", [w, const(f"l{i}.w.scale", w_scale),
+                                                               const(f"l{i}.w.zero", np.zeros(len(w_scale), np.int8))],
+                                          [f"l{i}.w.dq"], axis=0))
+            b_scale = (np.float32(layer.in_scale) * w_scale).astype(np.float32)
+            b = const(f"l{i}.b", layer.bias.astype(np.int32))
+            nodes.append(helper.make_node("DequantizeLinear", [b, const(f"l{i}.b.scale", b_scale),
+                                                               const(f"l{i}.b.zero", np.zeros(len(b_scale), np.int32))],
+                                          [f"l{i}.b.dq"], axis=0))
+            if layer.kind == "conv":
+                nodes.append(helper.make_node("Conv", [x, f"l{i}.w.dq", f"l{i}.b.dq"], [f"l{i}.acc"],
+                                              kernel_shape=[layer.kernel], strides=[layer.stride]))
+            else:
+                if i == 0 or model.layers[i - 1].kind != "dense":
+                    nodes.append(helper.make_node("Flatten", [x], [f"l{i}.flat"], axis=1))
+                    x = f"l{i}.flat"
+                nodes.append(helper.make_node("Gemm", [x, f"l{i}.w.dq", f"l{i}.b.dq"], [f"l{i}.acc"], transB=1))
+            y = f"l{i}.acc"
+            if layer.relu:
+                nodes.append(helper.make_node("Relu", [y], [f"l{i}.relu"]))
+                y = f"l{i}.relu"
+            x = qdq(y, layer.out_scale, layer.out_zero, f"l{i}.out")
+        elif layer.kind == "pool":
+            nodes.append(helper.make_node("MaxPool", [x], [f"l{i}.pool"], kernel_shape=[layer.kernel],
+                                          strides=[layer.stride]))
+            x = f"l{i}.pool"
+        else:
+            raise ModelError(f"{model.model}: layer {i} kind {layer.kind!r} has no ONNX form here")
+    nodes.append(helper.make_node("Identity", [x], ["logits"]))
+    graph = helper.make_graph(nodes, f"tinydrive_{model.model}_int8_qdq",
+                              [helper.make_tensor_value_info("line", TensorProto.FLOAT, ["batch", 1, LINE_WIDTH])],
+                              [helper.make_tensor_value_info("logits", TensorProto.FLOAT, ["batch", 7])], inits)
+    onnx_model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)], producer_name="tinydrive")
+    onnx.checker.check_model(onnx_model)
+    return onnx_model.SerializeToString()
