@@ -81,7 +81,13 @@ def main() -> int:
             cells = " | ".join(f"{100 * fa[n]:.2f} | {100 * ia[n]:.2f}" for n in SETS)
             lines.append(f"| {model} | {scheme} | {cells} | {100 * loss:.2f} | {flash:,} | {ram:,} |")
         lines += ["", f"Largest loss: {100 * worst:.2f} points (the paper's bound: 3)."]
-        Path(args.write).write_text("\n".join(lines) + "\n")
+        target = Path(args.write)
+        # keep the hand-written sections that follow the table
+        rest = ""
+        if target.is_file() and "\n## " in target.read_text():
+            text = target.read_text()
+            rest = "\n" + text[text.index("\n## ") + 1:]
+        target.write_text("\n".join(lines) + "\n" + rest)
         print(f"wrote {args.write}")
     return 0 if worst < 0.03 else 1
 
