@@ -446,8 +446,6 @@ def expert_stream(
 
     world = _world_config(circuit, light)
     if light == "100":
-        from dataclasses import replace
-
         world = world.with_scene(SceneRanges.nominal())
     drive = DriveConfig()
     if exposure != "auto":

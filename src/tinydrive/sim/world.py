@@ -42,7 +42,7 @@ from tinydrive.sim.camera import (
     flicker_gain,
     psf_weights,
 )
-from tinydrive.sim.track import BLACK, FLOOR, MARKING_CODES, PIECE_STATES, STRIPES, WHITE, Circuit, circuit_by_name
+from tinydrive.sim.track import BLACK, MARKING_CODES, PIECE_STATES, STRIPES, WHITE, Circuit, circuit_by_name
 from tinydrive.sim.vehicle import VehicleConfig, integrate, steer_towards
 from tinydrive.states import STATE_INDEX
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tinydrive.data.lut import LUT_KNEE, LUT_OFFSET, LUT_SPLIT, raw_from_recorded, recorded_from_raw  # noqa: F401
+from tinydrive.data.lut import raw_from_recorded, recorded_from_raw
 from tinydrive.errors import ConfigError
 from tinydrive.states import LINE_WIDTH, MIRROR_INDEX
 
