@@ -21,14 +21,28 @@ OPSET = 17
 
 
 def onnx_bytes(net: LineNet) -> bytes:
-    """The ONNX model of ``net`` (eval mode, opset 17)."""
+    """The ONNX model of ``net`` (eval mode, opset 17, dynamic batch).
+
+    Uses PyTorch's TorchScript exporter (fast, quiet) while this PyTorch has
+    it, else the torch.export-based one (needs ``onnxscript``).
+    """
+    import warnings
+
     net = net.eval()
-    example = torch.zeros(1, 1, LINE_WIDTH)
+    example = torch.zeros(2, 1, LINE_WIDTH)
     buffer = io.BytesIO()
-    torch.onnx.export(net, (example,), buffer, input_names=["line"], output_names=["logits"],
-                      dynamic_axes={"line": {0: "batch"}, "logits": {0: "batch"}}, opset_version=OPSET,
-                      dynamo=False)
-    return buffer.getvalue()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)  # the legacy exporter announces its removal
+            torch.onnx.export(net, (example,), buffer, input_names=["line"], output_names=["logits"],
+                              dynamic_axes={"line": {0: "batch"}, "logits": {0: "batch"}}, opset_version=OPSET,
+                              dynamo=False)
+        return buffer.getvalue()
+    except (TypeError, RuntimeError, NotImplementedError):
+        batch = torch.export.Dim("batch", min=1)
+        program = torch.onnx.export(net, (example,), input_names=["line"], output_names=["logits"],
+                                    dynamic_shapes={"x": {0: batch}}, dynamo=True, opset_version=max(OPSET, 18))
+        return program.model_proto.SerializeToString()
 
 
 def export_onnx(net: LineNet, out_dir: str | Path) -> Path:

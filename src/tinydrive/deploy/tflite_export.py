@@ -123,7 +123,7 @@ def tflite_bytes(model: QuantModel) -> bytes:
             b.StartVector(1, len(data), 16)
             b.head = b.head - len(data)
             b.Bytes[b.head:b.head + len(data)] = data
-            vec = b.EndVector(len(data))
+            vec = b.EndVector()  # StartVector recorded the length
             T.BufferStart(b)
             T.BufferAddData(b, vec)
         else:
