@@ -551,11 +551,9 @@ def export_command(
         _print_json(info) if as_json else typer.echo(str(path))
         return
     if fmt == "onnx-qdq":
-        from tinydrive.deploy.onnx_export import qdq_onnx_bytes
+        from tinydrive.deploy.onnx_export import export_qdq_onnx
 
-        out.mkdir(parents=True, exist_ok=True)
-        path = out / f"tinydrive_{models[chosen].model}.int8-qdq.onnx"
-        path.write_bytes(qdq_onnx_bytes(models[chosen]))
+        path = export_qdq_onnx(models[chosen], out)
         info = {"seed": chosen, "onnx_qdq": str(path), "bytes": path.stat().st_size}
         _print_json(info) if as_json else typer.echo(str(path))
         return

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from tinydrive.deploy import write_artifact
 from tinydrive.nets.models import LineNet, lines_to_input
 from tinydrive.states import LINE_WIDTH
 
@@ -47,11 +48,12 @@ def onnx_bytes(net: LineNet) -> bytes:
 
 def export_onnx(net: LineNet, out_dir: str | Path) -> Path:
     """Write ``tinydrive_<model>.onnx`` into ``out_dir``; return its path."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / f"tinydrive_{net.name}.onnx"
-    path.write_bytes(onnx_bytes(net))
-    return path
+    return write_artifact(out_dir, f"tinydrive_{net.name}.onnx", onnx_bytes(net))
+
+
+def export_qdq_onnx(model, out_dir: str | Path) -> Path:
+    """Write ``tinydrive_<model>.int8-qdq.onnx`` (see :func:`qdq_onnx_bytes`) into ``out_dir``."""
+    return write_artifact(out_dir, f"tinydrive_{model.model}.int8-qdq.onnx", qdq_onnx_bytes(model))
 
 
 def onnxruntime_logits(model: bytes | str | Path, lines: np.ndarray) -> np.ndarray:

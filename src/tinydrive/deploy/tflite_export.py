@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tinydrive.deploy import write_artifact
 from tinydrive.errors import ModelError
 from tinydrive.quant.model import QuantModel
 from tinydrive.states import LINE_WIDTH
@@ -229,11 +230,7 @@ def tflite_bytes(model: QuantModel) -> bytes:
 
 def export_tflite(model: QuantModel, out_dir: str | Path) -> Path:
     """Write ``tinydrive_<model>.tflite`` into ``out_dir``; return its path."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / f"tinydrive_{model.model}.tflite"
-    path.write_bytes(tflite_bytes(model))
-    return path
+    return write_artifact(out_dir, f"tinydrive_{model.model}.tflite", tflite_bytes(model))
 
 
 def run_tflm(model_bytes: bytes, lines: np.ndarray) -> np.ndarray:

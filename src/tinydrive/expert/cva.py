@@ -253,6 +253,7 @@ class CVA:
         white = level > c.white_level
         track_white = level > c.boundary_white_level
         dark = level < c.dark_level
+        dark_cum = np.concatenate([np.zeros((n, 1), np.int64), np.cumsum(dark, axis=1)], axis=1)
 
         # marking stripes: consecutive fall -> rise pairs with dark inside, white outside
         rows, cols = np.nonzero(rise | fall)
@@ -270,7 +271,6 @@ class CVA:
             for k in range(1, m + 1):
                 white_left |= _shift(white, k, False)  # white within m px to the left of i
                 white_right |= _shift(white, -k, False)
-            dark_cum = np.concatenate([np.zeros((n, 1), np.int64), np.cumsum(dark, axis=1)], axis=1)
             r = rows[:-1]
             ok = pair & white_left[r, a] & white_right[r, b] & (dark_cum[r, b + 1] - dark_cum[r, a] > 0)
             w = b - a
@@ -294,7 +294,6 @@ class CVA:
         lo = np.clip(rise_pos[1] - 2 - win, 0, width)
         hi = np.clip(rise_pos[1] - 1, 0, width)
         # ... and the black line itself in view (not only its blur at the border)
-        dark_cum = np.concatenate([np.zeros((n, 1), np.int64), np.cumsum(dark, axis=1)], axis=1)
         lo_d = np.clip(rise_pos[1] - 6, 0, width)
         ok_rise = ((white_cum[rise_pos[0], hi] - white_cum[rise_pos[0], lo] == 0)
                    & (dark_cum[rise_pos[0], hi + 1] - dark_cum[rise_pos[0], lo_d] > 0))
