@@ -21,6 +21,7 @@ runtime can be held closer to "PyTorch" than PyTorch is to itself.
 from __future__ import annotations
 
 import argparse
+import copy
 import os
 import tempfile
 import warnings
@@ -55,8 +56,7 @@ def agreement(net, lines: np.ndarray) -> dict[str, float]:
     with torch.backends.mkldnn.flags(enabled=False):
         native = torch_logits(net, lines)
     ort = onnxruntime_logits(onnx_bytes(net), lines)
-    exact = net.double()(lines_to_input(torch.from_numpy(np.ascontiguousarray(lines))).double()).numpy()
-    net.float()
+    exact = copy.deepcopy(net).double()(lines_to_input(torch.from_numpy(np.ascontiguousarray(lines))).double()).numpy()
     largest = float(np.abs(reference).max())
     return {"ort-torch": float(np.abs(ort - reference).max()),
             "torch-b1": float(np.abs(one_by_one - reference).max()),
