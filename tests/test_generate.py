@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from tinydrive.cli import app
 from tinydrive.data import load_dataset
-from tinydrive.errors import SimError
+from tinydrive.errors import RunError, SimError
 from tinydrive.loop.record import GenerateConfig, generate
 from tinydrive.states import STATES
 
@@ -62,24 +62,43 @@ def test_an_existing_output_is_never_overwritten(tmp_path):
     out = tmp_path / "set"
     generate(SMALL, out)
     before = _digest(out)
-    with pytest.raises(SimError, match="already holds a generated dataset"):
+    with pytest.raises(RunError, match="already holds a generated dataset"):
         generate(SMALL, out)
     assert _digest(out) == before
 
 
-def test_a_state_missing_from_the_circuit_is_a_clear_error(tmp_path):
+def test_a_circuit_without_some_state_is_refused_before_simulating(tmp_path, monkeypatch):
     import yaml
     from dataclasses import replace
 
+    import tinydrive.loop.record as record
     from tinydrive.sim.world import WorldConfig
 
     square = {"name": "square", "pieces": [{"type": "straight", "length_m": 1.0},
                                            {"type": "left_arc", "radius_m": 0.6, "angle_deg": 90}] * 4}
     path = tmp_path / "square.yaml"
     path.write_text(yaml.safe_dump(square))
-    config = replace(SMALL, world=WorldConfig(circuit=str(path)), max_steps=300)
-    with pytest.raises(SimError, match=r"short of their quota \(Crossing 0/20, EndSpeedLimit 0/20"):
+    config = replace(SMALL, world=WorldConfig(circuit=str(path)))
+
+    def no_driving(*args, **kwargs):
+        raise AssertionError("the fleet was driven although the circuit cannot produce every state")
+
+    monkeypatch.setattr(record, "collect", no_driving)
+    with pytest.raises(SimError) as error:
         generate(config, tmp_path / "out")
+    text = str(error.value)
+    assert "circuit 'square'" in text and str(path) in text
+    assert "has no piece showing Crossing, EndSpeedLimit, FinishLine, RightTurn, StartSpeedLimit" in text
+    assert "crossing" in text and "right_arc" in text
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_quota_the_fleet_cannot_meet_is_a_clear_error(tmp_path):
+    from dataclasses import replace
+
+    with pytest.raises(SimError, match=r"short of their quota"):
+        generate(replace(SMALL, max_steps=50), tmp_path / "out")
+    assert not (tmp_path / "out").exists() and not (tmp_path / ".out.partial").exists()
 
 
 def test_cli_generate_and_check(tmp_path):

@@ -63,7 +63,7 @@ def test_the_run_directory_holds_everything_and_no_pickle(toy, tmp_path):
     out = tmp_path / "run"
     train(_config("auto"), toy, out, progress=False)
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["checkpoint.safetensors", "run.json", "seed-0.safetensors", "seed-1.safetensors",
+    assert names == ["checkpoint-4.safetensors", "run.json", "seed-0.safetensors", "seed-1.safetensors",
                      "train-rows.safetensors"]
     meta = json.loads((out / "run.json").read_text())
     assert meta["format"] == "tinydrive-run/1" and meta["status"] == "complete"

@@ -1,12 +1,15 @@
 """The ``tinydrive`` command line: parses arguments and calls the library.
 
-Errors are printed to stderr as one clear message with a non-zero exit code;
+Every expected failure (bad data, a bad option, a full or read-only disk, an
+output another command is writing, ...) is printed to stderr as one clear
+message naming the file, field or value, with exit code 1. Anything else is a
+bug: one line "internal error ... rerun with --debug" and exit code 70.
 ``--debug`` (or ``TINYDRIVE_DEBUG=1``) shows the traceback instead.
 """
 
 from __future__ import annotations
 
-import json
+import logging
 import os
 import sys
 import time
@@ -15,7 +18,7 @@ from typing import Any, Optional
 
 import typer
 
-from tinydrive.errors import DatasetError, TinydriveError
+from tinydrive.errors import ConfigError, DatasetError, TinydriveError, printable
 from tinydrive.paths import data_dir
 
 app = typer.Typer(
@@ -55,12 +58,30 @@ def _published_available() -> bool:
     return all((root / f"{n}.tar.gz").exists() or (root / n).exists() for n in DEFAULT_TRAIN_SETS)
 
 
+#: Exit code of an unexpected exception (a bug): EX_SOFTWARE of sysexits.h.
+EXIT_INTERNAL = 70
+
+
 def _print_json(obj: Any) -> None:
+    import json
+
     typer.echo(json.dumps(obj, indent=1))
 
 
 def _err(message: str) -> None:
-    typer.echo(message, err=True)
+    typer.echo(printable(message), err=True)
+
+
+class _Messages(logging.Handler):
+    """Print the library's warnings and notes (``logging.getLogger("tinydrive")``) as plain lines on stderr."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        _err(record.getMessage())
+
+
+def _allow_missing_option():
+    return typer.Option(False, "--allow-missing-states", help="Use a set whose splits lack some of the seven "
+                        "states (recorded in the run) instead of refusing it.")
 
 
 @app.callback()
@@ -122,24 +143,28 @@ def data_audit(
 
 
 def _parse_seeds(text: str) -> tuple[int, ...]:
+    from tinydrive.validate import check_seed
+
     try:
         seeds = tuple(int(s) for s in text.split(",") if s.strip())
     except ValueError:
-        raise typer.BadParameter(f"{text!r}: expected comma-separated integers such as 0,1,2") from None
+        raise ConfigError(f"--seeds {text!r}: expected comma-separated integers such as 0,1,2") from None
     if not seeds:
-        raise typer.BadParameter("expected at least one seed")
-    return seeds
+        raise ConfigError("--seeds: expected at least one seed")
+    return tuple(check_seed(s, "--seeds") for s in seeds)
 
 
-def _load(paths: list[Path], skip_bad: bool):
+def _load(paths: list[Path], skip_bad: bool, allow_missing_states: bool = False):
     from tinydrive.data import LoadConfig, load_dataset
 
-    config = LoadConfig(skip_bad=skip_bad)
+    config = LoadConfig(skip_bad=skip_bad, allow_missing_states=allow_missing_states)
     loaded = []
     for path in paths:
         dataset = load_dataset(path, config)
         for problem in dataset.skipped:
             _err(f"skipped {problem}")
+        for split, states in dataset.sources[0].get("missing_states", {}).items():
+            _err(f"{path}: split {split} has no images of {', '.join(states)} (allowed by --allow-missing-states)")
         loaded.append((str(path), dataset))
     return loaded
 
@@ -166,20 +191,24 @@ def train(
     resume: bool = typer.Option(False, "--resume", help="Continue the interrupted run in --out, with the "
                                 "configuration and data stored in its run.json."),
     skip_bad: bool = typer.Option(False, "--skip-bad", help="Load the good files, list the bad ones."),
+    allow_missing_states: bool = _allow_missing_option(),
     sim: bool = typer.Option(False, "--sim", help="Train on simulated Dset-2.0/1.5/1.0-like sets from the "
                              "built-in track world (the default when the published data is not found)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """Train a network from scratch (several seeds at once) and write a run directory."""
     from tinydrive.data import combine
+    from tinydrive.storage import check_output_path
     from tinydrive.train import AugmentConfig, TrainConfig, load_run, preset
     from tinydrive.train import train as run_training
 
     if resume and out is None:
         raise typer.BadParameter("--resume needs --out RUN")
+    if out is not None:
+        check_output_path(out)
     if resume and (out / "run.json").is_file():
         stored = load_run(out).meta
-        config = TrainConfig.from_json(stored["config"])
+        config = TrainConfig.from_json(stored["config"], printable(str(out / "run.json")))
         given = {"--model": model, "--seeds": seeds, "--schedule": schedule, "--epochs": epochs, "--lr": lr,
                  "--batch-size": batch_size, "--no-augment": no_augment or None, "--init": init}
         conflicting = [flag for flag, value in given.items() if value is not None]
@@ -188,6 +217,7 @@ def train(
                                      f"{', '.join(conflicting)} (or train into a new --out)")
         if backend != "auto":
             config.backend = backend
+        allow_missing_states = allow_missing_states or config.allow_missing_states
         if not data:
             data = [Path(s["path"]) for s in stored["data"]["sources"]]
     else:
@@ -199,6 +229,7 @@ def train(
             backend=backend,
             threads=threads,
             init=init or "revive",
+            allow_missing_states=allow_missing_states,
         )
     if data:
         paths = list(data)
@@ -216,13 +247,16 @@ def train(
             paths = default_sim_sets()
     else:
         paths = [_published(name) for name in DEFAULT_TRAIN_SETS]
-    loaded = _load(paths, skip_bad)
+    loaded = _load(paths, skip_bad, allow_missing_states)
     dataset = combine([d for _, d in loaded], name="+".join(d.name for _, d in loaded) if len(loaded) > 1 else None)
     if out is None:
         out = Path("runs") / f"{config.model}-{time.strftime('%Y%m%d-%H%M%S')}"
     split = dataset.split("training")
+    from tinydrive.train.trainer import backend_reason, resolve_backend
+
+    engine = resolve_backend(config.backend)
     _err(f"training {config.model} seeds {list(config.seeds)} on {dataset.name} ({len(split)} training rows) "
-         f"-> {out}")
+         f"-> {out}; engine {backend_reason(engine, config.backend)}")
     run = run_training(config, dataset, out, resume=resume, progress=not quiet)
     metrics = run.meta.get("metrics", {})
     sps = metrics.get("samples_per_second")
@@ -245,15 +279,17 @@ def evaluate(
     split: str = typer.Option("test", "--split", help="Which split to evaluate."),
     dedupe: bool = typer.Option(False, "--dedupe", help="Drop rows that also occur in the run's training data."),
     skip_bad: bool = typer.Option(False, "--skip-bad", help="Load the good files, list the bad ones."),
+    allow_missing_states: bool = _allow_missing_option(),
     as_json: bool = typer.Option(False, "--json", help="Machine-readable output."),
 ) -> None:
     """Accuracy per dataset and state, and the confusion matrix, over the run's seeds."""
     from tinydrive.data.dataset import SPLIT_ALIASES
+    from tinydrive.quant.store import is_quantized_run
     from tinydrive.train import load_run
     from tinydrive.train.evaluate import evaluate_run, render_eval
 
-    if (run_dir / "quant.json").is_file():
-        report = _evaluate_quantized(run_dir, data, split, dedupe, skip_bad)
+    if is_quantized_run(run_dir):
+        report = _evaluate_quantized(run_dir, data, split, dedupe, skip_bad, allow_missing_states)
     else:
         run = load_run(run_dir)
         if not data:
@@ -263,7 +299,7 @@ def evaluate(
             if not data:
                 raise DatasetError(f"{run_dir}: none of the run's training sources has a {split!r} split; "
                                    f"pass --data")
-        report = evaluate_run(run, _load(list(data), skip_bad), split=split, dedupe=dedupe)
+        report = evaluate_run(run, _load(list(data), skip_bad, allow_missing_states), split=split, dedupe=dedupe)
     if as_json:
         _print_json(report)
     else:
@@ -354,7 +390,8 @@ def sim_generate(
 
 @sim_app.command("show")
 def sim_show(
-    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Write a PNG here instead of opening a window."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Write the picture here instead of opening a "
+                                       "window (.png, .pdf, .svg, ...; .png is added to a name without a suffix)."),
     frames: int = typer.Option(3000, "--frames", help="Frames to drive (5 ms each)."),
     seed: int = typer.Option(0, "--seed"),
     circuit: str = typer.Option("figure-eight", "--circuit", help="Built-in circuit name or a .yaml/.json file."),
@@ -463,19 +500,20 @@ def expert_stream(
         typer.echo(f"  {state:<16} {'-' if recall is None else f'{100 * recall:.2f} %'}")
 
 
-def _evaluate_quantized(qdir: Path, data, split: str, dedupe: bool, skip_bad: bool) -> dict:
+def _evaluate_quantized(qdir: Path, data, split: str, dedupe: bool, skip_bad: bool,
+                        allow_missing_states: bool) -> dict:
     """``tinydrive eval Q``: the int8 models of a quantized run, through the integer engine."""
-    from tinydrive.quant.store import load_quantized
+    from tinydrive.quant.store import load_quantized, read_quant_meta
     from tinydrive.train import load_run
     from tinydrive.train.evaluate import evaluate_split
 
-    meta = json.loads((qdir / "quant.json").read_text())
+    meta = read_quant_meta(qdir)
     models = load_quantized(qdir)
     if not data:
         data = [Path(s["path"]) for s in meta["calibration"]["data"] if s.get("path")]
     hashes = load_run(meta["run"]).train_row_hashes() if dedupe else None
     results = [evaluate_split(models, ds.split(split), str(path), ds.name, split, hashes).to_json()
-               for path, ds in _load(list(data), skip_bad)]
+               for path, ds in _load(list(data), skip_bad, allow_missing_states)]
     return {"model": meta["model"], "seeds": sorted(models), "run": str(qdir), "split": split, "dedupe": dedupe,
             "int8": {"scheme": meta["scheme"]}, "results": results}
 
@@ -495,16 +533,19 @@ def quantize_command(
     calibration: str = typer.Option("minmax", "--calibration", help="minmax or percentile."),
     percentile: float = typer.Option(99.99, "--percentile", help="With --calibration percentile."),
     skip_bad: bool = typer.Option(False, "--skip-bad", help="Load the good files, list the bad ones."),
+    allow_missing_states: bool = _allow_missing_option(),
 ) -> None:
-    """Post-training int8 quantization of every seed of a run."""
+    """Post-training int8 quantization of every seed of a run (into a new --out)."""
     from tinydrive.data import combine
     from tinydrive.quant.quantize import QuantConfig
     from tinydrive.quant.store import quantize_run
+    from tinydrive.storage import require_new_output
     from tinydrive.train import load_run
 
     config = QuantConfig(scheme=scheme, calibration=calibration, percentile=percentile)
+    require_new_output(out)
     run = load_run(run_dir)
-    loaded = _load(list(calib), skip_bad)
+    loaded = _load(list(calib), skip_bad, allow_missing_states)
     dataset = combine([d for _, d in loaded], name="+".join(d.name for _, d in loaded) if len(loaded) > 1 else None)
     meta = quantize_run(run, dataset, config, out)
     _err(f"quantized {meta['model']} seeds {meta['seeds']} ({meta['scheme']}, {meta['calibration']['method']} on "
@@ -523,11 +564,22 @@ def export_command(
     as_json: bool = typer.Option(False, "--json", help="Machine-readable output."),
 ) -> None:
     """Export an int8 model for deployment; reports flash and RAM."""
-    from tinydrive.deploy.c_export import export_c
-    from tinydrive.errors import ModelError
+    from tinydrive.storage import claim_folder, check_output_path
+
+    if fmt not in ("c", "tflite", "onnx", "onnx-qdq"):
+        raise ConfigError(f"--format {fmt!r}: expected c, tflite, onnx or onnx-qdq")
+    check_output_path(out)
     from tinydrive.quant.store import load_quantized
 
     models = load_quantized(quantized)
+    with claim_folder(out):
+        _export(models, quantized, fmt, out, seed, as_json)
+
+
+def _export(models, quantized: Path, fmt: str, out: Path, seed: Optional[int], as_json: bool) -> None:
+    from tinydrive.deploy.c_export import export_c
+    from tinydrive.errors import ModelError
+
     chosen = seed if seed is not None else sorted(models)[0]
     if chosen not in models:
         raise ModelError(f"{quantized}: no seed {chosen}; it has seeds {sorted(models)}")
@@ -557,8 +609,6 @@ def export_command(
         info = {"seed": chosen, "onnx_qdq": str(path), "bytes": path.stat().st_size}
         _print_json(info) if as_json else typer.echo(str(path))
         return
-    if fmt != "c":
-        raise ModelError(f"--format {fmt!r}: expected c, tflite, onnx or onnx-qdq")
     module = export_c(models[chosen], out)
     if as_json:
         _print_json({"seed": chosen, "scheme": models[chosen].scheme, **module.to_json()})
@@ -569,18 +619,57 @@ def export_command(
          f"{module.function}()")
 
 
+#: Click's base exception (typer may vendor click: take it from typer's own BadParameter).
+_ClickException = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException")
+
+
 def main() -> None:
-    """Entry point of the ``tinydrive`` console script."""
+    """Entry point of the ``tinydrive`` console script (see the module docstring for exit codes)."""
+    from tinydrive.storage import os_reason
+
+    messages = logging.getLogger("tinydrive")
+    messages.addHandler(_Messages())
+    messages.setLevel(logging.INFO)
+    messages.propagate = False
+    if "--debug" in sys.argv[1:]:
+        _state["debug"] = True
     try:
-        app()
+        code = app(standalone_mode=False)
+    except _ClickException as exc:
+        command = getattr(getattr(exc, "ctx", None), "command_path", "tinydrive")
+        _err(f"error: {exc.format_message()} (see `{command} --help`)")
+        sys.exit(exc.exit_code)
+    except typer.Abort:
+        _err("aborted")
+        sys.exit(1)
+    except KeyboardInterrupt:
+        _err("interrupted")
+        sys.exit(130)
     except TinydriveError as exc:
         if _state["debug"]:
             raise
         _err(f"error: {exc}")
         sys.exit(1)
-    except KeyboardInterrupt:
-        _err("interrupted")
-        sys.exit(130)
+    except MemoryError:
+        if _state["debug"]:
+            raise
+        _err("error: out of memory: reduce the sizes asked for (--cars, --per-class, --frames, --batch-size)")
+        sys.exit(1)
+    except OSError as exc:  # the environment refused something: a full or read-only disk, a permission
+        if _state["debug"]:
+            raise
+        where = exc.filename if exc.filename is not None else "tinydrive"
+        _err(f"error: {printable(str(where))}: {os_reason(exc)}")
+        sys.exit(1)
+    except Exception as exc:  # noqa: BLE001 - anything else is a bug: one line, the traceback on request
+        if _state["debug"]:
+            raise
+        first = (str(exc).splitlines() or [""])[0][:200]
+        _err(f"internal error ({type(exc).__name__}: {printable(first)}); rerun with --debug for the traceback "
+             "and report it")
+        sys.exit(EXIT_INTERNAL)
+    if isinstance(code, int) and code:
+        sys.exit(code)
 
 
 if __name__ == "__main__":

@@ -74,3 +74,22 @@ class TrackError(ConfigError):
 
 class SimError(TinydriveError):
     """A simulator or expert used outside what it supports (bad shapes, unknown options)."""
+
+
+class StorageError(TinydriveError):
+    """A file or folder could not be written or claimed: full or read-only disk, a path that
+    is not a folder, an output another command is writing. Names the path and the reason."""
+
+
+def printable(text: str) -> str:
+    """Return ``text`` safe to print: file names that are not UTF-8 (surrogate escapes) as ``\\xNN``."""
+    try:
+        text.encode("utf-8")
+        return text
+    except UnicodeEncodeError:
+        return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace") \
+            if _only_escapes(text) else text.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
+def _only_escapes(text: str) -> bool:
+    return all(not 0xD800 <= ord(ch) <= 0xDFFF or 0xDC80 <= ord(ch) <= 0xDCFF for ch in text)

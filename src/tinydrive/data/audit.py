@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from tinydrive.data.dataset import name_metadata, row_hashes
-from tinydrive.data.reader import LoadConfig, ScanResult, scan
+from tinydrive.data.reader import LoadConfig, ScanResult, scan, state_problems
 from tinydrive.errors import DatasetError, Problem
 from tinydrive.states import STATES
 
@@ -76,7 +76,7 @@ class AuditReport:
 
     @property
     def bad_files(self) -> list[Problem]:
-        """Every bad file or folder of every dataset."""
+        """Every bad file or folder of every dataset (and every state a split lacks)."""
         return [p for d in self.datasets for p in d.bad_files]
 
     @property
@@ -111,7 +111,7 @@ class AuditReport:
                 out.append(f"  {dup['b']} rows also in {dup['a']}: {dup['rows']} of {d.splits[dup['b']]['total']} "
                            f"({dup['unique_rows']} distinct lines)")
             if d.bad_files:
-                out.append(f"  bad files: {len(d.bad_files)}")
+                out.append(f"  bad files and folders: {len(d.bad_files)}")
                 out.extend(f"    {p}" for p in d.bad_files)
             out.append("")
         if self.across_datasets:
@@ -119,13 +119,13 @@ class AuditReport:
             for o in self.across_datasets:
                 out.append(f"  {o['b']} in {o['a']}: {o['rows']} rows ({o['unique_rows']} distinct lines)")
             out.append("")
-        out.append(f"{len(self.bad_files)} bad file(s)" if self.bad_files else "no bad files")
+        out.append(f"{len(self.bad_files)} bad file(s) or folder(s)" if self.bad_files else "no bad files")
         return "\n".join(out)
 
 
 def _audit_scan(result: ScanResult) -> DatasetAudit:
     audit = DatasetAudit(path=result.path, name=result.name, kind=result.kind, sha256=result.sha256)
-    audit.bad_files = list(result.problems) + list(result.tree_problems)
+    audit.bad_files = list(result.problems) + list(result.tree_problems) + state_problems(result)
     splits = sorted(result.rows, key=_split_order)
     for split in splits:
         rows = result.rows[split]

@@ -20,7 +20,6 @@ import io
 import json
 import os
 import tarfile
-import tempfile
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,15 +36,23 @@ from tinydrive.data.dataset import (
     frame_number,
     name_metadata,
 )
-from tinydrive.errors import DatasetError, Problem
+from tinydrive.errors import DatasetError, Problem, TinydriveError, printable
 from tinydrive.paths import cache_dir
 from tinydrive.states import LINE_WIDTH, STATE_INDEX, STATES
+from tinydrive.storage import INCOMPLETE_MARKER, discard, os_reason, verified, write_verified
 
 #: Bump when the scan result's meaning or the cache format changes.
-SCAN_FORMAT = 1
+SCAN_FORMAT = 2
 EXPECTED_IMAGE = f"an 8-bit grayscale {LINE_WIDTH}x1 JPEG"
 EXPECTED_LAYOUT = "ROOT/{training|traning|test}/<State>/<n>Image.jpeg"
+#: The largest image file read: a 143x1 JPEG is a few hundred bytes, so anything near this is not one,
+#: and refusing it by its size keeps a hostile archive from filling the memory.
+MAX_IMAGE_BYTES = 1 << 20
+#: The largest sidecar file (``manifest.csv`` of a generated set: about 100 bytes per image).
+MAX_SIDECAR_BYTES = 256 << 20
 ARCHIVE_SUFFIXES = (".tar.gz", ".tgz", ".tar")
+#: Files a dataset root may hold beside its split folders; they are not images.
+SIDECAR_FILES = frozenset({"manifest.csv", "generate.json", "README.md", "README.txt", "README"})
 
 
 @dataclass
@@ -58,11 +65,15 @@ class LoadConfig:
         cache: reuse (and write) decoded scans keyed by content hash.
         cache_dir: where cached scans live; default ``$TINYDRIVE_CACHE`` or
             ``~/.cache/tinydrive``.
+        allow_missing_states: load a set whose splits lack some of the
+            seven states (recorded in its source as ``missing_states``)
+            instead of raising.
     """
 
     skip_bad: bool = False
     cache: bool = True
     cache_dir: Path | None = None
+    allow_missing_states: bool = False
 
     def resolved_cache_dir(self) -> Path:
         """Return the cache folder this configuration uses."""
@@ -87,6 +98,8 @@ class ScanResult:
     problems: list[Problem] = field(default_factory=list)
     tree_problems: list[Problem] = field(default_factory=list)
     path: str = ""
+    root_added: bool = False
+    locate: Callable[[str], str] | None = field(default=None, repr=False)
 
 
 # --------------------------------------------------------------------------
@@ -113,35 +126,113 @@ def _file_sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-def _read_folder(path: Path) -> tuple[list[tuple[str, bytes]], list[Problem]]:
-    """Return (relative posix path, bytes) of every file under ``path``, sorted."""
+def _utf8(name: str) -> bool:
+    """True when a file name (as the OS gave it, surrogate-escaped) is valid UTF-8."""
+    try:
+        name.encode("utf-8")
+        return True
+    except UnicodeEncodeError:
+        return False
+
+
+def _size_limit(rel: str) -> int:
+    """The largest file accepted at ``rel``: an image, or a sidecar at the root."""
+    return MAX_SIDECAR_BYTES if rel.count("/") <= 1 and rel.rsplit("/", 1)[-1] in SIDECAR_FILES else MAX_IMAGE_BYTES
+
+
+def _too_large(size: int, limit: int) -> str:
+    return (f"{size:,} bytes: larger than the {limit:,} bytes accepted (a {LINE_WIDTH}x1 JPEG is a few hundred "
+            "bytes); not read")
+
+
+def _read_folder(path: Path) -> tuple[list[tuple[str, bytes]], list[Problem], list[Problem]]:
+    """Return (relative posix path, bytes) of every file under ``path``, sorted; bad files; symlink loops.
+
+    Symbolic links to folders are followed like folders (a link back to a
+    folder on the way down is a loop, reported and not entered); a link
+    that leads nowhere, an unreadable or oversized file and a name that is
+    not UTF-8 are bad files, named with their reason.
+    """
     entries: list[tuple[str, bytes]] = []
     problems: list[Problem] = []
-    for dirpath, dirnames, filenames in os.walk(path):
-        dirnames.sort()
-        rel_dir = Path(dirpath).relative_to(path).as_posix()
-        for fname in sorted(filenames):
-            rel = fname if rel_dir == "." else f"{rel_dir}/{fname}"
-            full = Path(dirpath) / fname
+    loops: list[Problem] = []
+
+    def visit(folder: Path, rel_dir: str, ancestors: dict[tuple[int, int], Path]) -> None:
+        try:
+            items = sorted(os.scandir(folder), key=lambda e: e.name)
+        except OSError as exc:
+            problems.append(Problem(printable(str(folder)), f"folder cannot be listed ({os_reason(exc)})"))
+            return
+        for item in items:
+            full = folder / item.name
+            rel = item.name if not rel_dir else f"{rel_dir}/{item.name}"
+            if not _utf8(item.name):
+                problems.append(Problem(printable(str(full)), "file name is not valid UTF-8: rename it"))
+                continue
+            try:
+                is_dir = item.is_dir(follow_symlinks=True)
+            except OSError:
+                is_dir = False
+            if is_dir:
+                try:
+                    st = os.stat(full)
+                except OSError as exc:
+                    problems.append(Problem(str(full), f"folder cannot be read ({os_reason(exc)})"))
+                    continue
+                key = (st.st_dev, st.st_ino)
+                if key in ancestors:
+                    loops.append(Problem(str(full), f"symbolic link loop: leads back to {ancestors[key]}, which "
+                                         "holds it; not followed"))
+                    continue
+                visit(full, rel, {**ancestors, key: full})
+                continue
+            try:
+                size = os.stat(full).st_size
+            except FileNotFoundError:
+                target = os.readlink(full) if item.is_symlink() else "?"
+                problems.append(Problem(str(full), f"symbolic link to {target}, which does not exist"))
+                continue
+            except OSError as exc:
+                problems.append(Problem(str(full), f"cannot be read ({os_reason(exc)})"))
+                continue
+            limit = _size_limit(rel)
+            if size > limit:
+                problems.append(Problem(str(full), _too_large(size, limit)))
+                continue
             try:
                 entries.append((rel, full.read_bytes()))
             except OSError as exc:
-                problems.append(Problem(str(full), f"cannot be read ({exc.strerror or exc})"))
-    return entries, problems
+                problems.append(Problem(str(full), f"cannot be read ({os_reason(exc)})"))
+
+    root = os.stat(path)
+    visit(path, "", {(root.st_dev, root.st_ino): path})
+    return entries, problems, loops
 
 
 def _read_archive(path: Path) -> tuple[list[tuple[str, bytes]], list[Problem]]:
-    """Return (member name, bytes) of every regular file in a tar archive."""
+    """Return (member name, bytes) of every regular file in a tar archive.
+
+    A member larger than an image can be is refused by its header's size,
+    before any of it is read.
+    """
     entries: list[tuple[str, bytes]] = []
     problems: list[Problem] = []
     try:
         with tarfile.open(path, "r:*") as tf:
             for member in tf:
                 name = member.name.removeprefix("./")
+                where = f"{path}:{printable(name)}"
                 if member.isdir():
                     continue
+                if not _utf8(name):
+                    problems.append(Problem(where, "member name is not valid UTF-8"))
+                    continue
                 if not member.isfile():
-                    problems.append(Problem(f"{path}:{name}", "not a regular file (link or device) in the archive"))
+                    problems.append(Problem(where, "not a regular file (link or device) in the archive"))
+                    continue
+                limit = _size_limit(name)
+                if member.size > limit:
+                    problems.append(Problem(where, _too_large(member.size, limit)))
                     continue
                 fh = tf.extractfile(member)
                 entries.append((name, fh.read() if fh else b""))
@@ -157,7 +248,7 @@ def _read_archive(path: Path) -> tuple[list[tuple[str, bytes]], list[Problem]]:
 def _content_sha256(entries: Iterable[tuple[str, bytes]]) -> str:
     digest = hashlib.sha256()
     for rel, data in entries:
-        digest.update(rel.encode())
+        digest.update(rel.encode("utf-8", "surrogateescape"))
         digest.update(b"\0")
         digest.update(len(data).to_bytes(8, "little"))
         digest.update(data)
@@ -227,8 +318,6 @@ def _find_root(entries: list[tuple[str, bytes]], path: Path, kind: str) -> tuple
     )
 
 
-#: Files a dataset root may hold beside its split folders; they are not images.
-SIDECAR_FILES = frozenset({"manifest.csv", "generate.json", "README.md", "README.txt", "README"})
 
 
 def _scan_entries(entries: list[tuple[str, bytes]], name: str, locate: Callable[[str], str]) -> ScanResult:
@@ -286,74 +375,112 @@ def _scan_entries(entries: list[tuple[str, bytes]], name: str, locate: Callable[
 
 
 def _tree_problems(scan: ScanResult, locate: Callable[[str], str]) -> list[Problem]:
-    """Return the layout faults: no images, or splits that disagree on their states."""
+    """Return the layout faults no option skips: a set without a single readable image."""
     if not any(len(s) for s in scan.rows.values()):
         return [Problem(locate(scan.name), f"no readable images; expected {EXPECTED_LAYOUT}")]
-    present = {split: set(split_rows.counts()) for split, split_rows in scan.rows.items()}
-    every = set().union(*present.values())
+    return []
+
+
+def missing_states(scan: ScanResult) -> dict[str, list[str]]:
+    """Return, per split, the states of the seven it holds no image of (splits with all seven omitted)."""
+    out = {}
+    for split, rows in scan.rows.items():
+        have = rows.counts()
+        lacking = [state for state in STATES if state not in have]
+        if lacking:
+            out[split] = lacking
+    return out
+
+
+def state_problems(scan: ScanResult) -> list[Problem]:
+    """Return one problem per state a split lacks, naming the folder and what the other splits hold."""
     found: list[Problem] = []
-    for split, states in present.items():
-        for state in sorted(every - states, key=STATE_INDEX.get):
-            others = ", ".join(
-                f"{scan.rows[o].counts()[state]} in {o}" for o in present if state in present[o]
-            )
-            folder = f"{scan.name}/{scan.split_folders[split]}/{state}"
-            found.append(
-                Problem(locate(folder), f"state {state} has no images in split {split} but {others}: "
-                        "every split must hold the same states")
-            )
+    locate = scan.locate or (lambda rel: rel)
+    for split, lacking in missing_states(scan).items():
+        for state in lacking:
+            others = ", ".join(f"{scan.rows[o].counts()[state]} in {o}" for o in scan.rows
+                               if state in scan.rows[o].counts())
+            folder = locate(f"{scan.name}/{scan.split_folders.get(split, split)}/{state}")
+            if others:
+                reason = f"state {state} has no images in split {split} but {others}: every split must hold the same states"
+            else:
+                reason = f"state {state} has no images in split {split}: a set holds all seven states"
+            found.append(Problem(folder, reason))
     return found
+
+
+def _locator(path: Path, kind: str, added: bool) -> Callable[[str], str]:
+    """Return the function naming a ``ROOT/...`` entry as the user finds it (disk path or ``archive:member``)."""
+    if kind == "archive":
+        def locate(rel: str) -> str:
+            return f"{path}:{rel.split('/', 1)[1] if added and '/' in rel else rel}"
+    else:
+        base = path.parent if added else path
+
+        def locate(rel: str) -> str:
+            return str(base / rel)
+    return locate
 
 
 def scan(path: str | Path, config: LoadConfig | None = None) -> ScanResult:
     """Decode every image under ``path`` and record every problem found.
 
     Uses (and fills) the content-hash cache when ``config.cache`` is set;
-    only scans without any problem are cached.
+    only scans without any bad file are cached, and a cache entry is used
+    only when its size and SHA-256 match what was recorded beside it (a
+    damaged entry is rebuilt).
 
     Raises:
         DatasetError: only when ``path`` cannot be read as a dataset at all
             (missing, not a folder or archive, corrupt archive, no split
-            folders); bad files are reported in the result instead.
+            folders, a set still being written); bad files are reported in
+            the result instead.
     """
     config = config or LoadConfig()
     path = Path(path)
     if not path.exists():
-        raise DatasetError(f"{path}: no such file or folder; expected a dataset folder or .tar.gz archive")
+        raise DatasetError(f"{printable(str(path))}: no such file or folder; expected a dataset folder or "
+                           ".tar.gz archive")
     entries: list[tuple[str, bytes]] | None
+    loops: list[Problem] = []
     if path.is_dir():
         kind = "folder"
-        entries, read_problems = _read_folder(path)
+        entries, read_problems, loops = _read_folder(path)
         sha = _content_sha256(entries)
     elif _is_archive(path):
         kind = "archive"
         sha = _file_sha256(path)
         entries, read_problems = None, []
     else:
-        raise DatasetError(f"{path}: neither a folder nor a .tar/.tar.gz archive; expected {EXPECTED_LAYOUT}")
+        raise DatasetError(f"{printable(str(path))}: neither a folder nor a .tar/.tar.gz archive; expected "
+                           f"{EXPECTED_LAYOUT}")
 
     cache_file = config.resolved_cache_dir() / f"scan-v{SCAN_FORMAT}-{sha}.npz" if config.cache else None
-    result = _read_cache(cache_file) if cache_file and not read_problems else None
+    result = _read_cache(cache_file) if cache_file and not read_problems and not loops else None
     if result is None:
         if entries is None:
             entries, read_problems = _read_archive(path)
+        _refuse_incomplete(entries, path)
         name, rooted, added = _find_root(entries, path, kind)
-        if kind == "archive":
-            def locate(rel: str) -> str:
-                return f"{path}:{rel}"
-        else:
-            base = path.parent if added else path
-
-            def locate(rel: str) -> str:
-                return str(base / rel)
+        locate = _locator(path, kind, added)
         result = _scan_entries(rooted, name, locate)
         result.problems = read_problems + result.problems
-        result.sha256, result.kind = sha, kind
-        result.tree_problems = _tree_problems(result, locate)
+        result.sha256, result.kind, result.root_added = sha, kind, added
+        result.tree_problems = loops + _tree_problems(result, locate)
         if cache_file and not result.problems and not result.tree_problems:
             _write_cache(cache_file, result)
     result.path = str(path)
+    result.locate = _locator(path, result.kind, result.root_added)
     return result
+
+
+def _refuse_incomplete(entries: list[tuple[str, bytes]], path: Path) -> None:
+    """Refuse a set that ``tinydrive sim generate`` (or another staged writer) has not finished."""
+    for rel, _ in entries:
+        if rel.count("/") <= 1 and rel.rsplit("/", 1)[-1] == INCOMPLETE_MARKER:
+            raise DatasetError(f"{printable(str(path))}: an incomplete set (its writer is still running or was "
+                               "interrupted; it holds the marker " + INCOMPLETE_MARKER + "); rerun the command "
+                               "that writes it to finish it")
 
 
 # --------------------------------------------------------------------------
@@ -367,6 +494,7 @@ def _write_cache(cache_file: Path, result: ScanResult) -> None:
         "name": result.name,
         "sha256": result.sha256,
         "kind": result.kind,
+        "root_added": result.root_added,
         "split_folders": result.split_folders,
         "splits": splits,
         "sizes": [len(result.rows[s]) for s in splits],
@@ -378,19 +506,20 @@ def _write_cache(cache_file: Path, result: ScanResult) -> None:
         "frames": np.concatenate([result.rows[s].frames for s in splits]),
         "meta": np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
     }
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
     try:
-        cache_file.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=cache_file.parent, suffix=".tmp")
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.replace(tmp, cache_file)
-    except OSError:
-        # A read-only or full cache folder must not break loading.
-        pass
+        write_verified(cache_file, buffer.getvalue())
+    except TinydriveError:
+        pass  # a read-only or full cache folder must not break loading: the scan is simply not cached
 
 
 def _read_cache(cache_file: Path) -> ScanResult | None:
+    """Return a cached scan, or None when there is none or it is damaged (then it is removed and rebuilt)."""
     if not cache_file.is_file():
+        return None
+    if not verified(cache_file):
+        discard(cache_file)
         return None
     try:
         with np.load(cache_file, allow_pickle=False) as npz:
@@ -409,9 +538,11 @@ def _read_cache(cache_file: Path) -> ScanResult | None:
             kind=meta["kind"],
             split_folders=meta["split_folders"],
             rows=rows,
+            root_added=bool(meta["root_added"]),
         )
-    except (OSError, ValueError, KeyError, json.JSONDecodeError):
-        return None  # a damaged cache entry is rebuilt, never trusted
+    except Exception:  # noqa: BLE001 - zip, zlib, numpy and JSON all raise their own: never trust, rebuild
+        discard(cache_file)
+        return None
 
 
 # --------------------------------------------------------------------------
@@ -423,21 +554,28 @@ def load_dataset(path: str | Path, config: LoadConfig | None = None) -> Dataset:
 
     Returns:
         a :class:`Dataset` whose ``sources`` record the path, content
-        SHA-256, split folder names and what the name tells (acquisition
-        time, imitation phase).
+        SHA-256, split folder names, what the name tells (acquisition time,
+        imitation phase) and, when ``config.allow_missing_states`` let a set
+        lacking states through, ``missing_states`` per split.
 
     Raises:
-        DatasetError: listing every bad file (unless ``config.skip_bad``)
-            and every layout fault (always).
+        DatasetError: listing every bad file (unless ``config.skip_bad``),
+            every layout fault (always), and every state a split lacks
+            (unless ``config.allow_missing_states``).
     """
     config = config or LoadConfig()
     result = scan(path, config)
+    shown = printable(str(path))
     if result.problems and not config.skip_bad:
         raise DatasetError(
-            f"{path}: {len(result.problems)} bad file(s) (use --skip-bad to load the rest)", result.problems
+            f"{shown}: {len(result.problems)} bad file(s) (use --skip-bad to load the rest)", result.problems
         )
     if result.tree_problems:
-        raise DatasetError(f"{path}: the splits do not fit together", result.tree_problems)
+        raise DatasetError(f"{shown}: the folders cannot be read as a set", result.tree_problems)
+    gaps = state_problems(result)
+    if gaps and not config.allow_missing_states:
+        raise DatasetError(f"{shown}: states are missing (pass --allow-missing-states to use the set anyway)",
+                           gaps)
     source: dict[str, Any] = {
         "path": str(Path(path).resolve()),
         "name": result.name,
@@ -447,6 +585,8 @@ def load_dataset(path: str | Path, config: LoadConfig | None = None) -> Dataset:
         "rows": {s: len(r) for s, r in result.rows.items()},
         **name_metadata(result.name),
     }
+    if gaps:
+        source["missing_states"] = missing_states(result)
     return Dataset(name=result.name, splits=result.rows, sources=[source], skipped=list(result.problems))
 
 

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from tinydrive.storage import check_output_path, write_atomic
 
-def write_artifact(out_dir: str | Path, name: str, data: bytes) -> Path:
-    """Write ``data`` as ``out_dir/name`` (creating ``out_dir``); return the path."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / name
-    path.write_bytes(data)
-    return path
+
+def write_artifact(out_dir: str | Path, name: str, data: bytes | str) -> Path:
+    """Write ``data`` as ``out_dir/name`` atomically (creating ``out_dir``); return the path.
+
+    Raises:
+        StorageError: ``out_dir`` is a file or under one, or the disk refuses the file.
+    """
+    return write_atomic(check_output_path(out_dir) / name, data)

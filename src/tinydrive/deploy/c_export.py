@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tinydrive.deploy import write_artifact
 from tinydrive.errors import ModelError
 from tinydrive.quant.model import QuantModel
 from tinydrive.states import LINE_WIDTH, NUM_STATES, STATES
@@ -264,8 +265,6 @@ int {prefix}_run(const uint8_t line[{LINE_WIDTH}], int8_t logits[{NUM_STATES}])
     return best;
 }}
 """
-    out_dir.mkdir(parents=True, exist_ok=True)
-    h_path, c_path = out_dir / f"{prefix}.h", out_dir / f"{prefix}.c"
-    h_path.write_text(header)
-    c_path.write_text(source)
+    h_path = write_artifact(out_dir, f"{prefix}.h", header)
+    c_path = write_artifact(out_dir, f"{prefix}.c", source)
     return CModule(header=h_path, source=c_path, flash_bytes=flash, ram_bytes=arena, function=f"{prefix}_run")

@@ -9,7 +9,9 @@ continuous run. The training and test splits come from different sessions
 (different cars, lighting and sensors), so the test split shares nothing
 with the training split.
 
-The output directory::
+The output directory (built in a hidden sibling ``.DIR.partial`` and renamed
+to ``DIR`` when every file is written, so ``DIR`` is complete or absent; a
+partial folder left by a killed run is removed by the next run, which says so)::
 
     DIR/
       training/<State>/<n>Image.jpeg    143 x 1 grayscale JPEG, quality 75
@@ -25,7 +27,7 @@ The same configuration and seed give byte-identical files.
 from __future__ import annotations
 
 import csv
-import json
+import io
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -37,10 +39,17 @@ from tinydrive.data.lut import apply_published_lut
 from tinydrive.data.writer import write_dataset
 from tinydrive.errors import ConfigError, SimError
 from tinydrive.expert.drive import DriveConfig, ExpertDrive
-from tinydrive.sim.world import VectorWorld, WorldConfig
+from tinydrive.sim.track import PIECE_STATES, circuit_by_name
+from tinydrive.sim.world import MAX_CARS, VectorWorld, WorldConfig
 from tinydrive.states import NUM_STATES, STATES
+from tinydrive.storage import require_new_output, staged_directory, write_atomic, write_json
+from tinydrive.validate import check_seed
 
 _SPLITS = ("training", "test")
+#: Upper bounds of the sizes a user types (a set of 7 x 100,000 frames is 700,000 files, ~15 times Dset-All).
+MAX_PER_CLASS = 100_000
+MAX_STRIDE = 1000
+MAX_STEPS = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -73,14 +82,33 @@ class GenerateConfig:
     drive: DriveConfig = field(default_factory=DriveConfig)
 
     def __post_init__(self) -> None:
-        if self.per_class < 1 or self.test_per_class < 0:
-            raise ConfigError(f"per_class = {self.per_class}, test_per_class = {self.test_per_class}: expected "
-                              f"per_class >= 1 and test_per_class >= 0")
+        for name, value, low in (("per_class", self.per_class, 1), ("test_per_class", self.test_per_class, 0)):
+            if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= MAX_PER_CLASS:
+                raise ConfigError(f"{name} = {value!r}: expected an integer from {low} to {MAX_PER_CLASS:,}")
         if self.label not in ("truth", "expert"):
             raise ConfigError(f"label = {self.label!r}: expected 'truth' or 'expert'")
-        if self.cars < 1 or self.stride < 1 or self.max_steps < 1:
-            raise ConfigError("cars, stride and max_steps must be >= 1")
+        check_seed(self.seed, "seed")
+        for name, value, high in (("cars", self.cars, MAX_CARS), ("stride", self.stride, MAX_STRIDE),
+                                  ("max_steps", self.max_steps, MAX_STEPS)):
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= high:
+                raise ConfigError(f"{name} = {value!r}: expected an integer from 1 to {high:,}")
         replace(self.world, student_exposure_ms=self.exposure_ms)  # validates the exposure
+
+
+def check_circuit_states(config: GenerateConfig) -> None:
+    """Refuse, before any simulation, a circuit that has no piece showing some state.
+
+    Raises:
+        SimError: naming the circuit, the states it cannot produce and the piece types that would.
+    """
+    circuit = circuit_by_name(config.world.circuit)
+    shown = {piece.state for piece in circuit.pieces}
+    lacking = [state for state in STATES if state not in shown]
+    if lacking:
+        pieces = [t for t, state in PIECE_STATES.items() if state in lacking]
+        raise SimError(f"circuit {circuit.name!r} ({circuit.source}) has no piece showing "
+                       f"{', '.join(lacking)}, so no car can record it: a set holds all seven states; add "
+                       f"{' / '.join(pieces)} piece(s)")
 
 
 @dataclass
@@ -145,12 +173,13 @@ def generate(config: GenerateConfig, out: str | Path, progress=None) -> dict:
     """Write a dataset from the world into ``out`` (see the module docstring); return its summary.
 
     Raises:
-        SimError: ``out`` already holds a generated set, or a state's quota was not met.
-        DatasetError: a file to be written already exists (nothing is overwritten).
+        RunError: ``out`` already holds something (nothing is overwritten).
+        SimError: the circuit lacks a state (before simulating), or a state's quota was not met.
+        StorageError: ``out`` is a file or under one, another command is writing it, or the
+            disk refuses the files (nothing is left in ``out``).
     """
-    out = Path(out)
-    if (out / "manifest.csv").exists() or (out / "generate.json").exists():
-        raise SimError(f"{out}: already holds a generated dataset (manifest.csv); choose a new --out")
+    out = require_new_output(out)
+    check_circuit_states(config)
     seeds = np.random.SeedSequence(config.seed).spawn(len(_SPLITS))
     quotas = {"training": config.per_class, "test": config.test_per_class}
     splits, generated = {}, {}
@@ -165,28 +194,30 @@ def generate(config: GenerateConfig, out: str | Path, progress=None) -> dict:
             frames[rows] = np.arange(rows.size)
         g.columns["frame"] = frames
         splits[name] = Split(g.lines, g.states, [""] * len(g.states), frames)
-    dataset = Dataset(name=out.name, splits=splits)
-    paths = write_dataset(dataset, out, keep_names=False)
-    with open(out / "manifest.csv", "w", newline="") as fh:
-        writer = csv.writer(fh)
+    summary = {"tinydrive": __version__, "config": _jsonable(asdict(config)),
+               "counts": {name: s.counts() for name, s in splits.items()},
+               "expert_agreement": {name: float(np.mean(generated[name].columns["truth"]
+                                                        == generated[name].columns["expert"]))
+                                    for name in splits},
+               "files": int(sum(len(s) for s in splits.values()))}
+    with staged_directory(out) as partial:
+        paths = write_dataset(Dataset(name=out.name, splits=splits), partial, keep_names=False)
+        rows = io.StringIO()
+        writer = csv.writer(rows, lineterminator="\n")
         writer.writerow(["split", "state", "file", "car", "step", "time_s", "exposure_ms", "expert_exposure_ms",
                          "light_dn_per_ms", "truth", "expert", "seed"])
         k = 0
         for name in splits:
             c = generated[name].columns
             for i in range(len(generated[name].states)):
-                writer.writerow([name, STATES[c["state"][i]], paths[k].relative_to(out).as_posix(), int(c["car"][i]),
-                                 int(c["step"][i]), f"{c['time_s'][i]:.4f}", f"{c['exposure_ms'][i]:.4f}",
-                                 f"{c['expert_exposure_ms'][i]:.4f}", f"{c['light_dn_per_ms'][i]:.3f}",
-                                 STATES[c["truth"][i]], STATES[c["expert"][i]], config.seed])
+                writer.writerow([name, STATES[c["state"][i]], paths[k].relative_to(partial).as_posix(),
+                                 int(c["car"][i]), int(c["step"][i]), f"{c['time_s'][i]:.4f}",
+                                 f"{c['exposure_ms'][i]:.4f}", f"{c['expert_exposure_ms'][i]:.4f}",
+                                 f"{c['light_dn_per_ms'][i]:.3f}", STATES[c["truth"][i]], STATES[c["expert"][i]],
+                                 config.seed])
                 k += 1
-    summary = {"tinydrive": __version__, "config": _jsonable(asdict(config)),
-               "counts": {name: s.counts() for name, s in splits.items()},
-               "expert_agreement": {name: float(np.mean(generated[name].columns["truth"]
-                                                        == generated[name].columns["expert"]))
-                                    for name in splits},
-               "files": len(paths)}
-    (out / "generate.json").write_text(json.dumps(summary, indent=1) + "\n")
+        write_atomic(partial / "manifest.csv", rows.getvalue())
+        write_json(partial / "generate.json", summary)
     return summary
 
 
@@ -206,11 +237,10 @@ def default_sim_sets(root: str | Path | None = None, progress=None) -> list[Path
     """Simulated Dset-2.0/1.5/1.0-like sets with the default configuration, generated once and cached.
 
     They live under ``root`` (default ``$TINYDRIVE_CACHE/sim-sets/<version>``);
-    a set is generated into a temporary folder and renamed when complete, so
-    an interrupted run never leaves half a set behind. Returns their folders.
+    each is generated like ``tinydrive sim generate`` (into a hidden sibling,
+    renamed when complete), so an interrupted run never leaves half a set
+    behind. Returns their folders.
     """
-    import shutil
-
     from tinydrive.paths import cache_dir
 
     base = Path(root) if root is not None else cache_dir() / "sim-sets" / __version__
@@ -218,11 +248,6 @@ def default_sim_sets(root: str | Path | None = None, progress=None) -> list[Path
     for name, exposure, seed in SIM_SETS:
         final = base / name
         if not (final / "generate.json").is_file():
-            partial = base / f".{name}.partial"
-            shutil.rmtree(partial, ignore_errors=True)
-            generate(GenerateConfig(exposure_ms=exposure, seed=seed), partial / name, progress=progress)
-            shutil.rmtree(final, ignore_errors=True)
-            (partial / name).rename(final)
-            shutil.rmtree(partial, ignore_errors=True)
+            generate(GenerateConfig(exposure_ms=exposure, seed=seed), final, progress=progress)
         paths.append(final)
     return paths

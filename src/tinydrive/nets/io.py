@@ -9,17 +9,16 @@ state order, JSON) and whatever the writer adds (seed, version, ...).
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from safetensors import SafetensorError, safe_open
-from safetensors.torch import save_file
 
-from tinydrive.errors import ModelError
-from tinydrive.nets.models import LineNet, build
+from tinydrive.errors import ModelError, printable
+from tinydrive.nets.models import MODEL_NAMES, LineNet, build
 from tinydrive.states import STATES
+from tinydrive.storage import save_safetensors
+from tinydrive.validate import Fields, parse_json
 
 WEIGHTS_FORMAT = "tinydrive-weights/1"
 
@@ -34,25 +33,7 @@ def save_weights(module: LineNet, path: str | Path, metadata: dict[str, Any] | N
     for key, value in (metadata or {}).items():
         meta[key] = value if isinstance(value, str) else json.dumps(value)
     tensors = {k: v.detach().contiguous().clone() for k, v in module.state_dict().items()}
-    return write_atomically(path, lambda tmp: save_file(tensors, tmp, metadata=meta))
-
-
-def write_atomically(path: str | Path, write) -> Path:
-    """Call ``write(tmp_name)`` on a temporary file beside ``path``, then rename it to ``path``.
-
-    A reader never sees a half-written file, and a failed write leaves the old one.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    return save_safetensors(path, tensors, meta)
 
 
 def read_metadata(path: str | Path) -> dict[str, str]:
@@ -63,12 +44,12 @@ def read_metadata(path: str | Path) -> dict[str, str]:
     """
     path = Path(path)
     if not path.is_file():
-        raise ModelError(f"{path}: no such weights file")
+        raise ModelError(f"{printable(str(path))}: no such weights file")
     try:
         with safe_open(str(path), framework="pt") as fh:
             return dict(fh.metadata() or {})
     except (SafetensorError, OSError, ValueError) as exc:
-        raise ModelError(f"{path}: not a safetensors weights file ({exc})") from None
+        raise ModelError(f"{printable(str(path))}: not a safetensors weights file ({exc})") from None
 
 
 def load_weights(path: str | Path, model: str | None = None) -> LineNet:
@@ -84,14 +65,17 @@ def load_weights(path: str | Path, model: str | None = None) -> LineNet:
     """
     path = Path(path)
     meta = read_metadata(path)
+    where = printable(str(path))
     name = model or meta.get("model")
     if not name:
-        raise ModelError(f"{path}: metadata has no 'model' field; pass the model name")
+        raise ModelError(f"{where}: metadata has no 'model' field; pass the model name")
+    if name not in MODEL_NAMES:
+        raise ModelError(f"{where}: metadata field 'model' = {name!r}: expected one of {', '.join(MODEL_NAMES)}")
     if model and meta.get("model") and meta["model"] != model:
-        raise ModelError(f"{path}: holds {meta['model']!r} weights, expected {model!r}")
-    classes = meta.get("classes")
-    if classes and json.loads(classes) != list(STATES):
-        raise ModelError(f"{path}: classes {classes} are not in tinydrive's order {list(STATES)}")
+        raise ModelError(f"{where}: holds {meta['model']!r} weights, expected {model!r}")
+    if "classes" in meta:
+        classes = parse_json(meta["classes"], f"{where}: metadata field 'classes'", ModelError)
+        Fields({"classes": classes}, where, ModelError, "metadata").classes("classes")
     module = build(name)
     expected = module.state_dict()
     with safe_open(str(path), framework="pt") as fh:

@@ -19,13 +19,18 @@ from typing import Any
 
 import numpy as np
 from safetensors import SafetensorError, safe_open
-from safetensors.numpy import save_file
 
-from tinydrive.errors import ModelError
-from tinydrive.nets.io import write_atomically
+from tinydrive.errors import ModelError, printable
+from tinydrive.nets.models import MODEL_NAMES
+from tinydrive.states import STATES
+from tinydrive.storage import save_safetensors
+from tinydrive.validate import MAX_SEED, Fields, parse_json
 
 QUANT_FORMAT = "tinydrive-int8/1"
 SCHEMES = ("pow2", "tflite")
+LAYER_KINDS = ("conv", "pool", "dense")
+#: dtype of each integer array of a conv or dense layer.
+ARRAY_DTYPES = {"weight": np.int8, "bias": np.int32, "multiplier": np.int32, "shift": np.int32}
 
 
 @dataclass
@@ -119,11 +124,12 @@ class QuantModel:
                 if value is not None:
                     tensors[f"layers.{i}.{name}"] = np.ascontiguousarray(value)
         meta = {"format": QUANT_FORMAT, "model": self.model, "scheme": self.scheme,
+                "classes": json.dumps(list(STATES)),
                 "structure": json.dumps({"layers": [l.header() for l in self.layers],
                                          "input_scale": self.input_scale, "input_zero": self.input_zero,
                                          "seed": self.seed, "calibration": self.calibration,
                                          "source": self.source})}
-        return write_atomically(path, lambda tmp: save_file(tensors, tmp, metadata=meta))
+        return save_safetensors(path, tensors, meta)
 
     @classmethod
     def load(cls, path: str | Path) -> "QuantModel":
@@ -133,26 +139,76 @@ class QuantModel:
             ModelError: missing file, not safetensors, or not a tinydrive int8 model.
         """
         path = Path(path)
+        where = printable(str(path))
         if not path.is_file():
-            raise ModelError(f"{path}: no such quantized model file")
+            raise ModelError(f"{where}: no such quantized model file")
         try:
             with safe_open(str(path), framework="numpy") as fh:
                 meta = dict(fh.metadata() or {})
                 tensors = {k: fh.get_tensor(k) for k in fh.keys()}
         except (SafetensorError, OSError, ValueError) as exc:
-            raise ModelError(f"{path}: not a safetensors file ({exc})") from exc
+            raise ModelError(f"{where}: not a safetensors file ({exc})") from None
+        fields = Fields(meta, where, ModelError, "metadata")
         if meta.get("format") != QUANT_FORMAT:
-            raise ModelError(f"{path}: format {meta.get('format')!r}, expected {QUANT_FORMAT!r} (a file written "
+            raise ModelError(f"{where}: format {meta.get('format')!r}, expected {QUANT_FORMAT!r} (a file written "
                              f"by `tinydrive quantize`)")
-        structure = json.loads(meta["structure"])
-        layers = []
-        for i, header in enumerate(structure["layers"]):
-            header = dict(header)
-            header["in_shape"] = tuple(header["in_shape"])
-            header["out_shape"] = tuple(header["out_shape"])
-            arrays = {name: tensors.get(f"layers.{i}.{name}") for name in QLayer._ARRAYS}
-            layers.append(QLayer(**header, **arrays))
-        return cls(model=meta["model"], scheme=meta["scheme"], layers=layers,
-                   input_scale=structure["input_scale"], input_zero=structure["input_zero"],
-                   seed=structure.get("seed"), calibration=structure.get("calibration", {}),
+        model = fields.text("model", MODEL_NAMES)
+        scheme = fields.text("scheme", SCHEMES)
+        if "classes" in meta:
+            classes = parse_json(meta["classes"], f"{where}: metadata field 'classes'", ModelError)
+            Fields({"classes": classes}, where, ModelError, "metadata").classes("classes")
+        structure = Fields(parse_json(fields.text("structure"), f"{where}: metadata field 'structure'", ModelError),
+                           where, ModelError, "structure")
+        layers = [_layer(Fields(header, where, ModelError, f"structure.layers[{i}]"), i, tensors, scheme)
+                  for i, header in enumerate(structure.items("layers"))]
+        if not layers:
+            raise structure.fail("layers", [], "at least one layer")
+        seed = structure.get("seed", None)
+        if seed is not None:
+            seed = structure.integer("seed", low=0, high=MAX_SEED)
+        return cls(model=model, scheme=scheme, layers=layers,
+                   input_scale=structure.number("input_scale", low=0.0),
+                   input_zero=structure.integer("input_zero", low=-128, high=127),
+                   seed=seed, calibration=structure.get("calibration", {}),
                    source=structure.get("source", {}))
+
+
+def _layer(header: Fields, index: int, tensors: dict[str, np.ndarray], scheme: str) -> QLayer:
+    """Build layer ``index`` from its stored header and arrays, checking each field."""
+    kind = header.text("kind", LAYER_KINDS)
+    known = set(QLayer.__dataclass_fields__) - set(QLayer._ARRAYS)
+    unknown = set(header.data) - known
+    if unknown:
+        raise header.fail(sorted(unknown)[0], header.data[sorted(unknown)[0]], f"no such field (known: "
+                          f"{', '.join(sorted(known))})")
+    values: dict[str, Any] = {"kind": kind}
+    for key in ("in_shape", "out_shape"):
+        shape = header.items(key)
+        if not shape or any(isinstance(d, bool) or not isinstance(d, int) or d < 1 for d in shape):
+            raise header.fail(key, shape, "a list of positive integers")
+        values[key] = tuple(shape)
+    for key in ("kernel", "stride"):
+        if key in header.data:
+            values[key] = header.integer(key, low=0 if key == "kernel" else 1)
+    for key in ("in_zero", "out_zero", "act_min", "act_max"):  # int8 values
+        if key in header.data:
+            values[key] = header.integer(key, low=-128, high=127)
+    for key in ("in_scale", "out_scale"):
+        if key in header.data:
+            values[key] = header.number(key, low=0.0)
+    if "relu" in header.data:
+        values["relu"] = bool(header.get("relu"))
+    if "weight_scale" in header.data:
+        values["weight_scale"] = header.items("weight_scale")
+    needed = () if kind == "pool" else ("weight", "bias", "shift") + (("multiplier",) if scheme == "tflite" else ())
+    for name in QLayer._ARRAYS:
+        array = tensors.get(f"layers.{index}.{name}")
+        if array is None:
+            if name in needed:
+                raise ModelError(f"{header.where}: tensor layers.{index}.{name} of the {kind} layer is missing")
+            continue
+        if array.dtype != ARRAY_DTYPES[name]:
+            raise ModelError(f"{header.where}: tensor layers.{index}.{name} has dtype {array.dtype}, expected "
+                             f"{np.dtype(ARRAY_DTYPES[name])}")
+        values[name] = array
+    return QLayer(**values)

@@ -9,20 +9,27 @@ The output directory::
       ...
 
 Calibration always uses the *training* split of the given data: a test split
-never tunes the quantizer.
+never tunes the quantizer. ``Q`` must be new (or an empty folder): the run is
+built in a hidden sibling ``.Q.partial`` and renamed into place when every
+file is written, so ``Q`` is either complete or absent.
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 from tinydrive import __version__
 from tinydrive.data.dataset import Dataset
-from tinydrive.errors import ModelError, RunError
-from tinydrive.quant.model import QuantModel
+from tinydrive.errors import ModelError, RunError, printable
+from tinydrive.nets.models import MODEL_NAMES
+from tinydrive.quant.model import SCHEMES, QuantModel
 from tinydrive.quant.quantize import QuantConfig, quantize
+from tinydrive.states import STATES
+from tinydrive.storage import read_bounded, require_new_output, staged_directory, write_json
+from tinydrive.validate import Fields, parse_json
+
+QUANT_FORMAT_RUN = "tinydrive-quantized-run/1"
 
 QUANT_JSON = "quant.json"
 CALIBRATION_SPLIT = "training"
@@ -32,30 +39,80 @@ def quantize_run(run, calibration: Dataset, config: QuantConfig, out: str | Path
     """Quantize every seed of ``run`` with ranges from ``calibration``'s training split; write ``out``.
 
     Raises:
-        RunError: ``out`` already holds a quantized run, or the run is incomplete.
+        RunError: ``out`` already holds anything (a training run, a quantized run, files), or
+            the run is incomplete.
+        StorageError: ``out`` is a file or under one, another command is writing it, or the
+            disk refuses the files (nothing is left behind).
         DatasetError: the calibration data has no training split.
         ModelError: see :func:`tinydrive.quant.quantize.quantize`.
     """
-    out = Path(out)
-    if (out / QUANT_JSON).exists():
-        raise RunError(f"{out}: already holds a quantized run ({QUANT_JSON}); choose a new --out")
+    out = require_new_output(out)
     split = calibration.split(CALIBRATION_SPLIT)
     sources = [{"path": s.get("path"), "name": s.get("name"), "sha256": s.get("sha256")}
                for s in calibration.sources]
     info = {"split": CALIBRATION_SPLIT, "data": sources}
     models = run.load_models()
-    written = {}
+    quantized = {}
     for seed, net in models.items():
         qm = quantize(net, split.lines, config, calibration_info=info)
         qm.seed = int(seed)
         qm.source = {"run": str(run.path), "seed": int(seed)}
-        written[str(seed)] = qm.save(out / f"seed-{seed}.int8.safetensors").name
-    meta = {"format": "tinydrive-quantized-run/1", "tinydrive": __version__, "model": run.model,
-            "scheme": config.scheme, "calibration": {"method": config.calibration, "percentile": config.percentile,
-                                                     "rows": len(split), **info},
-            "run": str(run.path), "seeds": [int(s) for s in models], "files": written,
-            "weight_bytes": QuantModel.load(out / next(iter(written.values()))).weight_bytes()}
-    (out / QUANT_JSON).write_text(json.dumps(meta, indent=1) + "\n")
+        quantized[str(seed)] = qm
+    with staged_directory(out) as partial:
+        written = {seed: qm.save(partial / f"seed-{seed}.int8.safetensors").name for seed, qm in quantized.items()}
+        meta = {"format": QUANT_FORMAT_RUN, "tinydrive": __version__, "model": run.model,
+                "classes": list(STATES), "scheme": config.scheme,
+                "calibration": {"method": config.calibration, "percentile": config.percentile, "rows": len(split),
+                                **info},
+                "run": str(run.path), "seeds": [int(s) for s in models], "files": written,
+                "weight_bytes": next(iter(quantized.values())).weight_bytes()}
+        write_json(partial / QUANT_JSON, meta)  # last: its presence says the run is complete
+    return meta
+
+
+def is_quantized_run(path: str | Path) -> bool:
+    """True when ``path`` is a quantized run directory (holds quant.json), False for a training run.
+
+    Raises:
+        RunError: the directory holds both a training run and a quantized run
+            (which one to use is ambiguous).
+    """
+    path = Path(path)
+    quant = (path / QUANT_JSON).is_file()
+    if quant and (path / "run.json").is_file():
+        raise RunError(f"{printable(str(path))}: holds both a training run (run.json) and a quantized run "
+                       f"({QUANT_JSON}); move one of them to a folder of its own")
+    return quant
+
+
+def read_quant_meta(path: str | Path) -> dict[str, Any]:
+    """Return the checked ``quant.json`` of a quantized run directory.
+
+    Raises:
+        RunError: missing, not JSON, or a field missing or invalid (named).
+    """
+    path = Path(path)
+    meta_file = path / QUANT_JSON
+    where = printable(str(meta_file))
+    if not meta_file.is_file():
+        raise RunError(f"{printable(str(path))}: no {QUANT_JSON}; not a directory written by `tinydrive quantize`")
+    meta = parse_json(read_bounded(meta_file, 16 << 20, QUANT_JSON, RunError), where, RunError)
+    fields = Fields(meta, where, RunError)
+    if meta.get("format") != QUANT_FORMAT_RUN:
+        raise fields.fail("format", meta.get("format"), repr(QUANT_FORMAT_RUN))
+    fields.text("model", MODEL_NAMES)
+    fields.text("scheme", SCHEMES)
+    if "classes" in meta:
+        fields.classes("classes")
+    seeds = fields.seeds("seeds")
+    files = fields.mapping("files")
+    for seed in seeds:
+        name = files.text(str(seed))
+        if "/" in name or name.startswith("."):
+            raise files.fail(str(seed), name, "a file name inside the run directory")
+    calibration = fields.mapping("calibration")
+    for i, source in enumerate(calibration.items("data")):
+        Fields(source, where, RunError, f"calibration.data[{i}]")
     return meta
 
 
@@ -69,13 +126,13 @@ def load_quantized(path: str | Path) -> dict[int, QuantModel]:
     if path.is_file():
         model = QuantModel.load(path)
         return {model.seed if model.seed is not None else 0: model}
-    meta_file = path / QUANT_JSON
-    if not meta_file.is_file():
-        raise RunError(f"{path}: no {QUANT_JSON}; not a directory written by `tinydrive quantize`")
-    meta = json.loads(meta_file.read_text())
+    meta = read_quant_meta(path)
     out = {}
-    for seed, name in meta["files"].items():
-        if not (path / name).is_file():
-            raise ModelError(f"{path / name}: listed in {meta_file} but missing")
-        out[int(seed)] = QuantModel.load(path / name)
+    for seed in meta["seeds"]:
+        name = meta["files"][str(seed)]
+        model = QuantModel.load(path / name)
+        if model.model != meta["model"] or model.scheme != meta["scheme"]:
+            raise ModelError(f"{printable(str(path / name))}: holds a {model.model} {model.scheme} model, but "
+                             f"{QUANT_JSON} says {meta['model']} {meta['scheme']}")
+        out[int(seed)] = model
     return out

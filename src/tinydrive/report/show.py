@@ -17,11 +17,16 @@ from pathlib import Path
 
 import numpy as np
 
-from tinydrive.errors import ConfigError
+from tinydrive.errors import ConfigError, StorageError
 from tinydrive.expert.drive import DriveConfig, ExpertDrive
 from tinydrive.sim.track import BLACK, FLOOR, WHITE
 from tinydrive.sim.world import VectorWorld, WorldConfig
 from tinydrive.states import NUM_STATES, STATES, display_name
+from tinydrive.storage import check_output_path, write_atomic
+from tinydrive.validate import check_seed
+
+#: The longest drive drawn (frames of 5 ms: 10 minutes); the picture keeps every frame.
+MAX_FRAMES = 120_000
 
 #: One colour per state, in STATES order.
 STATE_COLOURS = ("#1f77b4", "#d62728", "#9467bd", "#2ca02c", "#ff7f0e", "#8c564b", "#7f7f7f")
@@ -37,8 +42,31 @@ class ShowConfig:
     drive: DriveConfig = field(default_factory=DriveConfig)
 
     def __post_init__(self) -> None:
-        if self.frames < 10:
-            raise ConfigError(f"frames = {self.frames}: expected at least 10")
+        if isinstance(self.frames, bool) or not isinstance(self.frames, int) or not 10 <= self.frames <= MAX_FRAMES:
+            raise ConfigError(f"frames = {self.frames!r}: expected an integer from 10 to {MAX_FRAMES:,}")
+        check_seed(self.seed, "seed")
+
+
+def figure_path(out: str | Path) -> Path:
+    """Return the file a figure for ``out`` is written to: ``out``, with ``.png`` added when it has no suffix.
+
+    Raises:
+        StorageError: ``out`` is a folder, lies under a file, or has a suffix
+            matplotlib cannot write (the message lists those it can).
+    """
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    out = Path(out)
+    if out.is_dir():
+        raise StorageError(f"--out {out}: is a folder; expected a file name such as {out / 'sim-show.png'}")
+    if not out.suffix:
+        out = out.with_name(out.name + ".png")
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if out.suffix[1:].lower() not in formats:
+        raise StorageError(f"--out {out}: unknown picture format {out.suffix!r}; expected one of "
+                           f"{', '.join('.' + f for f in sorted(formats))}")
+    check_output_path(out.parent)
+    return out
 
 
 @dataclass
@@ -134,14 +162,23 @@ def draw(rec: Recording, world: VectorWorld, title: str | None = None):
 
 
 def show(config: ShowConfig, out: str | Path | None = None) -> Path | None:
-    """Record a drive and draw it; save to ``out`` (PNG) or open a window. Returns the file written."""
+    """Record a drive and draw it; save to ``out`` or open a window. Returns the file really written.
+
+    ``out`` without a suffix gets ``.png``; its suffix chooses the format.
+
+    Raises:
+        StorageError: see :func:`figure_path` (checked before anything is simulated), or the disk
+            refuses the file.
+    """
+    import io
+
+    target = figure_path(out) if out is not None else None
     rec, world = record(config)
     fig = draw(rec, world)
-    if out is not None:
-        out = Path(out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out, dpi=110)
-        return out
+    if target is not None:
+        buffer = io.BytesIO()
+        fig.savefig(buffer, dpi=110, format=target.suffix[1:].lower())
+        return write_atomic(target, buffer.getvalue())
     import matplotlib.pyplot as plt
 
     plt.show()

@@ -47,12 +47,13 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
 from tinydrive.errors import TrackError
 from tinydrive.states import STATE_INDEX
+from tinydrive.storage import read_bounded
 
 #: Material codes of the floor map.
 FLOOR, WHITE, BLACK = 0, 1, 2
@@ -95,6 +96,13 @@ _FIELDS: dict[str, dict[str, Any]] = {
 }
 _COMMON_FIELDS = {"type", "at"}
 _MAX_LENGTH_M = 50.0
+#: A circuit of more pieces than this is not a track one drives (an NXP Cup track has a few dozen).
+MAX_PIECES = 1000
+#: The floor map is rasterised at ``resolution_m`` (2.5 mm: 400 cells per metre, 6 bytes per cell);
+#: a side longer than this (8,000 cells, ~0.4 GB for the map) is refused before it is drawn.
+MAX_MAP_SIDE_M = 20.0
+#: A circuit file is a few kilobytes; anything larger is not one.
+MAX_CIRCUIT_FILE_BYTES = 1 << 20
 _CLOSE_POSITION_M = 0.01
 _CLOSE_HEADING_DEG = 1.0
 
@@ -294,8 +302,12 @@ class Circuit:
         """
         return self._raster[2]
 
-    def _cells(self, piece: Piece, pad_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Raster cells near a piece with their (s, d) relative to it."""
+    def _cells(self, piece: Piece, pad_m: float) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """Raster cells near a piece with their (s, d) relative to it, in bands of rows.
+
+        Bands of at most ~1M cells keep the memory bounded for pieces whose
+        bounding box is large (a wide arc).
+        """
         x_min, y_min, x_max, y_max = self.extent
         res = self.resolution_m
         half = self.track_width_m / 2 + pad_m
@@ -310,12 +322,13 @@ class Circuit:
         r0 = max(0, int((min(ys) - y_min) / res) - 2)
         r1 = min(self.shape[0], int((max(ys) - y_min) / res) + 3)
         cols = np.arange(c0, c1)
-        rows = np.arange(r0, r1)
-        cc, rr = np.meshgrid(cols, rows)
-        x = x_min + (cc + 0.5) * res
-        y = y_min + (rr + 0.5) * res
-        s, d = self.local(np.full(x.shape, piece.index), x, y)
-        return rr, cc, s, d
+        band = max(1, (1 << 20) // max(1, c1 - c0))
+        for start in range(r0, r1, band):
+            cc, rr = np.meshgrid(cols, np.arange(start, min(r1, start + band)))
+            x = x_min + (cc + 0.5) * res
+            y = y_min + (rr + 0.5) * res
+            s, d = self.local(np.full(x.shape, piece.index), x, y)
+            yield rr, cc, s, d
 
     @cached_property
     def shape(self) -> tuple[int, int]:
@@ -336,26 +349,26 @@ class Circuit:
         eps = 2.5 * self.resolution_m
         order = [p for p in self.pieces if p.type != "crossing"] + [p for p in self.pieces if p.type == "crossing"]
         for p in order:
-            rr, cc, s, d = self._cells(p, pad_m=0.0)
-            on = (s >= 0) & (s < p.length_m) & (np.abs(d) <= half)
-            material = np.where(np.abs(d) < inner, WHITE, BLACK).astype(np.uint8)
-            if p.type == "crossing":
-                material[:] = WHITE
-            stripe_id = np.zeros(material.shape, dtype=np.uint8)
-            for k, (lo, hi) in enumerate(stripe_intervals(p.type)):
-                inside = (d >= lo) & (d < hi)
-                material[inside] = BLACK
-                stripe_id[inside] = (MARKING_CODES[p.type] << 4) | (k + 1)
-            grid[rr[on], cc[on]] = material[on]
-            stripes[rr[on], cc[on]] = stripe_id[on]
-            # overlap bookkeeping on the footprint shrunk by a few cells, so that
-            # neighbours that only touch along a boundary do not count
-            core = (s >= eps) & (s < p.length_m - eps) & (np.abs(d) <= half - eps)
-            prev = owner[rr[core], cc[core]]
-            for j in np.unique(prev[prev >= 0]):
-                key = (int(j), p.index)
-                overlaps[key] = overlaps.get(key, 0) + int(np.sum(prev == j))
-            owner[rr[core], cc[core]] = p.index
+            for rr, cc, s, d in self._cells(p, pad_m=0.0):
+                on = (s >= 0) & (s < p.length_m) & (np.abs(d) <= half)
+                material = np.where(np.abs(d) < inner, WHITE, BLACK).astype(np.uint8)
+                if p.type == "crossing":
+                    material[:] = WHITE
+                stripe_id = np.zeros(material.shape, dtype=np.uint8)
+                for k, (lo, hi) in enumerate(stripe_intervals(p.type)):
+                    inside = (d >= lo) & (d < hi)
+                    material[inside] = BLACK
+                    stripe_id[inside] = (MARKING_CODES[p.type] << 4) | (k + 1)
+                grid[rr[on], cc[on]] = material[on]
+                stripes[rr[on], cc[on]] = stripe_id[on]
+                # overlap bookkeeping on the footprint shrunk by a few cells, so that
+                # neighbours that only touch along a boundary do not count
+                core = (s >= eps) & (s < p.length_m - eps) & (np.abs(d) <= half - eps)
+                prev = owner[rr[core], cc[core]]
+                for j in np.unique(prev[prev >= 0]):
+                    key = (int(j), p.index)
+                    overlaps[key] = overlaps.get(key, 0) + int(np.sum(prev == j))
+                owner[rr[core], cc[core]] = p.index
         found = [(i, j, n) for (i, j), n in overlaps.items() if not self._allowed_overlap(i, j)]
         return grid, found, stripes
 
@@ -430,6 +443,8 @@ def build_circuit(description: dict, source: str = "<memory>", resolution_m: flo
     raw = description.get("pieces")
     if not isinstance(raw, list) or not raw:
         raise TrackError(f"{source}: field 'pieces' must be a non-empty list of pieces")
+    if len(raw) > MAX_PIECES:
+        raise TrackError(f"{source}: field 'pieces' holds {len(raw):,} pieces: expected at most {MAX_PIECES:,}")
     pieces: list[Piece] = []
     pose = start
     for i, item in enumerate(raw):
@@ -489,6 +504,11 @@ def build_circuit(description: dict, source: str = "<memory>", resolution_m: flo
     circuit = Circuit(name=str(description.get("name", Path(source).stem)), pieces=tuple(pieces),
                       track_width_m=width, line_width_m=line, resolution_m=resolution_m, source=source,
                       description=description)
+    x_min, y_min, x_max, y_max = circuit.extent
+    if max(x_max - x_min, y_max - y_min) > MAX_MAP_SIDE_M:
+        raise TrackError(f"{source}: the circuit spans {x_max - x_min:.1f} m x {y_max - y_min:.1f} m (with its "
+                         f"margin): expected at most {MAX_MAP_SIDE_M:g} m a side (the floor map is drawn at "
+                         f"{resolution_m * 1000:g} mm per cell)")
     bad = circuit.overlaps()
     if bad:
         i, j, n = bad[0]
@@ -521,25 +541,52 @@ def load_circuit(path: str | Path, resolution_m: float = 0.0025) -> Circuit:
     path = Path(path)
     if not path.is_file():
         raise TrackError(f"{path}: circuit file not found")
-    text = path.read_text(encoding="utf-8")
+    data = read_bounded(path, MAX_CIRCUIT_FILE_BYTES, "circuit file", TrackError)
     try:
-        if path.suffix.lower() == ".json":
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise TrackError(f"{path}: not UTF-8 text ({exc})") from None
+    suffix = path.suffix.lower()
+    if suffix == ".json":
+        try:
             description = json.loads(text)
-        elif path.suffix.lower() in (".yaml", ".yml"):
-            import yaml
+        except ValueError as exc:
+            raise TrackError(f"{path}: not valid JSON: {exc}") from None
+    elif suffix in (".yaml", ".yml"):
+        import yaml
 
-            description = yaml.safe_load(text)
-        else:
-            raise TrackError(f"{path}: expected a .yaml, .yml or .json circuit file")
-    except (json.JSONDecodeError, ValueError) as exc:
-        if isinstance(exc, TrackError):
-            raise
-        raise TrackError(f"{path}: not valid JSON: {exc}") from exc
-    except Exception as exc:  # yaml.YAMLError without importing yaml at module level
-        if type(exc).__module__.startswith("yaml"):
-            raise TrackError(f"{path}: not valid YAML: {exc}") from exc
-        raise
+        try:
+            description = yaml.load(text, Loader=_yaml_loader())  # a SafeLoader: no objects, YAML 1.2 floats
+        except yaml.YAMLError as exc:
+            raise TrackError(f"{path}: not valid YAML: {exc}") from None
+    else:
+        raise TrackError(f"{path}: expected a .yaml, .yml or .json circuit file")
     return build_circuit(description, source=str(path), resolution_m=resolution_m)
+
+
+def _yaml_loader():
+    """PyYAML's SafeLoader, reading numbers in exponent notation (``1e12``, ``5e-1``) as numbers.
+
+    PyYAML follows YAML 1.1, where a float needs a dot (``1.0e12``), so it
+    reads ``1e12`` as a string; YAML 1.2 (and every other parser a user
+    writes a circuit with) reads a number.
+    """
+    import re
+
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    Loader.add_implicit_resolver(
+        "tag:yaml.org,2002:float",
+        re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?(?:[eE][-+]?[0-9]+)
+                    |[-+]?(?:[0-9][0-9_]*)\.[0-9_]*
+                    |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                    |[-+]?\.(?:inf|Inf|INF)
+                    |\.(?:nan|NaN|NAN))$""", re.X),
+        list("-+0123456789."))
+    return Loader
 
 
 #: Name of the circuit that ships with the package.

@@ -59,6 +59,12 @@ _RIGHT = STATE_INDEX["RightTurn"]
 _END = STATE_INDEX["EndSpeedLimit"]
 
 
+#: The most cars one world steps at once. Measured with the expert driving (ExpertDrive, 10 steps):
+#: 1,024 cars 0.36 GB resident, 4,096 cars 1.1 GB, 16,384 cars 4.3 GB and 5 s per step; a set needs
+#: tens of sessions, so more than 4,096 is a typo, refused before it fills the memory.
+MAX_CARS = 4096
+
+
 @dataclass(frozen=True)
 class WorldConfig:
     """Everything that defines a world, with defaults from the spec.
@@ -144,8 +150,9 @@ class VectorWorld:
 
     def __init__(self, num_cars: int = 1, config: WorldConfig | None = None, seed: int | None = 0,
                  circuit: Circuit | None = None):
-        if not (isinstance(num_cars, (int, np.integer)) and num_cars >= 1):
-            raise ConfigError(f"num_cars = {num_cars!r}: expected an integer >= 1")
+        if not (isinstance(num_cars, (int, np.integer)) and 1 <= num_cars <= MAX_CARS):
+            raise ConfigError(f"num_cars (--cars) = {num_cars!r}: expected an integer from 1 to {MAX_CARS} (each car is a "
+                              f"recording session; about 0.26 MB of memory per car)")
         self.config = config or WorldConfig()
         self.circuit = circuit or circuit_by_name(self.config.circuit)
         self.num_cars = int(num_cars)
@@ -174,6 +181,8 @@ class VectorWorld:
 
     def reset(self, seed: int | None = None) -> Frame:
         """Start new sessions: random positions on the lap, lighting, floor, sensors. Returns the first frame."""
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise ConfigError(f"seed = {seed!r}: expected a non-negative integer")
         if seed is not None or not hasattr(self, "rng"):
             self.rng = np.random.default_rng(seed)
         rng, n, sc = self.rng, self.num_cars, self.config.scene

@@ -1,8 +1,10 @@
 """ctypes bindings of the fused C training kernels (``_kernels.c``).
 
 The C source ships with the package and is compiled on first use with the
-system C compiler (``$CC``, else ``cc``/``gcc``) into the cache folder, keyed
-by the hash of the source and the flags, like a JIT: ``-O3 -march=native``,
+system C compiler (``$CC``, else ``cc``/``gcc``) into ``$TINYDRIVE_CACHE/kernels``
+(a folder only this user may write), keyed by the hash of the source, the
+flags and the CPU, like a JIT, and loaded only after its size and SHA-256
+are checked against the record made when it was built: ``-O3 -march=native``,
 else ``-O3`` alone; ``$TINYDRIVE_KERNEL_CFLAGS`` replaces them. Where no
 compiler works, :func:`available` is False and the trainer falls back to plain
 PyTorch (``TINYDRIVE_NO_KERNELS=1`` forces that).
@@ -14,7 +16,9 @@ between PyTorch's layouts and the kernel's flat channels-last layout.
 from __future__ import annotations
 
 import ctypes
+import errno
 import hashlib
+import logging
 import os
 import platform
 import shutil
@@ -30,8 +34,12 @@ import numpy as np
 import torch
 
 from tinydrive.nets.models import Conv, Dense, LineNet, Pool, architecture, conv_out_length
+from tinydrive.errors import TinydriveError
 from tinydrive.paths import cache_dir
 from tinydrive.states import LINE_WIDTH
+from tinydrive.storage import discard, private_directory, record_verified, safe_to_load, verified
+
+log = logging.getLogger("tinydrive")
 
 SPEC_W = 8
 _SOURCE = Path(__file__).with_name("_kernels.c")
@@ -41,6 +49,7 @@ _FALLBACK_FLAGS = ["-O3", "-ffp-contract=fast", *_LINK]
 
 _lib: ctypes.CDLL | None = None
 _lib_error: str | None = None
+_private_build: Path | None = None
 _lock = threading.Lock()
 
 
@@ -55,33 +64,64 @@ def _cpu_identity() -> str:
 
 
 def _compile(flags: list[str]) -> Path:
+    """Return a verified compiled library for ``flags``: from the cache, or freshly built.
+
+    The cache is ``$TINYDRIVE_CACHE/kernels``, a folder owned by this user with
+    mode 0700; a library is loaded only when it is owned by this user and its
+    size and SHA-256 match the record written beside it when it was built, so
+    a truncated or planted file is rebuilt, never loaded. Where the cache
+    cannot be used (read-only, another user's), the library is built in a
+    private temporary folder for this process only, and that is said.
+    """
     compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if not compiler:
         raise OSError("no C compiler found (set CC or install gcc)")
     source = _SOURCE.read_bytes()
     key = hashlib.sha256(source + " ".join([compiler, *flags, _cpu_identity()]).encode()).hexdigest()[:16]
-    for folder in (cache_dir(), Path(tempfile.gettempdir()) / "tinydrive"):
-        target = folder / f"kernels-{key}.so"
+    name = f"kernels-{key}.so"
+    folder = private_directory(cache_dir() / "kernels")
+    if folder is not None:
+        target = folder / name
         if target.is_file():
-            return target
+            if safe_to_load(target) and verified(target):
+                return target
+            discard(target)  # damaged, or not ours: rebuild it
         try:
-            folder.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=folder, suffix=".so")
-            os.close(fd)
-            result = subprocess.run([compiler, *flags, "-o", tmp, str(_SOURCE), "-lm"],
-                                    capture_output=True, text=True)
-            if result.returncode != 0:
-                os.unlink(tmp)
-                raise OSError(f"{compiler} failed: {result.stderr.strip()[:500]}")
-            os.replace(tmp, target)
-            return target
+            return _build(compiler, flags, folder, target)
         except PermissionError:
-            continue
-    raise OSError("no writable folder for the compiled kernels")
+            pass
+        except OSError as exc:
+            if exc.errno not in (errno.EROFS, errno.ENOSPC, errno.EDQUOT, errno.EACCES):
+                raise
+    global _private_build
+    if _private_build is None:
+        _private_build = Path(tempfile.mkdtemp(prefix="tinydrive-kernels-"))  # mode 0700, unique: ours alone
+        log.warning("the kernel cache %s is not usable (read-only, full or not this user's): compiling the "
+                    "training kernels into %s for this run only", cache_dir() / "kernels", _private_build)
+    return _build(compiler, flags, _private_build, _private_build / name)
+
+
+def _build(compiler: str, flags: list[str], folder: Path, target: Path) -> Path:
+    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".so")
+    os.close(fd)
+    try:
+        result = subprocess.run([compiler, *flags, "-o", tmp, str(_SOURCE), "-lm"], capture_output=True, text=True)
+        if result.returncode != 0:
+            raise OSError(f"{compiler} failed: {result.stderr.strip()[:500]}")
+        os.chmod(tmp, 0o700)
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    try:
+        record_verified(target)
+    except TinydriveError as exc:
+        raise OSError(str(exc)) from None
+    return target
 
 
 def _load() -> ctypes.CDLL | None:
-    global _lib, _lib_error
+    global _lib, _lib_error, _private_build
     with _lock:
         if _lib is not None or _lib_error is not None:
             return _lib
@@ -93,7 +133,11 @@ def _load() -> ctypes.CDLL | None:
         candidates = [[*override.split(), *_LINK]] if override else [_FLAGS, _FALLBACK_FLAGS]
         for flags in candidates:
             try:
-                lib = ctypes.CDLL(str(_compile(flags)))
+                path = _compile(flags)
+                lib = ctypes.CDLL(str(path))
+                if _private_build is not None and path.parent == _private_build:
+                    shutil.rmtree(_private_build, ignore_errors=True)  # loaded: the file is no longer needed
+                    _private_build = None
                 break
             except OSError as exc:
                 errors.append(str(exc))

@@ -10,63 +10,56 @@
       seed-0.safetensors       final weights of each seed (safetensors + metadata)
       seed-1.safetensors
       ...
-      checkpoint.safetensors   the latest end-of-epoch state of every seed (weights,
+      checkpoint-E.safetensors the state of every seed at the end of epoch E (weights,
                                momentum, random-generator state): what --resume
-                               continues from
+                               continues from; run.json names it ("checkpoint")
       train-rows.safetensors   a 64-bit hash of every training row, so evaluation can
                                drop test rows that were seen in training (--dedupe)
 
 Nothing here is pickled: tensors are safetensors, everything else JSON.
+
+What ``run.json`` says always matches the files: after each epoch the new
+checkpoint is written first, then ``run.json`` naming it (and the history up
+to it), and only then is the previous checkpoint removed. A command killed
+at any moment leaves a run that ``--resume`` finishes to exactly the weights
+of an uninterrupted run. A training holds the run's lock file
+(``.tinydrive.lock``) while it runs: a second command writing the same run
+fails at once.
 """
 
 from __future__ import annotations
 
-import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from safetensors.numpy import load_file as load_numpy
-from safetensors.numpy import save_file as save_numpy
 
-from tinydrive.errors import ModelError, RunError
+from tinydrive.errors import ModelError, RunError, printable
 from tinydrive.nets.io import load_weights
-from tinydrive.nets.models import LineNet
+from tinydrive.nets.models import MODEL_NAMES, LineNet
+from tinydrive.storage import read_bounded
+from tinydrive.validate import Fields, parse_json
 
 RUN_FORMAT = "tinydrive-run/1"
 RUN_JSON = "run.json"
-CHECKPOINT = "checkpoint.safetensors"
+#: The checkpoint of runs made before checkpoints were numbered (still resumed).
+LEGACY_CHECKPOINT = "checkpoint.safetensors"
 TRAIN_ROWS = "train-rows.safetensors"
+RUN_STATUSES = ("running", "complete")
+#: run.json is a few kilobytes per hundred epochs; anything near this is not one.
+MAX_RUN_JSON_BYTES = 64 << 20
+
+
+def checkpoint_name(epoch: int) -> str:
+    """Return the file name of the checkpoint taken at the end of ``epoch``."""
+    return f"checkpoint-{epoch}.safetensors"
 
 
 def weights_name(seed: int) -> str:
     """Return the file name of a seed's final weights."""
     return f"seed-{seed}.safetensors"
-
-
-def write_json_atomic(path: Path, data: Any) -> None:
-    """Write JSON to ``path`` via a temporary file and a rename (never half-written)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(data, fh, indent=1)
-        fh.write("\n")
-    os.replace(tmp, path)
-
-
-def save_numpy_atomic(path: Path, tensors: dict[str, np.ndarray], metadata: dict[str, str]) -> None:
-    """Write numpy arrays as safetensors via a temporary file and a rename."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    os.close(fd)
-    try:
-        save_numpy({k: np.ascontiguousarray(v) for k, v in tensors.items()}, tmp, metadata=metadata)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 @dataclass
@@ -126,24 +119,62 @@ class Run:
 
 
 def load_run(path: str | Path) -> Run:
-    """Read a run directory's ``run.json``.
+    """Read and check a run directory's ``run.json``.
 
     Raises:
-        RunError: if ``path`` is not a tinydrive run directory.
+        RunError: if ``path`` is not a tinydrive run directory, or a field of
+            its ``run.json`` is missing or invalid (named with its value).
     """
     path = Path(path)
     file = path / RUN_JSON
     if not path.is_dir():
-        raise RunError(f"{path}: no such run directory")
+        raise RunError(f"{printable(str(path))}: no such run directory")
     if not file.is_file():
-        raise RunError(f"{path}: no {RUN_JSON}; not a tinydrive run directory")
-    try:
-        meta = json.loads(file.read_text())
-    except json.JSONDecodeError as exc:
-        raise RunError(f"{file}: not valid JSON ({exc})") from None
-    if meta.get("format") != RUN_FORMAT:
-        raise RunError(f"{file}: format {meta.get('format')!r}, expected {RUN_FORMAT!r}")
-    for key in ("model", "seeds"):
-        if key not in meta:
-            raise RunError(f"{file}: missing field {key!r}")
+        raise RunError(f"{printable(str(path))}: no {RUN_JSON}; not a tinydrive run directory")
+    meta = parse_json(read_bounded(file, MAX_RUN_JSON_BYTES, RUN_JSON, RunError), printable(str(file)), RunError)
+    check_run_meta(meta, printable(str(file)))
     return Run(path=path, meta=meta)
+
+
+def check_run_meta(meta: Any, where: str) -> None:
+    """Check every field of a run.json that tinydrive relies on.
+
+    Raises:
+        RunError: naming ``where``, the field, its value and what was expected.
+    """
+    fields = Fields(meta, where, RunError)
+    if fields.get("format", None) != RUN_FORMAT:
+        raise fields.fail("format", fields.get("format", None), repr(RUN_FORMAT))
+    fields.text("model", MODEL_NAMES)
+    seeds = fields.seeds("seeds")
+    fields.classes("classes")
+    status = fields.text("status", RUN_STATUSES)
+    done = fields.integer("epochs_done", low=0)
+    history = fields.items("history")
+    if len(history) != done:
+        raise fields.fail("history", f"{len(history)} entries", f"one entry per epoch done ({done})")
+    config = fields.mapping("config")
+    if config.get("model") != meta["model"]:
+        raise config.fail("model", config.get("model"), f"the run's model {meta['model']!r}")
+    if config.get("seeds") != seeds:
+        raise config.fail("seeds", config.get("seeds"), f"the run's seeds {seeds}")
+    epochs = config.mapping("schedule").integer("epochs", low=1)
+    if done > epochs:
+        raise fields.fail("epochs_done", done, f"at most the schedule's {epochs} epochs")
+    checkpoint = meta.get("checkpoint")
+    if checkpoint is not None:
+        ck = fields.mapping("checkpoint")
+        epoch = ck.integer("epoch", low=0, high=epochs)
+        if epoch != done:
+            raise ck.fail("epoch", epoch, f"the epochs done ({done})")
+        if ck.text("file") != checkpoint_name(epoch):
+            raise ck.fail("file", ck.get("file"), repr(checkpoint_name(epoch)))
+    data = fields.mapping("data")
+    for i, source in enumerate(data.items("sources")):
+        src = Fields(source, where, RunError, f"data.sources[{i}]")
+        src.text("path")
+        src.text("sha256")
+    if status == "complete":
+        weights = fields.mapping("weights")
+        for seed in seeds:
+            weights.text(str(seed))

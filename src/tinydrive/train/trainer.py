@@ -16,6 +16,7 @@ See :mod:`tinydrive.train.run` for the run directory this writes.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import time
@@ -30,7 +31,7 @@ from safetensors import safe_open
 
 from tinydrive import __version__
 from tinydrive.data.dataset import Dataset, Split, row_hashes
-from tinydrive.errors import ConfigError, RunError
+from tinydrive.errors import ConfigError, RunError, TinydriveError, printable
 from tinydrive.nets.io import save_weights
 from tinydrive.nets.models import LineNet, architecture, build
 from tinydrive.progress import epoch_progress
@@ -38,18 +39,21 @@ from tinydrive.states import STATES
 from tinydrive.train import kernels
 from tinydrive.train.augment import AugmentConfig, AugmentParams, apply_augment, draw_augment
 from tinydrive.train.init import INIT_POLICIES, revive_dead_units
+from tinydrive.storage import LOCK_NAME, TEMP_INFIX, claim_folder, remove_stale_temps, save_safetensors, write_json
 from tinydrive.train.run import (
-    CHECKPOINT,
+    LEGACY_CHECKPOINT,
     RUN_FORMAT,
     RUN_JSON,
     TRAIN_ROWS,
     Run,
+    checkpoint_name,
     load_run,
-    save_numpy_atomic,
     weights_name,
-    write_json_atomic,
 )
 from tinydrive.train.schedule import Schedule
+from tinydrive.validate import Fields, check_seed, parse_json
+
+log = logging.getLogger("tinydrive")
 
 BACKENDS = ("auto", "fused", "torch")
 
@@ -69,6 +73,8 @@ class TrainConfig:
         init: ``revive`` (PyTorch's default initialisation, then ReLU units
             that are dead on the training data re-drawn, see
             :mod:`tinydrive.train.init`) or ``torch`` (the default alone).
+        allow_missing_states: train on a training split that lacks some of
+            the seven states (recorded in run.json) instead of refusing it.
     """
 
     model: str = "vnn4"
@@ -78,11 +84,12 @@ class TrainConfig:
     backend: str = "auto"
     threads: int = 0
     init: str = "revive"
+    allow_missing_states: bool = False
 
     def __post_init__(self) -> None:
         architecture(self.model)  # raises ModelError for an unknown name
         self.model = self.model.strip().lower()
-        self.seeds = tuple(int(s) for s in self.seeds)
+        self.seeds = tuple(check_seed(s, "seeds") for s in self.seeds)
         if not self.seeds:
             raise ConfigError("seeds: expected at least one seed")
         if len(set(self.seeds)) != len(self.seeds):
@@ -104,24 +111,42 @@ class TrainConfig:
             "backend": self.backend,
             "threads": self.threads,
             "init": self.init,
+            "allow_missing_states": self.allow_missing_states,
         }
 
     @classmethod
-    def from_json(cls, data: dict[str, Any]) -> "TrainConfig":
-        """Return the configuration stored by :meth:`to_json`."""
-        augment = dict(data.get("augment", {}))
-        for key in ("exposure_ratio", "gain", "offset", "noise_sigma"):
-            if key in augment:
-                augment[key] = tuple(augment[key])
-        return cls(
-            model=data["model"],
-            seeds=tuple(data["seeds"]),
-            schedule=Schedule.from_json(data.get("schedule", {})),
-            augment=AugmentConfig(**augment),
-            backend=data.get("backend", "auto"),
-            threads=data.get("threads", 0),
-            init=data.get("init", "torch"),
-        )
+    def from_json(cls, data: dict[str, Any], where: str = "config") -> "TrainConfig":
+        """Return the configuration stored by :meth:`to_json`.
+
+        Raises:
+            RunError: a field is missing, unknown or invalid; the message names
+                ``where`` (the run.json it came from) and the field.
+        """
+        fields = Fields(data, where, RunError, "config")
+        try:
+            augment = dict(fields.mapping("augment", {}).data)
+            unknown = set(augment) - set(AugmentConfig.__dataclass_fields__)
+            if unknown:
+                raise RunError(f"unknown augment field(s) {', '.join(sorted(unknown))}")
+            for key in ("exposure_ratio", "gain", "offset", "noise_sigma"):
+                if key in augment:
+                    augment[key] = tuple(augment[key])
+            return cls(
+                model=fields.text("model"),
+                seeds=tuple(fields.seeds("seeds")),
+                schedule=Schedule.from_json(fields.mapping("schedule", {}).data),
+                augment=AugmentConfig(**augment),
+                backend=fields.text("backend", BACKENDS, "auto"),
+                threads=fields.integer("threads", low=0, default=0),
+                init=fields.text("init", INIT_POLICIES, "torch"),
+                allow_missing_states=bool(data.get("allow_missing_states", False)),
+            )
+        except RunError as exc:
+            if str(exc).startswith(where):
+                raise
+            raise RunError(f"{where}: {exc}") from None
+        except (TinydriveError, TypeError, ValueError) as exc:
+            raise RunError(f"{where}: field 'config': {exc}") from None
 
 
 def resolve_backend(backend: str) -> str:
@@ -136,7 +161,18 @@ def resolve_backend(backend: str) -> str:
         return "fused"
     if backend == "fused":
         raise ConfigError(f"backend 'fused' is unavailable here: {kernels.unavailable_reason()}")
+    log.warning("training with the slower torch engine: the fused C kernels are unavailable (%s)",
+                kernels.unavailable_reason())
     return "torch"
+
+
+def backend_reason(engine: str, asked: str) -> str:
+    """Say why ``engine`` runs when ``asked`` was requested (for run.json and the terminal)."""
+    if asked == engine:
+        return f"{engine}: asked for"
+    if engine == "fused":
+        return "fused: auto, the C kernels compiled and loaded"
+    return f"torch: auto, the fused C kernels are unavailable ({kernels.unavailable_reason()})"
 
 
 # --------------------------------------------------------------------------
@@ -285,13 +321,15 @@ EpochCallback = Callable[["Trainer", EpochRecord], "bool | None"]
 
 
 def _data_record(dataset: Dataset, split: Split) -> dict[str, Any]:
+    have = split.counts()
     return {
         "name": dataset.name,
         "split": "training",
         "rows": len(split),
-        "states": split.counts(),
+        "states": have,
+        "missing_states": [s for s in STATES if s not in have],
         "sources": [
-            {k: src[k] for k in ("path", "name", "kind", "sha256", "rows") if k in src}
+            {k: src[k] for k in ("path", "name", "kind", "sha256", "rows", "missing_states") if k in src}
             | {k: v for k, v in src.items() if k in ("acquisition_ms", "imitation_phase")}
             for src in dataset.sources
         ],
@@ -301,6 +339,10 @@ def _data_record(dataset: Dataset, split: Split) -> dict[str, Any]:
 
 class Trainer:
     """Trains ``config.seeds`` copies of ``config.model`` on a dataset's training split.
+
+    The trainer claims its run directory (``.tinydrive.lock``) from
+    construction until :meth:`fit` returns or fails; a second trainer (or
+    any command) writing the same directory meanwhile fails at once.
 
     Example::
 
@@ -320,24 +362,84 @@ class Trainer:
         if len(self.split) == 0:
             raise ConfigError(f"{dataset.name}: the training split is empty")
         self.data = _data_record(dataset, self.split)
+        if self.data["missing_states"] and not config.allow_missing_states:
+            raise ConfigError(f"{dataset.name}: the training split has no images of "
+                              f"{', '.join(self.data['missing_states'])}; a network trained on it never predicts "
+                              "them (pass --allow-missing-states to train anyway)")
         self.backend = resolve_backend(config.backend)
+        self.backend_reason = backend_reason(self.backend, config.backend)
         self.threads = config.threads or os.cpu_count() or 1
-        initial = [build(config.model, seed) for seed in config.seeds]
+        self.history: list[dict[str, Any]] = []
+        self.start_epoch = 0
+        self.already_complete = False
         self.revived: dict[str, dict[str, int]] = {}
-        if config.init == "revive" and not (resume and (self.out / CHECKPOINT).is_file()):
+        created = not self.out.exists()
+        self._claim = claim_folder(self.out)
+        try:
+            self._setup(resume)
+        except BaseException:
+            self.close()
+            if created:
+                try:
+                    self.out.rmdir()  # only if still empty: a refused start leaves nothing behind
+                except OSError:
+                    pass
+            raise
+
+    def _clear_interrupted_start(self, resume: bool) -> None:
+        """Make ``out`` (which holds no run.json) ready for a new run, or refuse it by name.
+
+        A training killed before its first run.json leaves only its own files
+        (the training-row hashes, temporary files): they are removed, and
+        said so. Anything else in the folder is the user's: refused.
+        """
+        names = sorted(p.name for p in self.out.iterdir() if p.name != LOCK_NAME)
+        ours = [n for n in names if n == TRAIN_ROWS or (n.startswith(".") and TEMP_INFIX in n)]
+        others = [n for n in names if n not in ours]
+        if others:
+            raise RunError(f"{printable(str(self.out))}: is not empty ({', '.join(map(printable, others[:3]))}"
+                           f"{', ...' if len(others) > 3 else ''}) and holds no run; choose a new --out")
+        if resume and not ours:
+            raise RunError(f"{printable(str(self.out))}: no run to resume (no {RUN_JSON})")
+        if ours:
+            log.warning("%s: the training started there was interrupted before its first record; starting it "
+                        "over", printable(str(self.out)))
+            for name in ours:
+                (self.out / name).unlink(missing_ok=True)
+
+    def close(self) -> None:
+        """Release the run directory's claim (:meth:`fit` does it when it ends)."""
+        self._claim.release()
+
+    def _setup(self, resume: bool) -> None:
+        config = self.config
+        run_json = self.out / RUN_JSON
+        if run_json.exists() and not resume:
+            status = load_run(self.out).meta["status"]
+            raise RunError(f"{printable(str(self.out))}: already holds a run (status {status!r}); pass --resume to "
+                           "continue it, or choose another --out")
+        if not run_json.exists():
+            self._clear_interrupted_start(resume)
+            resume = False
+        stored = load_run(self.out) if resume else None
+        initial = [build(config.model, seed) for seed in config.seeds]
+        if config.init == "revive" and not (stored and stored.meta.get("epochs_done", 0) > 0):
             for seed, net in zip(config.seeds, initial):
                 self.revived[str(seed)] = revive_dead_units(net, self.split.lines, seed)
         engine_cls = _FusedEngine if self.backend == "fused" else _TorchEngine
         self.engine = engine_cls(config.model, initial, config.schedule, self.threads)
         self.rngs = [np.random.Generator(np.random.PCG64(seed)) for seed in config.seeds]
-        self.history: list[dict[str, Any]] = []
-        self.start_epoch = 0
-        self.already_complete = False
-        self._prepare_directory(resume)
+        if stored is not None:
+            self._resume(stored)
+            return
+        save_safetensors(self.out / TRAIN_ROWS, {"row_hashes": row_hashes(self.split.lines)},
+                         {"rows": str(len(self.split))})
+        write_json(run_json, self._meta("running"))
 
     # -- run directory -------------------------------------------------------
 
     def _meta(self, status: str, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+        done = len(self.history)
         meta = {
             "format": RUN_FORMAT,
             "tinydrive_version": __version__,
@@ -347,69 +449,100 @@ class Trainer:
             "classes": list(STATES),
             "config": self.config.to_json(),
             "engine": self.backend,
+            "engine_reason": self.backend_reason,
             "threads": self.threads,
             "init_revived_units": self.revived,
             "data": self.data,
             "status": status,
-            "epochs_done": len(self.history),
+            "epochs_done": done,
             "history": self.history,
+            "checkpoint": {"file": checkpoint_name(done), "epoch": done} if done else None,
             "weights": {str(s): weights_name(s) for s in self.config.seeds} if status == "complete" else {},
         }
         meta.update(extra or {})
         return meta
 
-    def _prepare_directory(self, resume: bool) -> None:
-        run_json = self.out / RUN_JSON
-        if run_json.exists():
-            if not resume:
-                status = json.loads(run_json.read_text()).get("status", "?")
-                raise RunError(f"{self.out}: already holds a run (status {status!r}); pass --resume to continue "
-                               "it, or choose another --out")
-            self._resume(load_run(self.out))
-            return
-        if resume:
-            raise RunError(f"{self.out}: no run to resume (no {RUN_JSON})")
-        self.out.mkdir(parents=True, exist_ok=True)
-        save_numpy_atomic(self.out / TRAIN_ROWS, {"row_hashes": row_hashes(self.split.lines)},
-                          {"rows": str(len(self.split))})
-        write_json_atomic(run_json, self._meta("running"))
-
     def _resume(self, run: Run) -> None:
         stored = run.meta
+        where = printable(str(self.out / RUN_JSON))
         mine = json.loads(json.dumps(self.config.to_json()))  # tuples as JSON lists, like the stored run
         for key in ("model", "seeds", "schedule", "augment", "init"):
             if stored["config"].get(key, "torch" if key == "init" else None) != mine[key]:
-                raise RunError(f"{self.out}: cannot resume: {key} differs from the stored run "
+                raise RunError(f"{printable(str(self.out))}: cannot resume: {key} differs from the stored run "
                                f"({stored['config'].get(key)} vs {mine[key]})")
         old = [s["sha256"] for s in stored["data"]["sources"]]
         new = [s["sha256"] for s in self.data["sources"]]
         if old != new:
-            raise RunError(f"{self.out}: cannot resume: the data differs from the stored run's "
+            raise RunError(f"{printable(str(self.out))}: cannot resume: the data differs from the stored run's "
                            f"({', '.join(s['path'] for s in stored['data']['sources'])})")
-        self.history = list(stored.get("history", []))
-        if stored.get("status") == "complete":
+        for temp in remove_stale_temps(self.out):
+            log.warning("%s: removed a temporary file an interrupted write left behind", printable(str(temp)))
+        self.revived = stored.get("init_revived_units", self.revived)
+        self.history = list(stored["history"])
+        if stored["status"] == "complete":
             self.start_epoch = self.config.schedule.epochs
             self.already_complete = True
             return
-        checkpoint = self.out / CHECKPOINT
-        if not checkpoint.is_file():
-            self.history = []  # interrupted before the first epoch ended: start over
+        done = stored["epochs_done"]
+        named = stored.get("checkpoint")
+        file = self.out / (named["file"] if named else LEGACY_CHECKPOINT)
+        if done == 0 or not file.is_file():
+            if done and named:
+                raise RunError(f"{where}: names the checkpoint {named['file']} of epoch {done}, which is missing; "
+                               "the run cannot be continued (train into a new --out)")
+            self.history = []  # interrupted before the first checkpoint: start over
+            self._remove_checkpoints(keep=None)
             return
-        with safe_open(str(checkpoint), framework="pt") as fh:
-            meta = fh.metadata()
-            state = []
-            for seed in self.config.seeds:
-                weights = {k.split("/", 2)[2]: fh.get_tensor(k) for k in fh.keys() if k.startswith(f"seed{seed}/w/")}
-                momentum = {k.split("/", 2)[2]: fh.get_tensor(k) for k in fh.keys()
-                            if k.startswith(f"seed{seed}/m/")}
-                state.append((weights, momentum))
-        self.engine.load_state(state)
-        self.revived = stored.get("init_revived_units", {})
-        rng_states = json.loads(meta["rng_states"])
-        for rng, st in zip(self.rngs, rng_states):
-            rng.bit_generator.state = st
-        self.start_epoch = int(meta["epoch"])
-        self.history = self.history[: self.start_epoch]
+        self._load_checkpoint(file, limit=done if named else None)
+        self._remove_checkpoints(keep=file.name)
+
+    def _load_checkpoint(self, file: Path, limit: int | None) -> None:
+        where = printable(str(file))
+        try:
+            with safe_open(str(file), framework="pt") as fh:
+                meta = dict(fh.metadata() or {})
+                keys = set(fh.keys())
+                state = []
+                for seed in self.config.seeds:
+                    weights = {k.split("/", 2)[2]: fh.get_tensor(k) for k in keys if k.startswith(f"seed{seed}/w/")}
+                    momentum = {k.split("/", 2)[2]: fh.get_tensor(k) for k in keys if k.startswith(f"seed{seed}/m/")}
+                    state.append((weights, momentum))
+        except Exception as exc:  # noqa: BLE001 - safetensors raises several types for a damaged file
+            raise RunError(f"{where}: not a readable checkpoint ({exc})") from None
+        fields = Fields(meta, where, RunError, "metadata")
+        epoch = parse_json(fields.text("epoch"), f"{where}: metadata 'epoch'", RunError)
+        epoch = Fields({"epoch": epoch}, where, RunError, "metadata").integer(
+            "epoch", low=1, high=self.config.schedule.epochs)
+        if limit is not None and epoch != limit:
+            raise fields.fail("epoch", epoch, f"the epoch run.json names ({limit})")
+        if epoch > len(self.history):
+            raise fields.fail("epoch", epoch, f"at most the {len(self.history)} epochs run.json records")
+        rng_states = parse_json(fields.text("rng_states"), f"{where}: metadata 'rng_states'", RunError)
+        if not isinstance(rng_states, list) or len(rng_states) != len(self.config.seeds):
+            raise fields.fail("rng_states", "...", f"one generator state per seed ({len(self.config.seeds)})")
+        expected = {k for k, _ in build(self.config.model).named_parameters()}
+        for seed, (weights, momentum) in zip(self.config.seeds, state):
+            if not expected <= set(weights) or not expected <= set(momentum):
+                raise RunError(f"{where}: seed {seed}'s weights or momentum are missing tensors of "
+                               f"{self.config.model}")
+        try:
+            self.engine.load_state(state)
+            for rng, st in zip(self.rngs, rng_states):
+                rng.bit_generator.state = st
+        except (RuntimeError, ValueError, TypeError, KeyError) as exc:
+            raise RunError(f"{where}: does not fit {self.config.model} with seeds {list(self.config.seeds)} "
+                           f"({str(exc).splitlines()[0]})") from None
+        self.start_epoch = epoch
+        self.history = self.history[:epoch]
+
+    def _remove_checkpoints(self, keep: str | None) -> None:
+        """Delete every checkpoint but ``keep`` (the one run.json names); call only under the claim."""
+        for path in self.out.glob("checkpoint*.safetensors"):
+            if path.name != keep:
+                try:
+                    path.unlink()
+                except OSError:
+                    pass
 
     def _checkpoint(self, epoch: int) -> None:
         tensors: dict[str, np.ndarray] = {}
@@ -417,7 +550,7 @@ class Trainer:
             tensors.update({f"seed{seed}/w/{k}": v.numpy() for k, v in weights.items()})
             tensors.update({f"seed{seed}/m/{k}": v.numpy() for k, v in momentum.items()})
         meta = {"epoch": str(epoch), "rng_states": json.dumps([r.bit_generator.state for r in self.rngs])}
-        save_numpy_atomic(self.out / CHECKPOINT, tensors, meta)
+        save_safetensors(self.out / checkpoint_name(epoch), tensors, meta)
 
     # -- training ------------------------------------------------------------
 
@@ -435,6 +568,12 @@ class Trainer:
         Writes a checkpoint and ``run.json`` after every epoch, and the
         final weights of every seed at the end.
         """
+        try:
+            return self._fit()
+        finally:
+            self.close()
+
+    def _fit(self) -> Run:
         if self.already_complete:
             return load_run(self.out)
         sch = self.config.schedule
@@ -486,8 +625,11 @@ class Trainer:
                 for callback in self.callbacks:
                     stop = bool(callback(self, record)) or stop
                 self.history.append(asdict(record))
+                # The new checkpoint first, then run.json naming it, then the old one goes: whenever
+                # the process dies, run.json names a checkpoint on disk that matches its history.
                 self._checkpoint(epoch + 1)
-                write_json_atomic(self.out / RUN_JSON, self._meta("running"))
+                write_json(self.out / RUN_JSON, self._meta("running"))
+                self._remove_checkpoints(keep=checkpoint_name(epoch + 1))
                 bar.advance(loss=float(np.mean(record.loss)), accuracy=float(np.mean(record.accuracy)))
                 if stop:
                     stopped_early = epoch + 1 < sch.epochs
@@ -504,7 +646,7 @@ class Trainer:
             "final_train_accuracy": self.history[-1]["accuracy"] if self.history else None,
             "stopped_early": stopped_early,
         }
-        write_json_atomic(self.out / RUN_JSON, self._meta("complete", {"metrics": metrics}))
+        write_json(self.out / RUN_JSON, self._meta("complete", {"metrics": metrics}))
         return load_run(self.out)
 
 

@@ -1,0 +1,455 @@
+"""Files on disk: atomic writes, exclusive claims on outputs, staged folders, verified cache entries.
+
+Every file a command leaves behind goes through :func:`write_atomic`: the
+bytes go to a temporary file beside the target (``.NAME.tmp-XXXXXXXX``),
+which is renamed over the target when complete and removed when anything
+fails (a full or read-only disk, an interrupt). A reader therefore sees the
+old file or the new one, never half of one. Files get the user's umask
+(``0666 & ~umask``), like any other program's.
+
+Commands that write an output folder hold an exclusive claim on it for
+their whole run (:func:`claim`, an ``fcntl.flock`` lock that the kernel
+drops when the process dies, even by SIGKILL): a second command writing the
+same output fails at once with one line naming the first one's pid.
+
+Outputs written in one go (a generated dataset, a quantized run) are built
+in a hidden sibling ``.NAME.partial`` and renamed into place when complete
+(:func:`staged_directory`); a partial folder carries a marker file that
+the dataset reader refuses, and one left by a killed run is removed (and
+said so) by the next run into the same output.
+
+Cache entries that are loaded without further checks (compiled kernels,
+decoded scans) are written with a sidecar ``NAME.sha256`` holding their size
+and SHA-256 (:func:`write_verified`); :func:`verified` checks both before
+the entry is used, so a truncated or altered entry is rebuilt, never loaded.
+"""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import hashlib
+import json
+import logging
+import os
+import secrets
+import shutil
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+from tinydrive.errors import RunError, StorageError, printable
+
+log = logging.getLogger("tinydrive")
+
+#: Infix of the temporary files :func:`write_atomic` makes (``.NAME.tmp-1a2b3c4d``).
+TEMP_INFIX = ".tmp-"
+#: Marker file inside a folder that :func:`staged_directory` is still filling.
+INCOMPLETE_MARKER = ".tinydrive-incomplete"
+#: Lock file inside an output folder that a command writes in place (train, export).
+LOCK_NAME = ".tinydrive.lock"
+
+_REASONS = {
+    errno.ENOSPC: "no space left on device",
+    errno.EDQUOT: "disk quota exceeded",
+    errno.EROFS: "read-only file system",
+    errno.EACCES: "permission denied",
+    errno.EPERM: "operation not permitted",
+    errno.EFBIG: "file too large (a size limit of the file system or the process)",
+    errno.ENOTDIR: "a part of the path is a file, not a folder",
+    errno.EISDIR: "is a folder",
+}
+
+
+def os_reason(exc: OSError) -> str:
+    """Return a short human reason for an OS error (``no space left on device``, ...)."""
+    return _REASONS.get(exc.errno or -1, exc.strerror or str(exc))
+
+
+def storage_error(path: str | Path, action: str, exc: OSError) -> StorageError:
+    """Return the one-line error for an OS failure on ``path`` (``action`` is "write", "create", ...)."""
+    return StorageError(f"{printable(str(path))}: cannot {action} ({os_reason(exc)})")
+
+
+# --------------------------------------------------------------------------
+# output paths
+
+
+def check_output_path(out: str | Path, option: str = "--out") -> Path:
+    """Refuse an output folder that is a file or lies under a file; return it as a Path.
+
+    Raises:
+        StorageError: naming the file in the way.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise StorageError(f"{option} {printable(str(out))}: exists and is not a folder; expected a folder "
+                           "(or a path that does not exist yet)")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise StorageError(f"{option} {printable(str(out))}: {printable(str(parent))} is a file, "
+                                   "not a folder")
+            break
+    return out
+
+
+def ensure_directory(folder: str | Path) -> Path:
+    """Create ``folder`` (and its parents) if needed; return it.
+
+    Raises:
+        StorageError: the folder cannot be created (read-only, full, a file in the way).
+    """
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise StorageError(f"{printable(str(folder))}: exists and is not a folder") from None
+    except OSError as exc:
+        raise storage_error(folder, "create the folder", exc) from None
+    return folder
+
+
+# --------------------------------------------------------------------------
+# atomic writes
+
+
+def write_atomic(path: str | Path, data: bytes | str) -> Path:
+    """Write ``data`` to ``path`` through a temporary file and a rename; return the path.
+
+    The file gets the user's umask. On any failure the temporary file is
+    removed and an existing ``path`` is left as it was.
+
+    Raises:
+        StorageError: the disk is full or read-only, or the folder cannot be made.
+    """
+    path = Path(path)
+    ensure_directory(path.parent)
+    payload = data.encode() if isinstance(data, str) else bytes(data)
+    tmp = path.parent / f".{path.name}{TEMP_INFIX}{secrets.token_hex(4)}"
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the kernel applies the umask
+        try:
+            view = memoryview(payload)
+            while view:
+                view = view[os.write(fd, view):]
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except BaseException as exc:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        if isinstance(exc, OSError):
+            raise storage_error(path, "write", exc) from None
+        raise
+    return path
+
+
+def write_json(path: str | Path, data: Any) -> Path:
+    """Write ``data`` as indented JSON (atomically, see :func:`write_atomic`); return the path."""
+    return write_atomic(path, json.dumps(data, indent=1) + "\n")
+
+
+def save_safetensors(path: str | Path, tensors: dict[str, Any], metadata: dict[str, str] | None = None) -> Path:
+    """Write numpy arrays or torch tensors as a safetensors file (atomically); return the path."""
+    first = next(iter(tensors.values()), None)
+    if first is not None and type(first).__module__.startswith("torch"):
+        from safetensors.torch import save
+
+        payload = save({k: v.detach().contiguous() for k, v in tensors.items()}, metadata=metadata)
+    else:
+        import numpy as np
+        from safetensors.numpy import save
+
+        payload = save({k: np.ascontiguousarray(v) for k, v in tensors.items()}, metadata=metadata)
+    return write_atomic(path, payload)
+
+
+def remove_stale_temps(folder: str | Path) -> list[Path]:
+    """Delete the temporary files an interrupted :func:`write_atomic` left in ``folder``; return them.
+
+    Only call this while holding the folder's claim: then no one else is writing there.
+    """
+    folder = Path(folder)
+    removed = []
+    if folder.is_dir():
+        for entry in folder.iterdir():
+            if entry.name.startswith(".") and TEMP_INFIX in entry.name and entry.is_file():
+                try:
+                    entry.unlink()
+                    removed.append(entry)
+                except OSError:
+                    pass
+    return removed
+
+
+# --------------------------------------------------------------------------
+# claims
+
+
+class Claim:
+    """An exclusive claim on an output, held until :meth:`release` (see :func:`claim`)."""
+
+    def __init__(self, lock_path: Path, fd: int):
+        self.lock_path, self._fd = lock_path, fd
+
+    def release(self) -> None:
+        """Give the claim up and remove the lock file."""
+        if self._fd < 0:
+            return
+        try:
+            os.unlink(self.lock_path)  # while still locked: a waiting opener re-checks the inode
+        except OSError:
+            pass
+        os.close(self._fd)
+        self._fd = -1
+
+    def __enter__(self) -> "Claim":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def claim(lock_path: str | Path, target: str | Path) -> Claim:
+    """Take the exclusive lock ``lock_path`` guarding ``target``, without waiting.
+
+    The lock is an ``flock`` on the lock file, which the kernel releases when
+    the holder exits for any reason, so a killed command never leaves a stale
+    claim (its lock file may stay; it is reused).
+
+    Raises:
+        StorageError: another process holds it (the message gives its pid),
+            or the lock file cannot be created.
+    """
+    lock_path, target = Path(lock_path), Path(target)
+    while True:
+        try:
+            fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o666)
+        except OSError as exc:
+            raise storage_error(lock_path, "create the lock file", exc) from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            try:
+                holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
+            except OSError:
+                holder = "?"
+            os.close(fd)
+            raise StorageError(f"{printable(str(target))}: another tinydrive command (pid {holder}) is writing "
+                               "it; wait for it to finish or choose another --out") from None
+        # A holder that released unlinks the file: the inode we locked must still be the one at the path.
+        try:
+            current = os.stat(lock_path)
+        except FileNotFoundError:
+            os.close(fd)
+            continue
+        mine = os.fstat(fd)
+        if (mine.st_dev, mine.st_ino) != (current.st_dev, current.st_ino):
+            os.close(fd)
+            continue
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        except OSError:
+            pass  # the pid is only for the message of a loser
+        return Claim(lock_path, fd)
+
+
+def claim_folder(out: str | Path) -> Claim:
+    """Create the output folder ``out`` if needed and claim it (lock file inside it).
+
+    Raises:
+        StorageError: ``out`` is a file or under one, cannot be created, or is
+            being written by another command.
+    """
+    out = ensure_directory(check_output_path(out))
+    return claim(out / LOCK_NAME, out)
+
+
+def describe_contents(folder: Path) -> str:
+    """Say what an existing output folder holds (a training run, a quantized run, a dataset, files)."""
+    names = {p.name for p in folder.iterdir()}
+    if "run.json" in names:
+        return "a training run (run.json)"
+    if "quant.json" in names:
+        return "a quantized run (quant.json)"
+    if "generate.json" in names or "manifest.csv" in names:
+        return "a generated dataset (generate.json)"
+    shown = ", ".join(printable(n) for n in sorted(names)[:3])
+    return f"{len(names)} file(s) or folder(s) ({shown}{', ...' if len(names) > 3 else ''})"
+
+
+def require_new_output(out: str | Path) -> Path:
+    """Refuse an ``out`` that is a file, under a file, or a folder that already holds something.
+
+    Call it before expensive work; :func:`staged_directory` checks again under its claim.
+
+    Raises:
+        RunError: ``out`` holds something (named); StorageError: a file is in the way.
+    """
+    out = check_output_path(out)
+    if out.is_dir() and any(out.iterdir()):
+        raise RunError(f"{printable(str(out))}: already holds {describe_contents(out)}; choose a new --out "
+                       "(nothing was written)")
+    return out
+
+
+def partial_sibling(out: Path) -> Path:
+    """Return the hidden folder where :func:`staged_directory` builds ``out``."""
+    return out.parent / f".{out.name}.partial"
+
+
+@contextmanager
+def staged_directory(out: str | Path) -> Iterator[Path]:
+    """Build a new output folder in a hidden sibling and rename it to ``out`` when complete.
+
+    Yields the sibling to write into. ``out`` must not exist or be an empty
+    folder. A sibling left by a killed run is removed first, with a warning
+    naming it; on failure the sibling is removed and ``out`` is untouched.
+
+    Raises:
+        RunError: ``out`` already holds something (named).
+        StorageError: ``out`` is a file or under one, another command is
+            writing it, or the disk refuses the folder.
+    """
+    out = check_output_path(out)
+    if out.name in ("", ".", ".."):
+        raise StorageError(f"--out {printable(str(out))}: expected a new folder's name")
+    parent = ensure_directory(out.parent)
+    partial = partial_sibling(out)
+    with claim(parent / f".{out.name}.lock", out):
+        require_new_output(out)
+        if partial.exists():
+            log.warning("%s: removing the incomplete output an interrupted run left behind; starting over",
+                        printable(str(partial)))
+            _remove_tree(partial)
+        try:
+            partial.mkdir()
+            (partial / INCOMPLETE_MARKER).write_bytes(b"")
+        except OSError as exc:
+            _remove_tree(partial, quiet=True)
+            raise storage_error(partial, "create the folder", exc) from None
+        try:
+            yield partial
+            (partial / INCOMPLETE_MARKER).unlink()
+            os.rename(partial, out)  # replaces an empty folder atomically
+        except BaseException as exc:
+            _remove_tree(partial, quiet=True)
+            if isinstance(exc, OSError):
+                if exc.errno in (errno.ENOTEMPTY, errno.EEXIST):
+                    raise RunError(f"{printable(str(out))}: something was written there meanwhile; the new "
+                                   "output was discarded") from None
+                raise storage_error(out, "write", exc) from None
+            raise
+
+
+def _remove_tree(folder: Path, quiet: bool = False) -> None:
+    try:
+        shutil.rmtree(folder)
+    except FileNotFoundError:
+        pass
+    except OSError as exc:
+        if not quiet:
+            raise storage_error(folder, "remove", exc) from None
+
+
+# --------------------------------------------------------------------------
+# verified cache entries
+
+
+def file_sha256(path: str | Path) -> str:
+    """Return the SHA-256 (hex) of a file's content."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _sidecar(path: Path) -> Path:
+    return path.with_name(path.name + ".sha256")
+
+
+def write_verified(path: str | Path, data: bytes) -> Path:
+    """Write a cache entry and its sidecar (size and SHA-256) for :func:`verified`; return the path."""
+    path = Path(path)
+    write_atomic(path, data)
+    write_json(_sidecar(path), {"size": len(data), "sha256": hashlib.sha256(data).hexdigest()})
+    return path
+
+
+def record_verified(path: str | Path) -> None:
+    """Write the sidecar of a file that is already complete (a compiled library renamed into place)."""
+    path = Path(path)
+    write_json(_sidecar(path), {"size": path.stat().st_size, "sha256": file_sha256(path)})
+
+
+def verified(path: str | Path) -> bool:
+    """True when ``path`` exists and has the size and SHA-256 its sidecar records."""
+    path = Path(path)
+    try:
+        record = json.loads(_sidecar(path).read_text())
+        if path.stat().st_size != int(record["size"]):
+            return False
+        return file_sha256(path) == record["sha256"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+
+
+def discard(path: str | Path) -> None:
+    """Remove a (damaged) cache entry and its sidecar, ignoring what is already gone."""
+    path = Path(path)
+    for p in (path, _sidecar(path)):
+        try:
+            p.unlink()
+        except OSError:
+            pass
+
+
+def private_directory(folder: str | Path) -> Path | None:
+    """Create (mode 0700) or check a folder only this user may write; return it, or None if unsafe.
+
+    A folder is unsafe when another user owns it or it is writable by group
+    or others: a library planted there could be loaded as ours.
+    """
+    folder = Path(folder)
+    try:
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        st = folder.lstat()
+    except OSError:
+        return None
+    if not folder.is_dir() or folder.is_symlink():
+        return None
+    if st.st_uid != os.geteuid():
+        return None
+    if st.st_mode & 0o077:
+        try:
+            os.chmod(folder, 0o700)  # ours: tighten it; its old contents are re-verified by their owner
+        except OSError:
+            return None
+    return folder
+
+
+def safe_to_load(path: str | Path) -> bool:
+    """True when a file is owned by this user and not writable by group or others."""
+    try:
+        st = Path(path).lstat()
+    except OSError:
+        return False
+    return st.st_uid == os.geteuid() and not st.st_mode & 0o022 and not Path(path).is_symlink()
+
+
+def read_bounded(path: str | Path, limit_bytes: int, what: str, error: Callable[[str], Exception]) -> bytes:
+    """Return a file's bytes, refusing (with ``error``) a file larger than ``limit_bytes``."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        if size > limit_bytes:
+            raise error(f"{printable(str(path))}: {size:,} bytes; a {what} is at most {limit_bytes:,} bytes")
+        return path.read_bytes()
+    except OSError as exc:
+        raise error(f"{printable(str(path))}: cannot be read ({os_reason(exc)})") from None
