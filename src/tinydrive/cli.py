@@ -628,11 +628,11 @@ def main() -> None:
     from tinydrive.storage import os_reason
 
     messages = logging.getLogger("tinydrive")
-    messages.addHandler(_Messages())
+    if not any(isinstance(h, _Messages) for h in messages.handlers):
+        messages.addHandler(_Messages())
     messages.setLevel(logging.INFO)
     messages.propagate = False
-    if "--debug" in sys.argv[1:]:
-        _state["debug"] = True
+    _state["debug"] = bool(os.environ.get("TINYDRIVE_DEBUG")) or "--debug" in sys.argv[1:]
     try:
         code = app(standalone_mode=False)
     except _ClickException as exc:

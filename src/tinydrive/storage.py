@@ -230,7 +230,8 @@ def claim(lock_path: str | Path, target: str | Path) -> Claim:
         try:
             fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o666)
         except OSError as exc:
-            raise storage_error(lock_path, "create the lock file", exc) from None
+            raise StorageError(f"{printable(str(target))}: cannot write there ({os_reason(exc)}: the lock file "
+                               f"{printable(str(lock_path))} cannot be created)") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -326,19 +327,19 @@ def staged_directory(out: str | Path) -> Iterator[Path]:
         if partial.exists():
             log.warning("%s: removing the incomplete output an interrupted run left behind; starting over",
                         printable(str(partial)))
-            _remove_tree(partial)
+            _remove_partial(partial)
         try:
             partial.mkdir()
             (partial / INCOMPLETE_MARKER).write_bytes(b"")
         except OSError as exc:
-            _remove_tree(partial, quiet=True)
+            _remove_partial(partial, quiet=True)
             raise storage_error(partial, "create the folder", exc) from None
         try:
             yield partial
             (partial / INCOMPLETE_MARKER).unlink()
             os.rename(partial, out)  # replaces an empty folder atomically
         except BaseException as exc:
-            _remove_tree(partial, quiet=True)
+            _remove_partial(partial, quiet=True)
             if isinstance(exc, OSError):
                 if exc.errno in (errno.ENOTEMPTY, errno.EEXIST):
                     raise RunError(f"{printable(str(out))}: something was written there meanwhile; the new "
@@ -347,9 +348,21 @@ def staged_directory(out: str | Path) -> Iterator[Path]:
             raise
 
 
-def _remove_tree(folder: Path, quiet: bool = False) -> None:
+def _remove_partial(folder: Path, quiet: bool = False) -> None:
+    """Remove a staged folder, its incomplete-marker last: killed half-way, what is left is still refused."""
     try:
-        shutil.rmtree(folder)
+        if folder.is_dir() and not folder.is_symlink():
+            for child in folder.iterdir():
+                if child.name == INCOMPLETE_MARKER:
+                    continue
+                if child.is_dir() and not child.is_symlink():
+                    shutil.rmtree(child)
+                else:
+                    child.unlink()
+            (folder / INCOMPLETE_MARKER).unlink(missing_ok=True)
+            folder.rmdir()
+        elif folder.exists() or folder.is_symlink():
+            folder.unlink()
     except FileNotFoundError:
         pass
     except OSError as exc:

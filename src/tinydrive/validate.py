@@ -37,6 +37,14 @@ def parse_json(text: str | bytes, where: str, error: type[TinydriveError]) -> An
         raise error(f"{where}: not valid JSON ({exc})") from None
 
 
+def _bounds(low: float | None, high: float | None) -> str:
+    if low is not None and high is not None:
+        return f" from {low} to {high}"
+    if low is not None:
+        return f" >= {low}"
+    return f" <= {high}" if high is not None else ""
+
+
 class Fields:
     """Typed access to a JSON object read from ``where``, each failure an ``error`` naming the field.
 
@@ -75,9 +83,7 @@ class Fields:
         value = self.get(key, default)
         if isinstance(value, bool) or not isinstance(value, int) or (low is not None and value < low) \
                 or (high is not None and value > high):
-            bounds = " ".join(filter(None, [f">= {low}" if low is not None else "",
-                                            f"<= {high}" if high is not None else ""]))
-            raise self.fail(key, value, f"an integer {bounds}".strip())
+            raise self.fail(key, value, "an integer" + _bounds(low, high))
         return value
 
     def number(self, key: str, low: float | None = None, high: float | None = None, default: Any = _MISSING) -> float:
@@ -86,8 +92,7 @@ class Fields:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value \
                 or value in (float("inf"), float("-inf")) or (low is not None and value < low) \
                 or (high is not None and value > high):
-            raise self.fail(key, value, f"a finite number{f' >= {low}' if low is not None else ''}"
-                            f"{f' <= {high}' if high is not None else ''}")
+            raise self.fail(key, value, "a finite number" + _bounds(low, high))
         return float(value)
 
     def text(self, key: str, choices: tuple[str, ...] | None = None, default: Any = _MISSING) -> str:

@@ -180,44 +180,47 @@ def generate(config: GenerateConfig, out: str | Path, progress=None) -> dict:
     """
     out = require_new_output(out)
     check_circuit_states(config)
+    with staged_directory(out) as partial:  # claimed from here on: a second writer of ``out`` fails at once
+        return _generate_into(config, out.name, partial, progress)
+
+
+def _generate_into(config: GenerateConfig, name: str, folder: Path, progress) -> dict:
     seeds = np.random.SeedSequence(config.seed).spawn(len(_SPLITS))
     quotas = {"training": config.per_class, "test": config.test_per_class}
     splits, generated = {}, {}
-    for name, ss in zip(_SPLITS, seeds):
-        if quotas[name] == 0:
+    for split_name, ss in zip(_SPLITS, seeds):
+        if quotas[split_name] == 0:
             continue
-        g = collect(config, name, int(ss.generate_state(1)[0]), quotas[name], progress)
-        generated[name] = g
+        g = collect(config, split_name, int(ss.generate_state(1)[0]), quotas[split_name], progress)
+        generated[split_name] = g
         frames = np.zeros(len(g.states), dtype=np.int64)
         for state in range(NUM_STATES):  # file numbers count up within each state folder
             rows = np.flatnonzero(g.states == state)
             frames[rows] = np.arange(rows.size)
         g.columns["frame"] = frames
-        splits[name] = Split(g.lines, g.states, [""] * len(g.states), frames)
+        splits[split_name] = Split(g.lines, g.states, [""] * len(g.states), frames)
     summary = {"tinydrive": __version__, "config": _jsonable(asdict(config)),
-               "counts": {name: s.counts() for name, s in splits.items()},
-               "expert_agreement": {name: float(np.mean(generated[name].columns["truth"]
-                                                        == generated[name].columns["expert"]))
-                                    for name in splits},
+               "counts": {n: s.counts() for n, s in splits.items()},
+               "expert_agreement": {n: float(np.mean(generated[n].columns["truth"] == generated[n].columns["expert"]))
+                                    for n in splits},
                "files": int(sum(len(s) for s in splits.values()))}
-    with staged_directory(out) as partial:
-        paths = write_dataset(Dataset(name=out.name, splits=splits), partial, keep_names=False)
-        rows = io.StringIO()
-        writer = csv.writer(rows, lineterminator="\n")
-        writer.writerow(["split", "state", "file", "car", "step", "time_s", "exposure_ms", "expert_exposure_ms",
-                         "light_dn_per_ms", "truth", "expert", "seed"])
-        k = 0
-        for name in splits:
-            c = generated[name].columns
-            for i in range(len(generated[name].states)):
-                writer.writerow([name, STATES[c["state"][i]], paths[k].relative_to(partial).as_posix(),
-                                 int(c["car"][i]), int(c["step"][i]), f"{c['time_s'][i]:.4f}",
-                                 f"{c['exposure_ms'][i]:.4f}", f"{c['expert_exposure_ms'][i]:.4f}",
-                                 f"{c['light_dn_per_ms'][i]:.3f}", STATES[c["truth"][i]], STATES[c["expert"][i]],
-                                 config.seed])
-                k += 1
-        write_atomic(partial / "manifest.csv", rows.getvalue())
-        write_json(partial / "generate.json", summary)
+    paths = write_dataset(Dataset(name=name, splits=splits), folder, keep_names=False)
+    rows = io.StringIO()
+    writer = csv.writer(rows, lineterminator="\n")
+    writer.writerow(["split", "state", "file", "car", "step", "time_s", "exposure_ms", "expert_exposure_ms",
+                     "light_dn_per_ms", "truth", "expert", "seed"])
+    k = 0
+    for split_name in splits:
+        c = generated[split_name].columns
+        for i in range(len(generated[split_name].states)):
+            writer.writerow([split_name, STATES[c["state"][i]], paths[k].relative_to(folder).as_posix(),
+                             int(c["car"][i]), int(c["step"][i]), f"{c['time_s'][i]:.4f}",
+                             f"{c['exposure_ms'][i]:.4f}", f"{c['expert_exposure_ms'][i]:.4f}",
+                             f"{c['light_dn_per_ms'][i]:.3f}", STATES[c["truth"][i]], STATES[c["expert"][i]],
+                             config.seed])
+            k += 1
+    write_atomic(folder / "manifest.csv", rows.getvalue())
+    write_json(folder / "generate.json", summary)  # last: the set's own description
     return summary
 
 

@@ -52,20 +52,20 @@ def quantize_run(run, calibration: Dataset, config: QuantConfig, out: str | Path
                for s in calibration.sources]
     info = {"split": CALIBRATION_SPLIT, "data": sources}
     models = run.load_models()
-    quantized = {}
-    for seed, net in models.items():
-        qm = quantize(net, split.lines, config, calibration_info=info)
-        qm.seed = int(seed)
-        qm.source = {"run": str(run.path), "seed": int(seed)}
-        quantized[str(seed)] = qm
-    with staged_directory(out) as partial:
-        written = {seed: qm.save(partial / f"seed-{seed}.int8.safetensors").name for seed, qm in quantized.items()}
+    with staged_directory(out) as partial:  # claimed from here on: a second writer of ``out`` fails at once
+        written, weight_bytes = {}, 0
+        for seed, net in models.items():
+            qm = quantize(net, split.lines, config, calibration_info=info)
+            qm.seed = int(seed)
+            qm.source = {"run": str(run.path), "seed": int(seed)}
+            written[str(seed)] = qm.save(partial / f"seed-{seed}.int8.safetensors").name
+            weight_bytes = qm.weight_bytes()
         meta = {"format": QUANT_FORMAT_RUN, "tinydrive": __version__, "model": run.model,
                 "classes": list(STATES), "scheme": config.scheme,
                 "calibration": {"method": config.calibration, "percentile": config.percentile, "rows": len(split),
                                 **info},
                 "run": str(run.path), "seeds": [int(s) for s in models], "files": written,
-                "weight_bytes": next(iter(quantized.values())).weight_bytes()}
+                "weight_bytes": weight_bytes}
         write_json(partial / QUANT_JSON, meta)  # last: its presence says the run is complete
     return meta
 

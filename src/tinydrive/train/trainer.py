@@ -399,8 +399,10 @@ class Trainer:
         if others:
             raise RunError(f"{printable(str(self.out))}: is not empty ({', '.join(map(printable, others[:3]))}"
                            f"{', ...' if len(others) > 3 else ''}) and holds no run; choose a new --out")
-        if resume and not ours:
-            raise RunError(f"{printable(str(self.out))}: no run to resume (no {RUN_JSON})")
+        if resume:
+            hint = (": the training started there was interrupted before its first record; rerun it without "
+                    "--resume" if ours else "")
+            raise RunError(f"{printable(str(self.out))}: no run to resume (no {RUN_JSON}){hint}")
         if ours:
             log.warning("%s: the training started there was interrupted before its first record; starting it "
                         "over", printable(str(self.out)))
