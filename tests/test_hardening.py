@@ -575,9 +575,12 @@ def _readonly(folder: Path, argv: list[str], env=None) -> subprocess.CompletedPr
             return subprocess.run(argv, capture_output=True, text=True, env=env)
         finally:
             folder.chmod(0o755)
-    if shutil.which("unshare") is None:
-        pytest.skip("running as root without unshare: no way to make a read-only folder")
     script = 'mount --bind "$0" "$0" && mount -o remount,bind,ro "$0" && exec "$@"'
+    probe = subprocess.run(["unshare", "-m", "sh", "-c", script, str(folder), "true"], capture_output=True, text=True) \
+        if shutil.which("unshare") else None
+    if probe is None or probe.returncode != 0:
+        pytest.skip("running as root, where file modes do not stop writes, and a read-only bind mount is not "
+                    f"allowed here ({probe.stderr.strip() if probe else 'no unshare'})")
     return subprocess.run(["unshare", "-m", "sh", "-c", script, str(folder), *argv], capture_output=True, text=True,
                           env=env)
 
@@ -594,8 +597,6 @@ def test_a_read_only_disk_is_a_one_line_error_for_every_writer(runs, tmp_path):
                  _small_generate(folder / "set"),
                  ["sim", "show", "--frames", "20", "--out", str(folder / "show.png")]):
         proc = _readonly(folder, CLI + argv)
-        if "mount:" in proc.stderr and proc.returncode != 0 and "error:" not in proc.stderr:
-            pytest.skip(f"cannot make a read-only bind mount here: {proc.stderr.strip()}")
         one_line_error(proc.returncode, proc.stderr, "read-only file system" if os.geteuid() == 0 else "permission")
     assert files_under(folder) == []
 

@@ -344,9 +344,9 @@ def _world_config(circuit: str, light: Optional[str], frame_ms: Optional[float] 
         try:
             parts = [float(x) for x in light.split(",")]
         except ValueError:
-            raise typer.BadParameter(f"--light {light!r}: expected DN/ms as a number or LOW,HIGH") from None
+            raise ConfigError(f"--light {light!r}: expected DN/ms as a number or LOW,HIGH") from None
         if len(parts) not in (1, 2):
-            raise typer.BadParameter(f"--light {light!r}: expected one number or LOW,HIGH")
+            raise ConfigError(f"--light {light!r}: expected one number or LOW,HIGH")
         scene = scene.with_light(parts[0] if len(parts) == 1 else (parts[0], parts[1]))
     vehicle = VehicleConfig() if frame_ms is None else VehicleConfig(frame_period_ms=frame_ms)
     return replace(WorldConfig(circuit=circuit, vehicle=vehicle).with_scene(scene), **changes)
@@ -487,9 +487,10 @@ def expert_stream(
     drive = DriveConfig()
     if exposure != "auto":
         try:
-            world, drive = fixed_exposure(float(exposure), drive, world)
+            exposure_ms = float(exposure)
         except ValueError:
-            raise typer.BadParameter(f"--exposure {exposure!r}: expected auto or a number of ms") from None
+            raise ConfigError(f"--exposure {exposure!r}: expected auto or a number of ms") from None
+        world, drive = fixed_exposure(exposure_ms, drive, world)
     score = stream_accuracy(world, drive, cars=cars, frames=frames, seed=seed)
     if as_json:
         _print_json({"exposure": exposure, "light": light, **score.to_json()})

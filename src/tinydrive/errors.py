@@ -82,14 +82,13 @@ class StorageError(TinydriveError):
 
 
 def printable(text: str) -> str:
-    """Return ``text`` safe to print: file names that are not UTF-8 (surrogate escapes) as ``\\xNN``."""
+    """Return ``text`` safe to print: bytes of a file name that are not UTF-8 (surrogate escapes) as ``\\xNN``."""
     try:
         text.encode("utf-8")
         return text
     except UnicodeEncodeError:
-        return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace") \
-            if _only_escapes(text) else text.encode("utf-8", "backslashreplace").decode("utf-8")
-
-
-def _only_escapes(text: str) -> bool:
-    return all(not 0xD800 <= ord(ch) <= 0xDFFF or 0xDC80 <= ord(ch) <= 0xDCFF for ch in text)
+        pass
+    try:
+        return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+    except UnicodeEncodeError:  # a lone surrogate that is not an escaped byte
+        return text.encode("utf-8", "backslashreplace").decode("utf-8")

@@ -210,6 +210,9 @@ class Claim:
     def __enter__(self) -> "Claim":
         return self
 
+    def __del__(self) -> None:
+        self.release()
+
     def __exit__(self, *exc) -> None:
         self.release()
 

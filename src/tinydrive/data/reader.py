@@ -39,7 +39,7 @@ from tinydrive.data.dataset import (
 from tinydrive.errors import DatasetError, Problem, TinydriveError, printable
 from tinydrive.paths import cache_dir
 from tinydrive.states import LINE_WIDTH, STATE_INDEX, STATES
-from tinydrive.storage import INCOMPLETE_MARKER, discard, os_reason, verified, write_verified
+from tinydrive.storage import INCOMPLETE_MARKER, discard, file_sha256, os_reason, verified, write_verified
 
 #: Bump when the scan result's meaning or the cache format changes.
 SCAN_FORMAT = 2
@@ -116,14 +116,6 @@ def _archive_stem(path: Path) -> str:
 
 def _is_archive(path: Path) -> bool:
     return path.is_file() and (path.name.lower().endswith(ARCHIVE_SUFFIXES) or tarfile.is_tarfile(path))
-
-
-def _file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def _utf8(name: str) -> bool:
@@ -449,7 +441,7 @@ def scan(path: str | Path, config: LoadConfig | None = None) -> ScanResult:
         sha = _content_sha256(entries)
     elif _is_archive(path):
         kind = "archive"
-        sha = _file_sha256(path)
+        sha = file_sha256(path)
         entries, read_problems = None, []
     else:
         raise DatasetError(f"{printable(str(path))}: neither a folder nor a .tar/.tar.gz archive; expected "
