@@ -50,9 +50,15 @@ def _status(run_json: Path) -> str | None:
         return None
 
 
-def _run_until(argv: list[str], moment_s: float) -> tuple[bool, str]:
-    """Start ``argv``; SIGKILL it after ``moment_s`` unless it ended. Return (killed, stderr)."""
+def _run_until(argv: list[str], moment_s: float, when=None) -> tuple[bool, str]:
+    """Start ``argv``; SIGKILL it ``moment_s`` seconds after ``when()`` first holds (default: at once).
+
+    Returns (killed, stderr); a process that ended before is not killed and must have succeeded.
+    """
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    if when is not None:
+        while proc.poll() is None and not when():
+            time.sleep(0.002)
     try:
         proc.wait(timeout=moment_s)
         killed = False
@@ -64,6 +70,13 @@ def _run_until(argv: list[str], moment_s: float) -> tuple[bool, str]:
     if not killed:
         assert proc.returncode == 0, err
     return killed, err
+
+
+def _epochs_done(run_json: Path) -> int:
+    try:
+        return int(json.loads(run_json.read_text())["epochs_done"])
+    except (OSError, ValueError, KeyError):
+        return 0
 
 
 def _weights(run: Path) -> dict[str, dict[str, np.ndarray]]:
@@ -111,12 +124,13 @@ def _check_run_after_kill(out: Path) -> str:
 def test_train_killed_at_random_moments_resumes_to_the_uninterrupted_weights(tmp_path):
     toy = make_tree(tmp_path / "Toy", {"training": 30, "test": 5})
     args = ["--data", str(toy), "--model", "vnn2", "--epochs", str(EPOCHS), "--seeds", "0,1", "-q"]
+    from tinydrive.train import kernels
+
+    assert kernels.available()  # compiled once into the session's cache, so no attempt pays for it
     reference = tmp_path / "reference"
-    startup_s, complete_s = _timed(CLI + ["train", *args, "--out", str(reference)],
-                                   lambda: (reference / "run.json").exists(),
-                                   lambda: _status(reference / "run.json") == "complete")
+    startup_s, _ = _timed(CLI + ["train", *args, "--out", str(reference)], lambda: (reference / "run.json").exists(),
+                          lambda: _status(reference / "run.json") == "complete")
     expected = _weights(reference)
-    training_s = complete_s - startup_s
     rng = np.random.default_rng(9)
     phases: dict[str, int] = {}
     kills, chains, out = 0, 0, None
@@ -124,16 +138,20 @@ def test_train_killed_at_random_moments_resumes_to_the_uninterrupted_weights(tmp
         if out is None:
             out = tmp_path / f"run-{chains}"
             chains += 1
-        resume = (out / "run.json").is_file()
+        run_json = out / "run.json"
+        resume = run_json.is_file()
         argv = CLI + (["train", "--out", str(out), "--resume", "-q"] if resume else ["train", *args, "--out", str(out)])
-        left = 1 - json.loads((out / "run.json").read_text())["epochs_done"] / EPOCHS if resume else 1.0
+        when = None
         if kills >= KILLS:
             moment = 600.0  # the last chain runs to its end
         elif rng.random() < 0.2:
-            moment = rng.uniform(0.3 * startup_s, startup_s)  # while starting: loading, first files
+            moment = rng.uniform(0.3 * startup_s, 1.2 * startup_s)  # while starting: loading, the first files
         else:
-            moment = startup_s + rng.uniform(0.0, 1.05 * left * training_s)  # while epochs are being written
-        killed, err = _run_until(argv, moment)
+            # While epochs are written: once run.json records a random epoch still to come, kill within
+            # about one epoch's time (its compute, checkpoint and run.json writes), or in the final writes.
+            target = int(rng.integers(min(_epochs_done(run_json) + 1, EPOCHS), EPOCHS + 1))
+            when, moment = (lambda t=target: _epochs_done(run_json) >= t), rng.uniform(0.0, 0.03)
+        killed, err = _run_until(argv, moment, when)
         if killed:
             kills += 1
             phase = _check_run_after_kill(out)
@@ -147,6 +165,7 @@ def test_train_killed_at_random_moments_resumes_to_the_uninterrupted_weights(tmp
                 assert np.array_equal(got[seed][key], value), (out, seed, key)
         assert json.loads((out / "run.json").read_text())["epochs_done"] == EPOCHS
         out = None
+    print("train: where the kills left the run:", phases)
     # The kills must have hit the run while it was being written, not only before or after.
     assert phases.get("training", 0) >= KILLS // 2, phases
 
@@ -205,5 +224,6 @@ def test_sim_generate_killed_at_random_moments_is_complete_or_refused_and_reruns
         assert not partial.exists()
         phases["complete"] = phases.get("complete", 0) + 1
         out = None
+    print("sim generate: where the kills left the set:", phases)
     # Most kills must have hit the set while it was being simulated or written.
     assert phases.get("absent", 0) >= KILLS // 2 and phases.get("partial", 0) >= KILLS // 2, phases
