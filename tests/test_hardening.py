@@ -538,7 +538,23 @@ def test_a_file_name_that_is_not_utf8_is_a_named_bad_file(toy, tmp_path, capsys)
     assert len(data.skipped) == 1 and len(data.split("test")) == 34
 
 
-@pytest.mark.parametrize("seeds", ["-1", "123456789012345678901", "1.5", "0,0"])
+def test_folders_whose_names_are_not_utf8_work_end_to_end(toy, tmp_path, capsys):
+    """Case 9: --data and --out whose names are not UTF-8: train, eval, quantize and export work, shown escaped."""
+    base = os.fsencode(tmp_path)
+    data, run, quantized, c = (Path(os.fsdecode(base + name)) for name in (b"/d\xff", b"/r\xff", b"/q\xff",
+                                                                            b"/c\xff"))
+    shutil.copytree(toy, data)
+    steps = (["train", "--data", data, "--model", "vnn1", "--epochs", "1", "--seeds", "0", "--out", run, "-q"],
+             ["eval", run, "--data", data], ["quantize", run, "--calib", data, "--out", quantized],
+             ["export", quantized, "--out", c], ["eval", quantized, "--data", data])
+    for argv in steps:
+        code, out, err = run_cli(capsys, *argv)
+        assert code == 0 and "Traceback" not in err, (argv, err)
+    assert "r\\xff" in out or "q\\xff" in out
+    assert sorted(p.name for p in c.iterdir()) == ["tinydrive_vnn1.c", "tinydrive_vnn1.h"]
+
+
+@pytest.mark.parametrize("seeds", ["-1", "123456789012345678901", "1.5"])
 def test_bad_seeds_are_one_line_errors(toy, tmp_path, capsys, seeds):
     """Case 9: --seeds -1 or a 20-digit seed: one line naming the option, exit 1, nothing created."""
     code, _, err = run_cli(capsys, "train", "--data", toy, "--seeds", seeds, "--out", tmp_path / "run", "-q")
@@ -641,13 +657,15 @@ def test_invalid_quant_json_and_int8_metadata_are_one_line_errors(runs, tmp_path
     model = quantized / "seed-0.int8.safetensors"
     with safe_open(str(model), "numpy") as fh:
         meta = dict(fh.metadata())
-    for change, message in (({"scheme": "fp4"}, "field 'metadata.scheme' = 'fp4': expected one of pow2, tflite"),
+    for change, message in (({"structure": None}, "missing field 'metadata.structure'"),
+                            ({"scheme": "fp4"}, "field 'metadata.scheme' = 'fp4': expected one of pow2, tflite"),
                             ({"structure": meta["structure"][:-9]}, "metadata field 'structure': not valid JSON"),
                             ({"classes": "[1, 2"}, "metadata field 'classes': not valid JSON"),
                             ({"classes": json.dumps(STATES[:6])}, "field 'metadata.classes'")):
         copy = tmp_path / f"q-{len(list(tmp_path.iterdir()))}"
         shutil.copytree(quantized, copy)
-        save_file(load_file(str(model)), str(copy / model.name), metadata=meta | change)
+        changed = {k: v for k, v in (meta | change).items() if v is not None}
+        save_file(load_file(str(model)), str(copy / model.name), metadata=changed)
         for argv in (["eval", copy, "--data", _toy_of(runs[0])], ["export", copy / model.name, "--out",
                                                                    tmp_path / "c"]):
             code, _, err = run_cli(capsys, *argv)

@@ -72,6 +72,11 @@ def _err(message: str) -> None:
     typer.echo(printable(message), err=True)
 
 
+def _out(text: str) -> None:
+    """Print to stdout; file names that are not UTF-8 as ``\\xNN`` (never an encoding error)."""
+    typer.echo(printable(text))
+
+
 class _Messages(logging.Handler):
     """Print the library's warnings and notes (``logging.getLogger("tinydrive")``) as plain lines on stderr."""
 
@@ -133,7 +138,7 @@ def data_audit(
     if as_json:
         _print_json(report.to_json())
     else:
-        typer.echo(report.render())
+        _out(report.render())
     if not report.ok:
         raise typer.Exit(1)
 
@@ -262,7 +267,7 @@ def train(
     sps = metrics.get("samples_per_second")
     _err(f"done: {out} ({run.meta['engine']} engine, {metrics.get('train_seconds', 0):.1f} s"
          + (f", {sps:,.0f} samples/s" if sps else "") + ")")
-    typer.echo(str(out))
+    _out(str(out))
 
 
 # --------------------------------------------------------------------------
@@ -303,7 +308,7 @@ def evaluate(
     if as_json:
         _print_json(report)
     else:
-        typer.echo(render_eval(report))
+        _out(render_eval(report))
 
 
 # --------------------------------------------------------------------------
@@ -385,7 +390,7 @@ def sim_generate(
     agreement = ", ".join(f"{k} {100 * v:.1f} %" for k, v in summary["expert_agreement"].items())
     _err(f"wrote {summary['files']} files to {out} in {time.perf_counter() - start:.1f} s "
          f"(expert agrees with the map on {agreement})")
-    typer.echo(str(out))
+    _out(str(out))
 
 
 @sim_app.command("show")
@@ -409,7 +414,7 @@ def sim_show(
     written = show(ShowConfig(frames=frames, seed=seed,
                               world=_world_config(circuit, light, student_exposure_ms=exposure_ms)), out)
     if written is not None:
-        typer.echo(str(written))
+        _out(str(written))
 
 
 @sim_app.command("check")
@@ -551,7 +556,7 @@ def quantize_command(
     meta = quantize_run(run, dataset, config, out)
     _err(f"quantized {meta['model']} seeds {meta['seeds']} ({meta['scheme']}, {meta['calibration']['method']} on "
          f"{meta['calibration']['rows']} training rows) -> {out}; weights and tables {meta['weight_bytes']} bytes")
-    typer.echo(str(out))
+    _out(str(out))
 
 
 @app.command("export")
@@ -589,7 +594,7 @@ def _export(models, quantized: Path, fmt: str, out: Path, seed: Optional[int], a
 
         path = export_tflite(models[chosen], out)
         info = {"seed": chosen, "scheme": models[chosen].scheme, "tflite": str(path), "bytes": path.stat().st_size}
-        _print_json(info) if as_json else typer.echo(str(path))
+        _print_json(info) if as_json else _out(str(path))
         return
     if fmt == "onnx":
         from tinydrive.deploy.onnx_export import export_onnx
@@ -601,20 +606,20 @@ def _export(models, quantized: Path, fmt: str, out: Path, seed: Optional[int], a
         net = load_run(source["run"]).load_models()[int(source.get("seed", chosen))]
         path = export_onnx(net, out)
         info = {"seed": chosen, "onnx": str(path), "bytes": path.stat().st_size, "float_run": source["run"]}
-        _print_json(info) if as_json else typer.echo(str(path))
+        _print_json(info) if as_json else _out(str(path))
         return
     if fmt == "onnx-qdq":
         from tinydrive.deploy.onnx_export import export_qdq_onnx
 
         path = export_qdq_onnx(models[chosen], out)
         info = {"seed": chosen, "onnx_qdq": str(path), "bytes": path.stat().st_size}
-        _print_json(info) if as_json else typer.echo(str(path))
+        _print_json(info) if as_json else _out(str(path))
         return
     module = export_c(models[chosen], out)
     if as_json:
         _print_json({"seed": chosen, "scheme": models[chosen].scheme, **module.to_json()})
         return
-    typer.echo(f"{module.source}\n{module.header}")
+    _out(f"{module.source}\n{module.header}")
     _err(f"{models[chosen].model} seed {chosen} ({models[chosen].scheme}): flash {module.flash_bytes} bytes "
          f"(weights, biases, requantization tables), RAM {module.ram_bytes} bytes (activation arena); entry point "
          f"{module.function}()")

@@ -38,7 +38,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-from tinydrive.errors import RunError, StorageError, printable
+from tinydrive.errors import RunError, StorageError, TinydriveError, printable
 
 log = logging.getLogger("tinydrive")
 
@@ -154,7 +154,12 @@ def write_json(path: str | Path, data: Any) -> Path:
 
 
 def save_safetensors(path: str | Path, tensors: dict[str, Any], metadata: dict[str, str] | None = None) -> Path:
-    """Write numpy arrays or torch tensors as a safetensors file (atomically); return the path."""
+    """Write numpy arrays or torch tensors as a safetensors file (atomically); return the path.
+
+    Metadata must be UTF-8 text: a value holding a file name that is not (surrogate escapes) is stored
+    with ``\\xNN`` escapes.
+    """
+    metadata = {k: printable(v) for k, v in (metadata or {}).items()} or None
     first = next(iter(tensors.values()), None)
     if first is not None and type(first).__module__.startswith("torch"):
         from safetensors.torch import save
@@ -166,6 +171,40 @@ def save_safetensors(path: str | Path, tensors: dict[str, Any], metadata: dict[s
 
         payload = save({k: np.ascontiguousarray(v) for k, v in tensors.items()}, metadata=metadata)
     return write_atomic(path, payload)
+
+
+#: The largest safetensors file read (a LeNet5 checkpoint of 10 seeds is about 6 MB).
+MAX_SAFETENSORS_BYTES = 256 << 20
+
+
+def read_safetensors(path: str | Path, error: type[TinydriveError],
+                     what: str = "file") -> tuple[dict[str, Any], dict[str, str]]:
+    """Return the numpy arrays and the string metadata of a safetensors file.
+
+    The file is read here (any file name, also one that is not UTF-8, which the
+    safetensors library refuses) and parsed from memory.
+
+    Raises:
+        ``error``: the file is missing, larger than MAX_SAFETENSORS_BYTES, truncated or not safetensors
+            ("not a safetensors ``what``").
+    """
+    from safetensors import SafetensorError
+    from safetensors.numpy import load
+
+    where = printable(str(path))
+    data = read_bounded(path, MAX_SAFETENSORS_BYTES, "safetensors file", error)
+    size = int.from_bytes(data[:8], "little") if len(data) >= 8 else -1
+    if size < 0 or 8 + size > len(data):
+        raise error(f"{where}: not a safetensors {what} (truncated: {len(data):,} bytes)")
+    try:
+        header = json.loads(data[8:8 + size])
+        metadata = header.get("__metadata__") or {}
+        tensors = load(data)
+    except (ValueError, AttributeError, SafetensorError) as exc:
+        raise error(f"{where}: not a safetensors {what} ({exc})") from None
+    if not isinstance(metadata, dict) or not all(isinstance(v, str) for v in metadata.values()):
+        raise error(f"{where}: not a safetensors {what} (its metadata is not a mapping of strings)")
+    return tensors, metadata
 
 
 def remove_stale_temps(folder: str | Path) -> list[Path]:

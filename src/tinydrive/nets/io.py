@@ -12,12 +12,12 @@ import json
 from pathlib import Path
 from typing import Any
 
-from safetensors import SafetensorError, safe_open
+import torch
 
 from tinydrive.errors import ModelError, printable
 from tinydrive.nets.models import MODEL_NAMES, LineNet, build
 from tinydrive.states import STATES
-from tinydrive.storage import save_safetensors
+from tinydrive.storage import read_safetensors, save_safetensors
 from tinydrive.validate import Fields, parse_json
 
 WEIGHTS_FORMAT = "tinydrive-weights/1"
@@ -42,14 +42,14 @@ def read_metadata(path: str | Path) -> dict[str, str]:
     Raises:
         ModelError: if the file is missing or not a safetensors file.
     """
+    return _read(path)[1]
+
+
+def _read(path: str | Path) -> tuple[dict, dict[str, str]]:
     path = Path(path)
     if not path.is_file():
         raise ModelError(f"{printable(str(path))}: no such weights file")
-    try:
-        with safe_open(str(path), framework="pt") as fh:
-            return dict(fh.metadata() or {})
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise ModelError(f"{printable(str(path))}: not a safetensors weights file ({exc})") from None
+    return read_safetensors(path, ModelError, "weights file")
 
 
 def load_weights(path: str | Path, model: str | None = None) -> LineNet:
@@ -64,7 +64,7 @@ def load_weights(path: str | Path, model: str | None = None) -> LineNet:
             fit the network (the message names the tensor).
     """
     path = Path(path)
-    meta = read_metadata(path)
+    stored, meta = _read(path)
     where = printable(str(path))
     name = model or meta.get("model")
     if not name:
@@ -78,22 +78,20 @@ def load_weights(path: str | Path, model: str | None = None) -> LineNet:
         Fields({"classes": classes}, where, ModelError, "metadata").classes("classes")
     module = build(name)
     expected = module.state_dict()
-    with safe_open(str(path), framework="pt") as fh:
-        keys = set(fh.keys())
-        missing = sorted(set(expected) - keys)
-        extra = sorted(keys - set(expected))
-        if missing or extra:
-            raise ModelError(f"{path}: tensors do not fit {name}: missing {missing or 'none'}, unexpected "
-                             f"{extra or 'none'}")
-        tensors = {}
-        for key, ref in expected.items():
-            tensor = fh.get_tensor(key)
-            if tensor.shape != ref.shape:
-                raise ModelError(f"{path}: tensor {key} has shape {tuple(tensor.shape)}, "
-                                 f"{name} expects {tuple(ref.shape)}")
-            if not tensor.is_floating_point():
-                raise ModelError(f"{path}: tensor {key} has dtype {tensor.dtype}, expected floating point")
-            tensors[key] = tensor.to(ref.dtype)
+    missing = sorted(set(expected) - set(stored))
+    extra = sorted(set(stored) - set(expected))
+    if missing or extra:
+        raise ModelError(f"{where}: tensors do not fit {name}: missing {missing or 'none'}, unexpected "
+                         f"{extra or 'none'}")
+    tensors = {}
+    for key, ref in expected.items():
+        array = stored[key]
+        if tuple(array.shape) != tuple(ref.shape):
+            raise ModelError(f"{where}: tensor {key} has shape {tuple(array.shape)}, "
+                             f"{name} expects {tuple(ref.shape)}")
+        if array.dtype.kind != "f":
+            raise ModelError(f"{where}: tensor {key} has dtype {array.dtype}, expected floating point")
+        tensors[key] = torch.from_numpy(array.copy()).to(ref.dtype)
     module.load_state_dict(tensors)
     module.eval()
     return module

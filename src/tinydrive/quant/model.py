@@ -18,12 +18,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from safetensors import SafetensorError, safe_open
-
 from tinydrive.errors import ModelError, printable
 from tinydrive.nets.models import MODEL_NAMES
 from tinydrive.states import STATES
-from tinydrive.storage import save_safetensors
+from tinydrive.storage import read_safetensors, save_safetensors
 from tinydrive.validate import MAX_SEED, Fields, parse_json
 
 QUANT_FORMAT = "tinydrive-int8/1"
@@ -142,12 +140,7 @@ class QuantModel:
         where = printable(str(path))
         if not path.is_file():
             raise ModelError(f"{where}: no such quantized model file")
-        try:
-            with safe_open(str(path), framework="numpy") as fh:
-                meta = dict(fh.metadata() or {})
-                tensors = {k: fh.get_tensor(k) for k in fh.keys()}
-        except (SafetensorError, OSError, ValueError) as exc:
-            raise ModelError(f"{where}: not a safetensors file ({exc})") from None
+        tensors, meta = read_safetensors(path, ModelError)
         fields = Fields(meta, where, ModelError, "metadata")
         if meta.get("format") != QUANT_FORMAT:
             raise ModelError(f"{where}: format {meta.get('format')!r}, expected {QUANT_FORMAT!r} (a file written "

@@ -34,12 +34,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from safetensors.numpy import load_file as load_numpy
 
 from tinydrive.errors import ModelError, RunError, printable
 from tinydrive.nets.io import load_weights
 from tinydrive.nets.models import MODEL_NAMES, LineNet
-from tinydrive.storage import read_bounded
+from tinydrive.storage import read_bounded, read_safetensors
 from tinydrive.validate import Fields, parse_json
 
 RUN_FORMAT = "tinydrive-run/1"
@@ -112,10 +111,10 @@ class Run:
         file = self.path / TRAIN_ROWS
         if not file.is_file():
             raise RunError(f"{file}: missing; cannot drop test rows seen in training")
-        try:
-            return load_numpy(str(file))["row_hashes"]
-        except Exception as exc:  # safetensors raises several types
-            raise RunError(f"{file}: unreadable ({exc})") from None
+        tensors, _ = read_safetensors(file, RunError)
+        if "row_hashes" not in tensors:
+            raise RunError(f"{printable(str(file))}: holds no tensor 'row_hashes'")
+        return tensors["row_hashes"]
 
 
 def load_run(path: str | Path) -> Run:

@@ -27,7 +27,6 @@ from typing import Any, Callable
 import numpy as np
 import torch
 import torch.nn.functional as F
-from safetensors import safe_open
 
 from tinydrive import __version__
 from tinydrive.data.dataset import Dataset, Split, row_hashes
@@ -39,7 +38,8 @@ from tinydrive.states import STATES
 from tinydrive.train import kernels
 from tinydrive.train.augment import AugmentConfig, AugmentParams, apply_augment, draw_augment
 from tinydrive.train.init import INIT_POLICIES, revive_dead_units
-from tinydrive.storage import LOCK_NAME, TEMP_INFIX, claim_folder, remove_stale_temps, save_safetensors, write_json
+from tinydrive.storage import (LOCK_NAME, TEMP_INFIX, claim_folder, read_safetensors, remove_stale_temps,
+                               save_safetensors, write_json)
 from tinydrive.train.run import (
     LEGACY_CHECKPOINT,
     RUN_FORMAT,
@@ -500,17 +500,15 @@ class Trainer:
 
     def _load_checkpoint(self, file: Path, limit: int | None) -> None:
         where = printable(str(file))
-        try:
-            with safe_open(str(file), framework="pt") as fh:
-                meta = dict(fh.metadata() or {})
-                keys = set(fh.keys())
-                state = []
-                for seed in self.config.seeds:
-                    weights = {k.split("/", 2)[2]: fh.get_tensor(k) for k in keys if k.startswith(f"seed{seed}/w/")}
-                    momentum = {k.split("/", 2)[2]: fh.get_tensor(k) for k in keys if k.startswith(f"seed{seed}/m/")}
-                    state.append((weights, momentum))
-        except Exception as exc:  # noqa: BLE001 - safetensors raises several types for a damaged file
-            raise RunError(f"{where}: not a readable checkpoint ({exc})") from None
+        stored, meta = read_safetensors(file, RunError)
+        state = []
+        for seed in self.config.seeds:
+            parts = {}
+            for kind in ("w", "m"):
+                prefix = f"seed{seed}/{kind}/"
+                parts[kind] = {k[len(prefix):]: torch.from_numpy(v.copy()) for k, v in stored.items()
+                               if k.startswith(prefix)}
+            state.append((parts["w"], parts["m"]))
         fields = Fields(meta, where, RunError, "metadata")
         epoch = parse_json(fields.text("epoch"), f"{where}: metadata 'epoch'", RunError)
         epoch = Fields({"epoch": epoch}, where, RunError, "metadata").integer(
