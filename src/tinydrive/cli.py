@@ -570,25 +570,25 @@ def export_command(
     as_json: bool = typer.Option(False, "--json", help="Machine-readable output."),
 ) -> None:
     """Export an int8 model for deployment; reports flash and RAM."""
-    from tinydrive.storage import claim_folder, check_output_path
+    from tinydrive.errors import ModelError
+    from tinydrive.quant.store import load_quantized
+    from tinydrive.storage import check_output_path, claim_folder
 
     if fmt not in ("c", "tflite", "onnx", "onnx-qdq"):
         raise ConfigError(f"--format {fmt!r}: expected c, tflite, onnx or onnx-qdq")
     check_output_path(out)
-    from tinydrive.quant.store import load_quantized
-
     models = load_quantized(quantized)
+    chosen = seed if seed is not None else sorted(models)[0]
+    if chosen not in models:
+        raise ModelError(f"{printable(str(quantized))}: no seed {chosen}; it has seeds {sorted(models)}")
     with claim_folder(out):
-        _export(models, quantized, fmt, out, seed, as_json)
+        _export(models, chosen, quantized, fmt, out, as_json)
 
 
-def _export(models, quantized: Path, fmt: str, out: Path, seed: Optional[int], as_json: bool) -> None:
+def _export(models, chosen: int, quantized: Path, fmt: str, out: Path, as_json: bool) -> None:
     from tinydrive.deploy.c_export import export_c
     from tinydrive.errors import ModelError
 
-    chosen = seed if seed is not None else sorted(models)[0]
-    if chosen not in models:
-        raise ModelError(f"{quantized}: no seed {chosen}; it has seeds {sorted(models)}")
     if fmt == "tflite":
         from tinydrive.deploy.tflite_export import export_tflite
 
