@@ -92,7 +92,7 @@ def _check_run_after_kill(out: Path) -> str:
     "Refused" is checked through the library calls ``tinydrive eval`` makes (load_run, load_models).
     """
     from tinydrive.errors import RunError
-    from tinydrive.storage import LOCK_NAME, TEMP_INFIX
+    from tinydrive.storage import LOCK_NAME, is_temp_name
     from tinydrive.train import load_run
 
     if not out.exists():
@@ -100,7 +100,7 @@ def _check_run_after_kill(out: Path) -> str:
     names = {p.name for p in out.iterdir()}
     stray = {n for n in names if n not in ("run.json", "train-rows.safetensors", LOCK_NAME)
              and not n.startswith("checkpoint-") and not n.startswith("seed-")
-             and not (n.startswith(".") and TEMP_INFIX in n)}
+             and not is_temp_name(n)}
     assert not stray, stray
     if "run.json" not in names:
         with pytest.raises(RunError, match="no run.json; not a tinydrive run directory"):

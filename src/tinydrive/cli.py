@@ -257,11 +257,8 @@ def train(
     if out is None:
         out = Path("runs") / f"{config.model}-{time.strftime('%Y%m%d-%H%M%S')}"
     split = dataset.split("training")
-    from tinydrive.train.trainer import backend_reason, resolve_backend
-
-    engine = resolve_backend(config.backend)
     _err(f"training {config.model} seeds {list(config.seeds)} on {dataset.name} ({len(split)} training rows) "
-         f"-> {out}; engine {backend_reason(engine, config.backend)}")
+         f"-> {out}")
     run = run_training(config, dataset, out, resume=resume, progress=not quiet)
     metrics = run.meta.get("metrics", {})
     sps = metrics.get("samples_per_second")

@@ -207,6 +207,11 @@ def read_safetensors(path: str | Path, error: type[TinydriveError],
     return tensors, metadata
 
 
+def is_temp_name(name: str) -> bool:
+    """True for the name of a temporary file :func:`write_atomic` makes (``.NAME.tmp-XXXXXXXX``)."""
+    return name.startswith(".") and TEMP_INFIX in name
+
+
 def remove_stale_temps(folder: str | Path) -> list[Path]:
     """Delete the temporary files an interrupted :func:`write_atomic` left in ``folder``; return them.
 
@@ -216,7 +221,7 @@ def remove_stale_temps(folder: str | Path) -> list[Path]:
     removed = []
     if folder.is_dir():
         for entry in folder.iterdir():
-            if entry.name.startswith(".") and TEMP_INFIX in entry.name and entry.is_file():
+            if is_temp_name(entry.name) and entry.is_file():
                 try:
                     entry.unlink()
                     removed.append(entry)

@@ -21,6 +21,13 @@ MAX_SEED = 2**32 - 1
 _MISSING = object()
 
 
+def check_int(value: Any, name: str, low: int, high: int, error: type[TinydriveError] = ConfigError) -> int:
+    """Return ``value`` if it is an integer (not a bool) from ``low`` to ``high``, else raise ``error`` naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise error(f"{name} = {value!r}: expected an integer from {low:,} to {high:,}")
+    return value
+
+
 def check_seed(value: Any, name: str = "seed", error: type[TinydriveError] = ConfigError) -> int:
     """Return ``value`` as a seed, or raise ``error`` naming ``name``: 0 <= seed <= 2^32 - 1."""
     if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_SEED:

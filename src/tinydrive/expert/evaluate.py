@@ -15,11 +15,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from tinydrive.data.dataset import Dataset
-from tinydrive.errors import ConfigError, DatasetError
+from tinydrive.errors import DatasetError
 from tinydrive.expert.cva import CVA, CVAConfig
 from tinydrive.expert.drive import DriveConfig, ExpertDrive
 from tinydrive.sim.world import VectorWorld, WorldConfig
 from tinydrive.states import NUM_STATES, STATE_INDEX, STATES
+from tinydrive.validate import check_int
 
 
 #: The longest expert stream scored per car (5 ms frames: about 14 hours of driving).
@@ -62,8 +63,7 @@ def stream_accuracy(world_config: WorldConfig | None = None, drive_config: Drive
     Raises:
         ConfigError: ``frames`` outside 1..MAX_STREAM_FRAMES, ``cars`` outside 1..MAX_CARS, a negative seed.
     """
-    if isinstance(frames, bool) or not isinstance(frames, int) or not 1 <= frames <= MAX_STREAM_FRAMES:
-        raise ConfigError(f"frames = {frames!r}: expected an integer from 1 to {MAX_STREAM_FRAMES:,}")
+    check_int(frames, "frames", 1, MAX_STREAM_FRAMES)
     drive = ExpertDrive(VectorWorld(cars, world_config or WorldConfig(), seed=seed), drive_config)
     step = drive.reset()
     confusion = np.zeros((NUM_STATES, NUM_STATES), dtype=np.int64)

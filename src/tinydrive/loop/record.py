@@ -43,7 +43,7 @@ from tinydrive.sim.track import PIECE_STATES, circuit_by_name
 from tinydrive.sim.world import MAX_CARS, VectorWorld, WorldConfig
 from tinydrive.states import NUM_STATES, STATES
 from tinydrive.storage import require_new_output, staged_directory, write_atomic, write_json
-from tinydrive.validate import check_seed
+from tinydrive.validate import check_int, check_seed
 
 _SPLITS = ("training", "test")
 #: Upper bounds of the sizes a user types (a set of 7 x 100,000 frames is 700,000 files, ~15 times Dset-All).
@@ -82,16 +82,14 @@ class GenerateConfig:
     drive: DriveConfig = field(default_factory=DriveConfig)
 
     def __post_init__(self) -> None:
-        for name, value, low in (("per_class", self.per_class, 1), ("test_per_class", self.test_per_class, 0)):
-            if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= MAX_PER_CLASS:
-                raise ConfigError(f"{name} = {value!r}: expected an integer from {low} to {MAX_PER_CLASS:,}")
+        check_int(self.per_class, "per_class", 1, MAX_PER_CLASS)
+        check_int(self.test_per_class, "test_per_class", 0, MAX_PER_CLASS)
         if self.label not in ("truth", "expert"):
             raise ConfigError(f"label = {self.label!r}: expected 'truth' or 'expert'")
         check_seed(self.seed, "seed")
-        for name, value, high in (("cars", self.cars, MAX_CARS), ("stride", self.stride, MAX_STRIDE),
-                                  ("max_steps", self.max_steps, MAX_STEPS)):
-            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= high:
-                raise ConfigError(f"{name} = {value!r}: expected an integer from 1 to {high:,}")
+        check_int(self.cars, "cars", 1, MAX_CARS)
+        check_int(self.stride, "stride", 1, MAX_STRIDE)
+        check_int(self.max_steps, "max_steps", 1, MAX_STEPS)
         replace(self.world, student_exposure_ms=self.exposure_ms)  # validates the exposure
 
 

@@ -32,6 +32,8 @@ from tinydrive.validate import Fields, parse_json
 QUANT_FORMAT_RUN = "tinydrive-quantized-run/1"
 
 QUANT_JSON = "quant.json"
+#: quant.json is a few kilobytes; anything near this is not one.
+MAX_QUANT_JSON_BYTES = 16 << 20
 CALIBRATION_SPLIT = "training"
 
 
@@ -96,7 +98,7 @@ def read_quant_meta(path: str | Path) -> dict[str, Any]:
     where = printable(str(meta_file))
     if not meta_file.is_file():
         raise RunError(f"{printable(str(path))}: no {QUANT_JSON}; not a directory written by `tinydrive quantize`")
-    meta = parse_json(read_bounded(meta_file, 16 << 20, QUANT_JSON, RunError), where, RunError)
+    meta = parse_json(read_bounded(meta_file, MAX_QUANT_JSON_BYTES, QUANT_JSON, RunError), where, RunError)
     fields = Fields(meta, where, RunError)
     if meta.get("format") != QUANT_FORMAT_RUN:
         raise fields.fail("format", meta.get("format"), repr(QUANT_FORMAT_RUN))

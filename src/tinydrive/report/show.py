@@ -17,13 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
-from tinydrive.errors import ConfigError, StorageError
+from tinydrive.errors import StorageError
 from tinydrive.expert.drive import DriveConfig, ExpertDrive
 from tinydrive.sim.track import BLACK, FLOOR, WHITE
 from tinydrive.sim.world import VectorWorld, WorldConfig
 from tinydrive.states import NUM_STATES, STATES, display_name
 from tinydrive.storage import check_output_path, write_atomic
-from tinydrive.validate import check_seed
+from tinydrive.validate import check_int, check_seed
 
 #: The longest drive drawn (frames of 5 ms: 10 minutes); the picture keeps every frame.
 MAX_FRAMES = 120_000
@@ -42,8 +42,7 @@ class ShowConfig:
     drive: DriveConfig = field(default_factory=DriveConfig)
 
     def __post_init__(self) -> None:
-        if isinstance(self.frames, bool) or not isinstance(self.frames, int) or not 10 <= self.frames <= MAX_FRAMES:
-            raise ConfigError(f"frames = {self.frames!r}: expected an integer from 10 to {MAX_FRAMES:,}")
+        check_int(self.frames, "frames", 10, MAX_FRAMES)
         check_seed(self.seed, "seed")
 
 

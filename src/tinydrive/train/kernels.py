@@ -115,8 +115,8 @@ def _build(compiler: str, flags: list[str], folder: Path, target: Path) -> Path:
             os.unlink(tmp)
     try:
         record_verified(target)
-    except TinydriveError as exc:
-        raise OSError(str(exc)) from None
+    except TinydriveError:
+        pass  # built just now, so safe to load; without its record the next run rebuilds it
     return target
 
 

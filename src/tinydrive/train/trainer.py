@@ -38,7 +38,7 @@ from tinydrive.states import STATES
 from tinydrive.train import kernels
 from tinydrive.train.augment import AugmentConfig, AugmentParams, apply_augment, draw_augment
 from tinydrive.train.init import INIT_POLICIES, revive_dead_units
-from tinydrive.storage import (LOCK_NAME, TEMP_INFIX, claim_folder, read_safetensors, remove_stale_temps,
+from tinydrive.storage import (LOCK_NAME, claim_folder, is_temp_name, read_safetensors, remove_stale_temps,
                                save_safetensors, write_json)
 from tinydrive.train.run import (
     LEGACY_CHECKPOINT,
@@ -161,8 +161,6 @@ def resolve_backend(backend: str) -> str:
         return "fused"
     if backend == "fused":
         raise ConfigError(f"backend 'fused' is unavailable here: {kernels.unavailable_reason()}")
-    log.warning("training with the slower torch engine: the fused C kernels are unavailable (%s)",
-                kernels.unavailable_reason())
     return "torch"
 
 
@@ -368,6 +366,11 @@ class Trainer:
                               "them (pass --allow-missing-states to train anyway)")
         self.backend = resolve_backend(config.backend)
         self.backend_reason = backend_reason(self.backend, config.backend)
+        if self.backend != config.backend and self.backend == "torch":
+            log.warning("training with the slower torch engine: the fused C kernels are unavailable (%s)",
+                        kernels.unavailable_reason())
+        else:
+            log.info("engine %s", self.backend_reason)
         self.threads = config.threads or os.cpu_count() or 1
         self.history: list[dict[str, Any]] = []
         self.start_epoch = 0
@@ -394,7 +397,7 @@ class Trainer:
         said so. Anything else in the folder is the user's: refused.
         """
         names = sorted(p.name for p in self.out.iterdir() if p.name != LOCK_NAME)
-        ours = [n for n in names if n == TRAIN_ROWS or (n.startswith(".") and TEMP_INFIX in n)]
+        ours = [n for n in names if n == TRAIN_ROWS or is_temp_name(n)]
         others = [n for n in names if n not in ours]
         if others:
             raise RunError(f"{printable(str(self.out))}: is not empty ({', '.join(map(printable, others[:3]))}"
@@ -496,6 +499,8 @@ class Trainer:
             self._remove_checkpoints(keep=None)
             return
         self._load_checkpoint(file, limit=done if named else None)
+        if not named:  # a run from before numbered checkpoints: its file takes the name the epoch loop expects
+            file = file.rename(self.out / checkpoint_name(self.start_epoch))
         self._remove_checkpoints(keep=file.name)
 
     def _load_checkpoint(self, file: Path, limit: int | None) -> None:
@@ -629,7 +634,7 @@ class Trainer:
                 # the process dies, run.json names a checkpoint on disk that matches its history.
                 self._checkpoint(epoch + 1)
                 write_json(self.out / RUN_JSON, self._meta("running"))
-                self._remove_checkpoints(keep=checkpoint_name(epoch + 1))
+                (self.out / checkpoint_name(epoch)).unlink(missing_ok=True)  # orphans are cleared on resume
                 bar.advance(loss=float(np.mean(record.loss)), accuracy=float(np.mean(record.accuracy)))
                 if stop:
                     stopped_early = epoch + 1 < sch.epochs
