@@ -19,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+from tinydrive.paths import data_dir
 from tinydrive import __version__
 from tinydrive.data import load_dataset, load_datasets
 from tinydrive.nets import MODEL_NAMES
@@ -32,7 +33,7 @@ PAPER_DSET10 = {"vnn3": 94.1, "vnn4": 97.4, "lenet5": 98.3}
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data", default=os.environ.get("TINYDRIVE_DATA", "../shared/data/robust-navigation"))
+    parser.add_argument("--data", default=str(data_dir()))
     parser.add_argument("--runs", default="runs/table")
     parser.add_argument("--write", default=None, help="write the markdown table to this file")
     args = parser.parse_args()

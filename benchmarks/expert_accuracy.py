@@ -16,15 +16,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset
-from tinydrive.expert.evaluate import fixed_exposure, published_accuracy, stream_accuracy
+from tinydrive.expert.evaluate import published_accuracy
+from tinydrive.loop.stream import fixed_exposure, stream_accuracy
 from tinydrive.sim.camera import SceneRanges
 from tinydrive.sim.world import WorldConfig
 from tinydrive.states import STATES
@@ -36,7 +37,7 @@ SETS = ("Dset-2.0", "Dset-1.5", "Dset-1.0")
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data", default=os.environ.get("TINYDRIVE_DATA", "../shared/data/robust-navigation"))
+    parser.add_argument("--data", default=str(data_dir()))
     parser.add_argument("--cars", type=int, default=32)
     parser.add_argument("--frames", type=int, default=4000)
     parser.add_argument("--curve-frames", type=int, default=1500, help="frames per car for the curves")

@@ -14,7 +14,6 @@ are checked to agree (C and TFLM bit for bit with the engine). Medians over
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import subprocess
 import sys
@@ -24,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset
 from tinydrive.deploy.c_export import export_c
 from tinydrive.deploy.tflite_export import run_litert, run_tflm, tflite_bytes
@@ -69,7 +69,7 @@ def timed(fn, repeats):
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data", default=os.environ.get("TINYDRIVE_DATA", "../shared/data/robust-navigation"))
+    parser.add_argument("--data", default=str(data_dir()))
     parser.add_argument("--runs", default="runs/table")
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()

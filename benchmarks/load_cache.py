@@ -7,7 +7,6 @@ Prints medians over repeats; each repeat uses a fresh cache folder.
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import sys
 import tarfile
@@ -15,6 +14,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from tinydrive.paths import data_dir
 from tinydrive.data import LoadConfig, load_dataset
 
 NAME = "Dset-2.0+I2"  # 10,468 images
@@ -28,7 +28,7 @@ def timed(path, config):
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--data", default=os.environ.get("TINYDRIVE_DATA", "../shared/data/robust-navigation"))
+    parser.add_argument("--data", default=str(data_dir()))
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
     archive = Path(args.data) / f"{NAME}.tar.gz"

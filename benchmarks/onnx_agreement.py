@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import os
 import tempfile
 import warnings
 from pathlib import Path
@@ -30,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset
 from tinydrive.deploy.onnx_export import onnx_bytes, onnxruntime_logits, torch_logits
 from tinydrive.nets import MODEL_NAMES
@@ -68,7 +68,7 @@ def agreement(net, lines: np.ndarray) -> dict[str, float]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data", default=os.environ.get("TINYDRIVE_DATA", "../shared/data/robust-navigation"))
+    parser.add_argument("--data", default=str(data_dir()))
     parser.add_argument("--runs", default="runs/table")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     args = parser.parse_args()

@@ -4,7 +4,7 @@ Usage: python benchmarks/quant_table.py [--runs runs/table] [--write docs/quanti
 
 Each network is trained as ``tinydrive train --model NAME`` does by default
 (Dset-2.0 + 1.5 + 1.0 training sets, seeds 0,1,2; complete runs under --runs
-are reused), then quantized as ``tinydrive quantize RUN --calib <the same
+are reused), then quantized as ``tinydrive quantize RUN --data <the same
 three sets> --scheme S``: the activation ranges come from the TRAINING splits
 (min/max), never from a test split. Accuracies are means over the 3 seeds;
 the int8 figures come from the integer reference engine, which the generated
@@ -15,19 +15,18 @@ biases + requantization tables; RAM = the C module's activation arena.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset, load_datasets
 from tinydrive.deploy.c_export import arena_plan
 from tinydrive.nets import MODEL_NAMES
 from tinydrive.quant import QuantConfig, quantize
 from tinydrive.train import TrainConfig, load_run, train
-from tinydrive.train.evaluate import predict
 
 SETS = ("Dset-2.0", "Dset-1.5", "Dset-1.0")
 SCHEMES = ("tflite", "pow2")
@@ -35,7 +34,7 @@ SCHEMES = ("tflite", "pow2")
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data", default=os.environ.get("TINYDRIVE_DATA", "../shared/data/robust-navigation"))
+    parser.add_argument("--data", default=str(data_dir()))
     parser.add_argument("--runs", default="runs/table")
     parser.add_argument("--write", default=None)
     args = parser.parse_args()
@@ -53,7 +52,7 @@ def main() -> int:
             run = train(TrainConfig(model=model, seeds=(0, 1, 2)), data, out, resume=(out / "run.json").is_file(),
                         progress=False)
         nets = run.load_models()
-        float_acc = {n: np.mean([(predict(net, t.lines) == t.states).mean() for net in nets.values()])
+        float_acc = {n: np.mean([(net.predict(t.lines) == t.states).mean() for net in nets.values()])
                      for n, t in tests.items()}
         for scheme in SCHEMES:
             qms = [quantize(net, calib.lines, QuantConfig(scheme=scheme)) for net in nets.values()]

@@ -19,14 +19,14 @@ published training and test splits of one set (same session).
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset
-from tinydrive.loop.record import GenerateConfig, generate
+from tinydrive.loop.generate import GenerateConfig, generate
 from tinydrive.states import STATES
 
 COLS = slice(2, 141)
@@ -51,7 +51,7 @@ def compare(x, sx, y, sy) -> dict[str, tuple[float, float]]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data", default=os.environ.get("TINYDRIVE_DATA", "../shared/data/robust-navigation"))
+    parser.add_argument("--data", default=str(data_dir()))
     parser.add_argument("--sim", default="runs/realism")
     parser.add_argument("--png", default=None)
     args = parser.parse_args()

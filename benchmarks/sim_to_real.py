@@ -13,13 +13,13 @@ schedule, augmentation on), and evaluates it on the published Dset-2.0 / 1.5
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
 
+from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset, load_datasets
-from tinydrive.loop.record import GenerateConfig, generate
+from tinydrive.loop.generate import GenerateConfig, generate
 from tinydrive.train import TrainConfig, load_run, train
 from tinydrive.train.evaluate import evaluate_run
 
@@ -28,7 +28,7 @@ SETS = (("Dset-2.0", 2.0, 10), ("Dset-1.5", 1.5, 11), ("Dset-1.0", 1.0, 12))
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data", default=os.environ.get("TINYDRIVE_DATA", "../shared/data/robust-navigation"))
+    parser.add_argument("--data", default=str(data_dir()))
     parser.add_argument("--sim", default="runs/sim2real")
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--model", default="vnn4")

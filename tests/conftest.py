@@ -8,13 +8,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tinydrive.paths import data_dir
+
 REPO = Path(__file__).resolve().parents[1]
 
 
 def published_dir() -> Path:
-    """Where the published recordings are: $TINYDRIVE_DATA, default ../shared/data/robust-navigation."""
-    env = os.environ.get("TINYDRIVE_DATA")
-    return Path(env) if env else (REPO / ".." / "shared" / "data" / "robust-navigation").resolve()
+    """Where the published recordings are: :func:`tinydrive.paths.data_dir`, a relative path taken from the repository."""
+    root = data_dir()
+    return root if root.is_absolute() else (REPO / root).resolve()
 
 
 @pytest.fixture(scope="session")

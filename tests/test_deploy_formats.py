@@ -55,7 +55,7 @@ def test_cli_quantize_eval_and_export_every_format(dset10, published, tmp_path):
           progress=False)
     runner = CliRunner()
     data = str(published / "Dset-1.0.tar.gz")
-    result = runner.invoke(app, ["quantize", str(tmp_path / "run"), "--calib", data, "--scheme", "tflite",
+    result = runner.invoke(app, ["quantize", str(tmp_path / "run"), "--data", data, "--scheme", "tflite",
                                  "--out", str(tmp_path / "q")])
     assert result.exit_code == 0, result.output
     meta = json.loads((tmp_path / "q" / "quant.json").read_text())
@@ -72,7 +72,7 @@ def test_cli_quantize_eval_and_export_every_format(dset10, published, tmp_path):
         result = runner.invoke(app, ["export", str(tmp_path / "q"), "--format", fmt, "--out", str(tmp_path / fmt)])
         assert result.exit_code == 0, result.output
         assert (tmp_path / fmt / f"tinydrive_vnn1{suffix}").is_file()
-    result = runner.invoke(app, ["quantize", str(tmp_path / "run"), "--calib", data, "--out", str(tmp_path / "q")])
+    result = runner.invoke(app, ["quantize", str(tmp_path / "run"), "--data", data, "--out", str(tmp_path / "q")])
     assert result.exit_code != 0 and "already holds a quantized run" in str(result.exception)
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
 from tinydrive.data.dataset import Split, row_hashes
 from tinydrive.errors import RunError
@@ -12,17 +11,14 @@ from tinydrive.nets import build
 from tinydrive.train.evaluate import confusion_matrix, evaluate_split
 
 
-class _Always(torch.nn.Module):
-    """A stand-in network that always predicts one state."""
+class _Always:
+    """A stand-in model (a Predictor) that always predicts one state."""
 
     def __init__(self, state):
-        super().__init__()
         self.state = state
 
-    def forward(self, x):
-        logits = torch.zeros(len(x), 7)
-        logits[:, self.state] = 1.0
-        return logits
+    def predict(self, lines):
+        return np.full(len(lines), self.state)
 
 
 def _split(states):

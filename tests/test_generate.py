@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from tinydrive.cli import app
 from tinydrive.data import load_dataset
 from tinydrive.errors import RunError, SimError
-from tinydrive.loop.record import GenerateConfig, generate
+from tinydrive.loop.generate import GenerateConfig, generate
 from tinydrive.states import STATES
 
 SMALL = GenerateConfig(exposure_ms=1.0, per_class=20, test_per_class=8, cars=16, seed=5)
@@ -71,7 +71,7 @@ def test_a_circuit_without_some_state_is_refused_before_simulating(tmp_path, mon
     import yaml
     from dataclasses import replace
 
-    import tinydrive.loop.record as record
+    import tinydrive.loop.generate as record
     from tinydrive.sim.world import WorldConfig
 
     square = {"name": "square", "pieces": [{"type": "straight", "length_m": 1.0},

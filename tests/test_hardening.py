@@ -183,8 +183,8 @@ def _small_generate(out: Path, seed: int = 3) -> list[str]:
 
 def test_generate_leaves_nothing_at_out_when_it_fails_before_the_end(tmp_path, monkeypatch):
     """Case 3: a failure while writing (here the last file) leaves neither the set nor a partial folder."""
-    import tinydrive.loop.record as record
-    from tinydrive.loop.record import GenerateConfig, generate
+    import tinydrive.loop.generate as record
+    from tinydrive.loop.generate import GenerateConfig, generate
 
     def full_disk(path, data):
         raise StorageError(f"{path}: cannot write (no space left on device)")
@@ -295,7 +295,7 @@ def test_quantize_and_export_refuse_an_output_another_command_is_writing(runs, t
                                str(out)], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "held"
-        args = ["quantize", run, "--calib", _toy_of(run)] if command == "quantize" else ["export", quantized]
+        args = ["quantize", run, "--data", _toy_of(run)] if command == "quantize" else ["export", quantized]
         code, _, err = run_cli(capsys, *args, "--out", out)
         one_line_error(code, err, str(out), f"another tinydrive command (pid {holder.pid}) is writing it")
     finally:
@@ -391,10 +391,10 @@ def test_quantize_into_a_training_run_is_refused_and_the_run_is_untouched(runs, 
     run, quantized = runs
     copy = _copy(run, tmp_path / "run")
     before = {name: (copy / name).read_bytes() for name in files_under(copy)}
-    code, _, err = run_cli(capsys, "quantize", copy, "--calib", _toy_of(run), "--out", copy)
+    code, _, err = run_cli(capsys, "quantize", copy, "--data", _toy_of(run), "--out", copy)
     one_line_error(code, err, str(copy), "already holds a training run (run.json)")
     assert {name: (copy / name).read_bytes() for name in files_under(copy)} == before
-    code, _, err = run_cli(capsys, "quantize", copy, "--calib", _toy_of(run), "--out", quantized)
+    code, _, err = run_cli(capsys, "quantize", copy, "--data", _toy_of(run), "--out", quantized)
     one_line_error(code, err, "already holds a quantized run (quant.json)")
     # A folder holding both (made by hand, or by an older version) is ambiguous: refused, not guessed.
     shutil.copy(quantized / "quant.json", copy / "quant.json")
@@ -545,7 +545,7 @@ def test_folders_whose_names_are_not_utf8_work_end_to_end(toy, tmp_path, capsys)
                                                                             b"/c\xff"))
     shutil.copytree(toy, data)
     steps = (["train", "--data", data, "--model", "vnn1", "--epochs", "1", "--seeds", "0", "--out", run, "-q"],
-             ["eval", run, "--data", data], ["quantize", run, "--calib", data, "--out", quantized],
+             ["eval", run, "--data", data], ["quantize", run, "--data", data, "--out", quantized],
              ["export", quantized, "--out", c], ["eval", quantized, "--data", data])
     for argv in steps:
         code, out, err = run_cli(capsys, *argv)
@@ -575,7 +575,7 @@ def test_an_out_that_is_a_file_or_under_a_file_is_a_one_line_error(runs, tmp_pat
     a_file = tmp_path / "a-file"
     a_file.write_text("mine")
     base = {"train": ["train", "--data", _toy_of(run), "--epochs", "1", "-q"],
-            "quantize": ["quantize", run, "--calib", _toy_of(run)], "export": ["export", quantized]}[command]
+            "quantize": ["quantize", run, "--data", _toy_of(run)], "export": ["export", quantized]}[command]
     code, _, err = run_cli(capsys, *base, "--out", a_file)
     one_line_error(code, err, f"--out {a_file}: exists and is not a folder")
     code, _, err = run_cli(capsys, *base, "--out", a_file / "sub")
@@ -608,7 +608,7 @@ def test_a_read_only_disk_is_a_one_line_error_for_every_writer(runs, tmp_path):
     folder.mkdir()
     for argv in (["train", "--data", str(_toy_of(run)), "--model", "vnn1", "--epochs", "1", "--out",
                   str(folder / "run"), "-q"],
-                 ["quantize", str(run), "--calib", str(_toy_of(run)), "--out", str(folder / "q")],
+                 ["quantize", str(run), "--data", str(_toy_of(run)), "--out", str(folder / "q")],
                  ["export", str(quantized), "--out", str(folder / "c")],
                  _small_generate(folder / "set"),
                  ["sim", "show", "--frames", "20", "--out", str(folder / "show.png")]):
@@ -818,7 +818,7 @@ def test_run_files_get_the_users_umask(runs, tmp_path, umask):
     expected = 0o666 & ~umask
     commands = [["train", "--data", str(toy), "--model", "vnn1", "--epochs", "1", "--seeds", "0", "--out",
                  str(tmp_path / "run"), "-q"],
-                ["quantize", str(tmp_path / "run"), "--calib", str(toy), "--out", str(tmp_path / "q")],
+                ["quantize", str(tmp_path / "run"), "--data", str(toy), "--out", str(tmp_path / "q")],
                 ["export", str(tmp_path / "q"), "--out", str(tmp_path / "c")],
                 _small_generate(tmp_path / "set"),
                 ["sim", "show", "--frames", "20", "--out", str(tmp_path / "show.png")]]

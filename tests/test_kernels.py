@@ -1,4 +1,4 @@
-"""The fused C kernels compute what PyTorch computes: same logits, same gradients, same augmentation."""
+"""The fused C kernels compute what PyTorch computes: same logits, same gradients, same augmentation, same masks."""
 
 from __future__ import annotations
 
@@ -10,16 +10,24 @@ import torch.nn.functional as F
 from tinydrive.nets import MODEL_NAMES, build
 from tinydrive.train import kernels
 from tinydrive.train.augment import AugmentConfig, apply_augment, draw_augment
+from tinydrive.train.engines import dropout_masks
 
 pytestmark = pytest.mark.skipif(not kernels.available(), reason=f"kernels: {kernels.unavailable_reason()}")
 
 
-def _torch_gradient(net, x, y, fused):
+def _torch_gradient(net, x, y, fused, masks=None):
+    """PyTorch autograd's gradient (kernel layout) and mean loss of float inputs, dropout as given masks."""
     net.train()
     for m in net.classifier:
         if isinstance(m, torch.nn.Dropout):
             m.p = 0.0
-    loss = F.cross_entropy(net(torch.from_numpy(x).unsqueeze(1)), torch.from_numpy(y.astype(np.int64)))
+    inputs = torch.from_numpy(x).unsqueeze(1)
+    if masks is None:
+        logits = net(inputs)
+    else:  # a dense network (vnn2: one dropout + FC), the mask applied by hand
+        features = net.features(inputs).flatten(1) * torch.from_numpy(masks)
+        logits = net.classifier[2](features)
+    loss = F.cross_entropy(logits, torch.from_numpy(y.astype(np.int64)))
     net.zero_grad()
     loss.backward()
     holder = build(net.name)
@@ -29,18 +37,35 @@ def _torch_gradient(net, x, y, fused):
     return fused.from_module(holder), loss.item()
 
 
+def _kernel_gradient(fused, params, lines, y, aug=None, dropout=0.0, seed=0, threads=2):
+    """The kernels' gradient of one batch, read off one plain SGD step (lr 1, no momentum or decay)."""
+    if aug is None:
+        aug, _ = draw_augment(y, np.random.default_rng(0), AugmentConfig(enabled=False))
+    before = params.copy()
+    after = [params.copy()]
+    step = fused.sgd_step(after, [np.zeros_like(params)], [fused.transpose(params)],
+                          [kernels.Batch(labels=y, lines=lines, aug=aug.packed(), noise_seed=aug.noise_seed)],
+                          dropout, [seed], lr=1.0, momentum=0.0, weight_decay=0.0, nesterov=False, threads=threads)
+    losses, correct = step.result()
+    return before - after[0], losses[0] / len(y)
+
+
+def _lines(rng, n):
+    return rng.integers(0, 256, (n, 143)).astype(np.uint8), rng.integers(0, 7, n).astype(np.int32)
+
+
 @pytest.mark.parametrize("name", MODEL_NAMES)
 def test_fused_gradients_and_logits_equal_pytorch(name):
     rng = np.random.default_rng(0)
-    x = rng.random((70, 143), dtype=np.float32)
-    y = rng.integers(0, 7, 70).astype(np.int32)
+    lines, y = _lines(rng, 70)
+    x = lines.astype(np.float32) / 255.0
     net = build(name, seed=5)
     fused = kernels.FusedNet(name)
     params = fused.from_module(net)
     expected, loss = _torch_gradient(net, x, y, fused)
-    grads, losses, _ = fused.train_batches([params], [kernels.Batch(labels=y, x=x)], 0.0, [0], threads=2)
-    np.testing.assert_allclose(grads[0], expected, rtol=1e-4, atol=1e-6)
-    assert losses[0] / 70 == pytest.approx(loss, rel=1e-5)
+    grad, mean_loss = _kernel_gradient(fused, params, lines, y)
+    np.testing.assert_allclose(grad, expected, rtol=1e-3, atol=2e-6)
+    assert mean_loss == pytest.approx(loss, rel=1e-5)
     with torch.no_grad():
         reference = net.eval()(torch.from_numpy(x).unsqueeze(1)).numpy()
     np.testing.assert_allclose(fused.forward(params, x), reference, rtol=1e-5, atol=1e-5)
@@ -58,52 +83,52 @@ def test_layout_conversion_round_trips(name):
 
 def test_gradients_do_not_depend_on_how_the_batch_is_split_across_threads():
     rng = np.random.default_rng(1)
-    x = rng.random((96, 143), dtype=np.float32)
-    y = rng.integers(0, 7, 96).astype(np.int32)
+    lines, y = _lines(rng, 96)
+    aug, _ = draw_augment(y, rng, AugmentConfig())
     fused = kernels.FusedNet("vnn3")
     params = fused.from_module(build("vnn3", seed=0))
-    one, _, _ = fused.train_batches([params], [kernels.Batch(labels=y, x=x)], 0.5, [42], threads=1)
-    two, _, _ = fused.train_batches([params], [kernels.Batch(labels=y, x=x)], 0.5, [42], threads=2)
-    np.testing.assert_allclose(one[0], two[0], rtol=1e-5, atol=1e-7)
+    one, _ = _kernel_gradient(fused, params, lines, y, aug, dropout=0.5, seed=42, threads=1)
+    two, _ = _kernel_gradient(fused, params, lines, y, aug, dropout=0.5, seed=42, threads=2)
+    np.testing.assert_allclose(one, two, rtol=1e-5, atol=1e-7)
 
 
-def test_dropout_drops_about_half_and_is_seeded():
+def test_the_kernels_drop_what_dropout_masks_says_and_about_half():
+    """The C masks are tinydrive.train.engines.dropout_masks (which the torch engine uses): PyTorch
+    autograd with those masks gives the kernels' gradient; another seed gives another gradient."""
     rng = np.random.default_rng(2)
-    x = rng.random((256, 143), dtype=np.float32)
-    y = rng.integers(0, 7, 256).astype(np.int32)
+    lines, y = _lines(rng, 256)
+    net = build("vnn2", seed=0)
     fused = kernels.FusedNet("vnn2")
-    params = fused.from_module(build("vnn2", seed=0))
-    batch = [kernels.Batch(labels=y, x=x)]
-    a = fused.train_batches([params], batch, 0.5, [1])[0][0]
-    b = fused.train_batches([params], batch, 0.5, [1])[0][0]
-    c = fused.train_batches([params], batch, 0.5, [2])[0][0]
-    np.testing.assert_array_equal(a, b)
-    assert not np.array_equal(a, c)
-    # For one sample, the FC weight-gradient row of a dropped input is zero. Of the rows that
-    # are non-zero without dropout (the input feature is not ReLU-zero), about half vanish.
-    one = [kernels.Batch(labels=y[:1], x=x[:1])]
-    conv_params = 8 * 5 + 8
-
-    def fc_rows(dropout, seed):
-        grad = fused.train_batches([params], one, dropout, [seed])[0][0]
-        return np.any(grad[conv_params:conv_params + 176 * 7].reshape(176, 7) != 0, axis=1)
-
-    alive = fc_rows(0.0, 0)
-    kept = np.mean([fc_rows(0.5, seed)[alive].mean() for seed in range(20)])
-    assert alive.sum() > 50 and 0.4 < kept < 0.6
+    params = fused.from_module(net)
+    dense = next(i for i, shape in enumerate(fused.shapes) if shape.in_size == 176)
+    masks = dropout_masks(7, 256, dense, 176, 0.5)
+    assert abs((masks == 0).mean() - 0.5) < 0.02
+    torch_order = masks.reshape(256, 22, 8).transpose(0, 2, 1).reshape(256, 176)  # (position, channel) -> PyTorch
+    expected, _ = _torch_gradient(net, lines.astype(np.float32) / 255.0, y, fused, torch_order)
+    grad, _ = _kernel_gradient(fused, params, lines, y, dropout=0.5, seed=7)
+    np.testing.assert_allclose(grad, expected, rtol=1e-3, atol=2e-6)
+    other, _ = _kernel_gradient(fused, params, lines, y, dropout=0.5, seed=8)
+    assert not np.allclose(grad, other, atol=1e-4)
 
 
 def test_the_c_augmentation_equals_the_numpy_reference():
+    """Training from uint8 lines augmented in C gives PyTorch's gradient on apply_augment's inputs."""
     rng = np.random.default_rng(3)
-    lines = rng.integers(0, 256, (300, 143)).astype(np.uint8)
-    states = rng.integers(0, 7, 300)
+    lines, y = _lines(rng, 300)
     config = AugmentConfig(p_mirror=0.5, p_shift=0.7, p_exposure=0.7, p_gain=0.7, p_noise=0.7)
-    params, new_states = draw_augment(states, rng, config)
-    assert (params.flags & 1).any() and (params.flags & 2).any() and (params.sigma > 0).any()
-    reference = apply_augment(lines, params, sample_base=10)
-    fused = kernels.augment(lines, params.packed(), params.noise_seed, sample_base=10)
-    np.testing.assert_allclose(fused, reference, atol=2e-6)
+    params_aug, new_y = draw_augment(y, rng, config)
+    new_y = new_y.astype(np.int32)
+    assert (params_aug.flags & 1).any() and (params_aug.flags & 2).any() and (params_aug.sigma > 0).any()
+    reference = apply_augment(lines, params_aug)
     assert reference.min() >= 0 and reference.max() <= 1
+    net = build("vnn1", seed=1)
+    fused = kernels.FusedNet("vnn1")
+    expected, loss = _torch_gradient(net, reference, new_y, fused)
+    grad, mean_loss = _kernel_gradient(fused, fused.from_module(net), lines, new_y, params_aug)
+    np.testing.assert_allclose(grad, expected, rtol=1e-3, atol=2e-6)
+    assert mean_loss == pytest.approx(loss, rel=1e-5)
+    plain, _ = _kernel_gradient(fused, fused.from_module(net), lines, new_y)
+    assert not np.allclose(plain, expected, atol=1e-4)  # the augmentation did change the inputs
 
 
 def test_the_portable_8_wide_build_passes_the_same_checks(tmp_path):

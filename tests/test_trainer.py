@@ -15,7 +15,8 @@ from tinydrive.data import LoadConfig, load_dataset
 from tinydrive.errors import RunError
 from tinydrive.nets.io import load_weights
 from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, kernels, load_run, train
-from tinydrive.train.evaluate import predict
+from tinydrive.nets import build
+from tinydrive.train.engines import dropout_masks
 
 FUSED = pytest.mark.skipif(not kernels.available(), reason=f"kernels: {kernels.unavailable_reason()}")
 
@@ -39,24 +40,40 @@ def test_each_engine_learns_a_separable_task(toy, tmp_path, backend):
     run = train(_config(backend), toy, tmp_path / "run", progress=False)
     test = toy.split("test")
     for seed, model in run.load_models().items():
-        accuracy = (predict(model, test.lines) == test.states).mean()
+        accuracy = (model.predict(test.lines) == test.states).mean()
         assert accuracy > 0.9, (seed, accuracy)
     assert run.meta["engine"] == backend
 
 
 @FUSED
-def test_fused_and_torch_engines_take_the_same_sgd_steps(toy, tmp_path):
-    # No augmentation and no dropout: both engines see identical batches, so their
-    # weights may differ only by float rounding after a whole epoch.
-    config = dict(epochs=1, batch_size=16, lr=0.02, dropout=0.0, weight_decay=1e-3, nesterov=True)
+@pytest.mark.parametrize("model", ["vnn2", "vnn4", "lenet5"])
+@pytest.mark.parametrize("dropout,augment", [(0.0, False), (0.5, False), (0.5, True)],
+                         ids=["plain", "dropout", "dropout+augment"])
+def test_fused_and_torch_engines_take_the_same_sgd_steps(toy, tmp_path, model, dropout, augment):
+    """Same initial weights and batches: after a whole epoch the two engines' weights differ only by
+    float rounding, also with dropout (both draw the kernels' masks) and augmentation (C vs numpy)."""
+    config = dict(epochs=1, batch_size=16, lr=0.02, dropout=dropout, weight_decay=1e-3, nesterov=True)
     weights = {}
     for backend in ("fused", "torch"):
         cfg = _config(backend, **config)
-        cfg.augment = AugmentConfig(enabled=False)
+        cfg.model = model
+        cfg.augment = AugmentConfig(enabled=augment)
         run = train(cfg, toy, tmp_path / backend, progress=False)
-        weights[backend] = run.load_models()[0].state_dict()
-    for key in weights["torch"]:
-        torch.testing.assert_close(weights["fused"][key], weights["torch"][key], rtol=1e-4, atol=1e-5)
+        weights[backend] = [m.state_dict() for m in run.load_models().values()]
+    start = build(model, 0).state_dict()
+    moved = max(float((weights["torch"][0][k] - start[k]).abs().max()) for k in start)
+    assert moved > 1e-2  # the epoch did train
+    for fused, torch_weights in zip(weights["fused"], weights["torch"]):
+        for key in torch_weights:
+            torch.testing.assert_close(fused[key], torch_weights[key], rtol=1e-4, atol=2e-5)
+
+
+def test_dropout_masks_differ_per_seed_and_drop_the_rate_asked():
+    a = dropout_masks(1, 256, 6, 96, 0.5)
+    b = dropout_masks(2, 256, 6, 96, 0.5)
+    assert abs((a == 0).mean() - 0.5) < 0.02 and set(np.unique(a)) == {0.0, 2.0}
+    assert (a != b).mean() > 0.4
+    assert (dropout_masks(1, 256, 6, 96, 0.0) == 1.0).all()
 
 
 def test_the_run_directory_holds_everything_and_no_pickle(toy, tmp_path):

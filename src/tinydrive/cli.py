@@ -13,13 +13,35 @@ import logging
 import os
 import sys
 import time
+from enum import Enum
 from pathlib import Path
 from typing import Any, Optional
 
 import typer
 
-from tinydrive.errors import ConfigError, DatasetError, TinydriveError, printable
-from tinydrive.paths import data_dir
+from tinydrive.deploy.export import ExportFormat
+from tinydrive.errors import ConfigError, TinydriveError, printable
+from tinydrive.loop.generate import LABELS
+from tinydrive.nets.models import MODEL_NAMES
+from tinydrive.quant.model import SCHEMES
+from tinydrive.quant.quantize import CALIBRATIONS
+from tinydrive.train.init import INIT_POLICIES
+from tinydrive.train.schedule import PRESETS
+from tinydrive.train.trainer import BACKENDS
+
+
+def _choices(name: str, values) -> type[Enum]:
+    """An enum of the library's own names for a fixed choice (click checks it before any work starts)."""
+    return Enum(name, {v.replace("-", "_"): v for v in values}, type=str)
+
+
+Model = _choices("Model", MODEL_NAMES)
+SchedulePreset = _choices("SchedulePreset", PRESETS)
+InitPolicy = _choices("InitPolicy", INIT_POLICIES)
+Backend = _choices("Backend", BACKENDS)
+Scheme = _choices("Scheme", SCHEMES)
+Calibration = _choices("Calibration", CALIBRATIONS)
+Label = _choices("Label", LABELS)
 
 app = typer.Typer(
     help="tinydrive: tiny CNNs that drive a line-scan mini-vehicle robustly.",
@@ -37,26 +59,6 @@ expert_app = typer.Typer(help="The handcrafted expert (CVA): its accuracy on rec
 app.add_typer(expert_app, name="expert")
 
 _state = {"debug": bool(os.environ.get("TINYDRIVE_DEBUG"))}
-
-#: The three published training sets the paper combines (Dset-All without the I-sets).
-DEFAULT_TRAIN_SETS = ("Dset-2.0", "Dset-1.5", "Dset-1.0")
-
-
-def _published(name: str) -> Path:
-    """Return the archive (or folder) of a published set in the default data folder."""
-    root = data_dir()
-    for candidate in (root / f"{name}.tar.gz", root / name):
-        if candidate.exists():
-            return candidate
-    raise DatasetError(f"no --data given and {name} was not found in {root} (looked for {name}.tar.gz and "
-                       f"{name}/); set TINYDRIVE_DATA to the folder holding the published datasets, or pass --data")
-
-
-def _published_available() -> bool:
-    """Whether all of the published training sets are in the data folder."""
-    root = data_dir()
-    return all((root / f"{n}.tar.gz").exists() or (root / n).exists() for n in DEFAULT_TRAIN_SETS)
-
 
 #: Exit code of an unexpected exception (a bug): EX_SOFTWARE of sysexits.h.
 EXIT_INTERNAL = 70
@@ -89,6 +91,31 @@ def _allow_missing_option():
                         "states (recorded in the run) instead of refusing it.")
 
 
+def _json_option():
+    return typer.Option(False, "--json", help="Machine-readable output on stdout.")
+
+
+def _skip_bad_option():
+    return typer.Option(False, "--skip-bad", help="Load the good files, list the bad ones.")
+
+
+def _quiet_option():
+    return typer.Option(False, "--quiet", "-q", help="No progress bar.")
+
+
+def _seed_option(what: str):
+    return typer.Option(0, "--seed", help=f"Seed of {what}: everything random derives from it.")
+
+
+def _circuit_option():
+    return typer.Option("figure-eight", "--circuit", help="Built-in circuit name or a .yaml/.json file.")
+
+
+def _light_option(default_text: str):
+    return typer.Option(None, "--light", help=f"White level in DN per ms: a number (fixed) or LOW,HIGH (drawn per "
+                        f"session); default {default_text}.")
+
+
 @app.callback()
 def _main(debug: bool = typer.Option(False, "--debug", help="Show tracebacks on errors.")) -> None:
     if debug:
@@ -100,7 +127,7 @@ def _main(debug: bool = typer.Option(False, "--debug", help="Show tracebacks on 
 
 
 @app.command()
-def models(as_json: bool = typer.Option(False, "--json", help="Machine-readable output.")) -> None:
+def models(as_json: bool = _json_option()) -> None:
     """The five networks: parameters, MACs, activation memory, and the paper's Table I."""
     from tinydrive.nets import MODEL_NAMES, model_cost
 
@@ -124,7 +151,7 @@ def models(as_json: bool = typer.Option(False, "--json", help="Machine-readable 
 @data_app.command("audit")
 def data_audit(
     paths: list[Path] = typer.Argument(..., help="Dataset folders or .tar.gz archives."),
-    as_json: bool = typer.Option(False, "--json", help="Machine-readable output."),
+    as_json: bool = _json_option(),
     no_cache: bool = typer.Option(False, "--no-cache", help="Decode every file again."),
 ) -> None:
     """Counts per split and state, duplicate rows, train/test leakage, and every bad file.
@@ -176,33 +203,38 @@ def _load(paths: list[Path], skip_bad: bool, allow_missing_states: bool = False)
 
 @app.command()
 def train(
-    model: Optional[str] = typer.Option(None, "--model", "-m", help="vnn1, vnn2, vnn3, vnn4 (default) or lenet5."),
+    model: Optional[Model] = typer.Option(None, "--model", "-m", case_sensitive=False,
+                                         help="The network (default vnn4)."),
     data: Optional[list[Path]] = typer.Option(
         None, "--data", "-d", help="Dataset folder or .tar.gz; repeat to combine (default: the published "
-        "Dset-2.0, Dset-1.5 and Dset-1.0 from $TINYDRIVE_DATA)."),
+        "Dset-2.0, Dset-1.5 and Dset-1.0 from $TINYDRIVE_DATA, else simulated stand-ins)."),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Run directory (default runs/<model>-<time>)."),
     seeds: Optional[str] = typer.Option(None, "--seeds", help="Comma-separated seeds, one network each "
                                         "(default 0,1,2)."),
-    schedule: Optional[str] = typer.Option(None, "--schedule", help="fast (default) or paper (1000 epochs, "
-                                           "lr 0.001)."),
+    schedule: Optional[SchedulePreset] = typer.Option(None, "--schedule", help="fast (default) or paper (1000 "
+                                                      "epochs, lr 0.001)."),
     epochs: Optional[int] = typer.Option(None, "--epochs", help="Override the schedule's epochs."),
     lr: Optional[float] = typer.Option(None, "--lr", help="Override the (peak) learning rate."),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", help="Override the batch size."),
     no_augment: bool = typer.Option(False, "--no-augment", help="Train on the lines as recorded."),
-    init: Optional[str] = typer.Option(None, "--init", help="revive (default: re-draw ReLU units dead on the "
-                                       "training data) or torch (PyTorch's initialisation alone)."),
-    backend: str = typer.Option("auto", "--backend", help="auto, fused (C kernels) or torch."),
-    threads: int = typer.Option(0, "--threads", help="Worker threads (0 = one per core)."),
+    init: Optional[InitPolicy] = typer.Option(None, "--init", help="revive (default: re-draw ReLU units dead on "
+                                              "the training data) or torch (PyTorch's initialisation alone)."),
+    backend: Backend = typer.Option("auto", "--backend", help="auto (fused if the C kernels compile, else "
+                                    "torch), fused (C kernels) or torch (vmap over the seeds); pin it for "
+                                    "weights reproducible across machines."),
+    threads: int = typer.Option(0, "--threads", help="Worker threads of the fused engine (0 = one per core)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the interrupted run in --out, with the "
                                 "configuration and data stored in its run.json."),
-    skip_bad: bool = typer.Option(False, "--skip-bad", help="Load the good files, list the bad ones."),
+    skip_bad: bool = _skip_bad_option(),
     allow_missing_states: bool = _allow_missing_option(),
     sim: bool = typer.Option(False, "--sim", help="Train on simulated Dset-2.0/1.5/1.0-like sets from the "
                              "built-in track world (the default when the published data is not found)."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    quiet: bool = _quiet_option(),
 ) -> None:
     """Train a network from scratch (several seeds at once) and write a run directory."""
     from tinydrive.data import combine
+    from tinydrive.loop.generate import default_training_sets
+    from tinydrive.progress import task_progress
     from tinydrive.storage import check_output_path
     from tinydrive.train import AugmentConfig, TrainConfig, load_run, preset
     from tinydrive.train import train as run_training
@@ -220,38 +252,27 @@ def train(
         if conflicting:
             raise typer.BadParameter(f"--resume continues {out} with its stored configuration; drop "
                                      f"{', '.join(conflicting)} (or train into a new --out)")
-        if backend != "auto":
-            config.backend = backend
+        if backend.value != "auto":
+            config.backend = backend.value
         allow_missing_states = allow_missing_states or config.allow_missing_states
         if not data:
             data = [Path(s["path"]) for s in stored["data"]["sources"]]
     else:
         config = TrainConfig(
-            model=model or "vnn4",
+            model=model.value if model else "vnn4",
             seeds=_parse_seeds(seeds or "0,1,2"),
-            schedule=preset(schedule or "fast", epochs=epochs, lr=lr, batch_size=batch_size),
+            schedule=preset(schedule.value if schedule else "fast", epochs=epochs, lr=lr, batch_size=batch_size),
             augment=AugmentConfig(enabled=not no_augment),
-            backend=backend,
+            backend=backend.value,
             threads=threads,
-            init=init or "revive",
+            init=init.value if init else "revive",
             allow_missing_states=allow_missing_states,
         )
     if data:
         paths = list(data)
-    elif sim or not _published_available():
-        from tinydrive.loop.record import default_sim_sets
-
-        if not sim:
-            _err(f"the published datasets are not in {data_dir()} (set TINYDRIVE_DATA): training on simulated "
-                 f"Dset-2.0/1.5/1.0-like sets from the built-in track world instead")
-        bar, update = _progress_bar("simulating", quiet)
-        if bar is not None:
-            with bar:
-                paths = default_sim_sets(progress=update)
-        else:
-            paths = default_sim_sets()
     else:
-        paths = [_published(name) for name in DEFAULT_TRAIN_SETS]
+        with task_progress(not quiet, "simulating") as update:
+            paths = default_training_sets(sim=sim, progress=update)
     loaded = _load(paths, skip_bad, allow_missing_states)
     dataset = combine([d for _, d in loaded], name="+".join(d.name for _, d in loaded) if len(loaded) > 1 else None)
     if out is None:
@@ -277,31 +298,20 @@ def evaluate(
                                    "quantized run written by `tinydrive quantize` (evaluated by the int8 engine)."),
     data: Optional[list[Path]] = typer.Option(
         None, "--data", "-d", help="Dataset folder or .tar.gz; repeat for several (default: the run's own "
-        "training sources that have the split)."),
+        "training sources that have the split; for a quantized run, its calibration data)."),
     split: str = typer.Option("test", "--split", help="Which split to evaluate."),
     dedupe: bool = typer.Option(False, "--dedupe", help="Drop rows that also occur in the run's training data."),
-    skip_bad: bool = typer.Option(False, "--skip-bad", help="Load the good files, list the bad ones."),
+    skip_bad: bool = _skip_bad_option(),
     allow_missing_states: bool = _allow_missing_option(),
-    as_json: bool = typer.Option(False, "--json", help="Machine-readable output."),
+    as_json: bool = _json_option(),
 ) -> None:
     """Accuracy per dataset and state, and the confusion matrix, over the run's seeds."""
-    from tinydrive.data.dataset import SPLIT_ALIASES
-    from tinydrive.quant.store import is_quantized_run
-    from tinydrive.train import load_run
+    from tinydrive.quant.store import load_any_run
     from tinydrive.train.evaluate import evaluate_run, render_eval
 
-    if is_quantized_run(run_dir):
-        report = _evaluate_quantized(run_dir, data, split, dedupe, skip_bad, allow_missing_states)
-    else:
-        run = load_run(run_dir)
-        if not data:
-            sources = [Path(s["path"]) for s in run.meta["data"]["sources"]]
-            want = SPLIT_ALIASES.get(split, split)
-            data = [p for p, s in zip(sources, run.meta["data"]["sources"]) if want in s.get("rows", {})]
-            if not data:
-                raise DatasetError(f"{run_dir}: none of the run's training sources has a {split!r} split; "
-                                   f"pass --data")
-        report = evaluate_run(run, _load(list(data), skip_bad, allow_missing_states), split=split, dedupe=dedupe)
+    run = load_any_run(run_dir)
+    paths = list(data) if data else run.default_data(split)
+    report = evaluate_run(run, _load(paths, skip_bad, allow_missing_states), split=split, dedupe=dedupe)
     if as_json:
         _print_json(report)
     else:
@@ -312,27 +322,9 @@ def evaluate(
 # sim
 
 
-def _progress_bar(label: str, quiet: bool):
-    """A rich progress callback ``(task, done, total)`` on stderr, or None when quiet."""
-    if quiet:
-        return None, None
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    from rich.console import Console
-
-    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                   console=Console(stderr=True), transient=False)
-    tasks: dict[str, int] = {}
-
-    def update(task: str, done: int, total: int) -> None:
-        if task not in tasks:
-            tasks[task] = bar.add_task(f"{label} {task}", total=total)
-        bar.update(tasks[task], completed=done)
-
-    return bar, update
-
-
-def _world_config(circuit: str, light: Optional[str], frame_ms: Optional[float] = None, **changes):
+def _world_config(circuit: str, light: Optional[str], frame_ms: Optional[float] = None, steady: bool = False,
+                  **changes):
+    """The world of a sim or expert command; ``light`` None keeps the default light (``steady``: nominal)."""
     from dataclasses import replace
 
     from tinydrive.sim.camera import SceneRanges
@@ -341,7 +333,7 @@ def _world_config(circuit: str, light: Optional[str], frame_ms: Optional[float] 
     from tinydrive.sim.world import WorldConfig
 
     circuit_by_name(circuit)  # validate early, with the file's own error
-    scene = SceneRanges()
+    scene = SceneRanges.nominal() if steady and not light else SceneRanges()
     if light:
         try:
             parts = [float(x) for x in light.split(",")]
@@ -357,33 +349,29 @@ def _world_config(circuit: str, light: Optional[str], frame_ms: Optional[float] 
 @sim_app.command("generate")
 def sim_generate(
     out: Path = typer.Option(..., "--out", "-o", help="Output folder (the dataset root, e.g. sets/Dset-1.0)."),
-    exposure_ms: float = typer.Option(1.0, "--exposure-ms", help="Cam-VNN's fixed exposure for the set."),
+    exposure_ms: float = typer.Option(1.0, "--exposure-ms", help="Cam-VNN's fixed exposure for the set, in ms."),
     per_class: int = typer.Option(1000, "--per-class", help="Training frames per state."),
     test_per_class: int = typer.Option(300, "--test-per-class", help="Test frames per state (0: no test split)."),
-    seed: int = typer.Option(0, "--seed", help="Everything random derives from it."),
-    circuit: str = typer.Option("figure-eight", "--circuit", help="Built-in circuit name or a .yaml/.json file."),
-    light: Optional[str] = typer.Option(None, "--light", help="White level in DN per ms: a number or LOW,HIGH "
-                                        "(default 85,125)."),
+    seed: int = _seed_option("the set"),
+    circuit: str = _circuit_option(),
+    light: Optional[str] = _light_option("85,125"),
     cars: int = typer.Option(64, "--cars", help="Cars (recording sessions) per split."),
     stride: int = typer.Option(4, "--stride", help="Keep every n-th frame of a car."),
-    label: str = typer.Option("truth", "--label", help="State folders from the map (truth) or the expert."),
+    label: Label = typer.Option("truth", "--label", help="State folders from the map (truth) or the expert."),
     raw: bool = typer.Option(False, "--raw", help="Store raw sensor values, not through the published lookup "
                              "table."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    quiet: bool = _quiet_option(),
 ) -> None:
     """Write a dataset from the world in the published layout, with a manifest."""
-    from tinydrive.loop.record import GenerateConfig, generate
+    from tinydrive.loop.generate import GenerateConfig, generate
+    from tinydrive.progress import task_progress
 
     config = GenerateConfig(exposure_ms=exposure_ms, per_class=per_class, test_per_class=test_per_class,
-                            seed=seed, cars=cars, stride=stride, label=label, published_lut=not raw,
+                            seed=seed, cars=cars, stride=stride, label=label.value, published_lut=not raw,
                             world=_world_config(circuit, light))
     start = time.perf_counter()
-    bar, update = _progress_bar("collecting", quiet)
-    if bar is not None:
-        with bar:
-            summary = generate(config, out, progress=update)
-    else:
-        summary = generate(config, out)
+    with task_progress(not quiet, "collecting") as update:
+        summary = generate(config, out, progress=update)
     agreement = ", ".join(f"{k} {100 * v:.1f} %" for k, v in summary["expert_agreement"].items())
     _err(f"wrote {summary['files']} files to {out} in {time.perf_counter() - start:.1f} s "
          f"(expert agrees with the map on {agreement})")
@@ -395,10 +383,10 @@ def sim_show(
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Write the picture here instead of opening a "
                                        "window (.png, .pdf, .svg, ...; .png is added to a name without a suffix)."),
     frames: int = typer.Option(3000, "--frames", help="Frames to drive (5 ms each)."),
-    seed: int = typer.Option(0, "--seed"),
-    circuit: str = typer.Option("figure-eight", "--circuit", help="Built-in circuit name or a .yaml/.json file."),
-    exposure_ms: float = typer.Option(1.0, "--exposure-ms", help="Cam-VNN's fixed exposure."),
-    light: Optional[str] = typer.Option(None, "--light", help="White level in DN per ms (number or LOW,HIGH)."),
+    seed: int = _seed_option("the drive"),
+    circuit: str = _circuit_option(),
+    exposure_ms: float = typer.Option(1.0, "--exposure-ms", help="Cam-VNN's fixed exposure, in ms."),
+    light: Optional[str] = _light_option("85,125"),
 ) -> None:
     """Draw the track map with the car's path and a waterfall of both cameras with the states."""
     import matplotlib
@@ -417,7 +405,7 @@ def sim_show(
 @sim_app.command("check")
 def sim_check(
     circuit: str = typer.Argument("figure-eight", help="Built-in circuit name or a .yaml/.json file."),
-    as_json: bool = typer.Option(False, "--json", help="Machine-readable output."),
+    as_json: bool = _json_option(),
 ) -> None:
     """Validate a circuit file and list its pieces (errors name the piece and field)."""
     import math
@@ -445,15 +433,16 @@ def expert_eval(
                                               "Dset-2.0, Dset-1.5 and Dset-1.0 from TINYDRIVE_DATA."),
     split: str = typer.Option("test", "--split", help="Split to score."),
     raw: bool = typer.Option(False, "--raw", help="The lines are raw sensor values (no published lookup table)."),
-    skip_bad: bool = typer.Option(False, "--skip-bad", help="Load the good files, list the bad ones."),
-    as_json: bool = typer.Option(False, "--json", help="Machine-readable output."),
+    skip_bad: bool = _skip_bad_option(),
+    as_json: bool = _json_option(),
 ) -> None:
     """The expert (CVA) on recorded sets: one stream per state in file-number order, accuracy per state."""
+    from tinydrive.data.published import DEFAULT_TRAIN_SETS, published_set
     from tinydrive.expert.cva import CVAConfig
     from tinydrive.expert.evaluate import published_accuracy
     from tinydrive.states import STATES
 
-    paths = list(data) if data else [_published(name) for name in DEFAULT_TRAIN_SETS]
+    paths = list(data) if data else [published_set(name) for name in DEFAULT_TRAIN_SETS]
     results = []
     for path, ds in _load(paths, skip_bad):
         score = published_accuracy(ds, split=split, config=CVAConfig(input="raw" if raw else "published"))
@@ -469,56 +458,35 @@ def expert_eval(
 
 @expert_app.command("stream")
 def expert_stream(
-    exposure: str = typer.Option("auto", "--exposure", help="auto (PID) or a fixed Cam-CVA exposure in ms."),
-    cars: int = typer.Option(32, "--cars"),
+    exposure_ms: str = typer.Option("auto", "--exposure-ms", help="Cam-CVA's exposure: auto (its PID "
+                                    "controller) or a fixed number of ms."),
+    cars: int = typer.Option(32, "--cars", help="Cars driven at once (one session each)."),
     frames: int = typer.Option(3000, "--frames", help="Frames per car (5 ms each)."),
-    seed: int = typer.Option(0, "--seed"),
-    circuit: str = typer.Option("figure-eight", "--circuit"),
-    light: Optional[str] = typer.Option("100", "--light", help="White level in DN per ms (number or LOW,HIGH); "
-                                        "default nominal 100."),
-    as_json: bool = typer.Option(False, "--json", help="Machine-readable output."),
+    seed: int = _seed_option("the drive"),
+    circuit: str = _circuit_option(),
+    light: Optional[str] = _light_option("nominal 100, steady"),
+    as_json: bool = _json_option(),
 ) -> None:
     """The expert driving the simulated track: its accuracy against the map, on the stream."""
-    from tinydrive.expert.drive import DriveConfig
-    from tinydrive.expert.evaluate import fixed_exposure, stream_accuracy
-    from tinydrive.sim.camera import SceneRanges
+    from tinydrive.loop.drive import DriveConfig
+    from tinydrive.loop.stream import fixed_exposure, stream_accuracy
 
-    world = _world_config(circuit, light)
-    if light == "100":
-        world = world.with_scene(SceneRanges.nominal())
+    world = _world_config(circuit, light, steady=True)
     drive = DriveConfig()
-    if exposure != "auto":
+    if exposure_ms != "auto":
         try:
-            exposure_ms = float(exposure)
+            fixed_ms = float(exposure_ms)
         except ValueError:
-            raise ConfigError(f"--exposure {exposure!r}: expected auto or a number of ms") from None
-        world, drive = fixed_exposure(exposure_ms, drive, world)
+            raise ConfigError(f"--exposure-ms {exposure_ms!r}: expected auto or a number of ms") from None
+        world, drive = fixed_exposure(fixed_ms, drive, world)
     score = stream_accuracy(world, drive, cars=cars, frames=frames, seed=seed)
     if as_json:
-        _print_json({"exposure": exposure, "light": light, **score.to_json()})
+        _print_json({"exposure_ms": exposure_ms, "light": light, **score.to_json()})
         return
-    typer.echo(f"expert on {score.frames:,} frames ({cars} cars x {frames}), exposure {exposure}: "
+    typer.echo(f"expert on {score.frames:,} frames ({cars} cars x {frames}), exposure {exposure_ms}: "
                f"{100 * score.accuracy:.2f} %")
     for state, recall in score.per_state().items():
         typer.echo(f"  {state:<16} {'-' if recall is None else f'{100 * recall:.2f} %'}")
-
-
-def _evaluate_quantized(qdir: Path, data, split: str, dedupe: bool, skip_bad: bool,
-                        allow_missing_states: bool) -> dict:
-    """``tinydrive eval Q``: the int8 models of a quantized run, through the integer engine."""
-    from tinydrive.quant.store import load_quantized, read_quant_meta
-    from tinydrive.train import load_run
-    from tinydrive.train.evaluate import evaluate_split
-
-    meta = read_quant_meta(qdir)
-    models = load_quantized(qdir)
-    if not data:
-        data = [Path(s["path"]) for s in meta["calibration"]["data"] if s.get("path")]
-    hashes = load_run(meta["run"]).train_row_hashes() if dedupe else None
-    results = [evaluate_split(models, ds.split(split), str(path), ds.name, split, hashes).to_json()
-               for path, ds in _load(list(data), skip_bad, allow_missing_states)]
-    return {"model": meta["model"], "seeds": sorted(models), "run": str(qdir), "split": split, "dedupe": dedupe,
-            "int8": {"scheme": meta["scheme"]}, "results": results}
 
 
 # --------------------------------------------------------------------------
@@ -528,14 +496,15 @@ def _evaluate_quantized(qdir: Path, data, split: str, dedupe: bool, skip_bad: bo
 @app.command("quantize")
 def quantize_command(
     run_dir: Path = typer.Argument(..., metavar="RUN", help="A run directory written by `tinydrive train`."),
-    calib: list[Path] = typer.Option(..., "--calib", help="Dataset(s) whose TRAINING split calibrates the "
-                                     "activation ranges (never a test split); repeat for several."),
-    scheme: str = typer.Option("tflite", "--scheme", help="tflite (per-channel int8, Q31 multipliers) or pow2 "
-                               "(power-of-two Qm.n, shifts)."),
-    out: Path = typer.Option(..., "--out", "-o", help="Output directory for the int8 models."),
-    calibration: str = typer.Option("minmax", "--calibration", help="minmax or percentile."),
+    data: list[Path] = typer.Option(..., "--data", "-d", help="Dataset(s) whose TRAINING split calibrates the "
+                                    "activation ranges (never a test split); repeat for several."),
+    scheme: Scheme = typer.Option("tflite", "--scheme", help="tflite (per-channel int8, Q31 multipliers) or pow2 "
+                                  "(power-of-two Qm.n, shifts)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output directory for the int8 models (must be new)."),
+    calibration: Calibration = typer.Option("minmax", "--calibration", help="How ranges are taken: minmax or "
+                                            "percentile."),
     percentile: float = typer.Option(99.99, "--percentile", help="With --calibration percentile."),
-    skip_bad: bool = typer.Option(False, "--skip-bad", help="Load the good files, list the bad ones."),
+    skip_bad: bool = _skip_bad_option(),
     allow_missing_states: bool = _allow_missing_option(),
 ) -> None:
     """Post-training int8 quantization of every seed of a run (into a new --out)."""
@@ -545,10 +514,10 @@ def quantize_command(
     from tinydrive.storage import require_new_output
     from tinydrive.train import load_run
 
-    config = QuantConfig(scheme=scheme, calibration=calibration, percentile=percentile)
+    config = QuantConfig(scheme=scheme.value, calibration=calibration.value, percentile=percentile)
     require_new_output(out)
     run = load_run(run_dir)
-    loaded = _load(list(calib), skip_bad, allow_missing_states)
+    loaded = _load(list(data), skip_bad, allow_missing_states)
     dataset = combine([d for _, d in loaded], name="+".join(d.name for _, d in loaded) if len(loaded) > 1 else None)
     meta = quantize_run(run, dataset, config, out)
     _err(f"quantized {meta['model']} seeds {meta['seeds']} ({meta['scheme']}, {meta['calibration']['method']} on "
@@ -559,67 +528,32 @@ def quantize_command(
 @app.command("export")
 def export_command(
     quantized: Path = typer.Argument(..., metavar="Q", help="A quantized run (directory) or one .int8.safetensors."),
-    fmt: str = typer.Option("c", "--format", help="c (a C99 module), tflite (int8 flatbuffer, tflite scheme), "
-                            "onnx (the float model the int8 one came from) or onnx-qdq (the int8 model as "
-                            "QuantizeLinear/DequantizeLinear ONNX, tflite scheme)."),
+    fmt: ExportFormat = typer.Option("c", "--format", help="c (a C99 module), tflite (int8 flatbuffer, tflite "
+                                     "scheme), onnx (the float model the int8 one came from) or onnx-qdq (the "
+                                     "int8 model as QuantizeLinear/DequantizeLinear ONNX, tflite scheme)."),
     out: Path = typer.Option(..., "--out", "-o", help="Output directory."),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Which seed (default: the first)."),
-    as_json: bool = typer.Option(False, "--json", help="Machine-readable output."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Which seed of the quantized run (default: the first)."),
+    as_json: bool = _json_option(),
 ) -> None:
     """Export an int8 model for deployment; reports flash and RAM."""
+    from tinydrive.deploy.export import export_model
     from tinydrive.errors import ModelError
     from tinydrive.quant.store import load_quantized
     from tinydrive.storage import check_output_path, claim_folder
 
-    if fmt not in ("c", "tflite", "onnx", "onnx-qdq"):
-        raise ConfigError(f"--format {fmt!r}: expected c, tflite, onnx or onnx-qdq")
     check_output_path(out)
     models = load_quantized(quantized)
     chosen = seed if seed is not None else sorted(models)[0]
     if chosen not in models:
         raise ModelError(f"{printable(str(quantized))}: no seed {chosen}; it has seeds {sorted(models)}")
     with claim_folder(out):
-        _export(models, chosen, quantized, fmt, out, as_json)
-
-
-def _export(models, chosen: int, quantized: Path, fmt: str, out: Path, as_json: bool) -> None:
-    from tinydrive.deploy.c_export import export_c
-    from tinydrive.errors import ModelError
-
-    if fmt == "tflite":
-        from tinydrive.deploy.tflite_export import export_tflite
-
-        path = export_tflite(models[chosen], out)
-        info = {"seed": chosen, "scheme": models[chosen].scheme, "tflite": str(path), "bytes": path.stat().st_size}
-        _print_json(info) if as_json else _out(str(path))
-        return
-    if fmt == "onnx":
-        from tinydrive.deploy.onnx_export import export_onnx
-        from tinydrive.train import load_run
-
-        source = models[chosen].source
-        if not source.get("run"):
-            raise ModelError(f"{quantized}: does not record the float run it came from; ONNX needs the float model")
-        net = load_run(source["run"]).load_models()[int(source.get("seed", chosen))]
-        path = export_onnx(net, out)
-        info = {"seed": chosen, "onnx": str(path), "bytes": path.stat().st_size, "float_run": source["run"]}
-        _print_json(info) if as_json else _out(str(path))
-        return
-    if fmt == "onnx-qdq":
-        from tinydrive.deploy.onnx_export import export_qdq_onnx
-
-        path = export_qdq_onnx(models[chosen], out)
-        info = {"seed": chosen, "onnx_qdq": str(path), "bytes": path.stat().st_size}
-        _print_json(info) if as_json else _out(str(path))
-        return
-    module = export_c(models[chosen], out)
+        exported = export_model(models[chosen], fmt, out, where=quantized)
     if as_json:
-        _print_json({"seed": chosen, "scheme": models[chosen].scheme, **module.to_json()})
+        _print_json({**exported.info, "seed": chosen})
         return
-    _out(f"{module.source}\n{module.header}")
-    _err(f"{models[chosen].model} seed {chosen} ({models[chosen].scheme}): flash {module.flash_bytes} bytes "
-         f"(weights, biases, requantization tables), RAM {module.ram_bytes} bytes (activation arena); entry point "
-         f"{module.function}()")
+    _out("\n".join(str(path) for path in exported.files))
+    if exported.summary:
+        _err(exported.summary)
 
 
 #: Click's base exception (typer may vendor click: take it from typer's own BadParameter).

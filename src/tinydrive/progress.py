@@ -1,9 +1,14 @@
-"""Progress bars (rich, on stderr so that ``--json`` output stays clean)."""
+"""Progress bars, the one helper for them (rich, on stderr so that ``--json`` output stays clean).
+
+- :func:`epoch_progress`: one bar counting units (epochs), with live fields;
+- :func:`task_progress`: a ``(task, done, total)`` callback for library
+  functions that report several named tasks (dataset generation).
+"""
 
 from __future__ import annotations
 
 from contextlib import contextmanager
-from typing import Iterator
+from typing import Callable, Iterator
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -39,3 +44,26 @@ def epoch_progress(enabled: bool, description: str, total: int, completed: int =
     with progress:
         task = progress.add_task(description, total=total, completed=completed, fields="")
         yield _Bar(progress, task)
+
+
+#: A progress callback: ``(task name, units done, units in total)``.
+ProgressCallback = Callable[[str, int, int], None]
+
+
+@contextmanager
+def task_progress(enabled: bool, label: str) -> Iterator[ProgressCallback | None]:
+    """Yield a callback that shows one bar per task, labelled ``label task``; None when not ``enabled``."""
+    if not enabled:
+        yield None
+        return
+    progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                        console=Console(stderr=True), transient=False)
+    tasks: dict[str, int] = {}
+
+    def update(task: str, done: int, total: int) -> None:
+        if task not in tasks:
+            tasks[task] = progress.add_task(f"{label} {task}", total=total)
+        progress.update(tasks[task], completed=done)
+
+    with progress:
+        yield update

@@ -8,6 +8,8 @@ The paper's own names (GoStraight, TurnLeft, ...) are display aliases.
 
 from __future__ import annotations
 
+import numpy as np
+
 from tinydrive.errors import UnknownStateError
 
 #: Pixels per line scan: the MLX75306's 142 pixels + 1, as in the published
@@ -73,3 +75,14 @@ def state_index(name: str | int) -> int:
 def display_name(state: str | int) -> str:
     """Return the paper's name of a state (e.g. 'GoStraight' for 'Straight')."""
     return PAPER_NAMES[STATES[state_index(state)]]
+
+
+def confusion_matrix(states: np.ndarray, predicted: np.ndarray) -> np.ndarray:
+    """Return the ``NUM_STATES x NUM_STATES`` int64 counts: row = true state, column = predicted state.
+
+    The one confusion matrix of tinydrive (the student's and the expert's).
+    """
+    states = np.asarray(states, dtype=np.int64).ravel()
+    predicted = np.asarray(predicted, dtype=np.int64).ravel()
+    return np.bincount(states * NUM_STATES + predicted, minlength=NUM_STATES * NUM_STATES).reshape(
+        NUM_STATES, NUM_STATES)

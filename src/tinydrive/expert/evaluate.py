@@ -1,7 +1,7 @@
-"""How well the expert does: on the simulated stream against the map, and on published recordings.
+"""How well the expert does on published recordings (:class:`ExpertScore`).
 
-* :func:`stream_accuracy` drives a fleet with the expert at the wheel and
-  compares its state, frame by frame, with the true state from the map.
+(On the simulated stream against the map: :func:`tinydrive.loop.stream.stream_accuracy`.)
+
 * :func:`published_accuracy` feeds a published split to one expert stream per
   state, frames in file-number order (each state was recorded as one
   continuous run), after taking the flat field from the training split's
@@ -10,22 +10,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from tinydrive.data.dataset import Dataset
 from tinydrive.errors import DatasetError
 from tinydrive.expert.cva import CVA, CVAConfig
-from tinydrive.expert.drive import DriveConfig, ExpertDrive
-from tinydrive.sim.world import VectorWorld, WorldConfig
-from tinydrive.states import NUM_STATES, STATE_INDEX, STATES
-from tinydrive.validate import check_int
-
-
-#: The longest expert stream scored per car (5 ms frames: about 14 hours of driving).
-MAX_STREAM_FRAMES = 10_000_000
-
+from tinydrive.states import NUM_STATES, STATE_INDEX, STATES, confusion_matrix
 
 @dataclass
 class ExpertScore:
@@ -56,33 +48,6 @@ class ExpertScore:
                 "confusion": self.confusion.tolist(), "states": list(STATES)}
 
 
-def stream_accuracy(world_config: WorldConfig | None = None, drive_config: DriveConfig | None = None,
-                    cars: int = 32, frames: int = 3000, seed: int = 0) -> ExpertScore:
-    """Drive ``cars`` cars for ``frames`` frames with the expert steering; score its states against the map.
-
-    Raises:
-        ConfigError: ``frames`` outside 1..MAX_STREAM_FRAMES, ``cars`` outside 1..MAX_CARS, a negative seed.
-    """
-    check_int(frames, "frames", 1, MAX_STREAM_FRAMES)
-    drive = ExpertDrive(VectorWorld(cars, world_config or WorldConfig(), seed=seed), drive_config)
-    step = drive.reset()
-    confusion = np.zeros((NUM_STATES, NUM_STATES), dtype=np.int64)
-    off = 0
-    for _ in range(frames):
-        np.add.at(confusion, (step.frame.truth, step.expert_state), 1)
-        off += int(step.frame.off_track.sum())
-        step = drive.step()
-    return ExpertScore(confusion, off_track=off / (cars * frames))
-
-
-def fixed_exposure(exposure_ms: float, drive_config: DriveConfig | None = None,
-                   world_config: WorldConfig | None = None) -> tuple[WorldConfig, DriveConfig]:
-    """Configs for an expert camera held at ``exposure_ms`` (no auto-exposure)."""
-    world_config = replace(world_config or WorldConfig(), expert_exposure_ms=float(exposure_ms))
-    drive_config = replace(drive_config or DriveConfig(), auto_exposure=False)
-    return world_config, drive_config
-
-
 def published_accuracy(dataset: Dataset, split: str = "test", calibration_split: str = "training",
                        config: CVAConfig | None = None) -> ExpertScore:
     """Run the expert over a published split, one stream per state in file-number order.
@@ -109,7 +74,6 @@ def published_accuracy(dataset: Dataset, split: str = "test", calibration_split:
             continue
         cva = CVA(1, config)
         cva.calibrate(white)
-        for line in scored.lines[rows]:
-            predicted = cva.update(line[None, :])[0][0]
-            confusion[state, predicted] += 1
+        predicted = [cva.update(line[None, :])[0][0] for line in scored.lines[rows]]
+        confusion += confusion_matrix(scored.states[rows], predicted)
     return ExpertScore(confusion)

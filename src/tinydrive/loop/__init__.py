@@ -1,6 +1,13 @@
-"""The closed loop: the student in the world, with the expert labelling what it sees."""
+"""The loop box: the world driven with the expert at the wheel, and what is made of it.
 
-import gymnasium as _gym
+- :mod:`~tinydrive.loop.drive`: :class:`ExpertDrive`, every car steered by its own CVA (Cam-CVA
+  under the PID auto-exposure, Cam-VNN at its fixed exposure beside it);
+- :mod:`~tinydrive.loop.stream`: the expert scored on that stream against the map;
+- :mod:`~tinydrive.loop.generate`: datasets from the world, in the published layout (``sim generate``);
+- :mod:`~tinydrive.loop.env`: the gymnasium environment ``tinydrive/Track-v0`` (registered by
+  ``import tinydrive``).
+"""
 
-if "tinydrive/Track-v0" not in _gym.registry:
-    _gym.register(id="tinydrive/Track-v0", entry_point="tinydrive.loop.env:TrackEnv")
+from tinydrive.loop.drive import DriveConfig, DriveStep, ExpertDrive
+
+__all__ = ["DriveConfig", "DriveStep", "ExpertDrive"]

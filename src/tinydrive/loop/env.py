@@ -7,7 +7,7 @@ sees the Cam-VNN line (fixed short exposure) and answers with a state.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -15,7 +15,7 @@ import numpy as np
 from gymnasium import spaces
 
 from tinydrive.errors import ConfigError
-from tinydrive.expert.drive import DriveConfig, ExpertDrive
+from tinydrive.loop.drive import DriveConfig, ExpertDrive
 from tinydrive.sim.world import VectorWorld, WorldConfig
 from tinydrive.states import LINE_WIDTH, NUM_STATES, STATES
 
@@ -154,8 +154,3 @@ class TrackEnv(gym.Env):
         gap = np.full((pairs.shape[0], 4), 128, dtype=np.uint8)
         grey = np.concatenate([pairs[:, 0], gap, pairs[:, 1]], axis=1)
         return np.repeat(grey[:, :, None], 3, axis=2)
-
-
-def make_env(**overrides) -> TrackEnv:
-    """A :class:`TrackEnv` with :class:`EnvConfig` fields overridden by keyword."""
-    return TrackEnv(replace(EnvConfig(), **overrides))

@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from tinydrive.nets.models import PAPER_TABLE_I, Conv, Dense, Pool, architecture, conv_out_length
+from tinydrive.nets.models import PAPER_TABLE_I, Conv, Pool, layer_shapes
 from tinydrive.states import LINE_WIDTH
 
 
@@ -72,28 +72,19 @@ def model_cost(name: str) -> ModelCost:
     Raises:
         ModelError: for an unknown name.
     """
-    layers = architecture(name)
     key = name.strip().lower()
-    channels, length = 1, LINE_WIDTH
-    width: int | None = None
     costs: list[LayerCost] = []
-    for layer in layers:
+    for shape in layer_shapes(name):
+        layer = shape.layer
         if isinstance(layer, Conv):
-            out_len = conv_out_length(length, layer.kernel, layer.stride)
-            params = layer.out_channels * channels * layer.kernel + layer.out_channels
-            macs = layer.out_channels * channels * layer.kernel * out_len
-            costs.append(LayerCost("conv+relu", (channels, length), (layer.out_channels, out_len), params, macs))
-            channels, length = layer.out_channels, out_len
+            costs.append(LayerCost("conv+relu", (shape.in_channels, shape.in_length),
+                                   (shape.out_channels, shape.out_length), shape.params, shape.macs))
         elif isinstance(layer, Pool):
-            out_len = conv_out_length(length, layer.kernel, layer.stride)
-            costs.append(LayerCost("maxpool", (channels, length), (channels, out_len), 0, 0))
-            length = out_len
-        elif isinstance(layer, Dense):
-            fan_in = width if width is not None else channels * length
-            params = fan_in * layer.out_features + layer.out_features
-            kind = "fc+relu" if layer.relu else "fc"
-            costs.append(LayerCost(kind, (fan_in,), (layer.out_features,), params, fan_in * layer.out_features))
-            width = layer.out_features
+            costs.append(LayerCost("maxpool", (shape.in_channels, shape.in_length),
+                                   (shape.out_channels, shape.out_length), 0, 0))
+        else:
+            costs.append(LayerCost("fc+relu" if layer.relu else "fc", (shape.in_size,), (shape.out_channels,),
+                                   shape.params, shape.macs))
 
     def size(shape: tuple[int, ...]) -> int:
         n = 1

@@ -22,6 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Union
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -97,6 +98,74 @@ def conv_out_length(length: int, kernel: int, stride: int) -> int:
     return (length - kernel) // stride + 1
 
 
+@dataclass(frozen=True)
+class LayerShape:
+    """One layer of a network with the shapes of the tensors around it.
+
+    Convs and pools read ``(in_channels, in_length)`` and write
+    ``(out_channels, out_length)``. A dense layer reads ``in_channels x
+    in_length`` features (the flattened feature map for the first one,
+    ``(width, 1)`` after it) and writes ``(out_features, 1)``.
+    """
+
+    layer: Layer
+    in_channels: int
+    in_length: int
+    out_channels: int
+    out_length: int
+
+    @property
+    def in_size(self) -> int:
+        """Elements of the input tensor (one sample)."""
+        return self.in_channels * self.in_length
+
+    @property
+    def out_size(self) -> int:
+        """Elements of the output tensor (one sample)."""
+        return self.out_channels * self.out_length
+
+    @property
+    def params(self) -> int:
+        """Trainable parameters (weights and biases)."""
+        if isinstance(self.layer, Conv):
+            return self.out_channels * self.in_channels * self.layer.kernel + self.out_channels
+        if isinstance(self.layer, Dense):
+            return self.in_size * self.out_channels + self.out_channels
+        return 0
+
+    @property
+    def macs(self) -> int:
+        """Multiply-accumulates of the conv or FC products (bias, ReLU and pooling not counted)."""
+        if isinstance(self.layer, Conv):
+            return self.out_channels * self.in_channels * self.layer.kernel * self.out_length
+        if isinstance(self.layer, Dense):
+            return self.in_size * self.out_channels
+        return 0
+
+
+def layer_shapes(name: str) -> tuple[LayerShape, ...]:
+    """Return every layer of a network with its input and output shapes (the one place they are derived).
+
+    Raises:
+        ModelError: for an unknown name.
+    """
+    shapes: list[LayerShape] = []
+    channels, length = 1, LINE_WIDTH
+    for layer in architecture(name):
+        if isinstance(layer, Conv):
+            out_len = conv_out_length(length, layer.kernel, layer.stride)
+            shapes.append(LayerShape(layer, channels, length, layer.out_channels, out_len))
+            channels, length = layer.out_channels, out_len
+        elif isinstance(layer, Pool):
+            out_len = conv_out_length(length, layer.kernel, layer.stride)
+            shapes.append(LayerShape(layer, channels, length, channels, out_len))
+            length = out_len
+        else:
+            shapes.append(LayerShape(layer, channels, length, layer.out_features, 1))
+            channels, length = layer.out_features, 1
+    return tuple(shapes)
+
+
 class LineNet(nn.Module):
     """One of the paper's networks: ``features`` (convs and pools), then ``classifier``.
 
@@ -107,25 +176,20 @@ class LineNet(nn.Module):
     def __init__(self, name: str):
         super().__init__()
         self.name = name.strip().lower()
-        layers = architecture(self.name)
         features: list[nn.Module] = []
-        channels, length = 1, LINE_WIDTH
-        for layer in layers:
+        classifier: list[nn.Module] = [nn.Flatten()]
+        width = 0
+        for shape in layer_shapes(self.name):
+            layer = shape.layer
             if isinstance(layer, Conv):
-                features += [nn.Conv1d(channels, layer.out_channels, layer.kernel, layer.stride), nn.ReLU()]
-                channels = layer.out_channels
-                length = conv_out_length(length, layer.kernel, layer.stride)
+                features += [nn.Conv1d(shape.in_channels, layer.out_channels, layer.kernel, layer.stride), nn.ReLU()]
             elif isinstance(layer, Pool):
                 features.append(nn.MaxPool1d(layer.kernel, layer.stride))
-                length = conv_out_length(length, layer.kernel, layer.stride)
-        classifier: list[nn.Module] = [nn.Flatten()]
-        width = channels * length
-        for layer in layers:
-            if isinstance(layer, Dense):
-                classifier += [nn.Dropout(DROPOUT), nn.Linear(width, layer.out_features)]
+            else:
+                classifier += [nn.Dropout(DROPOUT), nn.Linear(shape.in_size, layer.out_features)]
                 if layer.relu:
                     classifier.append(nn.ReLU())
-                width = layer.out_features
+            width = shape.out_size
         if width != NUM_STATES:
             raise ModelError(f"{self.name}: the last layer gives {width} outputs, expected {NUM_STATES}")
         self.features = nn.Sequential(*features)
@@ -134,6 +198,20 @@ class LineNet(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Return the logits of a ``(B, 1, 143)`` float batch."""
         return self.classifier(self.features(x))
+
+    @torch.no_grad()
+    def predict(self, lines: np.ndarray, batch_size: int = 4096) -> np.ndarray:
+        """Return the predicted state index (argmax of the logits) of every ``(N, 143)`` uint8 line.
+
+        Puts the network in eval mode (no dropout). The same call as
+        :meth:`tinydrive.quant.QuantModel.predict`, so evaluation takes either.
+        """
+        self.eval()
+        out = []
+        for start in range(0, len(lines), batch_size):
+            x = lines_to_input(torch.from_numpy(np.ascontiguousarray(lines[start:start + batch_size])))
+            out.append(self(x).argmax(1).numpy())
+        return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
 
 
 def lines_to_input(lines: torch.Tensor) -> torch.Tensor:
@@ -149,9 +227,6 @@ def build(name: str, seed: int | None = None) -> LineNet:
     """
     if seed is None:
         return LineNet(name)
-    state = torch.random.get_rng_state()
-    try:
+    with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         return LineNet(name)
-    finally:
-        torch.random.set_rng_state(state)

@@ -3,5 +3,7 @@
 from tinydrive.quant.engine import predict, run
 from tinydrive.quant.model import QLayer, QuantModel
 from tinydrive.quant.quantize import QuantConfig, quantize
+from tinydrive.quant.store import QuantRun, float_model_of, load_any_run, load_quant_run, load_quantized
 
-__all__ = ["QLayer", "QuantModel", "QuantConfig", "quantize", "run", "predict"]
+__all__ = ["QLayer", "QuantModel", "QuantConfig", "QuantRun", "float_model_of", "load_any_run", "load_quant_run",
+           "load_quantized", "quantize", "run", "predict"]

@@ -34,6 +34,10 @@ from tinydrive.states import LINE_WIDTH
 INPUT_ZERO_TFLITE = -128
 
 
+#: How activation ranges are taken from the calibration lines.
+CALIBRATIONS = ("minmax", "percentile")
+
+
 @dataclass(frozen=True)
 class QuantConfig:
     """How to quantize.
@@ -52,7 +56,7 @@ class QuantConfig:
     def __post_init__(self) -> None:
         if self.scheme not in SCHEMES:
             raise ModelError(f"scheme {self.scheme!r}: expected one of {', '.join(SCHEMES)}")
-        if self.calibration not in ("minmax", "percentile"):
+        if self.calibration not in CALIBRATIONS:
             raise ModelError(f"calibration {self.calibration!r}: expected minmax or percentile")
         if not 50.0 < self.percentile <= 100.0:
             raise ModelError(f"percentile {self.percentile!r}: expected 50 < percentile <= 100")

@@ -16,17 +16,21 @@ file is written, so ``Q`` is either complete or absent.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from tinydrive import __version__
 from tinydrive.data.dataset import Dataset
-from tinydrive.errors import ModelError, RunError, printable
-from tinydrive.nets.models import MODEL_NAMES
+from tinydrive.errors import DatasetError, ModelError, RunError, printable
+from tinydrive.nets.models import MODEL_NAMES, LineNet
 from tinydrive.quant.model import SCHEMES, QuantModel
 from tinydrive.quant.quantize import QuantConfig, quantize
 from tinydrive.states import STATES
 from tinydrive.storage import read_bounded, require_new_output, staged_directory, write_json
+from tinydrive.train.run import Run, load_run
 from tinydrive.validate import Fields, parse_json
 
 QUANT_FORMAT_RUN = "tinydrive-quantized-run/1"
@@ -37,7 +41,7 @@ MAX_QUANT_JSON_BYTES = 16 << 20
 CALIBRATION_SPLIT = "training"
 
 
-def quantize_run(run, calibration: Dataset, config: QuantConfig, out: str | Path) -> dict[str, Any]:
+def quantize_run(run: Run, calibration: Dataset, config: QuantConfig, out: str | Path) -> dict[str, Any]:
     """Quantize every seed of ``run`` with ranges from ``calibration``'s training split; write ``out``.
 
     Raises:
@@ -118,6 +122,91 @@ def read_quant_meta(path: str | Path) -> dict[str, Any]:
     return meta
 
 
+@dataclass
+class QuantRun:
+    """A quantized run directory read back (the int8 twin of :class:`tinydrive.train.Run`)."""
+
+    path: Path
+    meta: dict[str, Any]
+
+    @property
+    def model(self) -> str:
+        """The network's name."""
+        return self.meta["model"]
+
+    @property
+    def seeds(self) -> list[int]:
+        """The seeds quantized."""
+        return [int(s) for s in self.meta["seeds"]]
+
+    @property
+    def scheme(self) -> str:
+        """The quantization scheme (``tflite`` or ``pow2``)."""
+        return self.meta["scheme"]
+
+    def float_run(self) -> Run:
+        """Return the training run the int8 models came from.
+
+        Raises:
+            RunError: it is gone or damaged.
+        """
+        return load_run(self.meta["run"])
+
+    def load_models(self) -> dict[int, QuantModel]:
+        """Return each seed's int8 model, checked against ``quant.json``.
+
+        Raises:
+            ModelError: a model file is bad or is not the model quant.json names.
+        """
+        out = {}
+        for seed in self.seeds:
+            name = self.meta["files"][str(seed)]
+            model = QuantModel.load(self.path / name)
+            if model.model != self.model or model.scheme != self.scheme:
+                raise ModelError(f"{printable(str(self.path / name))}: holds a {model.model} {model.scheme} model, "
+                                 f"but {QUANT_JSON} says {self.model} {self.scheme}")
+            out[seed] = model
+        return out
+
+    def train_row_hashes(self) -> np.ndarray:
+        """Return the training-row hashes of the float run (for ``--dedupe``)."""
+        return self.float_run().train_row_hashes()
+
+    def default_data(self, split: str) -> list[Path]:
+        """Return the calibration sources (what ``eval`` uses without ``--data``).
+
+        Raises:
+            DatasetError: quant.json records no source path.
+        """
+        paths = [Path(s["path"]) for s in self.meta["calibration"]["data"] if s.get("path")]
+        if not paths:
+            raise DatasetError(f"{printable(str(self.path))}: records no calibration data path; pass --data")
+        return paths
+
+    def describe(self) -> dict[str, Any]:
+        """Return what an evaluation report says beyond model and seeds: the int8 scheme."""
+        return {"int8": {"scheme": self.scheme}}
+
+
+def load_quant_run(path: str | Path) -> QuantRun:
+    """Return the quantized run in directory ``path``.
+
+    Raises:
+        RunError: not a quantized run directory, or its quant.json is invalid (the field named).
+    """
+    path = Path(path)
+    return QuantRun(path, read_quant_meta(path))
+
+
+def load_any_run(path: str | Path) -> Run | QuantRun:
+    """Return the training run or the quantized run in ``path`` (what ``eval RUN`` takes).
+
+    Raises:
+        RunError: neither, both, or invalid.
+    """
+    return load_quant_run(path) if is_quantized_run(path) else load_run(path)
+
+
 def load_quantized(path: str | Path) -> dict[int, QuantModel]:
     """The int8 models of a quantized run directory (seed -> model), or of one ``.safetensors`` file.
 
@@ -128,13 +217,22 @@ def load_quantized(path: str | Path) -> dict[int, QuantModel]:
     if path.is_file():
         model = QuantModel.load(path)
         return {model.seed if model.seed is not None else 0: model}
-    meta = read_quant_meta(path)
-    out = {}
-    for seed in meta["seeds"]:
-        name = meta["files"][str(seed)]
-        model = QuantModel.load(path / name)
-        if model.model != meta["model"] or model.scheme != meta["scheme"]:
-            raise ModelError(f"{printable(str(path / name))}: holds a {model.model} {model.scheme} model, but "
-                             f"{QUANT_JSON} says {meta['model']} {meta['scheme']}")
-        out[int(seed)] = model
-    return out
+    return load_quant_run(path).load_models()
+
+
+def float_model_of(model: QuantModel, where: str | Path) -> LineNet:
+    """Return the float network an int8 model was quantized from (its run and seed are recorded in it).
+
+    Raises:
+        ModelError: the model does not record its float run (``where`` names the file).
+        RunError: the run is gone, incomplete or lacks that seed.
+    """
+    source = model.source or {}
+    if not source.get("run"):
+        raise ModelError(f"{printable(str(where))}: does not record the float run it came from")
+    run = load_run(source["run"])
+    seed = int(source.get("seed", model.seed or 0))
+    models = run.load_models()
+    if seed not in models:
+        raise RunError(f"{printable(str(run.path))}: has no seed {seed} (it has {run.seeds})")
+    return models[seed]

@@ -1,6 +1,6 @@
 """The train box: augmentation, schedules, the multi-seed trainer and evaluation."""
 
-from tinydrive.train.augment import AugmentConfig, AugmentParams, apply_augment, augment_batch, draw_augment
+from tinydrive.train.augment import AugmentConfig, AugmentParams, apply_augment, draw_augment
 from tinydrive.train.run import Run, load_run
 from tinydrive.train.schedule import PRESETS, Schedule, preset
 from tinydrive.train.trainer import EpochRecord, TrainConfig, Trainer, resolve_backend, train
@@ -15,7 +15,6 @@ __all__ = [
     "Trainer",
     "AugmentParams",
     "apply_augment",
-    "augment_batch",
     "draw_augment",
     "load_run",
     "preset",

@@ -11,9 +11,9 @@
  * gradient buffer.
  *
  * A network is a list of layers, SPEC_W int32 each:
- *   CONV  {0, c_in, c_out, kernel, stride, l_in, l_out, relu}
- *   POOL  {1, c, kernel, stride, l_in, l_out, 0, 0}           (max-pooling)
- *   DENSE {2, n_in, n_out, relu, dropout, 0, 0, 0}            (dropout before it)
+ *   CONV  {L_CONV, c_in, c_out, kernel, stride, l_in, l_out, relu}
+ *   POOL  {L_POOL, c, kernel, stride, l_in, l_out, 0, 0}           (max-pooling)
+ *   DENSE {L_DENSE, n_in, n_out, relu, dropout, 0, 0, 0}           (dropout before it)
  * Activations are channels-last: element (position l, channel c) of a layer's
  * output lives at l * C + c, so a conv window is one contiguous run and the
  * inner loops run over output channels (vectorizable, no reductions).
@@ -37,8 +37,15 @@
 #include <stdlib.h>
 #include <string.h>
 
-#define SPEC_W 8
-enum { L_CONV = 0, L_POOL = 1, L_DENSE = 2 };
+/* The constants this file shares with Python come from tinydrive.train.kernels as -D flags
+ * (layer spec layout from kernels.py, lookup table from data/lut.py, inner columns from
+ * train/augment.py), so the two sides cannot drift apart. */
+#if !defined(TD_SPEC_WIDTH) || !defined(TD_LAYER_CONV) || !defined(TD_LAYER_POOL) || !defined(TD_LAYER_DENSE) || \
+    !defined(TD_LUT_KNEE) || !defined(TD_LUT_OFFSET) || !defined(TD_LUT_SPLIT) || !defined(TD_INNER_FIRST)
+#error "compile through tinydrive.train.kernels, which defines the TD_* constants"
+#endif
+#define SPEC_W TD_SPEC_WIDTH
+enum { L_CONV = TD_LAYER_CONV, L_POOL = TD_LAYER_POOL, L_DENSE = TD_LAYER_DENSE };
 
 static inline uint64_t splitmix64(uint64_t x) {
     x += 0x9E3779B97F4A7C15ULL;
@@ -72,7 +79,7 @@ static int param_size(const int32_t *L) {
 }
 
 /* Number of float parameters of a network, or -1 if the spec is inconsistent. */
-int td_param_count(const int32_t *spec, int n_layers) {
+static int param_count(const int32_t *spec, int n_layers) {
     int total = 0;
     for (int i = 0; i < n_layers; i++) {
         const int32_t *L = spec + i * SPEC_W;
@@ -385,7 +392,7 @@ static void transpose_weights(const int32_t *spec, int n, const float *params, f
 /* The transposed weights (n_params floats, same offsets as the parameters): compute
  * once per optimisation step and pass to td_train_lines. Returns 0 or -1. */
 int td_transpose(const int32_t *spec, int n_layers, const float *params, float *wt) {
-    if (td_param_count(spec, n_layers) < 0) return -1;
+    if (param_count(spec, n_layers) < 0) return -1;
     transpose_weights(spec, n_layers, params, wt);
     return 0;
 }
@@ -492,10 +499,10 @@ static void backward_block(const int32_t *spec, int n, const float *wt, work_t *
  * offset, sigma}; flags bit 1 mirrors the inner pixels 2..141, bit 2 rescales the
  * exposure through the published contrast lookup table. Output: float in [0, 1].
  */
-#define INNER0 2
-#define LUT_KNEE 89.f
-#define LUT_OFFSET 106.f
-#define LUT_SPLIT 141.f
+#define INNER0 TD_INNER_FIRST
+#define LUT_KNEE ((float)TD_LUT_KNEE)
+#define LUT_OFFSET ((float)TD_LUT_OFFSET)
+#define LUT_SPLIT ((float)TD_LUT_SPLIT)
 
 static void augment_line(const uint8_t *line, int width, const float *p, uint64_t noise_seed,
                          int64_t sample, float *x) {
@@ -535,18 +542,18 @@ static void augment_line(const uint8_t *line, int width, const float *p, uint64_
 }
 
 /*
- * Forward and backward over n samples; grad (param layout) is overwritten with the sum.
- *   x: n x l_in inputs; labels: n class indices; grad_scale multiplies dLoss/dlogits
- *   (1 / whole batch for a mean loss); sample_base: global index of x[0] (for dropout).
+ * Forward and backward over n samples from uint8 lines augmented on the fly; grad (param
+ * layout) is overwritten with the sum.
+ *   lines: n x l_in; aug: n x 6 (see augment_line); labels: n class indices; grad_scale
+ *   multiplies dLoss/dlogits (1 / whole batch for a mean loss); sample_base: global index
+ *   of lines[0] (for dropout and noise); wt: the weights transposed by td_transpose, or NULL.
  *   stats[0] += summed loss, stats[1] += correct predictions.
- *   logits: n x n_classes outputs, or NULL.
  * Returns 0, or -1 if memory could not be allocated or the spec is inconsistent.
  */
-static int train_core(const int32_t *spec, int n_layers, const float *params, const float *wt, float *grad,
-                      const float *x, const uint8_t *lines, const float *aug, uint64_t noise_seed,
-                      const int32_t *labels, int n, float dropout, uint64_t seed, int64_t sample_base,
-                      float grad_scale, double *stats, float *logits) {
-    const int n_params = td_param_count(spec, n_layers);
+int td_train_lines(const int32_t *spec, int n_layers, const float *params, const float *wt, float *grad,
+                   const uint8_t *lines, const float *aug, uint64_t noise_seed, const int32_t *labels, int n,
+                   float dropout, uint64_t seed, int64_t sample_base, float grad_scale, double *stats) {
+    const int n_params = param_count(spec, n_layers);
     if (n_params < 0) return -1;
     work_t *w = get_work(spec, n_layers, 1);
     if (!w) return -1;
@@ -559,17 +566,13 @@ static int train_core(const int32_t *spec, int n_layers, const float *params, co
     double loss_sum = 0.0, correct = 0.0;
     for (int s0 = 0; s0 < n; s0 += w->sb) {
         const int ns = n - s0 < w->sb ? n - s0 : w->sb;
-        if (lines)
-            for (int s = 0; s < ns; s++)
-                augment_line(lines + (size_t)(s0 + s) * l_in, l_in, aug + (size_t)(s0 + s) * 6, noise_seed,
-                             sample_base + s0 + s, w->act[0] + s * l_in);
-        else
-            memcpy(w->act[0], x + (size_t)s0 * l_in, sizeof(float) * ns * l_in);
+        for (int s = 0; s < ns; s++)
+            augment_line(lines + (size_t)(s0 + s) * l_in, l_in, aug + (size_t)(s0 + s) * 6, noise_seed,
+                         sample_base + s0 + s, w->act[0] + s * l_in);
         forward_block(spec, n_layers, params, w, ns, dropout, seed, sample_base + s0);
         for (int s = 0; s < ns; s++) {
             const float *z = w->act[n_layers] + s * n_out;
             float *dz = w->grad[n_layers] + s * n_out;
-            if (logits) memcpy(logits + (size_t)(s0 + s) * n_out, z, sizeof(float) * n_out);
             int best = 0;
             float m = z[0];
             for (int o = 1; o < n_out; o++) if (z[o] > m) { m = z[o]; best = o; }
@@ -590,22 +593,6 @@ static int train_core(const int32_t *spec, int n_layers, const float *params, co
     return 0;
 }
 
-int td_train(const int32_t *spec, int n_layers, const float *params, float *grad, const float *x,
-             const int32_t *labels, int n, float dropout, uint64_t seed, int64_t sample_base,
-             float grad_scale, double *stats, float *logits) {
-    return train_core(spec, n_layers, params, NULL, grad, x, NULL, NULL, 0, labels, n, dropout, seed, sample_base,
-                      grad_scale, stats, logits);
-}
-
-/* As td_train, but from uint8 lines augmented on the fly: aug is n x 6 (see augment_line);
- * sample_base also indexes the noise. wt: the weights transposed by td_transpose, or NULL. */
-int td_train_lines(const int32_t *spec, int n_layers, const float *params, const float *wt, float *grad,
-                   const uint8_t *lines, const float *aug, uint64_t noise_seed, const int32_t *labels, int n,
-                   float dropout, uint64_t seed, int64_t sample_base, float grad_scale, double *stats) {
-    return train_core(spec, n_layers, params, wt, grad, NULL, lines, aug, noise_seed, labels, n, dropout, seed,
-                      sample_base, grad_scale, stats, NULL);
-}
-
 /*
  * One SGD step with momentum, as torch.optim.SGD (dampening 0): the n_grads
  * gradient vectors in grads (n floats each, from the threads' slices of the
@@ -624,18 +611,10 @@ void td_sgd(float *params, float *velocity, const float *grads, int n_grads, int
     }
 }
 
-/* The augmented inputs alone (n x width floats), for checking against the numpy reference. */
-void td_augment(const uint8_t *lines, int width, const float *aug, uint64_t noise_seed, int64_t sample_base,
-                int n, float *out) {
-    for (int s = 0; s < n; s++)
-        augment_line(lines + (size_t)s * width, width, aug + (size_t)s * 6, noise_seed, sample_base + s,
-                     out + (size_t)s * width);
-}
-
 /* Inference (no dropout): logits for n samples. Returns 0 or -1. */
 int td_forward(const int32_t *spec, int n_layers, const float *params, const float *x, int n,
                float *logits) {
-    if (td_param_count(spec, n_layers) < 0) return -1;
+    if (param_count(spec, n_layers) < 0) return -1;
     work_t *w = get_work(spec, n_layers, 0);
     if (!w) return -1;
     const int l_in = w->size[0], n_out = w->size[n_layers];

@@ -70,10 +70,7 @@ class AugmentConfig:
 FLAG_MIRROR = 1
 FLAG_EXPOSURE = 2
 
-_MASK64 = np.uint64(0xFFFFFFFFFFFFFFFF)
-
-
-def _splitmix64(x: np.ndarray) -> np.ndarray:
+def splitmix64(x: np.ndarray) -> np.ndarray:
     """Vectorized splitmix64 (wrapping uint64 arithmetic), as in ``_kernels.c``."""
     with np.errstate(over="ignore"):
         x = x + np.uint64(0x9E3779B97F4A7C15)
@@ -92,8 +89,8 @@ def gaussian_noise(noise_seed: int, samples: np.ndarray) -> np.ndarray:
     """
     samples = np.asarray(samples, dtype=np.uint64)
     with np.errstate(over="ignore"):
-        base = _splitmix64(np.uint64(noise_seed) ^ _splitmix64(samples * np.uint64(0x632BE59BD9B4E019)))
-        r = _splitmix64(base[:, None] + np.arange(LINE_WIDTH, dtype=np.uint64)[None, :])
+        base = splitmix64(np.uint64(noise_seed) ^ splitmix64(samples * np.uint64(0x632BE59BD9B4E019)))
+        r = splitmix64(base[:, None] + np.arange(LINE_WIDTH, dtype=np.uint64)[None, :])
     mask = np.uint64(0xFFFF)
     u = ((r & mask).astype(np.float32) + ((r >> np.uint64(16)) & mask).astype(np.float32)
          + ((r >> np.uint64(32)) & mask).astype(np.float32) + (r >> np.uint64(48)).astype(np.float32))
@@ -194,19 +191,3 @@ def apply_augment(lines: np.ndarray, params: AugmentParams, sample_base: int = 0
     np.clip(x, 0.0, 255.0, out=x)
     x *= np.float32(1.0 / 255.0)
     return x
-
-
-def augment_batch(lines: np.ndarray, states: np.ndarray, rng: np.random.Generator,
-                  config: AugmentConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Return augmented network inputs and their states for a batch.
-
-    Args:
-        lines: ``(B, 143)`` uint8 lines as recorded.
-        states: ``(B,)`` class indices.
-
-    Returns:
-        ``(B, 143)`` float32 inputs in [0, 1] (pixel / 255), and the states
-        (mirroring swaps LeftTurn and RightTurn).
-    """
-    params, states = draw_augment(states, rng, config)
-    return apply_augment(lines, params), states

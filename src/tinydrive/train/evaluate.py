@@ -10,16 +10,14 @@ with Dset-2.0 training), and the result says how many it dropped.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from pathlib import Path
+from typing import Any, Mapping, Protocol
 
 import numpy as np
-import torch
 
 from tinydrive.data.dataset import Dataset, Split, row_hashes
 from tinydrive.errors import RunError
-from tinydrive.nets.models import LineNet, lines_to_input
-from tinydrive.states import NUM_STATES, STATES
-from tinydrive.train.run import Run
+from tinydrive.states import STATES, confusion_matrix
 
 
 def _mean_std(values: list[float]) -> tuple[float, float]:
@@ -27,21 +25,29 @@ def _mean_std(values: list[float]) -> tuple[float, float]:
     return float(arr.mean()), float(arr.std(ddof=1)) if len(arr) > 1 else 0.0
 
 
-@torch.no_grad()
-def predict(model: LineNet, lines: np.ndarray, batch_size: int = 4096) -> np.ndarray:
-    """Return the predicted state index of every uint8 line (the argmax of the logits)."""
-    model.eval()
-    out = []
-    for start in range(0, len(lines), batch_size):
-        x = lines_to_input(torch.from_numpy(np.ascontiguousarray(lines[start:start + batch_size])))
-        out.append(model(x).argmax(1).numpy())
-    return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
+class Predictor(Protocol):
+    """A trained model that names a state for every line: a float network (:class:`LineNet`) or an
+    int8 model (:class:`tinydrive.quant.QuantModel`, through the integer engine)."""
+
+    def predict(self, lines: np.ndarray) -> np.ndarray:
+        """Return the state index of every ``(N, 143)`` uint8 line."""
 
 
-def confusion_matrix(states: np.ndarray, predicted: np.ndarray) -> np.ndarray:
-    """Return the 7 x 7 count matrix: row = true state, column = predicted state."""
-    return np.bincount(states * NUM_STATES + predicted, minlength=NUM_STATES * NUM_STATES).reshape(
-        NUM_STATES, NUM_STATES)
+class EvaluatedRun(Protocol):
+    """What :func:`evaluate_run` needs of a run: :class:`tinydrive.train.Run` or :class:`tinydrive.quant.QuantRun`."""
+
+    path: Path
+    model: str
+    seeds: list[int]
+
+    def load_models(self) -> Mapping[int, Predictor]:
+        """Return each seed's model."""
+
+    def train_row_hashes(self) -> np.ndarray:
+        """Return the hashes of the rows its float models were trained on."""
+
+    def describe(self) -> dict[str, Any]:
+        """Return what a report says about its models beyond model and seeds."""
 
 
 @dataclass
@@ -90,7 +96,7 @@ class SetResult:
         }
 
 
-def evaluate_split(models: dict[int, LineNet], split: Split, data: str, name: str, split_name: str,
+def evaluate_split(models: Mapping[int, Predictor], split: Split, data: str, name: str, split_name: str,
                    train_hashes: np.ndarray | None = None) -> SetResult:
     """Evaluate every seed's model on one split (deduplicated against ``train_hashes`` if given).
 
@@ -106,8 +112,7 @@ def evaluate_split(models: dict[int, LineNet], split: Split, data: str, name: st
         raise RunError(f"{data}: no {split_name} rows left to evaluate (dropped {dropped} seen in training)")
     accuracy, confusion = [], []
     for seed, model in models.items():
-        # int8 models (tinydrive.quant.QuantModel) bring their own integer engine
-        predicted = model.predict(split.lines) if hasattr(model, "predict") else predict(model, split.lines)
+        predicted = model.predict(split.lines)
         accuracy.append(float((predicted == split.states).mean()))
         confusion.append(confusion_matrix(split.states, predicted))
     return SetResult(data=data, name=name, split=split_name, n=len(split), seeds=list(models),
@@ -115,9 +120,9 @@ def evaluate_split(models: dict[int, LineNet], split: Split, data: str, name: st
                      state_counts=split.counts())
 
 
-def evaluate_run(run: Run, datasets: list[tuple[str, Dataset]], split: str = "test",
+def evaluate_run(run: EvaluatedRun, datasets: list[tuple[str, Dataset]], split: str = "test",
                  dedupe: bool = False) -> dict[str, Any]:
-    """Evaluate a run's seeds on the ``split`` of each dataset.
+    """Evaluate a run's seeds (float or int8) on the ``split`` of each dataset.
 
     Args:
         datasets: (the path as the user gave it, the loaded dataset).
@@ -135,8 +140,8 @@ def evaluate_run(run: Run, datasets: list[tuple[str, Dataset]], split: str = "te
     results = [
         evaluate_split(models, ds.split(split), path, ds.name, split, hashes).to_json() for path, ds in datasets
     ]
-    return {"model": run.model, "seeds": run.seeds, "run": str(run.path), "split": split, "dedupe": dedupe,
-            "results": results}
+    return {"model": run.model, "seeds": list(run.seeds), "run": str(run.path), "split": split, "dedupe": dedupe,
+            **run.describe(), "results": results}
 
 
 def render_eval(report: dict[str, Any]) -> str:

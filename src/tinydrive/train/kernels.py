@@ -33,15 +33,30 @@ from typing import Callable
 import numpy as np
 import torch
 
-from tinydrive.nets.models import Conv, Dense, LineNet, Pool, architecture, conv_out_length
+from tinydrive.data.lut import LUT_KNEE, LUT_OFFSET, LUT_SPLIT
 from tinydrive.errors import TinydriveError
+from tinydrive.nets.models import Conv, LayerShape, LineNet, Pool, layer_shapes
 from tinydrive.paths import cache_dir
-from tinydrive.states import LINE_WIDTH
+from tinydrive.states import NUM_STATES
+from tinydrive.train.augment import INNER
 from tinydrive.storage import discard, private_directory, record_verified, safe_to_load, verified
 
 log = logging.getLogger("tinydrive")
 
-SPEC_W = 8
+#: int32 fields of one layer row of the kernels' spec, and the layer kinds (see ``_kernels.c``).
+SPEC_WIDTH = 8
+LAYER_CONV, LAYER_POOL, LAYER_DENSE = 0, 1, 2
+#: The constants ``_kernels.c`` shares with Python, defined here and in the modules named, passed as -D flags.
+SHARED_DEFINES = {
+    "TD_SPEC_WIDTH": SPEC_WIDTH,
+    "TD_LAYER_CONV": LAYER_CONV,
+    "TD_LAYER_POOL": LAYER_POOL,
+    "TD_LAYER_DENSE": LAYER_DENSE,
+    "TD_LUT_KNEE": LUT_KNEE,
+    "TD_LUT_OFFSET": LUT_OFFSET,
+    "TD_LUT_SPLIT": LUT_SPLIT,
+    "TD_INNER_FIRST": INNER.start,
+}
 _SOURCE = Path(__file__).with_name("_kernels.c")
 _LINK = ["-shared", "-fPIC", "-std=c99"]
 _FLAGS = ["-O3", "-march=native", "-ffp-contract=fast", *_LINK]
@@ -76,6 +91,7 @@ def _compile(flags: list[str]) -> Path:
     compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if not compiler:
         raise OSError("no C compiler found (set CC or install gcc)")
+    flags = [*(f"-D{name}={value}" for name, value in SHARED_DEFINES.items()), *flags]
     source = _SOURCE.read_bytes()
     key = hashlib.sha256(source + " ".join([compiler, *flags, _cpu_identity()]).encode()).hexdigest()[:16]
     name = f"kernels-{key}.so"
@@ -146,12 +162,6 @@ def _load() -> ctypes.CDLL | None:
             return None
         i32p = ctypes.POINTER(ctypes.c_int32)
         f32p = ctypes.POINTER(ctypes.c_float)
-        lib.td_param_count.argtypes = [i32p, ctypes.c_int]
-        lib.td_param_count.restype = ctypes.c_int
-        lib.td_train.argtypes = [i32p, ctypes.c_int, f32p, f32p, f32p, i32p, ctypes.c_int, ctypes.c_float,
-                                 ctypes.c_uint64, ctypes.c_int64, ctypes.c_float,
-                                 ctypes.POINTER(ctypes.c_double), f32p]
-        lib.td_train.restype = ctypes.c_int
         u8p = ctypes.POINTER(ctypes.c_uint8)
         lib.td_train_lines.argtypes = [i32p, ctypes.c_int, f32p, f32p, f32p, u8p, f32p, ctypes.c_uint64, i32p,
                                        ctypes.c_int, ctypes.c_float, ctypes.c_uint64, ctypes.c_int64, ctypes.c_float,
@@ -164,8 +174,6 @@ def _load() -> ctypes.CDLL | None:
         lib.td_sgd.argtypes = [f32p, f32p, f32p, ctypes.c_int, ctypes.c_int, ctypes.c_float, ctypes.c_float,
                                ctypes.c_float, ctypes.c_int]
         lib.td_sgd.restype = None
-        lib.td_augment.argtypes = [u8p, ctypes.c_int, f32p, ctypes.c_uint64, ctypes.c_int64, ctypes.c_int, f32p]
-        lib.td_augment.restype = None
         lib.td_forward.argtypes = [i32p, ctypes.c_int, f32p, f32p, ctypes.c_int, f32p]
         lib.td_forward.restype = ctypes.c_int
         _lib = lib
@@ -187,19 +195,6 @@ def unavailable_reason() -> str | None:
     """Return why the kernels are unavailable, or None when they work."""
     _load()
     return _lib_error
-
-
-def augment(lines: np.ndarray, aug: np.ndarray, noise_seed: int, sample_base: int = 0) -> np.ndarray:
-    """Return the kernel's augmented inputs of uint8 lines (the C twin of ``apply_augment``)."""
-    lib = _load()
-    if lib is None:
-        raise RuntimeError(f"fused kernels unavailable: {_lib_error}")
-    lines = np.ascontiguousarray(lines, dtype=np.uint8)
-    aug = np.ascontiguousarray(aug, dtype=np.float32)
-    out = np.zeros(lines.shape, dtype=np.float32)
-    lib.td_augment(_ptr(lines, ctypes.c_uint8), lines.shape[1], _ptr(aug, ctypes.c_float),
-                   int(noise_seed) & 0xFFFFFFFFFFFFFFFF, sample_base, len(lines), _ptr(out, ctypes.c_float))
-    return out
 
 
 def _ptr(array: np.ndarray, ctype):
@@ -232,25 +227,18 @@ class PendingStep:
 
 @dataclass
 class Batch:
-    """One training batch for the kernels: float inputs ``x``, or uint8 ``lines``
-    with an augmentation table ``aug`` (``AugmentParams.packed()``) and its
-    ``noise_seed``; and int32 ``labels``."""
+    """One training batch for the kernels: uint8 ``lines``, their augmentation table ``aug``
+    (``AugmentParams.packed()``) and its ``noise_seed``, and int32 ``labels``."""
 
     labels: np.ndarray
-    x: np.ndarray | None = None
-    lines: np.ndarray | None = None
-    aug: np.ndarray | None = None
+    lines: np.ndarray
+    aug: np.ndarray
     noise_seed: int = 0
 
     def __post_init__(self) -> None:
         self.labels = np.ascontiguousarray(self.labels, dtype=np.int32)
-        if self.x is not None:
-            self.x = np.ascontiguousarray(self.x, dtype=np.float32)
-        if self.lines is not None:
-            self.lines = np.ascontiguousarray(self.lines, dtype=np.uint8)
-            self.aug = np.ascontiguousarray(self.aug, dtype=np.float32)
-        if (self.x is None) == (self.lines is None):
-            raise ValueError("a Batch needs exactly one of x or lines")
+        self.lines = np.ascontiguousarray(self.lines, dtype=np.uint8)
+        self.aug = np.ascontiguousarray(self.aug, dtype=np.float32)
 
 
 class FusedNet:
@@ -258,62 +246,35 @@ class FusedNet:
 
     def __init__(self, name: str):
         self.name = name
-        rows: list[list[int]] = []
-        channels, length, width = 1, LINE_WIDTH, None
-        for layer in architecture(name):
-            if isinstance(layer, Conv):
-                out_len = conv_out_length(length, layer.kernel, layer.stride)
-                rows.append([0, channels, layer.out_channels, layer.kernel, layer.stride, length, out_len, 1])
-                channels, length = layer.out_channels, out_len
-            elif isinstance(layer, Pool):
-                out_len = conv_out_length(length, layer.kernel, layer.stride)
-                rows.append([1, channels, layer.kernel, layer.stride, length, out_len, 0, 0])
-                length = out_len
-            elif isinstance(layer, Dense):
-                fan_in = width if width is not None else channels * length
-                rows.append([2, fan_in, layer.out_features, int(layer.relu), 1, 0, 0, 0])
-                width = layer.out_features
+        self.shapes = layer_shapes(name)
+        rows = [_spec_row(shape) for shape in self.shapes]
         self.spec = np.ascontiguousarray(np.array(rows, dtype=np.int32).reshape(-1))
         self._grad_buffers: dict[tuple[int, int], np.ndarray] = {}
         self.n_layers = len(rows)
-        self._rows = rows
-        # (channels, length) feeding the first dense layer, for the flatten order.
-        self._feature_shape = (channels, length)
-        self.n_params = sum(
-            r[3] * r[1] * r[2] + r[2] if r[0] == 0 else (r[1] * r[2] + r[2] if r[0] == 2 else 0) for r in rows
-        )
+        self.n_params = sum(shape.params for shape in self.shapes)
 
     # -- layout conversion -------------------------------------------------
 
     def from_module(self, module: LineNet) -> np.ndarray:
         """Return the module's parameters as one flat float32 vector in kernel layout."""
-        convs = [m for m in module.features if isinstance(m, torch.nn.Conv1d)]
-        denses = [m for m in module.classifier if isinstance(m, torch.nn.Linear)]
+        params = iter(module.parameters())
         parts: list[np.ndarray] = []
-        ci = di = 0
-        for row in self._rows:
-            if row[0] == 0:
-                conv = convs[ci]
-                ci += 1
-                parts += [conv.weight.detach().permute(2, 1, 0).reshape(-1).numpy(), conv.bias.detach().numpy()]
-            elif row[0] == 2:
-                dense = denses[di]
-                w = dense.weight.detach()
-                if di == 0:
-                    c, length = self._feature_shape
-                    w = w.reshape(w.shape[0], c, length).permute(2, 1, 0).reshape(c * length, -1)
-                else:
-                    w = w.t()
-                di += 1
-                parts += [w.reshape(-1).numpy(), dense.bias.detach().numpy()]
+        for shape in self.shapes:
+            if isinstance(shape.layer, Pool):
+                continue
+            weight, bias = next(params).detach(), next(params).detach()
+            if isinstance(shape.layer, Conv):  # (c_out, c_in, k) -> [k][c_in][c_out]
+                weight = weight.permute(2, 1, 0)
+            else:  # (n_out, n_in) -> [n_in][n_out], n_in counted (position, channel)
+                weight = weight.reshape(-1, shape.in_channels, shape.in_length).permute(2, 1, 0)
+            parts += [weight.reshape(-1).numpy(), bias.numpy()]
         return np.ascontiguousarray(np.concatenate(parts), dtype=np.float32)
 
     def to_module(self, flat: np.ndarray, module: LineNet) -> LineNet:
         """Copy a flat kernel-layout vector into the module's parameters; return it."""
-        convs = [m for m in module.features if isinstance(m, torch.nn.Conv1d)]
-        denses = [m for m in module.classifier if isinstance(m, torch.nn.Linear)]
         flat_t = torch.from_numpy(np.asarray(flat, dtype=np.float32))
-        offset = ci = di = 0
+        params = iter(module.parameters())
+        offset = 0
 
         def take(n: int) -> torch.Tensor:
             nonlocal offset
@@ -322,25 +283,19 @@ class FusedNet:
             return out
 
         with torch.no_grad():
-            for row in self._rows:
-                if row[0] == 0:
-                    conv = convs[ci]
-                    ci += 1
-                    _, cin, cout, k = row[:4]
-                    conv.weight.copy_(take(k * cin * cout).reshape(k, cin, cout).permute(2, 1, 0))
-                    conv.bias.copy_(take(cout))
-                elif row[0] == 2:
-                    dense = denses[di]
-                    nin, nout = row[1], row[2]
-                    w = take(nin * nout).reshape(nin, nout)
-                    if di == 0:
-                        c, length = self._feature_shape
-                        w = w.reshape(length, c, nout).permute(2, 1, 0).reshape(nout, c * length)
-                    else:
-                        w = w.t()
-                    di += 1
-                    dense.weight.copy_(w)
-                    dense.bias.copy_(take(nout))
+            for shape in self.shapes:
+                if isinstance(shape.layer, Pool):
+                    continue
+                weight, bias = next(params), next(params)
+                if isinstance(shape.layer, Conv):
+                    k = shape.layer.kernel
+                    w = take(k * shape.in_channels * shape.out_channels).reshape(k, shape.in_channels,
+                                                                                 shape.out_channels).permute(2, 1, 0)
+                else:
+                    w = take(shape.in_size * shape.out_channels).reshape(
+                        shape.in_length, shape.in_channels, shape.out_channels).permute(2, 1, 0)
+                weight.copy_(w.reshape(weight.shape))
+                bias.copy_(take(shape.out_channels))
         return module
 
     # -- calls ---------------------------------------------------------------
@@ -393,17 +348,12 @@ class FusedNet:
             s, c, a, b = tasks[t]
             batch = batches[s]
             g = grads[s][c]
-            tail = (_ptr(batch.labels[a:b], ctypes.c_int32), b - a, float(dropout),
-                    int(seeds[s]) & 0xFFFFFFFFFFFFFFFF, a, 1.0 / len(batch.labels))
-            if batch.lines is not None:
-                wt = _ptr(transposed[s], ctypes.c_float) if transposed is not None else None
-                rc = lib.td_train_lines(spec, self.n_layers, _ptr(params[s], ctypes.c_float), wt,
-                                        _ptr(g, ctypes.c_float),
-                                        _ptr(batch.lines[a:b], ctypes.c_uint8), _ptr(batch.aug[a:b], ctypes.c_float),
-                                        int(batch.noise_seed) & 0xFFFFFFFFFFFFFFFF, *tail, _ptr(stats[t], ctypes.c_double))
-            else:
-                rc = lib.td_train(spec, self.n_layers, _ptr(params[s], ctypes.c_float), _ptr(g, ctypes.c_float),
-                                  _ptr(batch.x[a:b], ctypes.c_float), *tail, _ptr(stats[t], ctypes.c_double), None)
+            wt = _ptr(transposed[s], ctypes.c_float) if transposed is not None else None
+            rc = lib.td_train_lines(spec, self.n_layers, _ptr(params[s], ctypes.c_float), wt, _ptr(g, ctypes.c_float),
+                                    _ptr(batch.lines[a:b], ctypes.c_uint8), _ptr(batch.aug[a:b], ctypes.c_float),
+                                    int(batch.noise_seed) & 0xFFFFFFFFFFFFFFFF, _ptr(batch.labels[a:b], ctypes.c_int32),
+                                    b - a, float(dropout), int(seeds[s]) & 0xFFFFFFFFFFFFFFFF, a,
+                                    1.0 / len(batch.labels), _ptr(stats[t], ctypes.c_double))
             if rc != 0:
                 raise RuntimeError(f"fused training step failed for {self.name} (out of memory?)")
             with lock:
@@ -416,19 +366,6 @@ class FusedNet:
         owner = [t[0] for t in tasks]
         return PendingStep(futures, grads, stats, owner, len(batches))
 
-    def train_batches(self, params: list[np.ndarray], batches: list["Batch"], dropout: float,
-                      seeds: list[int], threads: int = 2) -> tuple[list[np.ndarray], list[float], list[int]]:
-        """Forward and backward one batch per network copy, in parallel threads.
-
-        ``params[s]`` and ``batches[s]`` belong to copy ``s``; ``seeds[s]``
-        seeds its dropout. Returns per copy: the gradient of the mean
-        cross-entropy (kernel layout), the summed loss and the number of
-        correct predictions.
-        """
-        step = self._submit(params, batches, dropout, seeds, threads)
-        losses, correct = step.result()
-        return [g.sum(axis=0) for g in step.grads], losses, correct
-
     def sgd_step(self, params: list[np.ndarray], velocity: list[np.ndarray], transposed: list[np.ndarray],
                  batches: list["Batch"], dropout: float, seeds: list[int], lr: float, momentum: float,
                  weight_decay: float, nesterov: bool, threads: int = 2) -> "PendingStep":
@@ -440,8 +377,6 @@ class FusedNet:
         returns per copy the summed loss and the number of correct predictions.
         """
         lib = _load()
-        if any(b.lines is None for b in batches):
-            raise ValueError("sgd_step trains from uint8 lines (Batch.lines)")
         spec = _ptr(self.spec, ctypes.c_int32)
 
         def update(s: int, grads: np.ndarray) -> None:
@@ -453,13 +388,13 @@ class FusedNet:
         return self._submit(params, batches, dropout, seeds, threads, transposed, on_copy_done=update)
 
     def forward(self, params: np.ndarray, inputs: np.ndarray, threads: int = 2) -> np.ndarray:
-        """Return the ``(N, 7)`` logits of float32 inputs (no dropout)."""
+        """Return the ``(N, NUM_STATES)`` logits of float32 inputs (no dropout)."""
         lib = _load()
         if lib is None:
             raise RuntimeError(f"fused kernels unavailable: {_lib_error}")
         inputs = np.ascontiguousarray(inputs, dtype=np.float32)
         n = len(inputs)
-        out = np.zeros((n, 7), dtype=np.float32)
+        out = np.zeros((n, NUM_STATES), dtype=np.float32)
         bounds = np.linspace(0, n, max(1, min(threads, n // 64)) + 1).astype(int)
 
         def run(ab):
@@ -471,3 +406,16 @@ class FusedNet:
 
         list(_pool(threads).map(run, zip(bounds[:-1], bounds[1:])))
         return out
+
+
+def _spec_row(shape: LayerShape) -> list[int]:
+    """Return the kernels' spec row of one layer (layout in ``_kernels.c``)."""
+    layer = shape.layer
+    if isinstance(layer, Conv):  # every conv is followed by a ReLU
+        row = [LAYER_CONV, shape.in_channels, shape.out_channels, layer.kernel, layer.stride, shape.in_length,
+               shape.out_length, 1]
+    elif isinstance(layer, Pool):
+        row = [LAYER_POOL, shape.in_channels, layer.kernel, layer.stride, shape.in_length, shape.out_length]
+    else:  # every dense layer is preceded by dropout
+        row = [LAYER_DENSE, shape.in_size, shape.out_channels, int(layer.relu), 1]
+    return row + [0] * (SPEC_WIDTH - len(row))

@@ -35,7 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from tinydrive.errors import ModelError, RunError, printable
+from tinydrive.data.dataset import SPLIT_ALIASES
+from tinydrive.errors import DatasetError, ModelError, RunError, printable
 from tinydrive.nets.io import load_weights
 from tinydrive.nets.models import MODEL_NAMES, LineNet
 from tinydrive.storage import read_bounded, read_safetensors
@@ -101,6 +102,24 @@ class Run:
             except ModelError as exc:
                 raise RunError(str(exc)) from None
         return models
+
+    def default_data(self, split: str) -> list[Path]:
+        """Return the run's own training sources that have ``split`` (what ``eval`` uses without ``--data``).
+
+        Raises:
+            DatasetError: none of them has that split.
+        """
+        want = SPLIT_ALIASES.get(split, split)
+        sources = self.meta["data"]["sources"]
+        paths = [Path(s["path"]) for s in sources if want in s.get("rows", {})]
+        if not paths:
+            raise DatasetError(f"{printable(str(self.path))}: none of the run's training sources has a {split!r} "
+                               "split; pass --data")
+        return paths
+
+    def describe(self) -> dict[str, Any]:
+        """Return what an evaluation report says about the models beyond model and seeds (nothing: float)."""
+        return {}
 
     def train_row_hashes(self) -> np.ndarray:
         """Return the hashes of the training rows (for ``--dedupe``).

@@ -8,7 +8,11 @@ same algorithm (cross-entropy, SGD with momentum, dropout 0.5):
 
 - ``fused`` (default where a C compiler works): the C kernels of
   :mod:`tinydrive.train.kernels`, many samples per thread in cache;
-- ``torch``: plain PyTorch modules and ``torch.optim.SGD``.
+- ``torch``: PyTorch, the seeds' parameters stacked and ``torch.func.vmap``
+  over their gradients (see :mod:`tinydrive.train.engines`).
+
+Both draw the same dropout masks and take the same steps up to float
+rounding; pin ``backend`` for weights reproducible across machines.
 
 See :mod:`tinydrive.train.run` for the run directory this writes.
 """
@@ -26,7 +30,6 @@ from typing import Any, Callable
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from tinydrive import __version__
 from tinydrive.data.dataset import Dataset, Split, row_hashes
@@ -36,7 +39,8 @@ from tinydrive.nets.models import LineNet, architecture, build
 from tinydrive.progress import epoch_progress
 from tinydrive.states import STATES
 from tinydrive.train import kernels
-from tinydrive.train.augment import AugmentConfig, AugmentParams, apply_augment, draw_augment
+from tinydrive.train.engines import ENGINES
+from tinydrive.train.augment import AugmentConfig, draw_augment
 from tinydrive.train.init import INIT_POLICIES, revive_dead_units
 from tinydrive.storage import (LOCK_NAME, claim_folder, is_temp_name, read_safetensors, remove_stale_temps,
                                save_safetensors, write_json)
@@ -174,131 +178,6 @@ def backend_reason(engine: str, asked: str) -> str:
 
 
 # --------------------------------------------------------------------------
-# engines: one step of SGD for every seed
-
-
-class _FusedEngine:
-    def __init__(self, model: str, initial: list[LineNet], schedule: Schedule, threads: int):
-        self.model, self.schedule, self.threads = model, schedule, threads
-        self.net = kernels.FusedNet(model)
-        self.params = [self.net.from_module(net) for net in initial]
-        self.velocity = [np.zeros_like(p) for p in self.params]
-        self.transposed = [self.net.transpose(p) for p in self.params]
-
-    def start(self, batches: list[tuple[np.ndarray, AugmentParams, np.ndarray]], lr: float,
-              dropout_seeds: list[int]) -> kernels.PendingStep:
-        sch = self.schedule
-        # Augmentation runs inside the kernel threads, from the uint8 lines.
-        work = [kernels.Batch(labels=y, lines=lines, aug=aug.packed(), noise_seed=aug.noise_seed)
-                for lines, aug, y in batches]
-        return self.net.sgd_step(self.params, self.velocity, self.transposed, work, sch.dropout, dropout_seeds, lr,
-                                 sch.momentum, sch.weight_decay, sch.nesterov, self.threads)
-
-    def modules(self) -> list[LineNet]:
-        return [self.net.to_module(p, build(self.model)).eval() for p in self.params]
-
-    def logits(self, lines: np.ndarray) -> list[np.ndarray]:
-        x = lines.astype(np.float32) / 255.0
-        return [self.net.forward(p, x, self.threads) for p in self.params]
-
-    def state(self) -> list[tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]]:
-        out = []
-        for p, v in zip(self.params, self.velocity):
-            weights = self.net.to_module(p, build(self.model)).state_dict()
-            momentum = self.net.to_module(v, build(self.model)).state_dict()
-            out.append((weights, momentum))
-        return out
-
-    def load_state(self, state: list[tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]]) -> None:
-        for i, (weights, momentum) in enumerate(state):
-            module = build(self.model)
-            module.load_state_dict(weights)
-            self.params[i] = self.net.from_module(module)
-            module.load_state_dict(momentum)
-            self.velocity[i] = self.net.from_module(module)
-            self.transposed[i] = self.net.transpose(self.params[i])
-
-
-class _Done:
-    """A step that has already finished (the torch engine runs synchronously)."""
-
-    def __init__(self, value: tuple[list[float], list[int]]):
-        self._value = value
-
-    def result(self) -> tuple[list[float], list[int]]:
-        return self._value
-
-
-class _TorchEngine:
-    def __init__(self, model: str, initial: list[LineNet], schedule: Schedule, threads: int):
-        self.model, self.schedule = model, schedule
-        self.nets = initial
-        for net in self.nets:
-            for module in net.classifier:
-                if isinstance(module, torch.nn.Dropout):
-                    module.p = schedule.dropout
-        self.optimizers = [
-            torch.optim.SGD(net.parameters(), lr=schedule.lr, momentum=schedule.momentum,
-                            nesterov=schedule.nesterov, weight_decay=schedule.weight_decay)
-            for net in self.nets
-        ]
-
-    def start(self, batches: list[tuple[np.ndarray, AugmentParams, np.ndarray]], lr: float,
-              dropout_seeds: list[int]) -> "_Done":
-        losses, correct = [], []
-        for net, opt, (lines, aug, y), dseed in zip(self.nets, self.optimizers, batches, dropout_seeds):
-            x = apply_augment(lines, aug)
-            net.train()
-            target = torch.from_numpy(y.astype(np.int64))
-            with torch.random.fork_rng(devices=[]):
-                torch.manual_seed(dseed)
-                logits = net(torch.from_numpy(x).unsqueeze(1))
-            loss = F.cross_entropy(logits, target)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            for group in opt.param_groups:
-                group["lr"] = lr
-            opt.step()
-            losses.append(loss.item() * len(y))
-            correct.append(int((logits.argmax(1) == target).sum()))
-        return _Done((losses, correct))
-
-    def modules(self) -> list[LineNet]:
-        out = []
-        for net in self.nets:
-            copy = build(self.model)
-            copy.load_state_dict(net.state_dict())
-            out.append(copy.eval())
-        return out
-
-    @torch.no_grad()
-    def logits(self, lines: np.ndarray) -> list[np.ndarray]:
-        x = torch.from_numpy(lines.astype(np.float32) / 255.0).unsqueeze(1)
-        out = []
-        for net in self.nets:
-            net.eval()
-            out.append(net(x).numpy())
-        return out
-
-    def state(self) -> list[tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]]:
-        out = []
-        for net, opt in zip(self.nets, self.optimizers):
-            names = dict(net.named_parameters())
-            momentum = {}
-            for key, param in names.items():
-                buf = opt.state.get(param, {}).get("momentum_buffer")
-                momentum[key] = buf.clone() if buf is not None else torch.zeros_like(param)
-            out.append(({k: v.clone() for k, v in net.state_dict().items()}, momentum))
-        return out
-
-    def load_state(self, state: list[tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]]) -> None:
-        for net, opt, (weights, momentum) in zip(self.nets, self.optimizers, state):
-            net.load_state_dict(weights)
-            for key, param in net.named_parameters():
-                opt.state[param]["momentum_buffer"] = momentum[key].clone()
-
-
-# --------------------------------------------------------------------------
 # the trainer
 
 
@@ -431,8 +310,7 @@ class Trainer:
         if config.init == "revive" and not (stored and stored.meta.get("epochs_done", 0) > 0):
             for seed, net in zip(config.seeds, initial):
                 self.revived[str(seed)] = revive_dead_units(net, self.split.lines, seed)
-        engine_cls = _FusedEngine if self.backend == "fused" else _TorchEngine
-        self.engine = engine_cls(config.model, initial, config.schedule, self.threads)
+        self.engine = ENGINES[self.backend](config.model, initial, config.schedule, self.threads)
         self.rngs = [np.random.Generator(np.random.PCG64(seed)) for seed in config.seeds]
         if stored is not None:
             self._resume(stored)

@@ -27,7 +27,10 @@ The same configuration and seed give byte-identical files.
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
+import json
+import logging
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -35,21 +38,29 @@ import numpy as np
 
 from tinydrive import __version__
 from tinydrive.data.dataset import Dataset, Split
+from tinydrive.data.published import DEFAULT_TRAIN_SETS, published_set, published_sets_available
 from tinydrive.data.lut import apply_published_lut
 from tinydrive.data.writer import write_dataset
 from tinydrive.errors import ConfigError, SimError
-from tinydrive.expert.drive import DriveConfig, ExpertDrive
+from tinydrive.loop.drive import DriveConfig, ExpertDrive
 from tinydrive.sim.track import PIECE_STATES, circuit_by_name
 from tinydrive.sim.world import MAX_CARS, VectorWorld, WorldConfig
 from tinydrive.states import NUM_STATES, STATES
 from tinydrive.storage import require_new_output, staged_directory, write_atomic, write_json
+from tinydrive.paths import data_dir
 from tinydrive.validate import check_int, check_seed
+
+log = logging.getLogger("tinydrive")
 
 _SPLITS = ("training", "test")
 #: Upper bounds of the sizes a user types (a set of 7 x 100,000 frames is 700,000 files, ~15 times Dset-All).
 MAX_PER_CLASS = 100_000
 MAX_STRIDE = 1000
 MAX_STEPS = 1_000_000
+
+
+#: Where the state folders of a generated set come from: the map (truth) or the expert.
+LABELS = ("truth", "expert")
 
 
 @dataclass(frozen=True)
@@ -84,7 +95,7 @@ class GenerateConfig:
     def __post_init__(self) -> None:
         check_int(self.per_class, "per_class", 1, MAX_PER_CLASS)
         check_int(self.test_per_class, "test_per_class", 0, MAX_PER_CLASS)
-        if self.label not in ("truth", "expert"):
+        if self.label not in LABELS:
             raise ConfigError(f"label = {self.label!r}: expected 'truth' or 'expert'")
         check_seed(self.seed, "seed")
         check_int(self.cars, "cars", 1, MAX_CARS)
@@ -197,7 +208,7 @@ def _generate_into(config: GenerateConfig, name: str, folder: Path, progress) ->
             frames[rows] = np.arange(rows.size)
         g.columns["frame"] = frames
         splits[split_name] = Split(g.lines, g.states, [""] * len(g.states), frames)
-    summary = {"tinydrive": __version__, "config": _jsonable(asdict(config)),
+    summary = {"tinydrive": __version__, "config": asdict(config),
                "counts": {n: s.counts() for n, s in splits.items()},
                "expert_agreement": {n: float(np.mean(generated[n].columns["truth"] == generated[n].columns["expert"]))
                                     for n in splits},
@@ -222,33 +233,67 @@ def _generate_into(config: GenerateConfig, name: str, folder: Path, progress) ->
     return summary
 
 
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    return obj
-
-
 #: The simulated stand-ins for the published training sets: (name, exposure ms, seed).
 SIM_SETS = (("Dset-2.0", 2.0, 10), ("Dset-1.5", 1.5, 11), ("Dset-1.0", 1.0, 12))
+
+
+#: The sources whose code decides what a generated set holds (the cache key of the simulated sets).
+GENERATION_SOURCES = ("sim", "expert", "loop/drive.py", "loop/generate.py", "data/lut.py", "data/writer.py",
+                      "data/dataset.py", "states.py")
+
+
+def sim_sets_key(configs: list[GenerateConfig], package: Path | None = None) -> str:
+    """Return the cache key of simulated sets: a hash of their configurations and of the generating code.
+
+    Any change to the world, the cameras, the expert or the writer (a new
+    camera model, another circuit file) gives a new key, so a cached set is
+    never one an older simulator made. ``package``: the tinydrive source
+    folder to hash (default: this installation's).
+    """
+    package = Path(package) if package is not None else Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256()
+    digest.update(json.dumps([asdict(c) for c in configs], sort_keys=True, default=str).encode())
+    for entry in GENERATION_SOURCES:
+        target = package / entry
+        files = sorted(p for p in target.rglob("*") if p.is_file() and p.suffix in (".py", ".yaml", ".json")) \
+            if target.is_dir() else [target]
+        for file in files:
+            digest.update(file.relative_to(package).as_posix().encode() + b"\0" + file.read_bytes() + b"\0")
+    return digest.hexdigest()[:16]
 
 
 def default_sim_sets(root: str | Path | None = None, progress=None) -> list[Path]:
     """Simulated Dset-2.0/1.5/1.0-like sets with the default configuration, generated once and cached.
 
-    They live under ``root`` (default ``$TINYDRIVE_CACHE/sim-sets/<version>``);
-    each is generated like ``tinydrive sim generate`` (into a hidden sibling,
-    renamed when complete), so an interrupted run never leaves half a set
-    behind. Returns their folders.
+    They live under ``root`` (default ``$TINYDRIVE_CACHE/sim-sets/<key>``,
+    :func:`sim_sets_key`: a hash of the configurations and of the code that
+    generates them); each is generated like ``tinydrive sim generate`` (into
+    a hidden sibling, renamed when complete), so an interrupted run never
+    leaves half a set behind. Returns their folders.
     """
     from tinydrive.paths import cache_dir
 
-    base = Path(root) if root is not None else cache_dir() / "sim-sets" / __version__
+    configs = [GenerateConfig(exposure_ms=exposure, seed=seed) for _, exposure, seed in SIM_SETS]
+    base = Path(root) if root is not None else cache_dir() / "sim-sets" / sim_sets_key(configs)
     paths = []
-    for name, exposure, seed in SIM_SETS:
+    for (name, _, _), config in zip(SIM_SETS, configs):
         final = base / name
         if not (final / "generate.json").is_file():
-            generate(GenerateConfig(exposure_ms=exposure, seed=seed), final, progress=progress)
+            generate(config, final, progress=progress)
         paths.append(final)
     return paths
+
+
+def default_training_sets(sim: bool = False, progress=None) -> list[Path]:
+    """Return the training sets ``tinydrive train`` uses without ``--data``.
+
+    The published Dset-2.0, Dset-1.5 and Dset-1.0 from :func:`tinydrive.paths.data_dir`
+    when they are all there and ``sim`` is False; else the simulated
+    stand-ins of :func:`default_sim_sets` (saying why on the ``tinydrive`` logger).
+    """
+    if not sim:
+        if published_sets_available():
+            return [published_set(name) for name in DEFAULT_TRAIN_SETS]
+        log.warning("the published datasets are not in %s (set TINYDRIVE_DATA): training on simulated "
+                    "Dset-2.0/1.5/1.0-like sets from the built-in track world instead", data_dir())
+    return default_sim_sets(progress=progress)

@@ -1,0 +1,31 @@
+"""Where the published recordings are found by default (``$TINYDRIVE_DATA``, see :func:`tinydrive.paths.data_dir`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from tinydrive.errors import DatasetError
+from tinydrive.paths import data_dir
+
+#: The three published training sets the paper combines (Dset-All without the I-sets).
+DEFAULT_TRAIN_SETS = ("Dset-2.0", "Dset-1.5", "Dset-1.0")
+
+
+def published_set(name: str, root: str | Path | None = None) -> Path:
+    """Return the archive (``NAME.tar.gz``) or folder (``NAME/``) of a published set in ``root`` (default: the data folder).
+
+    Raises:
+        DatasetError: neither is there (the message says where it looked and how to point elsewhere).
+    """
+    root = Path(root) if root is not None else data_dir()
+    for candidate in (root / f"{name}.tar.gz", root / name):
+        if candidate.exists():
+            return candidate
+    raise DatasetError(f"no --data given and {name} was not found in {root} (looked for {name}.tar.gz and "
+                       f"{name}/); set TINYDRIVE_DATA to the folder holding the published datasets, or pass --data")
+
+
+def published_sets_available(names: tuple[str, ...] = DEFAULT_TRAIN_SETS, root: str | Path | None = None) -> bool:
+    """Return whether every set of ``names`` is in ``root`` (default: the data folder)."""
+    root = Path(root) if root is not None else data_dir()
+    return all((root / f"{n}.tar.gz").exists() or (root / n).exists() for n in names)
