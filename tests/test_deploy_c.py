@@ -63,4 +63,10 @@ def test_generated_c_equals_the_engine_on_the_whole_dset10_test_set(name, scheme
     expected = run_int8(q, test.lines)
     assert np.array_equal(out[:, :7], expected)
     assert np.array_equal(out[:, 7].astype(np.int64), expected.argmax(axis=1))
-    assert module.flash_bytes == q.weight_bytes()
+    # the flash figure is what the compiler lays out: the sizes of the module's read-only symbols
+    obj = tmp_path / "module.o"
+    subprocess.run(["gcc", "-std=c99", "-O2", "-c", str(module.source), "-o", str(obj)], check=True)
+    listing = subprocess.run(["nm", "-S", str(obj)], capture_output=True, text=True, check=True).stdout
+    rows = [line.split() for line in listing.splitlines()]
+    read_only = [int(row[1], 16) for row in rows if len(row) == 4 and row[2] in ("r", "R")]
+    assert module.flash_bytes == sum(read_only) > 0

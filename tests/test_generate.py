@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import hashlib
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -31,8 +32,6 @@ def test_same_seed_gives_byte_identical_datasets(tmp_path):
     generate(SMALL, tmp_path / "a" / "Dset-1.0")
     generate(SMALL, tmp_path / "b" / "Dset-1.0")
     assert _digest(tmp_path / "a" / "Dset-1.0") == _digest(tmp_path / "b" / "Dset-1.0")
-    from dataclasses import replace
-
     generate(replace(SMALL, seed=6), tmp_path / "c" / "Dset-1.0")
     assert _digest(tmp_path / "a" / "Dset-1.0") != _digest(tmp_path / "c" / "Dset-1.0")
 
@@ -47,8 +46,9 @@ def test_generated_set_loads_in_the_published_layout_with_a_manifest(tmp_path):
     rows = list(csv.DictReader(open(out / "manifest.csv")))
     assert len(rows) == summary["files"] == 7 * 28
     assert {r["file"] for r in rows} == {p.relative_to(out).as_posix() for p in out.rglob("*.jpeg")}
-    for r in rows:
-        assert r["state"] == r["truth"] and float(r["exposure_ms"]) == 1.0 and r["seed"] == "5"
+    for r in rows:  # labelled by the map: every file sits in the folder of its true state
+        assert r["file"].split("/")[1] == r["state"] == r["truth"]
+        assert float(r["exposure_ms"]) == 1.0 and r["seed"] == "5"
     # the published lookup table: nothing between 95 and 187 (after JPEG, allow a little ringing)
     lines = ds.split("training").lines[:, 2:142]
     assert np.mean((lines > 100) & (lines < 180)) < 0.01
@@ -56,6 +56,14 @@ def test_generated_set_loads_in_the_published_layout_with_a_manifest(tmp_path):
     first = [r for r in rows if r["split"] == "training" and r["state"] == "Straight"]
     steps = [(int(r["car"]), int(r["step"])) for r in first]
     assert steps == sorted(steps)
+
+
+def test_label_expert_files_each_line_under_the_experts_state(tmp_path):
+    out = tmp_path / "Dset-1.0"
+    generate(replace(SMALL, label="expert", per_class=10, test_per_class=0), out)
+    rows = list(csv.DictReader(open(out / "manifest.csv")))
+    assert rows and all(r["file"].split("/")[1] == r["state"] == r["expert"] for r in rows)
+    assert load_dataset(out).split("training").counts() == {s: 10 for s in STATES}
 
 
 def test_an_existing_output_is_never_overwritten(tmp_path):
@@ -69,8 +77,6 @@ def test_an_existing_output_is_never_overwritten(tmp_path):
 
 def test_a_circuit_without_some_state_is_refused_before_simulating(tmp_path, monkeypatch):
     import yaml
-    from dataclasses import replace
-
     import tinydrive.loop.generate as record
     from tinydrive.sim.world import WorldConfig
 
@@ -94,8 +100,6 @@ def test_a_circuit_without_some_state_is_refused_before_simulating(tmp_path, mon
 
 
 def test_a_quota_the_fleet_cannot_meet_is_a_clear_error(tmp_path):
-    from dataclasses import replace
-
     with pytest.raises(SimError, match=r"short of their quota"):
         generate(replace(SMALL, max_steps=50), tmp_path / "out")
     assert not (tmp_path / "out").exists() and not (tmp_path / ".out.partial").exists()

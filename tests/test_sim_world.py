@@ -10,7 +10,9 @@ import pytest
 from tinydrive.data.lut import raw_from_recorded
 from tinydrive.data.writer import encode_line
 from tinydrive.errors import ConfigError, SimError
-from tinydrive.sim.camera import CameraConfig, SceneRanges, flicker_gain, jpeg_round_trip, published_lut
+from tinydrive.data import load_dataset
+from tinydrive.data.lut import LUT_CONSTANT_COLUMNS, LUT_KNEE, LUT_OFFSET, apply_published_lut
+from tinydrive.sim.camera import CameraConfig, SceneRanges, flicker_gain, jpeg_round_trip
 from tinydrive.sim.world import VectorWorld, WorldConfig
 from tinydrive.states import NUM_STATES, STATE_INDEX
 
@@ -91,11 +93,21 @@ def test_flicker_averages_out_over_a_full_mains_period():
     assert abs(short[0] - 1.0) > 0.015
 
 
-def test_published_lut_and_jpeg_match_the_published_files():
+def test_the_lookup_table_and_jpeg_match_the_published_files(published):
+    """The published Dset-1.0 and Dset-2.0 hold (nearly) nothing in the band the table leaves empty
+    (above LUT_KNEE + JPEG ringing, below LUT_KNEE + LUT_OFFSET): per grey level, well under a tenth of
+    the levels just below and just above it, and their edge columns are bright; what the camera writes
+    through the table has the same gap and survives the JPEG round trip."""
+    low, high = LUT_KNEE + 6, LUT_KNEE + LUT_OFFSET - 6
+    for name in ("Dset-1.0", "Dset-2.0"):
+        recorded = load_dataset(published / f"{name}.tar.gz").split("test").lines
+        levels = np.bincount(recorded[:, 2:142].ravel(), minlength=256) / recorded[:, 2:142].size
+        inside = levels[low:high].mean()
+        assert inside < 0.1 * levels[low - 30:LUT_KNEE].mean() and inside < 0.1 * levels[high:high + 30].mean()
+        assert (recorded[:, list(LUT_CONSTANT_COLUMNS)] >= 190).mean() > 0.998
     raw = np.tile(np.arange(0, 143, dtype=np.uint8), (2, 1))
-    y = published_lut(raw)
-    assert not np.any((y > 94) & (y < 188))
-    assert np.all(y[:, [0, 1, 142]] == 255)
+    y = apply_published_lut(raw)
+    assert not np.any((y > 94) & (y < 188)) and np.all(y[:, [0, 1, 142]] == 255)
     assert np.array_equal(raw_from_recorded(y)[:, 2:142], raw[:, 2:142].astype(np.float32))
     from PIL import Image
     import io

@@ -194,17 +194,15 @@ def export_c(model: QuantModel, out_dir: str | Path) -> CModule:
     arena, offsets = arena_plan(model)
     tables: list[str] = []
     calls: list[str] = []
-    flash = 0
+    flash = model.weight_bytes()  # the const tables written below, nothing else
     for i, layer in enumerate(model.layers):
         src, dst = f"arena + {offsets[i]}", f"arena + {offsets[i + 1]}"
         if layer.kind in ("conv", "dense"):
             tables.append(_array("int8_t", f"L{i}_W", layer.weight))
             tables.append(_array("int32_t", f"L{i}_B", layer.bias))
             tables.append(_array("int32_t", f"L{i}_S", layer.shift))
-            flash += layer.weight.size + 4 * (layer.bias.size + layer.shift.size)
             if model.scheme == "tflite":
                 tables.append(_array("int32_t", f"L{i}_M", layer.multiplier))
-                flash += 4 * layer.multiplier.size
         mult = f"L{i}_M" if model.scheme == "tflite" else "0"
         if layer.kind == "conv":
             out_ch, in_ch, k = layer.weight.shape

@@ -16,7 +16,7 @@ import torch
 
 from tinydrive.deploy import write_artifact
 from tinydrive.nets.models import LineNet, lines_to_input
-from tinydrive.states import LINE_WIDTH
+from tinydrive.states import LINE_WIDTH, NUM_STATES
 
 OPSET = 17
 
@@ -141,7 +141,8 @@ def qdq_onnx_bytes(model) -> bytes:
     nodes.append(helper.make_node("Identity", [x], ["logits"]))
     graph = helper.make_graph(nodes, f"tinydrive_{model.model}_int8_qdq",
                               [helper.make_tensor_value_info("line", TensorProto.FLOAT, ["batch", 1, LINE_WIDTH])],
-                              [helper.make_tensor_value_info("logits", TensorProto.FLOAT, ["batch", 7])], inits)
+                              [helper.make_tensor_value_info("logits", TensorProto.FLOAT, ["batch", NUM_STATES])],
+                              inits)
     onnx_model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)], producer_name="tinydrive")
     onnx.checker.check_model(onnx_model)
     return onnx_model.SerializeToString()

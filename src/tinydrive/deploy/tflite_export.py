@@ -28,7 +28,7 @@ import numpy as np
 from tinydrive.deploy import write_artifact
 from tinydrive.errors import ModelError
 from tinydrive.quant.model import QuantModel
-from tinydrive.states import LINE_WIDTH
+from tinydrive.states import LINE_WIDTH, NUM_STATES
 
 
 def _vector(builder, start_fn, values, prepend):
@@ -238,7 +238,7 @@ def run_tflm(model_bytes: bytes, lines: np.ndarray) -> np.ndarray:
     from tflite_micro.python.tflite_micro import runtime
 
     interp = runtime.Interpreter.from_bytes(model_bytes)
-    out = np.empty((len(lines), 7), dtype=np.int8)
+    out = np.empty((len(lines), NUM_STATES), dtype=np.int8)
     for i, line in enumerate(np.asarray(lines)):
         interp.set_input((line.astype(np.int16) - 128).astype(np.int8).reshape(1, 1, LINE_WIDTH, 1), 0)
         interp.invoke()
@@ -260,7 +260,7 @@ def run_litert(model_bytes: bytes, lines: np.ndarray, reference_kernels: bool = 
     interp.allocate_tensors()
     inp = interp.get_input_details()[0]["index"]
     outp = interp.get_output_details()[0]["index"]
-    out = np.empty((len(lines), 7), dtype=np.int8)
+    out = np.empty((len(lines), NUM_STATES), dtype=np.int8)
     for i, line in enumerate(np.asarray(lines)):
         interp.set_tensor(inp, (line.astype(np.int16) - 128).astype(np.int8).reshape(1, 1, LINE_WIDTH, 1))
         interp.invoke()

@@ -43,7 +43,7 @@ import numpy as np
 
 from tinydrive.data.lut import raw_from_recorded
 from tinydrive.errors import ConfigError, SimError
-from tinydrive.states import LINE_WIDTH, STATE_INDEX
+from tinydrive.states import LINE_WIDTH, NUM_STATES, STATE_INDEX
 
 CROSSING = STATE_INDEX["Crossing"]
 END = STATE_INDEX["EndSpeedLimit"]
@@ -80,8 +80,6 @@ class CVAConfig:
         white_margin_px: white must lie this close outside a stripe.
         narrow_px, wide_px: stripe width ranges (inclusive).
         vote_frames: length of the majority vote.
-        direct_track_states: changes between Straight, LeftTurn and RightTurn
-            take effect at once, without the vote.
         half_width_px: half the track interior in pixels (78 px / 2, spec section 2).
         turn_offset_px: from the one visible (outer) boundary to the centreline
             in a turn; the scan line cuts the curved band obliquely, so this is
@@ -114,7 +112,6 @@ class CVAConfig:
     narrow_px: tuple[int, int] = (5, 11)
     wide_px: tuple[int, int] = (12, 22)
     vote_frames: int = 3
-    direct_track_states: bool = True
     half_width_px: float = 39.0
     turn_offset_px: float = 47.0
     crossing_memory_frames: int = 100
@@ -402,11 +399,10 @@ class CVA:
         self.history = np.roll(self.history, -1, axis=1)
         self.history[:, -1] = dec
         voted = _majority(self.history)
-        if self.config.direct_track_states:
-            # between Straight and the turns the boundaries alone decide, frame by
-            # frame: they do not flicker, and a vote would only add lag
-            direct = np.isin(dec, _TRACK) & np.isin(prev, _TRACK)
-            voted = np.where(direct, dec, voted)
+        # between Straight and the turns the boundaries alone decide, frame by
+        # frame: they do not flicker, and a vote would only add lag
+        direct = np.isin(dec, _TRACK) & np.isin(prev, _TRACK)
+        voted = np.where(direct, dec, voted)
         out = np.where(voted == LOST, prev, voted)
         # a crossing that goes on too long is not one: the track is lost
         out = np.where((out == CROSSING) & (self.crossing_frames >= self.config.crossing_max_frames), LOST, out)
@@ -436,7 +432,7 @@ class CVA:
 def _majority(history: np.ndarray) -> np.ndarray:
     """Most frequent state per row, ignoring LOST; ties go to the most recent; all LOST gives LOST."""
     n, v = history.shape
-    counts = np.zeros((n, 7), dtype=np.int64)
+    counts = np.zeros((n, NUM_STATES), dtype=np.int64)
     for j in range(v):
         h = history[:, j]
         ok = h >= 0

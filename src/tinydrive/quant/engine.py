@@ -15,7 +15,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from tinydrive.errors import ModelError
 from tinydrive.quant.arith import multiply_by_quantized_multiplier, rounding_shift
 from tinydrive.quant.model import QLayer, QuantModel
-from tinydrive.states import LINE_WIDTH
+from tinydrive.states import LINE_WIDTH, NUM_STATES
 
 
 def quantize_input(lines: np.ndarray) -> np.ndarray:
@@ -106,7 +106,7 @@ def run(model: QuantModel, lines: np.ndarray, batch_size: int = 8192) -> np.ndar
             else:
                 raise ModelError(f"{model.model}: layer kind {layer.kind!r} is not supported by the int8 engine")
         out.append(q.reshape(q.shape[0], -1))
-    return np.concatenate(out).astype(np.int8) if out else np.zeros((0, 7), np.int8)
+    return np.concatenate(out).astype(np.int8) if out else np.zeros((0, NUM_STATES), np.int8)
 
 
 def predict(model: QuantModel, lines: np.ndarray) -> np.ndarray:

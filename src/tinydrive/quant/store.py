@@ -30,7 +30,7 @@ from tinydrive.quant.model import SCHEMES, QuantModel
 from tinydrive.quant.quantize import QuantConfig, quantize
 from tinydrive.states import STATES
 from tinydrive.storage import read_bounded, require_new_output, staged_directory, write_json
-from tinydrive.train.run import Run, load_run
+from tinydrive.train.run import Run, RunRecord, load_run
 from tinydrive.validate import Fields, parse_json
 
 QUANT_FORMAT_RUN = "tinydrive-quantized-run/1"
@@ -123,21 +123,8 @@ def read_quant_meta(path: str | Path) -> dict[str, Any]:
 
 
 @dataclass
-class QuantRun:
+class QuantRun(RunRecord):
     """A quantized run directory read back (the int8 twin of :class:`tinydrive.train.Run`)."""
-
-    path: Path
-    meta: dict[str, Any]
-
-    @property
-    def model(self) -> str:
-        """The network's name."""
-        return self.meta["model"]
-
-    @property
-    def seeds(self) -> list[int]:
-        """The seeds quantized."""
-        return [int(s) for s in self.meta["seeds"]]
 
     @property
     def scheme(self) -> str:

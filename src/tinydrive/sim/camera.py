@@ -31,7 +31,6 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from tinydrive.data.lut import apply_published_lut
 from tinydrive.errors import ConfigError
 from tinydrive.states import LINE_WIDTH
 
@@ -262,12 +261,7 @@ def expose(irradiance: np.ndarray, exposure_ms: np.ndarray, light_dn_per_ms: np.
     return out
 
 
-# ---------------------------------------------------------------------- published recordings
-
-def published_lut(raw: np.ndarray) -> np.ndarray:
-    """Apply the published recordings' contrast table (see :mod:`tinydrive.data.lut`)."""
-    return apply_published_lut(raw)
-
+# ---------------------------------------------------------------------- stored files
 
 def jpeg_round_trip(lines: np.ndarray, quality: int = 75) -> np.ndarray:
     """Encode each 143 x 1 line as a JPEG (PIL, default quality 75) and decode it again."""
@@ -283,23 +277,4 @@ def jpeg_round_trip(lines: np.ndarray, quality: int = 75) -> np.ndarray:
     return out
 
 
-@dataclass(frozen=True)
-class OutputConfig:
-    """How recorded lines leave the camera: raw, or like the published files.
-
-    ``published_lut`` applies the lookup table of the published sets;
-    ``jpeg`` round-trips each line through JPEG quality 75 (as every
-    published file is). Both are off on the fast path.
-    """
-
-    published_lut: bool = False
-    jpeg: bool = False
-
-    def apply(self, raw: np.ndarray) -> np.ndarray:
-        """Return the lines as they would be stored."""
-        out = published_lut(raw) if self.published_lut else raw
-        return jpeg_round_trip(out) if self.jpeg else out
-
-
-__all__ = ["CameraConfig", "SceneRanges", "Sensor", "OutputConfig", "expose", "published_lut",
-           "jpeg_round_trip", "psf_weights", "blur", "flicker_gain", "SENSOR_PIXELS"]
+__all__ = ["CameraConfig", "SceneRanges", "Sensor", "expose", "jpeg_round_trip", "psf_weights", "blur", "flicker_gain", "SENSOR_PIXELS"]

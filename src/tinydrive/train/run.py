@@ -63,8 +63,9 @@ def weights_name(seed: int) -> str:
 
 
 @dataclass
-class Run:
-    """A run directory read back."""
+class RunRecord:
+    """A directory a command wrote (a training run, a quantized run), read back: its path and its
+    checked JSON record, which names the network and the seeds."""
 
     path: Path
     meta: dict[str, Any]
@@ -76,8 +77,13 @@ class Run:
 
     @property
     def seeds(self) -> list[int]:
-        """The seeds trained."""
-        return list(self.meta["seeds"])
+        """The seeds it holds a model of."""
+        return [int(s) for s in self.meta["seeds"]]
+
+
+@dataclass
+class Run(RunRecord):
+    """A training run directory read back."""
 
     @property
     def complete(self) -> bool:

@@ -142,7 +142,7 @@ class TrainConfig:
                 augment=AugmentConfig(**augment),
                 backend=fields.text("backend", BACKENDS, "auto"),
                 threads=fields.integer("threads", low=0, default=0),
-                init=fields.text("init", INIT_POLICIES, "torch"),
+                init=fields.text("init", INIT_POLICIES, cls.init),
                 allow_missing_states=bool(data.get("allow_missing_states", False)),
             )
         except RunError as exc:
@@ -350,7 +350,7 @@ class Trainer:
         where = printable(str(self.out / RUN_JSON))
         mine = json.loads(json.dumps(self.config.to_json()))  # tuples as JSON lists, like the stored run
         for key in ("model", "seeds", "schedule", "augment", "init"):
-            if stored["config"].get(key, "torch" if key == "init" else None) != mine[key]:
+            if stored["config"].get(key, TrainConfig.init if key == "init" else None) != mine[key]:
                 raise RunError(f"{printable(str(self.out))}: cannot resume: {key} differs from the stored run "
                                f"({stored['config'].get(key)} vs {mine[key]})")
         old = [s["sha256"] for s in stored["data"]["sources"]]
