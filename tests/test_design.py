@@ -101,3 +101,21 @@ def test_every_option_of_every_command_has_a_help_text():
 
     walk(typer.main.get_command(app), "tinydrive")
     assert not missing, missing
+
+
+def test_without_the_published_data_train_says_so_and_trains_on_simulated_sets(tmp_path, monkeypatch, capsys):
+    """The default-data choice lives in the library (loop.generate.default_training_sets); the CLI calls it."""
+    import tinydrive.loop.generate as generation
+    from tinydrive.loop.generate import generate
+
+    small = tmp_path / "sim" / "Dset-1.0"
+    generate(GenerateConfig(exposure_ms=1.0, per_class=12, test_per_class=4, cars=8, seed=1), small)
+    asked = []
+    monkeypatch.setattr(generation, "default_sim_sets", lambda progress=None: asked.append(1) or [small])
+    monkeypatch.setenv("TINYDRIVE_DATA", str(tmp_path / "nothing-here"))
+    code, out, err = run_cli(capsys, "train", "--model", "vnn1", "--seeds", "0", "--epochs", "1", "--quiet",
+                             "--out", tmp_path / "run")
+    assert code == 0, err
+    assert "the published datasets are not in" in err and "simulated" in err and asked == [1]
+    meta = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert [s["path"] for s in meta["data"]["sources"]] == [str(small)]

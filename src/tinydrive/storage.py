@@ -114,11 +114,14 @@ def ensure_directory(folder: str | Path) -> Path:
 # atomic writes
 
 
-def write_atomic(path: str | Path, data: bytes | str) -> Path:
+def write_atomic(path: str | Path, data: bytes | str, durable: bool = True) -> Path:
     """Write ``data`` to ``path`` through a temporary file and a rename; return the path.
 
     The file gets the user's umask. On any failure the temporary file is
-    removed and an existing ``path`` is left as it was.
+    removed and an existing ``path`` is left as it was. ``durable`` flushes
+    the file to the disk before the rename (off for the thousands of small
+    files of a dataset written into a staged folder, which is made durable
+    as a whole by its final rename).
 
     Raises:
         StorageError: the disk is full or read-only, or the folder cannot be made.
@@ -133,7 +136,8 @@ def write_atomic(path: str | Path, data: bytes | str) -> Path:
             view = memoryview(payload)
             while view:
                 view = view[os.write(fd, view):]
-            os.fsync(fd)
+            if durable:
+                os.fsync(fd)
         finally:
             os.close(fd)
         os.replace(tmp, path)

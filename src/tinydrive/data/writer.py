@@ -15,6 +15,7 @@ from PIL import Image
 from tinydrive.data.dataset import Dataset, Split
 from tinydrive.errors import ConfigError, DatasetError
 from tinydrive.states import LINE_WIDTH, STATES
+from tinydrive.storage import write_atomic
 
 #: PIL's default JPEG quality, which the published files were saved with.
 JPEG_QUALITY = 75
@@ -85,7 +86,6 @@ def write_dataset(dataset: Dataset, root: str | Path, keep_names: bool = True,
         raise DatasetError(
             f"{root}: {len(existing)} file(s) already exist; refusing to overwrite (first: {existing[0]})"
         )
-    for path, line in plan:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_bytes(encode_line(line, quality))
+    for path, line in plan:  # a file appears under its name only when complete
+        write_atomic(path, encode_line(line, quality), durable=False)
     return [p for p, _ in plan]
