@@ -145,6 +145,14 @@ class SceneRanges:
         light_step_per_frame: chance per frame of an abrupt light step.
         light_step_factor: range of the step's factor (spec 5: x0.7-1.3).
         floor_drift_per_frame: std of the floor reflectance random walk per frame.
+        camera_height_m, lookahead_m: per-car camera mounting (height above
+            the floor, distance ahead of the scan line: the pitch), drawn per
+            session across a fleet; None keeps the :class:`CameraConfig`'s for
+            every car. The car's controller keeps the nominal calibration.
+        spot_probability: chance a session has a drifting spot light (a bright
+            band, from a lamp's reflection or a sunbeam).
+        spot_gain, spot_width_px: its extra brightness (fraction of the light
+            level at its peak) and FWHM.
     """
 
     light_dn_per_ms: tuple[float, float] = (85.0, 125.0)
@@ -162,16 +170,25 @@ class SceneRanges:
     light_step_per_frame: float = 0.0005
     light_step_factor: tuple[float, float] = (0.7, 1.3)
     floor_drift_per_frame: float = 0.002
+    camera_height_m: tuple[float, float] | None = None
+    lookahead_m: tuple[float, float] | None = None
+    spot_probability: float = 0.0
+    spot_gain: tuple[float, float] = (0.3, 1.0)
+    spot_width_px: tuple[float, float] = (15.0, 50.0)
 
     def __post_init__(self) -> None:
         limits = {"light_dn_per_ms": (1.0, 5000.0), "floor_reflectance": (0.0, 1.0),
                   "tape_reflectance": (0.0, 1.0), "vignetting_quad": (-0.5, 0.95),
                   "vignetting_tilt": (-0.5, 0.5), "psf_sigma_px": (0.05, 3.0), "gradient_linear": (-0.5, 0.5),
                   "gradient_quad": (-0.5, 0.5), "shadow_depth": (0.0, 0.95), "shadow_width_px": (1.0, 200.0),
-                  "flicker_depth": (0.0, 0.5), "light_step_factor": (0.1, 10.0)}
+                  "flicker_depth": (0.0, 0.5), "light_step_factor": (0.1, 10.0), "spot_gain": (0.0, 5.0),
+                  "spot_width_px": (1.0, 200.0)}
         for name, (lo, hi) in limits.items():
             _span(name, getattr(self, name), lo, hi)
-        for name in ("shadow_probability", "light_step_per_frame"):
+        for name, (lo, hi) in {"camera_height_m": (0.05, 1.0), "lookahead_m": (0.05, 2.0)}.items():
+            if getattr(self, name) is not None:
+                _span(name, getattr(self, name), lo, hi)
+        for name in ("shadow_probability", "light_step_per_frame", "spot_probability"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ConfigError(f"SceneRanges.{name} = {getattr(self, name)!r}: expected a probability 0..1")
 

@@ -231,19 +231,36 @@ class VectorWorld:
         self.expert_sensor = Sensor.draw(rng, n, cam)
         self.student_exposure_ms = np.full(n, self.config.student_exposure_ms, dtype=np.float32)
         self.expert_exposure_ms = np.full(n, self.config.expert_exposure_ms, dtype=np.float32)
+        # Drawn last and only when asked for, so that worlds without them keep their random stream.
+        height = np.full(n, cam.height_m)
+        self.lookahead_m = np.full(n, cam.lookahead_m)
+        if sc.camera_height_m is not None:
+            height = rng.uniform(sc.camera_height_m[0], sc.camera_height_m[1], n)
+        if sc.lookahead_m is not None:
+            self.lookahead_m = rng.uniform(sc.lookahead_m[0], sc.lookahead_m[1], n)
+        # the ground footprint of a pixel grows with the slant distance to the scan line
+        self.pixel_m = cam.pixel_m * np.hypot(height, self.lookahead_m) / cam.slant_m
+        self.spot_on = np.zeros(n, dtype=bool)
+        if sc.spot_probability > 0:
+            self.spot_on = rng.uniform(size=n) < sc.spot_probability
+            self.spot_gain = draw(sc.spot_gain) * self.spot_on
+            self.spot_sigma = draw(sc.spot_width_px) / 2.3548
+            self.spot_centre = rng.uniform(1, SENSOR_PIXELS, n).astype(np.float32)
+            self.spot_velocity = np.zeros(n, dtype=np.float32)
         return self.observe()
 
     # ------------------------------------------------------------------ rendering
 
     def _scan_points(self) -> tuple[np.ndarray, np.ndarray]:
         """Floor-map cell coordinates (col, row) of every subsample of every car's scan line."""
-        la = self.config.camera.lookahead_m
+        la = self.lookahead_m
         c, s = np.cos(self.heading), np.sin(self.heading)
         x0, y0 = self._origin
         base_c = ((self.x + la * c - x0) / self._res).astype(np.float32)
         base_r = ((self.y + la * s - y0) / self._res).astype(np.float32)
-        step_c = (-s / self._res).astype(np.float32)
-        step_r = (c / self._res).astype(np.float32)
+        scale = self.pixel_m / self.config.camera.pixel_m  # this car's mounting against the nominal one
+        step_c = (-s * scale / self._res).astype(np.float32)
+        step_r = (c * scale / self._res).astype(np.float32)
         col = base_c[:, None] + step_c[:, None] * self._offsets[None, :]
         row = base_r[:, None] + step_r[:, None] * self._offsets[None, :]
         return col, row
@@ -292,6 +309,10 @@ class VectorWorld:
         if shaded.size:
             z = (self._pixel_index[None, :] - self.shadow_centre[shaded, None]) / self.shadow_sigma[shaded, None]
             irr[shaded] *= 1.0 - self.shadow_depth[shaded, None] * np.exp(-0.5 * z * z)
+        lit = np.flatnonzero(self.spot_on & (not uniform_white))
+        if lit.size:
+            z = (self._pixel_index[None, :] - self.spot_centre[lit, None]) / self.spot_sigma[lit, None]
+            irr[lit] *= 1.0 + self.spot_gain[lit, None] * np.exp(-0.5 * z * z)
         return irr
 
     def _truth(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -310,13 +331,13 @@ class VectorWorld:
         of its stripes (3 of StartSpeedLimit's 5, 2 of EndSpeedLimit's 3, 1 of
         FinishLine's 2), whichever piece its centre is on.
         """
-        la = self.config.camera.lookahead_m
+        la = self.lookahead_m
         px = self.x + la * np.cos(self.heading)
         py = self.y + la * np.sin(self.heading)
         piece, s, d = self.circuit.advance(self.piece, px, py, steps=4)
         # d: the scan-line centre lies d metres left of the centreline, so the
         # centreline is d metres to its right: a larger pixel index
-        centre = self.config.camera.centre_px + d / self.config.camera.pixel_m
+        centre = self.config.camera.centre_px + d / self.pixel_m
         piece_state = self.circuit.arrays["state"][piece]
         k = self.config.camera.subsamples
         white = self._last_sums & np.uint8(15)
@@ -443,3 +464,7 @@ class VectorWorld:
         self.shadow_velocity = np.clip(self.shadow_velocity + 0.05 * rng.standard_normal(n, dtype=np.float32),
                                        -0.5, 0.5)
         self.shadow_centre = np.mod(self.shadow_centre + self.shadow_velocity, SENSOR_PIXELS + 40) - 20
+        if sc.spot_probability > 0:
+            self.spot_velocity = np.clip(self.spot_velocity + 0.05 * rng.standard_normal(n, dtype=np.float32),
+                                         -0.5, 0.5)
+            self.spot_centre = np.mod(self.spot_centre + self.spot_velocity, SENSOR_PIXELS + 40) - 20

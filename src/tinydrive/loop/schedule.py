@@ -1,0 +1,294 @@
+"""What the closed loop does, as one object a user can replace: the environments and the points.
+
+The paper's scenario (Section III-D/E, Fig. 3A): a student trained on a
+short-exposure set recorded in one session is deployed where it was never
+trained; the expert labels the frames where the two disagree; the student is
+retrained from scratch on everything so far, phase after phase.
+
+- :class:`Environment`: a world the cars drive in, as *changes* to the
+  simulator's defaults (circuit, light, shadows, spot lights, floor and tape,
+  speed, camera mounting). :meth:`Environment.world` builds the
+  :class:`~tinydrive.sim.world.WorldConfig`.
+- :class:`Point`: one point of Fig. 3A's x-axis: ``initial`` (train on the
+  initial set), ``dset-all`` (train on simulated Dset-2.0 + 1.5 + 1.0) or
+  ``collect`` (deploy, keep samples until they reach ``target`` times the
+  initial set, retrain).
+- :class:`LoopSchedule`: the initial session, the deployment environment, the
+  points; :func:`load_schedule` reads one from YAML or JSON, naming the file
+  and field of every mistake.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from tinydrive.errors import ConfigError, printable
+from tinydrive.sim.camera import SceneRanges
+from tinydrive.sim.track import circuit_by_name
+from tinydrive.sim.world import WorldConfig
+
+#: The kinds of point a schedule may hold.
+POINT_KINDS = ("initial", "dset-all", "collect")
+
+Span = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Environment:
+    """A world for the loop, as changes to the simulator's defaults (None keeps the default).
+
+    Attributes:
+        circuit: a built-in circuit name or a circuit file.
+        light_dn_per_ms: the light level range (a fixed level: low == high).
+        light_step_per_frame: chance per frame of an abrupt light change.
+        shadow_probability, shadow_depth: sessions with a drifting soft shadow, and how deep.
+        spot_probability, spot_gain: sessions with a drifting spot light, and how bright.
+        floor_reflectance, tape_reflectance: the floor and the tape, relative to white track.
+        speed_m_s: the car's speed outside speed-limit zones (half of it inside).
+        camera_height_m, lookahead_m: camera mounting across the fleet (height, pitch).
+    """
+
+    circuit: str | None = None
+    light_dn_per_ms: Span | None = None
+    light_step_per_frame: float | None = None
+    shadow_probability: float | None = None
+    shadow_depth: Span | None = None
+    spot_probability: float | None = None
+    spot_gain: Span | None = None
+    floor_reflectance: Span | None = None
+    tape_reflectance: Span | None = None
+    speed_m_s: float | None = None
+    camera_height_m: Span | None = None
+    lookahead_m: Span | None = None
+
+    def changes(self) -> dict[str, Any]:
+        """Return the fields that change the default world."""
+        return {k: v for k, v in asdict(self).items() if v is not None}
+
+    def world(self, base: WorldConfig | None = None) -> WorldConfig:
+        """Return the world these changes make of ``base`` (default: the simulator's defaults).
+
+        Raises:
+            ConfigError: a value the simulator refuses (it names the field).
+        """
+        base = base or WorldConfig()
+        scene_changes = {k: v for k, v in self.changes().items() if k in SceneRanges.__dataclass_fields__}
+        world = base.with_scene(replace(base.scene, **scene_changes))
+        if self.circuit is not None:
+            world = replace(world, circuit=self.circuit)
+        if self.speed_m_s is not None:
+            world = replace(world, vehicle=replace(world.vehicle, speed_m_s=self.speed_m_s,
+                                                   limited_speed_m_s=self.speed_m_s / 2))
+        return world
+
+    def merged(self, other: "Environment") -> "Environment":
+        """Return these changes overridden by ``other``'s (for a phase that alters its environment)."""
+        return replace(self, **other.changes())
+
+    def shifts(self) -> dict[str, "Environment"]:
+        """Return each group of changes alone (circuit, light, shadows, ...), to measure them one by one."""
+        groups = {
+            "circuit": ("circuit",),
+            "light": ("light_dn_per_ms", "light_step_per_frame"),
+            "shadows": ("shadow_probability", "shadow_depth"),
+            "spot lights": ("spot_probability", "spot_gain"),
+            "floor and tape": ("floor_reflectance", "tape_reflectance"),
+            "speed": ("speed_m_s",),
+            "camera mounting": ("camera_height_m", "lookahead_m"),
+        }
+        mine = self.changes()
+        return {name: Environment(**{k: mine[k] for k in keys if k in mine})
+                for name, keys in groups.items() if any(k in mine for k in keys)}
+
+
+#: The initial session: one circuit, one light level, one speed, one camera mounting, a floor of one kind.
+INITIAL_SESSION = Environment(light_dn_per_ms=(100.0, 100.0), light_step_per_frame=0.0, shadow_probability=0.0,
+                              floor_reflectance=(0.45, 0.55))
+
+#: Where the students are deployed: another circuit, a brighter venue with changing light, shadows, another
+#: floor and tape, a faster car, cameras mounted differently across the fleet. Light is the shift tinydrive's
+#: augmentation cannot synthesise: at the student's fixed 1 ms the floor passes the lookup table's knee and
+#: the line saturates, while the expert's PID shortens its exposure (docs/loop.md, benchmarks/loop_shifts.py).
+#: Spot lights are left out: the expert itself drops to 95 % under them, and it labels what the loop keeps.
+DEPLOYMENT = Environment(circuit="deployment", light_dn_per_ms=(130.0, 320.0), light_step_per_frame=0.002,
+                         shadow_probability=0.5, shadow_depth=(0.2, 0.6), floor_reflectance=(0.2, 0.6),
+                         tape_reflectance=(0.03, 0.08), speed_m_s=1.3, camera_height_m=(0.21, 0.29),
+                         lookahead_m=(0.35, 0.45))
+
+#: The last phase alters the lighting heavily (the paper: "heavily altering the lighting conditions").
+HEAVY_LIGHT = Environment(light_dn_per_ms=(200.0, 450.0), light_step_per_frame=0.005)
+
+
+@dataclass(frozen=True)
+class Point:
+    """One point of the loop (Fig. 3A's x-axis).
+
+    Attributes:
+        name: shown in reports and used for the point's folder.
+        kind: ``initial``, ``dset-all`` or ``collect``.
+        target: for ``collect``: the samples collected so far (all phases)
+            reach ``target`` x the initial set's training lines.
+        environment: for ``collect``: changes to the deployment environment in this phase.
+    """
+
+    name: str
+    kind: str
+    target: float = 0.0
+    environment: Environment = field(default_factory=Environment)
+
+    def __post_init__(self) -> None:
+        if self.kind not in POINT_KINDS:
+            raise ConfigError(f"point {self.name!r}: kind {self.kind!r}: expected one of {', '.join(POINT_KINDS)}")
+        if self.kind == "collect" and not self.target > 0:
+            raise ConfigError(f"point {self.name!r}: target = {self.target!r}: expected a fraction above 0 of the "
+                              "initial set")
+
+
+@dataclass(frozen=True)
+class LoopSchedule:
+    """The whole scenario: initial session, deployment environment, points (see the module docstring).
+
+    Attributes:
+        initial: the environment of the initial recording session.
+        initial_exposure_ms: Cam-VNN's exposure in the initial set (and always for the student).
+        initial_per_class: training lines per state of the initial set (7,000 lines in all, as Dset-1.0).
+        deployment: the deployment environment.
+        points: in order; collect targets must increase.
+    """
+
+    initial: Environment = INITIAL_SESSION
+    initial_exposure_ms: float = 1.0
+    initial_per_class: int = 1000
+    deployment: Environment = DEPLOYMENT
+    points: tuple[Point, ...] = (
+        Point("initial", "initial"),
+        Point("dset-all", "dset-all"),
+        Point("+25%", "collect", 0.25),
+        Point("+50%", "collect", 0.50),
+        Point("+100%", "collect", 1.00, HEAVY_LIGHT),
+    )
+
+    def __post_init__(self) -> None:
+        if not self.points:
+            raise ConfigError("schedule: points: expected at least one point")
+        names = [p.name for p in self.points]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"schedule: points: names must be distinct, got {names}")
+        targets = [p.target for p in self.points if p.kind == "collect"]
+        for before, after in zip(targets, targets[1:]):
+            if not after > before:
+                raise ConfigError(f"schedule: points: collect targets must increase, got {targets}")
+        if self.points[0].kind == "collect":
+            raise ConfigError("schedule: points: the first point must train a student (initial or dset-all) "
+                              "before anything is deployed")
+
+    def environment_of(self, point: Point) -> Environment:
+        """Return where ``point`` collects: the deployment environment with the point's changes."""
+        return self.deployment.merged(point.environment)
+
+    def to_json(self) -> dict[str, Any]:
+        """Return the schedule as JSON-ready data (what :func:`schedule_from_json` reads)."""
+        return json.loads(json.dumps(asdict(self)))
+
+
+def _environment(data: Any, where: str) -> Environment:
+    if data is None:
+        return Environment()
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping of environment fields, got {type(data).__name__}")
+    known = {f.name: f for f in fields(Environment)}
+    values = {}
+    for key, value in data.items():
+        if key not in known:
+            raise ConfigError(f"{where}: unknown field {key!r}; expected one of {', '.join(known)}")
+        if isinstance(value, list):
+            if len(value) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+                raise ConfigError(f"{where}.{key} = {value!r}: expected [low, high]")
+            value = (float(value[0]), float(value[1]))
+        values[key] = value
+    environment = Environment(**values)
+    try:
+        environment.world()  # the simulator checks every value and names the field
+        if environment.circuit is not None:
+            circuit_by_name(environment.circuit)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    return environment
+
+
+def schedule_from_json(data: Any, where: str = "schedule") -> LoopSchedule:
+    """Return the schedule described by ``data`` (a mapping; missing fields take the defaults).
+
+    Raises:
+        ConfigError: an unknown field, a point of an unknown kind, targets that do not increase,
+            or a value the simulator refuses; the message names ``where`` and the field.
+    """
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
+    known = {f.name for f in fields(LoopSchedule)}
+    for key in data:
+        if key not in known:
+            raise ConfigError(f"{where}: unknown field {key!r}; expected one of {', '.join(sorted(known))}")
+    default = LoopSchedule()
+    values: dict[str, Any] = {}
+    for key in ("initial", "deployment"):
+        if key in data:
+            values[key] = _environment(data[key], f"{where}: {key}")
+    for key, kind in (("initial_exposure_ms", float), ("initial_per_class", int)):
+        if key in data:
+            value = data[key]
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or (kind is int and value != int(value)):
+                raise ConfigError(f"{where}: {key} = {value!r}: expected a number")
+            values[key] = kind(value)
+    if "points" in data:
+        raw = data["points"]
+        if not isinstance(raw, list):
+            raise ConfigError(f"{where}: points: expected a list of points")
+        points = []
+        for i, item in enumerate(raw):
+            at = f"{where}: points[{i}]"
+            if not isinstance(item, dict) or "name" not in item or "kind" not in item:
+                raise ConfigError(f"{at}: expected a mapping with 'name' and 'kind'")
+            unknown = set(item) - {"name", "kind", "target", "environment"}
+            if unknown:
+                raise ConfigError(f"{at}: unknown field(s) {', '.join(sorted(unknown))}; expected name, kind, "
+                                  "target, environment")
+            try:
+                points.append(Point(str(item["name"]), str(item["kind"]), float(item.get("target", 0.0)),
+                                    _environment(item.get("environment"), f"{at}.environment")))
+            except (TypeError, ValueError) as exc:
+                raise ConfigError(f"{at}: {exc}") from None
+        values["points"] = tuple(points)
+    try:
+        return replace(default, **values)
+    except ConfigError as exc:
+        message = str(exc).removeprefix("schedule: ")
+        raise ConfigError(f"{where}: {message}") from None
+
+
+def load_schedule(path: str | Path) -> LoopSchedule:
+    """Read a schedule from a ``.yaml``/``.yml`` or ``.json`` file.
+
+    Raises:
+        ConfigError: unreadable, not YAML/JSON, or an invalid schedule (file and field named).
+    """
+    path = Path(path)
+    where = printable(str(path))
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{where}: cannot read the schedule ({exc})") from None
+    try:
+        if path.suffix.lower() in (".yaml", ".yml"):
+            import yaml
+
+            data = yaml.safe_load(text)
+        else:
+            data = json.loads(text)
+    except Exception as exc:  # noqa: BLE001 - any parse failure is the file's fault
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ConfigError(f"{where}: not valid {path.suffix.lstrip('.') or 'JSON'} ({first})") from None
+    return schedule_from_json(data, where)
