@@ -22,6 +22,7 @@ import typer
 from tinydrive.deploy.export import ExportFormat
 from tinydrive.errors import ConfigError, TinydriveError, printable
 from tinydrive.loop.generate import LABELS
+from tinydrive.loop.rules import RULES
 from tinydrive.nets.models import MODEL_NAMES
 from tinydrive.quant.model import SCHEMES
 from tinydrive.quant.quantize import CALIBRATIONS
@@ -42,6 +43,7 @@ Backend = _choices("Backend", BACKENDS)
 Scheme = _choices("Scheme", SCHEMES)
 Calibration = _choices("Calibration", CALIBRATIONS)
 Label = _choices("Label", LABELS)
+Rule = _choices("Rule", RULES)
 
 app = typer.Typer(
     help="tinydrive: tiny CNNs that drive a line-scan mini-vehicle robustly.",
@@ -57,6 +59,9 @@ app.add_typer(sim_app, name="sim")
 expert_app = typer.Typer(help="The handcrafted expert (CVA): its accuracy on recordings and on the track.",
                          no_args_is_help=True)
 app.add_typer(expert_app, name="expert")
+loop_app = typer.Typer(help="The closed imitation loop: deploy, keep what the expert labels differently, retrain. "
+                       "`tinydrive loop --out RUN` runs it; `loop report RUN`, `loop export RUN` read it.")
+app.add_typer(loop_app, name="loop")
 
 _state = {"debug": bool(os.environ.get("TINYDRIVE_DEBUG"))}
 
@@ -487,6 +492,112 @@ def expert_stream(
                f"{100 * score.accuracy:.2f} %")
     for state, recall in score.per_state().items():
         typer.echo(f"  {state:<16} {'-' if recall is None else f'{100 * recall:.2f} %'}")
+
+
+# --------------------------------------------------------------------------
+# loop
+
+
+def _parse_models(text: str) -> tuple[str, ...]:
+    names = tuple(n.strip().lower() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in MODEL_NAMES]
+    if unknown or not names:
+        raise ConfigError(f"--models {text!r}: expected comma-separated names of {', '.join(MODEL_NAMES)}")
+    return names
+
+
+@loop_app.callback(invoke_without_command=True)
+def loop_run(
+    ctx: typer.Context,
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="The loop's run directory (new)."),
+    resume: Optional[Path] = typer.Option(None, "--resume", help="Continue the loop run in this directory, with "
+                                          "the configuration it was started with."),
+    models: str = typer.Option(",".join(MODEL_NAMES), "--models", help="Networks trained and evaluated at every "
+                               "point (comma-separated)."),
+    deploy: Model = typer.Option("vnn4", "--deploy", help="The network whose int8 model drives the collection."),
+    seeds: str = typer.Option("0,1,2", "--seeds", help="Comma-separated seeds, one student each."),
+    no_augment: bool = typer.Option(False, "--no-augment", help="Train every student on the lines as recorded."),
+    epochs: Optional[int] = typer.Option(None, "--epochs", help="Override the training schedule's epochs."),
+    cars: int = typer.Option(64, "--cars", help="Fleet size while collecting."),
+    rule: Rule = typer.Option("disagreement", "--rule", help="Which frames to keep."),
+    schedule: Optional[Path] = typer.Option(None, "--schedule", help="A loop schedule (.yaml/.json) replacing the "
+                                            "default scenario."),
+    data: Optional[list[Path]] = typer.Option(None, "--data", "-d", help="Published sets whose test splits are "
+                                              "also evaluated at every point; repeat for several."),
+    seed: int = _seed_option("the loop"),
+    quiet: bool = _quiet_option(),
+) -> None:
+    """Run the closed imitation loop (the paper's Fig. 3A) into a run directory."""
+    if ctx.invoked_subcommand is not None:
+        return
+    from tinydrive.loop.imitation import ImitationLoop, LoopConfig, read_manifest
+    from tinydrive.loop.schedule import LoopSchedule, load_schedule, schedule_from_json
+    from tinydrive.storage import check_output_path
+
+    if (out is None) == (resume is None):
+        raise typer.BadParameter("give --out RUN for a new loop or --resume RUN to continue one")
+    folder = check_output_path(out or resume)
+    if resume is not None:
+        manifest = read_manifest(folder)
+        config = LoopConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in manifest["config"].items()})
+        plan = schedule_from_json(manifest["schedule"], str(folder / "loop.json"))
+        paths = [Path(p) for p in manifest.get("data", [])]
+    else:
+        config = LoopConfig(models=_parse_models(models), deployed=deploy.value, seeds=_parse_seeds(seeds),
+                            augment=not no_augment, epochs=epochs, cars=cars, rule=rule.value, seed=seed)
+        plan = load_schedule(schedule) if schedule else LoopSchedule()
+        paths = list(data or [])
+    start = time.perf_counter()
+    ImitationLoop(folder, config, plan, resume=resume is not None, data=paths, progress=not quiet,
+                  on_stage=_err).run()
+    _err(f"loop done in {time.perf_counter() - start:.0f} s: {folder}")
+    _out(str(folder))
+
+
+@loop_app.command("report")
+def loop_report(
+    run_dir: Path = typer.Argument(..., metavar="RUN", help="A loop run directory."),
+    as_json: bool = _json_option(),
+) -> None:
+    """Fig. 3A and 3B (PNG) and report.md in RUN, or the figures' data as JSON."""
+    from tinydrive.loop.imitation import read_manifest, report
+
+    manifest = read_manifest(run_dir)
+    if as_json:
+        _print_json(report(manifest))
+        return
+    from tinydrive.report.loop import write_loop_report
+
+    for path in write_loop_report(run_dir, manifest):
+        _out(str(path))
+
+
+@loop_app.command("export")
+def loop_export(
+    run_dir: Path = typer.Argument(..., metavar="RUN", help="A loop run directory."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output folder (new): the set in the published layout."),
+    phase: Optional[str] = typer.Option(None, "--phase", help="Samples collected up to and including this point "
+                                        "(default: all)."),
+) -> None:
+    """Write the samples collected up to a point in the published layout (a training split, expert labels)."""
+    from tinydrive.data.writer import write_dataset
+    from tinydrive.loop.imitation import SAMPLES, read_manifest
+    from tinydrive.loop.store import SampleStore
+    from tinydrive.storage import require_new_output, staged_directory
+
+    manifest = read_manifest(run_dir)
+    names = [p["name"] for p in manifest["points"]]
+    if phase is not None and phase not in names:
+        raise ConfigError(f"--phase {phase!r}: expected one of the run's points ({', '.join(names)})")
+    upto = names if phase is None else names[:names.index(phase) + 1]
+    require_new_output(out)
+    with SampleStore(Path(run_dir) / SAMPLES) as store:
+        store.check()
+        dataset = store.dataset(upto, name=out.name)
+        with staged_directory(out) as partial:
+            write_dataset(dataset, partial)
+    _err(f"wrote {len(dataset.split('training'))} samples of {', '.join(upto)} to {out}")
+    _out(str(out))
 
 
 # --------------------------------------------------------------------------

@@ -1,0 +1,398 @@
+"""The closed imitation loop (the paper's Section III-D/E, Fig. 2 and 3A).
+
+1. Train students from scratch on the initial set (and, as a second point, on
+   simulated Dset-2.0 + 1.5 + 1.0).
+2. Deploy the last point's int8 student to a fleet in the deployment
+   environment; the expert drives and labels; keep the frames a rule picks
+   (the paper: where student and expert disagree) until the samples reach a
+   target fraction of the initial set.
+3. Retrain from scratch on the initial set + everything kept so far; push; repeat.
+
+The schedule (:class:`~tinydrive.loop.schedule.LoopSchedule`) and the keep rule
+(:mod:`tinydrive.loop.rules`) are swappable objects. The run directory::
+
+    RUN/
+      loop.json                 manifest: configuration, schedule, per point its status, the
+                                time of each stage, frames visited and kept, accuracies
+      samples.sqlite            every kept frame (tinydrive.loop.store), committed per batch
+      sets/initial/             the initial set (published layout, generated once)
+      sets/deployment-test/     the deployment test set: its own sessions and seeds,
+                                labelled by the map, fixed before the loop starts
+      points/NN-NAME/MODEL/     each point's float run per network (a training run directory)
+      points/NN-NAME/MODEL-int8/  its int8 models (a quantized run directory)
+
+``--resume`` continues from it: a finished point is never redone, a training
+resumes from its checkpoint, a collection continues counting the samples
+already committed.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from tinydrive import __version__
+from tinydrive.data import LoadConfig, combine, load_dataset
+from tinydrive.data.dataset import Dataset
+from tinydrive.data.lut import apply_published_lut
+from tinydrive.errors import ConfigError, RunError, printable
+from tinydrive.loop.drive import ExpertDrive
+from tinydrive.loop.generate import GenerateConfig, default_sim_sets, generate
+from tinydrive.loop.rules import keep_rule, int8_margin
+from tinydrive.loop.schedule import LoopSchedule, Point, schedule_from_json
+from tinydrive.loop.store import SampleBatch, SampleStore
+from tinydrive.nets.models import MODEL_NAMES, architecture
+from tinydrive.quant.engine import run as run_int8
+from tinydrive.quant.quantize import QuantConfig
+from tinydrive.quant.store import load_quant_run, quantize_run
+from tinydrive.sim.world import VectorWorld
+from tinydrive.storage import claim_folder, write_json
+from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, load_run
+from tinydrive.validate import check_int, check_seed
+
+log = logging.getLogger("tinydrive")
+
+LOOP_FORMAT = "tinydrive-loop/1"
+LOOP_JSON = "loop.json"
+SAMPLES = "samples.sqlite"
+#: Fleet steps between new sessions during a collection (fresh cars, light and sensors).
+SESSION_STEPS = 1500
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """How the loop trains, deploys and collects.
+
+    Attributes:
+        models: the networks trained and evaluated at every point.
+        deployed: the network whose int8 model drives the collection.
+        seeds: one student per seed at every point.
+        augment: line-scan augmentation in every training.
+        epochs: override the default schedule's epochs (None keeps it).
+        cars: fleet size while collecting.
+        stride: look at every n-th frame of a car (5 ms frames are nearly identical).
+        rule: which frames to keep (:data:`tinydrive.loop.rules.RULES`).
+        test_per_class: frames per state of the deployment test set.
+        seed: every session's seed derives from it.
+        max_collect_steps: fleet steps a collection may take before it gives up.
+    """
+
+    models: tuple[str, ...] = MODEL_NAMES
+    deployed: str = "vnn4"
+    seeds: tuple[int, ...] = (0, 1, 2)
+    augment: bool = True
+    epochs: int | None = None
+    cars: int = 64
+    stride: int = 4
+    rule: str = "disagreement"
+    test_per_class: int = 300
+    seed: int = 0
+    max_collect_steps: int = 200_000
+
+    def __post_init__(self) -> None:
+        for name in self.models:
+            architecture(name)
+        architecture(self.deployed)
+        if self.deployed not in self.models:
+            raise ConfigError(f"deployed model {self.deployed!r}: expected one of the models trained "
+                              f"({', '.join(self.models)})")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise ConfigError(f"seeds {list(self.seeds)}: expected distinct seeds, at least one")
+        for s in self.seeds:
+            check_seed(s, "seeds")
+        check_seed(self.seed, "seed")
+        check_int(self.cars, "cars", 1, 4096)
+        check_int(self.stride, "stride", 1, 1000)
+        check_int(self.test_per_class, "test_per_class", 1, 100_000)
+        if self.epochs is not None:
+            check_int(self.epochs, "epochs", 1, 100_000)
+        keep_rule(self.rule)
+
+    def to_json(self) -> dict[str, Any]:
+        """Return the configuration as JSON-ready data."""
+        return json.loads(json.dumps(asdict(self)))
+
+
+def _slug(index: int, point: Point) -> str:
+    safe = "".join(c if c.isalnum() or c in "-_" else "" for c in point.name.replace("+", "plus-").replace("%", "pc"))
+    return f"{index:02d}-{safe or 'point'}"
+
+
+def _mean_std(values: list[float]) -> dict[str, Any]:
+    arr = np.asarray(values, dtype=np.float64)
+    return {"mean": float(arr.mean()), "std": float(arr.std(ddof=1)) if len(arr) > 1 else 0.0,
+            "per_seed": [float(v) for v in arr]}
+
+
+class ImitationLoop:
+    """Runs a :class:`LoopSchedule` into a run directory (see the module docstring).
+
+    Raises:
+        RunError: ``out`` holds something else, or (``resume``) no loop run or
+            one made with another configuration (the differences named).
+    """
+
+    def __init__(self, out: str | Path, config: LoopConfig | None = None, schedule: LoopSchedule | None = None,
+                 resume: bool = False, data: list[Path] | None = None, progress: bool = True,
+                 on_stage: Callable[[str], None] | None = None):
+        self.out = Path(out)
+        self.config = config or LoopConfig()
+        self.schedule = schedule or LoopSchedule()
+        self.data = [Path(p) for p in (data or [])]
+        self.progress = progress
+        self.on_stage = on_stage or (lambda text: log.info("%s", text))
+        self.resume = resume
+
+    # -- the manifest ------------------------------------------------------
+
+    def _start_manifest(self) -> dict[str, Any]:
+        manifest_path = self.out / LOOP_JSON
+        mine = {"config": self.config.to_json(), "schedule": self.schedule.to_json(),
+                "data": [str(p) for p in self.data]}
+        if manifest_path.is_file():
+            if not self.resume:
+                raise RunError(f"{printable(str(self.out))}: already holds a loop run; pass --resume to continue it, "
+                               "or choose another --out")
+            manifest = read_manifest(self.out)
+            differences = [key for key in mine if manifest.get(key) != mine[key]]
+            if differences:
+                detail = "; ".join(self._difference(key, manifest.get(key), mine[key]) for key in differences)
+                raise RunError(f"{printable(str(manifest_path))}: cannot resume with another configuration: {detail}")
+            return manifest
+        others = [p.name for p in self.out.iterdir() if not p.name.startswith(".")] if self.out.is_dir() else []
+        if self.resume:
+            raise RunError(f"{printable(str(self.out))}: no loop run to resume (no {LOOP_JSON})")
+        if others:
+            raise RunError(f"{printable(str(self.out))}: is not empty ({', '.join(others[:3])}) and holds no loop run; "
+                           "choose a new --out")
+        manifest = {"format": LOOP_FORMAT, "tinydrive_version": __version__, **mine, "points": [], "expert": {}}
+        write_json(manifest_path, manifest)
+        return manifest
+
+    @staticmethod
+    def _difference(key: str, old: Any, new: Any) -> str:
+        if isinstance(old, dict) and isinstance(new, dict):
+            fields = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+            return ", ".join(f"{key}.{k}: stored {old.get(k)!r}, now {new.get(k)!r}" for k in fields)
+        return f"{key}: stored {old!r}, now {new!r}"
+
+    def _save(self, manifest: dict[str, Any]) -> None:
+        write_json(self.out / LOOP_JSON, manifest)
+
+    # -- sets --------------------------------------------------------------
+
+    def _sets(self) -> dict[str, Path]:
+        sch, cfg = self.schedule, self.config
+        initial_world = sch.initial.world()
+        paths = {"initial": self.out / "sets" / "initial", "deployment-test": self.out / "sets" / "deployment-test"}
+        if not (paths["initial"] / "generate.json").is_file():
+            self.on_stage("generating the initial set")
+            generate(GenerateConfig(exposure_ms=sch.initial_exposure_ms, per_class=sch.initial_per_class,
+                                    test_per_class=cfg.test_per_class, seed=cfg.seed + 1, world=initial_world),
+                     paths["initial"])
+        if not (paths["deployment-test"] / "generate.json").is_file():
+            self.on_stage("generating the deployment test set")
+            generate(GenerateConfig(exposure_ms=sch.initial_exposure_ms, per_class=1,
+                                    test_per_class=cfg.test_per_class, seed=cfg.seed + 2,
+                                    world=sch.deployment.world()), paths["deployment-test"])
+        sim = default_sim_sets()
+        paths.update({"sim-2.0": sim[0], "sim-1.5": sim[1], "sim-1.0": sim[2]})
+        return paths
+
+    def _tests(self, sets: dict[str, Path]) -> dict[str, Any]:
+        quiet = LoadConfig(cache=False)
+        tests = {"deployment": load_dataset(sets["deployment-test"], quiet).split("test"),
+                 "sim-1.0": load_dataset(sets["sim-1.0"]).split("test"),
+                 "sim-2.0": load_dataset(sets["sim-2.0"]).split("test")}
+        for path in self.data:
+            dataset = load_dataset(path)
+            tests[dataset.name] = dataset.split("test")
+        return tests
+
+    # -- one point ---------------------------------------------------------
+
+    def _train(self, dataset: Dataset, folder: Path) -> dict[str, float]:
+        cfg = self.config
+        seconds = {"train": 0.0, "quantize": 0.0}
+        schedule = Schedule() if cfg.epochs is None else Schedule(epochs=cfg.epochs)
+        calibration = Dataset(dataset.name, {"training": dataset.split("training")}, dataset.sources)
+        for model in cfg.models:
+            run_dir, int8_dir = folder / model, folder / f"{model}-int8"
+            start = time.perf_counter()
+            train_config = TrainConfig(model=model, seeds=cfg.seeds, schedule=schedule,
+                                       augment=AugmentConfig(enabled=cfg.augment))
+            done = (run_dir / "run.json").is_file() and load_run(run_dir).complete
+            run = load_run(run_dir) if done else Trainer(train_config, dataset, run_dir,
+                                                          resume=(run_dir / "run.json").is_file(),
+                                                          progress=self.progress).fit()
+            seconds["train"] += time.perf_counter() - start
+            start = time.perf_counter()
+            if not (int8_dir / "quant.json").is_file():
+                quantize_run(run, calibration, QuantConfig(scheme="tflite"), int8_dir)
+            seconds["quantize"] += time.perf_counter() - start
+        return seconds
+
+    def _evaluate(self, folder: Path, tests: dict[str, Any]) -> dict[str, Any]:
+        accuracy: dict[str, dict[str, Any]] = {name: {} for name in tests}
+        for model in self.config.models:
+            floats = load_run(folder / model).load_models()
+            int8 = load_quant_run(folder / f"{model}-int8").load_models()
+            for name, split in tests.items():
+                accuracy[name][model] = {
+                    kind: _mean_std([float((m.predict(split.lines) == split.states).mean()) for m in ms.values()])
+                    for kind, ms in (("float", floats), ("int8", int8))}
+        return accuracy
+
+    def _collect(self, index: int, point: Point, store: SampleStore, target: int, deployed_dir: Path,
+                 record: dict[str, Any], manifest: dict[str, Any]) -> None:
+        cfg, sch = self.config, self.schedule
+        int8 = load_quant_run(deployed_dir).load_models()
+        deployed = int8[min(int8)]  # the first seed's student drives the fleet's decisions
+        rule = keep_rule(cfg.rule)
+        world_config = replace(sch.environment_of(point).world(), student_exposure_ms=sch.initial_exposure_ms)
+        sessions = record.setdefault("collect_sessions", 0)
+        rng = np.random.default_rng([cfg.seed, index, sessions])
+        steps = 0
+        while store.count() < target:
+            if steps >= cfg.max_collect_steps:
+                raise RunError(f"point {point.name!r}: {store.count()} of {target} samples after "
+                               f"{cfg.max_collect_steps} fleet steps; raise max_collect_steps or cars")
+            seed = int(cfg.seed * 1_000_003 + index * 10_007 + sessions)
+            drive = ExpertDrive(VectorWorld(cfg.cars, world_config, seed=seed))
+            step = drive.reset()
+            sessions += 1
+            for t in range(SESSION_STEPS):
+                if store.count() >= target:
+                    break
+                if t % cfg.stride == 0:
+                    frame = step.frame
+                    lines = apply_published_lut(frame.student)
+                    logits = run_int8(deployed, lines)
+                    student = logits.argmax(axis=1)
+                    keep = rule(student, step.expert_state, int8_margin(logits), rng) & ~frame.off_track
+                    record["visited"] = record.get("visited", 0) + int((~frame.off_track).sum())
+                    chosen = np.flatnonzero(keep)[:max(0, target - store.count())]
+                    if chosen.size:
+                        store.add(point.name, seed, SampleBatch(
+                            lines=lines, expert_state=step.expert_state, student_state=student, truth=frame.truth,
+                            confidence=int8_margin(logits).astype(np.float64),
+                            driver=np.array(["expert"] * cfg.cars), car=np.arange(cfg.cars),
+                            step=np.full(cfg.cars, t), exposure_ms=frame.student_exposure_ms,
+                            expert_exposure_ms=frame.expert_exposure_ms,
+                            light_dn_per_ms=frame.light_dn_per_ms).select(chosen))
+                step = drive.step()
+                steps += 1
+            record["collect_sessions"] = sessions
+            record["kept"] = store.count([point.name])
+            self._save(manifest)
+
+    # -- the whole loop ----------------------------------------------------
+
+    def run(self) -> dict[str, Any]:
+        """Run (or continue) every point; return the manifest (also in ``loop.json``)."""
+        with claim_folder(self.out):
+            manifest = self._start_manifest()
+            sets = self._sets()
+            tests = self._tests(sets)
+            manifest["expert"] = {
+                "deployment": json.loads((sets["deployment-test"] / "generate.json").read_text())
+                ["expert_agreement"]["test"],
+                "sim-1.0": json.loads((sets["sim-1.0"] / "generate.json").read_text())["expert_agreement"]["test"],
+                "sim-2.0": json.loads((sets["sim-2.0"] / "generate.json").read_text())["expert_agreement"]["test"]}
+            self._save(manifest)
+            initial = load_dataset(sets["initial"], LoadConfig(cache=False))
+            initial_rows = len(initial.split("training"))
+            by_name = {p["name"]: p for p in manifest["points"]}
+            previous: Path | None = None
+            with SampleStore(self.out / SAMPLES) as store:
+                store.check()
+                for index, point in enumerate(self.schedule.points):
+                    folder = self.out / "points" / _slug(index, point)
+                    record = by_name.get(point.name)
+                    if record is None:
+                        record = {"name": point.name, "kind": point.kind, "folder": str(folder.relative_to(self.out)),
+                                  "status": "running", "seconds": {}, "visited": 0, "kept": 0}
+                        manifest["points"].append(record)
+                        by_name[point.name] = record
+                    if record["status"] == "complete":
+                        previous = folder / f"{self.config.deployed}-int8"
+                        continue
+                    seconds = record["seconds"]
+                    if point.kind == "initial":
+                        dataset = initial
+                    elif point.kind == "dset-all":
+                        dataset = combine([load_dataset(sets[k]) for k in ("sim-2.0", "sim-1.5", "sim-1.0")],
+                                          "sim-Dset-All")
+                    else:
+                        if previous is None:
+                            raise RunError(f"point {point.name!r}: no earlier point trained a student to deploy")
+                        target = round(point.target * initial_rows)
+                        self.on_stage(f"{point.name}: collecting to {target} samples "
+                                      f"({store.count()} so far; rule {self.config.rule})")
+                        start = time.perf_counter()
+                        self._collect(index, point, store, target, previous, record, manifest)
+                        seconds["collect"] = seconds.get("collect", 0.0) + time.perf_counter() - start
+                        record["kept"] = store.count([point.name])
+                        mine = store.read([point.name])
+                        # how often the expert's label (what the student learns) is the map's truth
+                        record["label_accuracy"] = (float((mine.expert_state == mine.truth).mean())
+                                                    if len(mine) else None)
+                        collected = store.dataset(name="loop-samples")
+                        dataset = combine([initial, collected], f"initial+{point.name}")
+                    record["training_rows"] = len(dataset.split("training"))
+                    self._save(manifest)
+                    self.on_stage(f"{point.name}: training {', '.join(self.config.models)} x "
+                                  f"{len(self.config.seeds)} seeds on {record['training_rows']} lines")
+                    seconds.update(self._train(dataset, folder))
+                    start = time.perf_counter()
+                    record["accuracy"] = self._evaluate(folder, tests)
+                    seconds["evaluate"] = time.perf_counter() - start
+                    record["discovery_rate"] = record["kept"] / record["visited"] if record.get("visited") else None
+                    record["status"] = "complete"
+                    self._save(manifest)
+                    deployed = record["accuracy"]["deployment"][self.config.deployed]["int8"]
+                    self.on_stage(f"{point.name}: done in {sum(seconds.values()):.0f} s ("
+                                  + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items())
+                                  + f"); {self.config.deployed} int8 on the deployment test "
+                                  f"{100 * deployed['mean']:.1f} +- {100 * deployed['std']:.1f} % (expert "
+                                  f"{100 * manifest['expert']['deployment']:.1f} %)")
+                    previous = folder / f"{self.config.deployed}-int8"
+            return manifest
+
+
+def read_manifest(out: str | Path) -> dict[str, Any]:
+    """Return the checked ``loop.json`` of a loop run directory.
+
+    Raises:
+        RunError: missing, not JSON, or not a loop run (named).
+    """
+    path = Path(out) / LOOP_JSON
+    where = printable(str(path))
+    if not path.is_file():
+        raise RunError(f"{printable(str(out))}: no {LOOP_JSON}; not a directory written by `tinydrive loop`")
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise RunError(f"{where}: not readable JSON ({exc})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != LOOP_FORMAT:
+        raise RunError(f"{where}: field 'format' is {manifest.get('format') if isinstance(manifest, dict) else None!r}, "
+                       f"expected {LOOP_FORMAT!r}")
+    schedule_from_json(manifest.get("schedule", {}), f"{where}: schedule")
+    return manifest
+
+
+def report(manifest: dict[str, Any]) -> dict[str, Any]:
+    """Return the figures' data: ``{"points": [{name, visited, kept, seconds, accuracy}], "expert": {...}}``."""
+    return {"points": [{k: p.get(k) for k in ("name", "visited", "kept", "discovery_rate", "label_accuracy",
+                                              "seconds", "accuracy")}
+                       for p in manifest["points"]],
+            "expert": manifest.get("expert", {})}
+
+
+__all__ = ["ImitationLoop", "LoopConfig", "read_manifest", "report"]

@@ -1,0 +1,93 @@
+"""The closed loop's figures: Fig. 3A and 3B of the paper as PNG, and their table in ``report.md``.
+
+- Fig. 3A: every network's int8 accuracy (mean +- std over seeds) at every
+  point, on the deployment test and on the simulated Dset-1.0 test.
+- Fig. 3B: the deployed network at every point on the simulated Dset-1.0 and
+  Dset-2.0 tests (learning the 1 ms conditions, forgetting the 2 ms ones once
+  the phases add only 1 ms data).
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Any
+
+from tinydrive.storage import write_atomic
+
+#: The test sets of Fig. 3A and Fig. 3B.
+FIG_3A_TESTS = ("deployment", "sim-1.0")
+FIG_3B_TESTS = ("sim-1.0", "sim-2.0")
+
+
+def _figure_png(fig) -> bytes:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, dpi=110, format="png", bbox_inches="tight")
+    return buffer.getvalue()
+
+
+def _points(manifest: dict[str, Any]) -> list[dict[str, Any]]:
+    return [p for p in manifest["points"] if p.get("status") == "complete"]
+
+
+def write_loop_report(run_dir: str | Path, manifest: dict[str, Any]) -> list[Path]:
+    """Write ``fig3a.png``, ``fig3b.png`` and ``report.md`` into the loop run; return their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run_dir = Path(run_dir)
+    points = _points(manifest)
+    names = [p["name"] for p in points]
+    models = manifest["config"]["models"]
+    deployed = manifest["config"]["deployed"]
+    expert = manifest.get("expert", {})
+    written = []
+
+    fig, axes = plt.subplots(1, len(FIG_3A_TESTS), figsize=(11, 4), sharey=True)
+    for ax, test in zip(axes, FIG_3A_TESTS):
+        for model in models:
+            means = [100 * p["accuracy"][test][model]["int8"]["mean"] for p in points]
+            stds = [100 * p["accuracy"][test][model]["int8"]["std"] for p in points]
+            ax.errorbar(range(len(points)), means, yerr=stds, marker="o", capsize=3, label=model.upper())
+        if test in expert:
+            ax.axhline(100 * expert[test], color="k", linestyle="--", linewidth=1, label="expert (CVA)")
+        ax.set_xticks(range(len(points)), names)
+        ax.set_title(f"{test} test (int8)")
+        ax.set_ylabel("accuracy %")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Fig. 3A: the closed loop, every network at every point")
+    written.append(write_atomic(run_dir / "fig3a.png", _figure_png(fig)))
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for test in FIG_3B_TESTS:
+        means = [100 * p["accuracy"][test][deployed]["int8"]["mean"] for p in points]
+        stds = [100 * p["accuracy"][test][deployed]["int8"]["std"] for p in points]
+        ax.errorbar(range(len(points)), means, yerr=stds, marker="o", capsize=3, label=f"{test} test")
+    ax.set_xticks(range(len(points)), names)
+    ax.set_ylabel("accuracy %")
+    ax.set_title(f"Fig. 3B: {deployed.upper()} (int8) on the 1.0 and 2.0 ms tests")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    written.append(write_atomic(run_dir / "fig3b.png", _figure_png(fig)))
+    plt.close(fig)
+
+    lines = ["# Closed loop report", "", f"Configuration: `{manifest['config']}`", "",
+             "| point | visited | kept | discovery rate | seconds | " + " | ".join(
+                 f"{m} {t} int8 %" for t in FIG_3A_TESTS for m in models) + " |",
+             "|---|---|---|---|---|" + "---|" * (len(FIG_3A_TESTS) * len(models))]
+    for p in points:
+        rate = p.get("discovery_rate")
+        cells = [f"{100 * p['accuracy'][t][m]['int8']['mean']:.1f} +- {100 * p['accuracy'][t][m]['int8']['std']:.1f}"
+                 for t in FIG_3A_TESTS for m in models]
+        lines.append(f"| {p['name']} | {p.get('visited', 0)} | {p.get('kept', 0)} | "
+                     f"{'-' if rate is None else f'{100 * rate:.1f} %'} | {sum(p['seconds'].values()):.0f} | "
+                     + " | ".join(cells) + " |")
+    lines += ["", "Expert (CVA, its own camera under its PID) on the same test frames: "
+              + ", ".join(f"{k} {100 * v:.1f} %" for k, v in expert.items()), "",
+              "![Fig. 3A](fig3a.png)", "", "![Fig. 3B](fig3b.png)", ""]
+    written.append(write_atomic(run_dir / "report.md", "\n".join(lines)))
+    return written

@@ -1,0 +1,192 @@
+"""The closed loop end to end on a small scenario: points, the run directory, report, export, resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from test_hardening import run_cli
+from tinydrive.errors import RunError
+from tinydrive.loop.generate import GenerateConfig, generate
+from tinydrive.loop.imitation import ImitationLoop, LoopConfig, read_manifest
+from tinydrive.loop.schedule import LoopSchedule, Point
+from tinydrive.loop.store import SampleStore
+
+SMALL = LoopConfig(models=("vnn1", "vnn2"), deployed="vnn1", seeds=(0, 1), epochs=2, cars=8, test_per_class=10)
+SCHEDULE = replace(LoopSchedule(), initial_per_class=30,
+                   points=(Point("initial", "initial"), Point("+25%", "collect", 0.25),
+                           Point("+50%", "collect", 0.5)))
+
+
+def small_sim_sets(root: Path) -> list[Path]:
+    """Stand-ins for the default simulated Dset-2.0/1.5/1.0 (which take a minute to generate)."""
+    paths = []
+    for name, exposure, seed in (("Dset-2.0", 2.0, 10), ("Dset-1.5", 1.5, 11), ("Dset-1.0", 1.0, 12)):
+        folder = root / name
+        if not (folder / "generate.json").is_file():
+            generate(GenerateConfig(exposure_ms=exposure, per_class=10, test_per_class=5, cars=8, seed=seed), folder)
+        paths.append(folder)
+    return paths
+
+
+@pytest.fixture(scope="module")
+def sims(tmp_path_factory):
+    return small_sim_sets(tmp_path_factory.mktemp("sims"))
+
+
+@pytest.fixture(autouse=True)
+def _small_sims(monkeypatch, sims):
+    import tinydrive.loop.imitation as imitation
+
+    monkeypatch.setattr(imitation, "default_sim_sets", lambda *a, **k: sims)
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory, sims):
+    import tinydrive.loop.imitation as imitation
+
+    saved = imitation.default_sim_sets
+    imitation.default_sim_sets = lambda *a, **k: sims
+    try:
+        out = tmp_path_factory.mktemp("loop") / "run"
+        ImitationLoop(out, SMALL, SCHEDULE, progress=False).run()
+    finally:
+        imitation.default_sim_sets = saved
+    return out
+
+
+def test_every_point_is_trained_evaluated_and_recorded(finished):
+    manifest = read_manifest(finished)
+    assert [p["name"] for p in manifest["points"]] == ["initial", "+25%", "+50%"]
+    assert all(p["status"] == "complete" for p in manifest["points"])
+    initial_rows = 7 * 30
+    with SampleStore(finished / "samples.sqlite") as store:
+        assert store.counts() == {"+25%": round(0.25 * initial_rows) , "+50%": round(0.5 * initial_rows) -
+                                  round(0.25 * initial_rows)}
+        samples = store.read()
+        # the paper's rule: every kept frame is one where the deployed student and the expert disagreed
+        assert (samples.student_state != samples.expert_state).all()
+    for p in manifest["points"][1:]:
+        assert p["visited"] >= p["kept"] > 0 and 0 < p["discovery_rate"] <= 1
+        assert {"collect", "train", "quantize", "evaluate"} <= set(p["seconds"])
+    last = manifest["points"][-1]
+    assert last["training_rows"] == initial_rows + round(0.5 * initial_rows)
+    for test in ("deployment", "sim-1.0", "sim-2.0"):
+        for model in SMALL.models:
+            cell = last["accuracy"][test][model]
+            assert set(cell) == {"float", "int8"} and len(cell["int8"]["per_seed"]) == 2
+    assert 0.5 < manifest["expert"]["deployment"] <= 1
+
+
+def test_a_points_float_run_is_an_ordinary_run_that_eval_reads(finished, capsys):
+    folder = finished / read_manifest(finished)["points"][1]["folder"]
+    code, out, err = run_cli(capsys, "eval", folder / "vnn2", "--json")
+    assert code == 0, err
+    assert json.loads(out)["results"][0]["n"] > 0
+    code, out, err = run_cli(capsys, "eval", folder / "vnn2-int8", "--data", finished / "sets" / "deployment-test",
+                             "--json")
+    assert code == 0 and json.loads(out)["int8"]["scheme"] == "tflite"
+
+
+def test_the_report_gives_the_figures_data_and_the_pictures(finished, capsys):
+    code, out, err = run_cli(capsys, "loop", "report", finished, "--json")
+    assert code == 0, err
+    data = json.loads(out)
+    assert [p["name"] for p in data["points"]] == ["initial", "+25%", "+50%"]
+    assert {"deployment", "sim-1.0", "sim-2.0"} <= set(data["points"][0]["accuracy"]) and "deployment" in data["expert"]
+    code, out, _ = run_cli(capsys, "loop", "report", finished)
+    assert code == 0
+    for name in ("fig3a.png", "fig3b.png", "report.md"):
+        assert (finished / name).is_file() and (finished / name).stat().st_size > 500
+    assert (finished / "fig3a.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_export_writes_a_phases_cumulative_samples_in_the_published_layout(finished, tmp_path, capsys):
+    code, _, err = run_cli(capsys, "loop", "export", finished, "--phase", "+25%", "--out", tmp_path / "set")
+    assert code == 0, err
+    from tinydrive.data import LoadConfig, load_dataset
+
+    exported = load_dataset(tmp_path / "set", LoadConfig(cache=False, allow_missing_states=True))
+    assert len(exported.split("training")) == read_manifest(finished)["points"][1]["kept"]
+    code, _, err = run_cli(capsys, "loop", "export", finished, "--phase", "+75%", "--out", tmp_path / "other")
+    assert code == 1 and "--phase '+75%': expected one of the run's points (initial, +25%, +50%)" in err
+
+
+def test_resuming_a_finished_loop_redoes_nothing(finished):
+    before = {p: p.stat().st_mtime_ns for p in finished.rglob("run.json")}
+    start = time.perf_counter()
+    ImitationLoop(finished, SMALL, SCHEDULE, resume=True, progress=False).run()
+    assert {p: p.stat().st_mtime_ns for p in finished.rglob("run.json")} == before
+    assert time.perf_counter() - start < 30
+
+
+def test_resuming_with_another_configuration_is_refused_naming_the_differences(finished):
+    with pytest.raises(RunError, match=r"cannot resume with another configuration: config\.seeds: stored \[0, 1\], "
+                                       r"now \[0, 1, 2\]"):
+        ImitationLoop(finished, replace(SMALL, seeds=(0, 1, 2)), SCHEDULE, resume=True, progress=False).run()
+
+
+def test_a_loop_into_a_folder_holding_something_else_or_resuming_nothing_is_refused(tmp_path, capsys):
+    (tmp_path / "busy").mkdir()
+    (tmp_path / "busy" / "notes.txt").write_text("mine")
+    with pytest.raises(RunError, match="busy: is not empty \\(notes.txt\\) and holds no loop run"):
+        ImitationLoop(tmp_path / "busy", SMALL, SCHEDULE, progress=False).run()
+    code, _, err = run_cli(capsys, "loop", "--resume", tmp_path / "busy")
+    assert code == 1 and "no loop.json; not a directory written by `tinydrive loop`" in err
+    assert (tmp_path / "busy" / "notes.txt").read_text() == "mine"
+
+
+DRIVER = r"""
+import sys
+from pathlib import Path
+sys.path.insert(0, sys.argv[3])
+import tinydrive.loop.imitation as imitation
+from test_loop import SCHEDULE, SMALL, small_sim_sets
+sims = small_sim_sets(Path(sys.argv[2]))
+imitation.default_sim_sets = lambda *a, **k: sims
+imitation.ImitationLoop(sys.argv[1], SMALL, SCHEDULE, resume=sys.argv[4] == "resume", progress=False).run()
+"""
+
+
+def test_a_kill_during_collection_loses_no_committed_sample_and_retrains_no_finished_point(tmp_path):
+    out, sims = tmp_path / "run", tmp_path / "sims"
+    small_sim_sets(sims)
+    here = os.path.dirname(__file__)
+    proc = subprocess.Popen([sys.executable, "-c", DRIVER, str(out), str(sims), here, "new"])
+    deadline = time.time() + 300
+    committed = 0
+    while time.time() < deadline and proc.poll() is None:
+        if (out / "samples.sqlite").is_file():
+            try:
+                with SampleStore(out / "samples.sqlite") as store:
+                    committed = store.count()
+            except RunError:
+                committed = 0
+            if committed > 0:
+                break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the loop finished before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    with SampleStore(out / "samples.sqlite") as store:
+        store.check()
+        before = store.read()
+    initial_run = out / "points" / "00-initial" / "vnn1" / "run.json"
+    stamp = initial_run.stat().st_mtime_ns
+    done = subprocess.run([sys.executable, "-c", DRIVER, str(out), str(sims), here, "resume"], timeout=600)
+    assert done.returncode == 0
+    with SampleStore(out / "samples.sqlite") as store:
+        after = store.read()
+    n = len(before)
+    assert n >= committed > 0 and len(after) == round(0.5 * 7 * 30)
+    assert (after.lines[:n] == before.lines).all() and after.phase[:n] == before.phase  # kept, once, in place
+    assert initial_run.stat().st_mtime_ns == stamp  # the finished point was not retrained
+    assert all(p["status"] == "complete" for p in read_manifest(out)["points"])
