@@ -10,7 +10,9 @@ shadows, floor and tape, speed, camera mounting), for spot lights, for the whole
 deployment environment and for the +100 % phase's heavy lighting, a test set of
 its own seeds is generated (300 frames per state, labelled by the map) and both
 are scored on it: the int8 student on its Cam-VNN frames (1.0 ms), the expert on
-its Cam-CVA frames (PID auto-exposure), while the expert drives.
+its Cam-CVA frames (PID auto-exposure), while the expert drives. Beside them the
+loop's second point: VNN4 trained (augmentation on) on the initial session's
+2.0 + 1.5 + 1.0 ms sets (a simulated Dset-All recorded in the same lab).
 
 Usage: python benchmarks/loop_shifts.py [--out DIR] [--per-class 300]
 """
@@ -26,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tinydrive.data import LoadConfig, load_dataset
+from tinydrive.data import LoadConfig, combine, load_dataset
 from tinydrive.loop.generate import GenerateConfig, generate
 from tinydrive.loop.schedule import DEPLOYMENT, HEAVY_LIGHT, INITIAL_SESSION, Environment, LoopSchedule
 from tinydrive.quant import QuantConfig, quantize
@@ -58,6 +60,9 @@ def main() -> int:
             generate(GenerateConfig(exposure_ms=schedule.initial_exposure_ms, per_class=20,
                                     test_per_class=args.per_class, seed=500 + i, world=world), folder)
             sets[name] = folder
+        for exposure, seed in ((2.0, 3), (1.5, 4)):
+            generate(GenerateConfig(exposure_ms=exposure, per_class=schedule.initial_per_class, test_per_class=1,
+                                    seed=seed, world=initial_world), root / f"initial-{exposure}")
         data = load_dataset(root / "initial", LoadConfig(cache=False))
         students = {}
         for augment in (True, False):
@@ -65,9 +70,14 @@ def main() -> int:
                         root / f"run-augment-{augment}", progress=False)
             lines = data.split("training").lines
             students[augment] = [quantize(net, lines, QuantConfig(scheme="tflite")) for net in run.load_models().values()]
+        lab = combine([data] + [load_dataset(root / f"initial-{e}", LoadConfig(cache=False)) for e in (2.0, 1.5)])
+        run = train(TrainConfig(model="vnn4"), lab, root / "run-dset-all", progress=False)
+        students["dset-all"] = [quantize(net, lab.split("training").lines, QuantConfig(scheme="tflite"))
+                                for net in run.load_models().values()]
         print(f"\nint8 VNN4 (3 seeds, mean +- std) and the expert, accuracy in % against the map, "
               f"{args.per_class} frames per state each")
-        print(f"{'test frames':<42}{'student (augment)':>20}{'student (no augment)':>22}{'expert':>9}{'gap':>7}")
+        print(f"{'test frames':<42}{'student (augment)':>20}{'student (no augment)':>22}{'dset-all':>16}"
+              f"{'expert':>9}{'gap':>7}")
         rows = []
         for name, folder in sets.items():
             test = load_dataset(folder, LoadConfig(cache=False)).split("test")
@@ -76,9 +86,10 @@ def main() -> int:
             mean = {a: 100 * np.mean(s) for a, s in scores.items()}
             std = {a: 100 * np.std(s, ddof=1) for a, s in scores.items()}
             print(f"{name:<42}{mean[True]:>13.1f} +- {std[True]:<4.1f}{mean[False]:>15.1f} +- {std[False]:<4.1f}"
-                  f"{100 * expert:>9.1f}{100 * expert - mean[True]:>7.1f}", flush=True)
+                  f"{mean['dset-all']:>9.1f} +- {std['dset-all']:<4.1f}{100 * expert:>9.1f}"
+                  f"{100 * expert - mean[True]:>7.1f}", flush=True)
             rows.append({"shift": name, "student_augment": scores[True], "student_no_augment": scores[False],
-                         "expert": expert})
+                         "dset_all": scores["dset-all"], "expert": expert})
         print("\n" + json.dumps(rows))
     return 0
 

@@ -9,13 +9,11 @@ import subprocess
 import sys
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import pytest
 
 from test_hardening import run_cli
 from tinydrive.errors import RunError
-from tinydrive.loop.generate import GenerateConfig, generate
 from tinydrive.loop.imitation import ImitationLoop, LoopConfig, read_manifest
 from tinydrive.loop.schedule import LoopSchedule, Point
 from tinydrive.loop.store import SampleStore
@@ -26,40 +24,10 @@ SCHEDULE = replace(LoopSchedule(), initial_per_class=30,
                            Point("+50%", "collect", 0.5)))
 
 
-def small_sim_sets(root: Path) -> list[Path]:
-    """Stand-ins for the default simulated Dset-2.0/1.5/1.0 (which take a minute to generate)."""
-    paths = []
-    for name, exposure, seed in (("Dset-2.0", 2.0, 10), ("Dset-1.5", 1.5, 11), ("Dset-1.0", 1.0, 12)):
-        folder = root / name
-        if not (folder / "generate.json").is_file():
-            generate(GenerateConfig(exposure_ms=exposure, per_class=10, test_per_class=5, cars=8, seed=seed), folder)
-        paths.append(folder)
-    return paths
-
-
 @pytest.fixture(scope="module")
-def sims(tmp_path_factory):
-    return small_sim_sets(tmp_path_factory.mktemp("sims"))
-
-
-@pytest.fixture(autouse=True)
-def _small_sims(monkeypatch, sims):
-    import tinydrive.loop.imitation as imitation
-
-    monkeypatch.setattr(imitation, "default_sim_sets", lambda *a, **k: sims)
-
-
-@pytest.fixture(scope="module")
-def finished(tmp_path_factory, sims):
-    import tinydrive.loop.imitation as imitation
-
-    saved = imitation.default_sim_sets
-    imitation.default_sim_sets = lambda *a, **k: sims
-    try:
-        out = tmp_path_factory.mktemp("loop") / "run"
-        ImitationLoop(out, SMALL, SCHEDULE, progress=False).run()
-    finally:
-        imitation.default_sim_sets = saved
+def finished(tmp_path_factory):
+    out = tmp_path_factory.mktemp("loop") / "run"
+    ImitationLoop(out, SMALL, SCHEDULE, progress=False).run()
     return out
 
 
@@ -146,21 +114,17 @@ def test_a_loop_into_a_folder_holding_something_else_or_resuming_nothing_is_refu
 
 DRIVER = r"""
 import sys
-from pathlib import Path
-sys.path.insert(0, sys.argv[3])
+sys.path.insert(0, sys.argv[2])
 import tinydrive.loop.imitation as imitation
-from test_loop import SCHEDULE, SMALL, small_sim_sets
-sims = small_sim_sets(Path(sys.argv[2]))
-imitation.default_sim_sets = lambda *a, **k: sims
-imitation.ImitationLoop(sys.argv[1], SMALL, SCHEDULE, resume=sys.argv[4] == "resume", progress=False).run()
+from test_loop import SCHEDULE, SMALL
+imitation.ImitationLoop(sys.argv[1], SMALL, SCHEDULE, resume=sys.argv[3] == "resume", progress=False).run()
 """
 
 
 def test_a_kill_during_collection_loses_no_committed_sample_and_retrains_no_finished_point(tmp_path):
-    out, sims = tmp_path / "run", tmp_path / "sims"
-    small_sim_sets(sims)
+    out = tmp_path / "run"
     here = os.path.dirname(__file__)
-    proc = subprocess.Popen([sys.executable, "-c", DRIVER, str(out), str(sims), here, "new"])
+    proc = subprocess.Popen([sys.executable, "-c", DRIVER, str(out), here, "new"])
     deadline = time.time() + 300
     committed = 0
     while time.time() < deadline and proc.poll() is None:
@@ -181,7 +145,7 @@ def test_a_kill_during_collection_loses_no_committed_sample_and_retrains_no_fini
         before = store.read()
     initial_run = out / "points" / "00-initial" / "vnn1" / "run.json"
     stamp = initial_run.stat().st_mtime_ns
-    done = subprocess.run([sys.executable, "-c", DRIVER, str(out), str(sims), here, "resume"], timeout=600)
+    done = subprocess.run([sys.executable, "-c", DRIVER, str(out), here, "resume"], timeout=600)
     assert done.returncode == 0
     with SampleStore(out / "samples.sqlite") as store:
         after = store.read()

@@ -15,7 +15,10 @@ The schedule (:class:`~tinydrive.loop.schedule.LoopSchedule`) and the keep rule
       loop.json                 manifest: configuration, schedule, per point its status, the
                                 time of each stage, frames visited and kept, accuracies
       samples.sqlite            every kept frame (tinydrive.loop.store), committed per batch
-      sets/initial/             the initial set (published layout, generated once)
+      sets/initial/             the initial set (1.0 ms; published layout, generated once): its
+                                test split is the simulated Dset-1.0 test
+      sets/sim-2.0/, sim-1.5/   the same session at 2.0 and 1.5 ms (the paper's lab sets; with
+                                the initial set, the dset-all point's training data)
       sets/deployment-test/     the deployment test set: its own sessions and seeds,
                                 labelled by the map, fixed before the loop starts
       points/NN-NAME/MODEL/     each point's float run per network (a training run directory)
@@ -43,7 +46,7 @@ from tinydrive.data.dataset import Dataset
 from tinydrive.data.lut import apply_published_lut
 from tinydrive.errors import ConfigError, RunError, printable
 from tinydrive.loop.drive import ExpertDrive
-from tinydrive.loop.generate import GenerateConfig, default_sim_sets, generate
+from tinydrive.loop.generate import GenerateConfig, generate
 from tinydrive.loop.rules import keep_rule, int8_margin
 from tinydrive.loop.schedule import LoopSchedule, Point, schedule_from_json
 from tinydrive.loop.store import SampleBatch, SampleStore
@@ -201,15 +204,22 @@ class ImitationLoop:
             generate(GenerateConfig(exposure_ms=sch.initial_exposure_ms, per_class=1,
                                     test_per_class=cfg.test_per_class, seed=cfg.seed + 2,
                                     world=sch.deployment.world()), paths["deployment-test"])
-        sim = default_sim_sets()
-        paths.update({"sim-2.0": sim[0], "sim-1.5": sim[1], "sim-1.0": sim[2]})
+        # The paper's Dset-2.0 and Dset-1.5 were recorded in the same lab as Dset-1.0: so are these.
+        for name, exposure, offset in (("sim-2.0", 2.0, 3), ("sim-1.5", 1.5, 4)):
+            paths[name] = self.out / "sets" / name
+            if not (paths[name] / "generate.json").is_file():
+                self.on_stage(f"generating the initial session's {exposure} ms set")
+                generate(GenerateConfig(exposure_ms=exposure, per_class=sch.initial_per_class,
+                                        test_per_class=cfg.test_per_class, seed=cfg.seed + offset,
+                                        world=initial_world), paths[name])
+        paths["sim-1.0"] = paths["initial"]
         return paths
 
     def _tests(self, sets: dict[str, Path]) -> dict[str, Any]:
         quiet = LoadConfig(cache=False)
         tests = {"deployment": load_dataset(sets["deployment-test"], quiet).split("test"),
-                 "sim-1.0": load_dataset(sets["sim-1.0"]).split("test"),
-                 "sim-2.0": load_dataset(sets["sim-2.0"]).split("test")}
+                 "sim-1.0": load_dataset(sets["sim-1.0"], quiet).split("test"),
+                 "sim-2.0": load_dataset(sets["sim-2.0"], quiet).split("test")}
         for path in self.data:
             dataset = load_dataset(path)
             tests[dataset.name] = dataset.split("test")
@@ -327,8 +337,8 @@ class ImitationLoop:
                     if point.kind == "initial":
                         dataset = initial
                     elif point.kind == "dset-all":
-                        dataset = combine([load_dataset(sets[k]) for k in ("sim-2.0", "sim-1.5", "sim-1.0")],
-                                          "sim-Dset-All")
+                        dataset = combine([load_dataset(sets[k], LoadConfig(cache=False))
+                                           for k in ("sim-2.0", "sim-1.5", "sim-1.0")], "sim-Dset-All")
                     else:
                         if previous is None:
                             raise RunError(f"point {point.name!r}: no earlier point trained a student to deploy")

@@ -108,18 +108,19 @@ class Environment:
 INITIAL_SESSION = Environment(light_dn_per_ms=(100.0, 100.0), light_step_per_frame=0.0, shadow_probability=0.0,
                               floor_reflectance=(0.45, 0.55))
 
-#: Where the students are deployed: another circuit, a brighter venue with changing light, shadows, another
-#: floor and tape, a faster car, cameras mounted differently across the fleet. Light is the shift tinydrive's
-#: augmentation cannot synthesise: at the student's fixed 1 ms the floor passes the lookup table's knee and
-#: the line saturates, while the expert's PID shortens its exposure (docs/loop.md, benchmarks/loop_shifts.py).
+#: Where the students are deployed: another circuit, a dim venue with changing light, shadows, another floor
+#: and tape, a faster car, cameras mounted differently across the fleet. Light is the shift that neither
+#: tinydrive's augmentation nor the initial session's 1.5 and 2.0 ms sets cover: at the student's fixed 1 ms
+#: the line is dark and loses contrast, while the expert's PID lengthens its exposure (docs/loop.md).
 #: Spot lights are left out: the expert itself drops to 95 % under them, and it labels what the loop keeps.
-DEPLOYMENT = Environment(circuit="deployment", light_dn_per_ms=(130.0, 320.0), light_step_per_frame=0.002,
+DEPLOYMENT = Environment(circuit="deployment", light_dn_per_ms=(20.0, 45.0), light_step_per_frame=0.002,
                          shadow_probability=0.5, shadow_depth=(0.2, 0.6), floor_reflectance=(0.2, 0.6),
                          tape_reflectance=(0.03, 0.08), speed_m_s=1.3, camera_height_m=(0.21, 0.29),
                          lookahead_m=(0.35, 0.45))
 
-#: The last phase alters the lighting heavily (the paper: "heavily altering the lighting conditions").
-HEAVY_LIGHT = Environment(light_dn_per_ms=(200.0, 450.0), light_step_per_frame=0.005)
+#: The last phase alters the lighting heavily (the paper: "heavily altering the lighting conditions"): a
+#: bright venue, where at 1 ms the floor passes the lookup table's knee and the line saturates.
+HEAVY_LIGHT = Environment(light_dn_per_ms=(150.0, 400.0), light_step_per_frame=0.005)
 
 
 @dataclass(frozen=True)
