@@ -269,29 +269,31 @@ class ImitationLoop:
         sessions = record.setdefault("collect_sessions", 0)
         rng = np.random.default_rng([cfg.seed, index, sessions])
         steps = 0
-        while store.count() < target:
+        stored = store.count()  # counted once, then kept here: no query per fleet step
+        while stored < target:
             if steps >= cfg.max_collect_steps:
-                raise RunError(f"point {point.name!r}: {store.count()} of {target} samples after "
+                raise RunError(f"point {point.name!r}: {stored} of {target} samples after "
                                f"{cfg.max_collect_steps} fleet steps; raise max_collect_steps or cars")
             seed = int(cfg.seed * 1_000_003 + index * 10_007 + sessions)
             drive = ExpertDrive(VectorWorld(cfg.cars, world_config, seed=seed))
             step = drive.reset()
             sessions += 1
             for t in range(SESSION_STEPS):
-                if store.count() >= target:
+                if stored >= target:
                     break
                 if t % cfg.stride == 0:
                     frame = step.frame
                     lines = apply_published_lut(frame.student)
                     logits = run_int8(deployed, lines)
                     student = logits.argmax(axis=1)
-                    keep = rule(student, step.expert_state, int8_margin(logits), rng) & ~frame.off_track
+                    margin = int8_margin(logits)
+                    keep = rule(student, step.expert_state, margin, rng) & ~frame.off_track
                     record["visited"] = record.get("visited", 0) + int((~frame.off_track).sum())
-                    chosen = np.flatnonzero(keep)[:max(0, target - store.count())]
+                    chosen = np.flatnonzero(keep)[:max(0, target - stored)]
                     if chosen.size:
-                        store.add(point.name, seed, SampleBatch(
+                        stored += store.add(point.name, seed, SampleBatch(
                             lines=lines, expert_state=step.expert_state, student_state=student, truth=frame.truth,
-                            confidence=int8_margin(logits).astype(np.float64),
+                            confidence=margin.astype(np.float64),
                             driver=np.array(["expert"] * cfg.cars), car=np.arange(cfg.cars),
                             step=np.full(cfg.cars, t), exposure_ms=frame.student_exposure_ms,
                             expert_exposure_ms=frame.expert_exposure_ms,

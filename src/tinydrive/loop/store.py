@@ -35,7 +35,7 @@ import numpy as np
 
 from tinydrive.data.dataset import Dataset, Split
 from tinydrive.errors import RunError, printable
-from tinydrive.states import LINE_WIDTH, NUM_STATES, STATES
+from tinydrive.states import LINE_WIDTH, NUM_STATES
 
 #: Who may be at the wheel when a frame is collected.
 DRIVERS = ("expert", "student")
@@ -226,8 +226,3 @@ class SampleStore:
         return Dataset(name=name, splits={"training": split},
                        sources=[{"path": str(self.path), "name": name, "kind": "sample-store", "sha256": digest,
                                  "rows": {"training": len(split)}}])
-
-
-def state_names(indices: np.ndarray) -> list[str]:
-    """Return the state names of class indices (for reports)."""
-    return [STATES[int(i)] for i in indices]
