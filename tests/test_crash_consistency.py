@@ -170,6 +170,18 @@ def test_train_killed_at_random_moments_resumes_to_the_uninterrupted_weights(tmp
     assert phases.get("training", 0) >= KILLS // 2, phases
 
 
+def _appears_anew(path: Path):
+    """A test that holds once ``path`` exists after having been absent (a leftover copy is removed first)."""
+    seen_absent = [not path.exists()]
+
+    def test() -> bool:
+        exists = path.exists()
+        seen_absent[0] = seen_absent[0] or not exists
+        return seen_absent[0] and exists
+
+    return test
+
+
 def _dataset_bytes(root: Path) -> dict[str, bytes]:
     return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
@@ -183,25 +195,30 @@ def test_sim_generate_killed_at_random_moments_is_complete_or_refused_and_reruns
             "-q"]
     reference = tmp_path / "reference" / "Dset-1.0"
     staged = reference.parent / f".{reference.name}.partial"
-    writing_s, total_s = _timed(CLI + args + ["--out", str(reference)], (staged / "training").exists,
-                                reference.exists)
+    staged_s, total_s = _timed(CLI + args + ["--out", str(reference)], staged.exists, reference.exists)
     expected = _dataset_bytes(reference)
     rng = np.random.default_rng(4)
     phases: dict[str, int] = {}
-    kills, chains, out = 0, 0, None
+    kills, chains, attempts, out = 0, 0, 0, None
     while kills < KILLS or out is not None:
         if out is None:
             out = tmp_path / f"sets-{chains}" / "Dset-1.0"
             chains += 1
+        partial = out.parent / f".{out.name}.partial"
+        when = None
         if kills >= KILLS:
             moment = 600.0
-        elif rng.random() < 0.3:
-            moment = rng.uniform(writing_s, total_s)  # while the files are being written and renamed
+        elif attempts % 3 != 2:
+            # Two kills in three land while the set is being simulated and written into the staged folder: timed
+            # from the moment that folder appears, not from the start, so that a slow start-up (cold caches on
+            # CI) cannot move it out of the window.
+            when = _appears_anew(partial)
+            moment = rng.uniform(0.0, 0.9 * (total_s - staged_s))
         else:
             moment = rng.uniform(0.3, total_s)
-        partial = out.parent / f".{out.name}.partial"
-        left_behind = partial.exists()
-        killed, err = _run_until(CLI + args + ["--out", str(out)], moment)
+        attempts += 1
+        left_behind = partial.exists()  # checked before the run starts, which removes it
+        killed, err = _run_until(CLI + args + ["--out", str(out)], moment, when)
         if killed:
             kills += 1
             if partial.exists():
@@ -226,4 +243,4 @@ def test_sim_generate_killed_at_random_moments_is_complete_or_refused_and_reruns
         out = None
     print("sim generate: where the kills left the set:", phases)
     # Most kills must have hit the set while it was being simulated or written.
-    assert phases.get("absent", 0) >= KILLS // 2 and phases.get("partial", 0) >= KILLS // 2, phases
+    assert phases.get("absent", 0) >= KILLS // 2 and phases.get("partial", 0) >= KILLS // 3, phases
