@@ -22,6 +22,7 @@ import typer
 from tinydrive.deploy.export import ExportFormat
 from tinydrive.errors import ConfigError, TinydriveError, printable
 from tinydrive.loop.generate import LABELS
+from tinydrive.loop.drive import DRIVERS
 from tinydrive.loop.rules import RULES
 from tinydrive.nets.models import MODEL_NAMES
 from tinydrive.quant.model import SCHEMES
@@ -44,6 +45,7 @@ Scheme = _choices("Scheme", SCHEMES)
 Calibration = _choices("Calibration", CALIBRATIONS)
 Label = _choices("Label", LABELS)
 Rule = _choices("Rule", RULES)
+Driver = _choices("Driver", DRIVERS)
 
 app = typer.Typer(
     help="tinydrive: tiny CNNs that drive a line-scan mini-vehicle robustly.",
@@ -520,6 +522,13 @@ def loop_run(
     epochs: Optional[int] = typer.Option(None, "--epochs", help="Override the training schedule's epochs."),
     cars: int = typer.Option(64, "--cars", help="Fleet size while collecting."),
     rule: Rule = typer.Option("disagreement", "--rule", help="Which frames to keep."),
+    driver: Driver = typer.Option("expert", "--driver", help="Who drives the collection: the expert (the paper), "
+                                  "the deployed student, or a DAgger mix (expert share --dagger-beta ** k at the "
+                                  "k-th collection; the expert takes over near the track edge)."),
+    dagger_beta: float = typer.Option(0.5, "--dagger-beta", help="DAgger's share of expert actions at the first "
+                                      "collection (decays as its powers)."),
+    rehearsal: int = typer.Option(0, "--rehearsal", help="Keep a class-balanced buffer of N simulated Dset-2.0/1.5 "
+                                  "training samples in every retraining after a collection (0: none)."),
     schedule: Optional[Path] = typer.Option(None, "--schedule", help="A loop schedule (.yaml/.json) replacing the "
                                             "default scenario."),
     data: Optional[list[Path]] = typer.Option(None, "--data", "-d", help="Published sets whose test splits are "
@@ -544,7 +553,8 @@ def loop_run(
         paths = [Path(p) for p in manifest.get("data", [])]
     else:
         config = LoopConfig(models=_parse_models(models), deployed=deploy.value, seeds=_parse_seeds(seeds),
-                            augment=not no_augment, epochs=epochs, cars=cars, rule=rule.value, seed=seed)
+                            augment=not no_augment, epochs=epochs, cars=cars, rule=rule.value, driver=driver.value,
+                            dagger_beta=dagger_beta, rehearsal=rehearsal, seed=seed)
         plan = load_schedule(schedule) if schedule else LoopSchedule()
         paths = list(data or [])
     start = time.perf_counter()
@@ -557,6 +567,8 @@ def loop_run(
 @loop_app.command("report")
 def loop_report(
     run_dir: Path = typer.Argument(..., metavar="RUN", help="A loop run directory."),
+    compare: Optional[list[Path]] = typer.Option(None, "--compare", help="Another loop run (for example with "
+                                                 "--rehearsal) drawn beside this one in Fig. 3B; repeatable."),
     as_json: bool = _json_option(),
 ) -> None:
     """Fig. 3A and 3B (PNG) and report.md in RUN, or the figures' data as JSON."""
@@ -568,8 +580,59 @@ def loop_report(
         return
     from tinydrive.report.loop import write_loop_report
 
-    for path in write_loop_report(run_dir, manifest):
+    others = [read_manifest(p) for p in compare or []]
+    for path in write_loop_report(run_dir, manifest, others):
         _out(str(path))
+
+
+@loop_app.command("replay")
+def loop_replay(
+    data: Path = typer.Option(..., "--data", "-d", help="The folder holding the published sets (Dset-2.0, "
+                              "Dset-2.0+I1..I3, Dset-1.5, Dset-1.0; folders or .tar.gz)."),
+    out: Path = typer.Option(..., "--out", "-o", help="The replay's run directory (new, or a replay to continue)."),
+    models: str = typer.Option(",".join(MODEL_NAMES), "--models", help="Networks trained on every set "
+                               "(comma-separated)."),
+    seeds: str = typer.Option("0,1,2", "--seeds", help="Comma-separated seeds, one student each."),
+    no_augment: bool = typer.Option(False, "--no-augment", help="Train every student on the lines as recorded."),
+    epochs: Optional[int] = typer.Option(None, "--epochs", help="Override the training schedule's epochs."),
+    as_json: bool = _json_option(),
+    quiet: bool = _quiet_option(),
+) -> None:
+    """Replay the loop on the published recordings: train on Dset-2.0, +I1, +I2, +I3; test on 2.0 / 1.5 / 1.0.
+
+    Every test is reported on all its rows and deduplicated (rows seen in that training set dropped).
+    """
+    from tinydrive.loop.replay import ReplayConfig, replay, replay_table
+    from tinydrive.storage import check_output_path
+
+    config = ReplayConfig(models=_parse_models(models), seeds=_parse_seeds(seeds), augment=not no_augment,
+                          epochs=epochs)
+    manifest = replay(data, check_output_path(out), config, progress=not quiet, on_stage=None if quiet else _err)
+    if as_json:
+        _print_json(manifest)
+    else:
+        _out(replay_table(manifest))
+
+
+@loop_app.command("wheel")
+def loop_wheel(
+    run_dir: Path = typer.Argument(..., metavar="RUN", help="A loop run directory."),
+    point: Optional[str] = typer.Option(None, "--point", help="Whose student drives (default: the last point)."),
+    laps: int = typer.Option(10, "--laps", help="Laps per car."),
+    cars: int = typer.Option(16, "--cars", help="Cars in the fleet (each its own session)."),
+    seed: int = _seed_option("the test drive"),
+    as_json: bool = _json_option(),
+    quiet: bool = _quiet_option(),
+) -> None:
+    """The student at the wheel: its int8 states drive the deployment circuit; off-track frames and lap times
+    against the expert's, written to RUN/wheel.json."""
+    from tinydrive.loop.wheel import WheelConfig, wheel_test, render_wheel
+
+    result = wheel_test(run_dir, point, WheelConfig(laps=laps, cars=cars, seed=seed), progress=not quiet)
+    if as_json:
+        _print_json(result)
+    else:
+        _out(render_wheel(result))
 
 
 @loop_app.command("export")

@@ -17,10 +17,14 @@ def published_set(name: str, root: str | Path | None = None) -> Path:
     Raises:
         DatasetError: neither is there (the message says where it looked and how to point elsewhere).
     """
-    root = Path(root) if root is not None else data_dir()
+    given = root is not None
+    root = Path(root) if given else data_dir()
     for candidate in (root / f"{name}.tar.gz", root / name):
         if candidate.exists():
             return candidate
+    if given:
+        raise DatasetError(f"{name} was not found in {root} (looked for {name}.tar.gz and {name}/): expected the "
+                           "folder holding the published datasets")
     raise DatasetError(f"no --data given and {name} was not found in {root} (looked for {name}.tar.gz and "
                        f"{name}/); set TINYDRIVE_DATA to the folder holding the published datasets, or pass --data")
 

@@ -11,6 +11,14 @@ student. One :class:`ExpertDrive` steps every car of a
     for _ in range(1000):
         step = drive.step()
     step.frame.student, step.expert_state, step.frame.truth
+
+:class:`FleetDrive` puts a student at the wheel instead, or mixes the two
+(DAgger): the student's int8 states open and close the speed-limit zones and
+choose the turn when the line is lost, and the car keeps to the track by the
+CVA's centre finder run on the student's own camera (Cam-VNN at 1 ms, with a
+fixed digital gain set from its white calibration: the VNN outputs only the
+state). A safety override hands the wheel to the expert when the expert sees
+the track centre near the edge of the view.
 """
 
 from __future__ import annotations
@@ -19,10 +27,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from typing import Callable
+
+from tinydrive.data.lut import apply_published_lut
 from tinydrive.errors import ConfigError
 from tinydrive.expert.cva import CVA, CVAConfig
 from tinydrive.expert.exposure import AutoExposure, ExposureConfig
 from tinydrive.sim.world import Frame, VectorWorld
+from tinydrive.states import STATES
+
+#: Who drives a collection: the expert (the paper), the student, or a DAgger mix of the two.
+DRIVERS = ("expert", "student", "dagger")
+_LEFT, _RIGHT = STATES.index("LeftTurn"), STATES.index("RightTurn")
 
 
 @dataclass(frozen=True)
@@ -55,11 +71,18 @@ class DriveConfig:
 
 @dataclass
 class DriveStep:
-    """One frame of every car with what the expert made of its Cam-CVA line."""
+    """One frame of every car with what the expert made of its Cam-CVA line.
+
+    ``student_state``, ``student_logits`` and ``driver`` (True where the
+    expert drives the car's next action) are set by :class:`FleetDrive`.
+    """
 
     frame: Frame
     expert_state: np.ndarray
     expert_centre_px: np.ndarray
+    student_state: np.ndarray | None = None
+    student_logits: np.ndarray | None = None
+    expert_drives: np.ndarray | None = None
 
 
 class ExpertDrive:
@@ -85,8 +108,12 @@ class ExpertDrive:
                 frame = world.step(expert_exposure_ms=self.exposure.update(frame.expert))
         self.cva.reset()
         self.cva.calibrate(world.calibration_lines(self.config.calibration_frames))
+        self._calibrate()
         self.step_count = 0
         return self._analyse(frame)
+
+    def _calibrate(self) -> None:
+        """Take whatever else a session needs before its first frame (nothing for the expert alone)."""
 
     def _analyse(self, frame: Frame) -> DriveStep:
         state, centre = self.cva.update(frame.expert)
@@ -104,3 +131,83 @@ class ExpertDrive:
         frame = self.world.step(line_centre_px=steer, states=state, expert_exposure_ms=self._next_exposure)
         self.step_count += 1
         return self._analyse(frame)
+
+
+#: Where the student aims, off the image centre, in a turn it recognises while it sees no track centre (pixels).
+TURN_AIM_PX = 60.0
+
+
+class FleetDrive(ExpertDrive):
+    """Every car driven by the student, the expert, or a DAgger mix of the two (see the module docstring).
+
+    Args:
+        student: int8 logits ``(N, 7)`` of Cam-VNN lines after the published
+            contrast table (for example ``lambda x: tinydrive.quant.engine.run(model, x)``).
+        driver: ``"student"`` or ``"dagger"`` (``"expert"`` is :class:`ExpertDrive`).
+        beta: DAgger's share: each car's action comes from the expert with this probability per frame.
+        safety_px: hand the car to the expert while the expert sees the track centre further than
+            this from the image centre; None never does (the student alone, for example at a test).
+        seed: the DAgger draws' generator.
+    """
+
+    def __init__(self, world: VectorWorld, student: Callable[[np.ndarray], np.ndarray], driver: str = "student",
+                 beta: float = 0.0, safety_px: float | None = None, seed: int = 0,
+                 config: DriveConfig | None = None):
+        if driver not in ("student", "dagger"):
+            raise ConfigError(f"driver = {driver!r}: expected 'student' or 'dagger' (the expert alone is ExpertDrive)")
+        if not 0.0 <= beta <= 1.0:
+            raise ConfigError(f"beta = {beta!r}: expected a probability from 0 to 1")
+        if safety_px is not None and not safety_px > 0:
+            raise ConfigError(f"safety_px = {safety_px!r}: expected a positive number of pixels, or None")
+        self.student = student
+        self.driver = driver
+        self.beta = float(beta) if driver == "dagger" else 0.0
+        self.safety_px = safety_px
+        self.rng = np.random.default_rng(seed)
+        self.follower = CVA(world.num_cars, (config or DriveConfig()).cva)
+        self.gain = np.ones(world.num_cars, dtype=np.float32)
+        super().__init__(world, config)
+
+    def _calibrate(self) -> None:
+        # A fixed digital gain brings the 1 ms line's white to the level the expert's
+        # auto-exposure aims at (ExposureConfig.target_dn), so that the CVA's centre
+        # finder (thresholds in DN) sees the track edges; its state output is not used.
+        white = self.world.calibration_lines(self.config.calibration_frames, camera="student").astype(np.float32)
+        inner = white[:, :, self.follower.config.first_px:self.follower.config.last_px + 1]
+        p90 = np.percentile(inner, 90, axis=(0, 2))
+        self.gain = np.clip(self.config.exposure.target_dn / np.maximum(p90, 1.0), 1.0, 16.0).astype(np.float32)
+        self.follower.reset()
+        self.follower.calibrate(self._gained(white))
+
+    def _gained(self, lines: np.ndarray) -> np.ndarray:
+        return np.clip(lines.astype(np.float32) * self.gain[..., :, None], 0, 255).astype(np.uint8)
+
+    def _analyse(self, frame: Frame) -> DriveStep:
+        step = super()._analyse(frame)
+        logits = self.student(apply_published_lut(frame.student))
+        student_state = logits.argmax(axis=1)
+        _, centre = self.follower.update(self._gained(frame.student))
+        lost = ~np.isfinite(centre)
+        cam_centre = self.world.config.camera.centre_px
+        centre = np.where(lost & (student_state == _LEFT), cam_centre - TURN_AIM_PX, centre)
+        centre = np.where(lost & (student_state == _RIGHT), cam_centre + TURN_AIM_PX, centre)
+        expert_drives = self.rng.random(self.world.num_cars) < self.beta
+        if self.safety_px is not None:
+            with np.errstate(invalid="ignore"):
+                expert_drives |= np.abs(step.expert_centre_px - cam_centre) > self.safety_px
+        self._student = (student_state, centre, expert_drives)
+        step.student_state, step.student_logits, step.expert_drives = student_state, logits, expert_drives
+        return step
+
+    def step(self) -> DriveStep:
+        """Act on the last frame (each car by its driver) and return the next one."""
+        state, centre = self._pending
+        student_state, student_centre, expert = self._student
+        frame = self.world.step(line_centre_px=np.where(expert, centre, student_centre),
+                                states=np.where(expert, state, student_state), expert_exposure_ms=self._next_exposure)
+        self.step_count += 1
+        return self._analyse(frame)
+
+    def drivers(self, step: DriveStep) -> np.ndarray:
+        """Return who acts on ``step``'s frame, per car: ``"expert"`` or ``"student"``."""
+        return np.where(step.expert_drives, "expert", "student")

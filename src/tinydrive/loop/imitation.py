@@ -45,12 +45,14 @@ from tinydrive.data import LoadConfig, combine, load_dataset
 from tinydrive.data.dataset import Dataset
 from tinydrive.data.lut import apply_published_lut
 from tinydrive.errors import ConfigError, RunError, printable
-from tinydrive.loop.drive import ExpertDrive
+from tinydrive.loop.drive import DRIVERS, ExpertDrive, FleetDrive
 from tinydrive.loop.generate import GenerateConfig, generate
 from tinydrive.loop.rules import keep_rule, int8_margin
 from tinydrive.loop.schedule import LoopSchedule, Point, schedule_from_json
 from tinydrive.loop.store import SampleBatch, SampleStore
 from tinydrive.nets.models import MODEL_NAMES, architecture
+from tinydrive.progress import task_progress
+from tinydrive.states import NUM_STATES
 from tinydrive.quant.engine import run as run_int8
 from tinydrive.quant.quantize import QuantConfig
 from tinydrive.quant.store import load_quant_run, quantize_run
@@ -81,6 +83,16 @@ class LoopConfig:
         cars: fleet size while collecting.
         stride: look at every n-th frame of a car (5 ms frames are nearly identical).
         rule: which frames to keep (:data:`tinydrive.loop.rules.RULES`).
+        driver: who drives the collection (:data:`tinydrive.loop.drive.DRIVERS`): the expert
+            (the paper), the deployed student, or DAgger (the expert acts with probability
+            ``dagger_beta ** k`` at the k-th collection, the student otherwise).
+        dagger_beta: DAgger's beta decay (the first collection's share of expert actions).
+        safety_px: when the student or DAgger drives, the expert takes the wheel while it sees
+            the track centre further than this from the image centre (40 px: above the
+            99.9th percentile, 38.5 px, of what it sees driving the initial session itself).
+        rehearsal: a class-balanced buffer of this many earlier-condition samples (the
+            simulated Dset-2.0 and 1.5 training splits of the dset-all point) joins every
+            retraining after a collection (0: none, the paper).
         test_per_class: frames per state of the deployment test set.
         seed: every session's seed derives from it.
         max_collect_steps: fleet steps a collection may take before it gives up.
@@ -94,6 +106,10 @@ class LoopConfig:
     cars: int = 64
     stride: int = 4
     rule: str = "disagreement"
+    driver: str = "expert"
+    dagger_beta: float = 0.5
+    safety_px: float = 40.0
+    rehearsal: int = 0
     test_per_class: int = 300
     seed: int = 0
     max_collect_steps: int = 200_000
@@ -116,6 +132,13 @@ class LoopConfig:
         if self.epochs is not None:
             check_int(self.epochs, "epochs", 1, 100_000)
         keep_rule(self.rule)
+        if self.driver not in DRIVERS:
+            raise ConfigError(f"driver {self.driver!r}: expected one of {', '.join(DRIVERS)}")
+        if not 0.0 <= self.dagger_beta <= 1.0:
+            raise ConfigError(f"dagger_beta = {self.dagger_beta!r}: expected a probability from 0 to 1")
+        if not self.safety_px > 0:
+            raise ConfigError(f"safety_px = {self.safety_px!r}: expected a positive number of pixels")
+        check_int(self.rehearsal, "rehearsal", 0, 1_000_000)
 
     def to_json(self) -> dict[str, Any]:
         """Return the configuration as JSON-ready data."""
@@ -163,6 +186,11 @@ class ImitationLoop:
                 raise RunError(f"{printable(str(self.out))}: already holds a loop run; pass --resume to continue it, "
                                "or choose another --out")
             manifest = read_manifest(self.out)
+            # a field added since the run was started compares as its default
+            defaults = LoopConfig().to_json()
+            stored = manifest.get("config")
+            if isinstance(stored, dict):
+                manifest["config"] = {**{k: defaults[k] for k in defaults if k not in stored}, **stored}
             differences = [key for key in mine if manifest.get(key) != mine[key]]
             if differences:
                 detail = "; ".join(self._difference(key, manifest.get(key), mine[key]) for key in differences)
@@ -266,43 +294,62 @@ class ImitationLoop:
         deployed = int8[min(int8)]  # the first seed's student drives the fleet's decisions
         rule = keep_rule(cfg.rule)
         world_config = replace(sch.environment_of(point).world(), student_exposure_ms=sch.initial_exposure_ms)
+        collection = 1 + sum(p.kind == "collect" for p in sch.points[:index])
+        beta = cfg.dagger_beta ** collection if cfg.driver == "dagger" else (1.0 if cfg.driver == "expert" else 0.0)
+        record["driver"], record["beta"] = cfg.driver, beta
         sessions = record.setdefault("collect_sessions", 0)
         rng = np.random.default_rng([cfg.seed, index, sessions])
         steps = 0
         stored = store.count()  # counted once, then kept here: no query per fleet step
-        while stored < target:
-            if steps >= cfg.max_collect_steps:
-                raise RunError(f"point {point.name!r}: {stored} of {target} samples after "
-                               f"{cfg.max_collect_steps} fleet steps; raise max_collect_steps or cars")
-            seed = int(cfg.seed * 1_000_003 + index * 10_007 + sessions)
-            drive = ExpertDrive(VectorWorld(cfg.cars, world_config, seed=seed))
-            step = drive.reset()
-            sessions += 1
-            for t in range(SESSION_STEPS):
-                if stored >= target:
-                    break
-                if t % cfg.stride == 0:
-                    frame = step.frame
-                    lines = apply_published_lut(frame.student)
-                    logits = run_int8(deployed, lines)
-                    student = logits.argmax(axis=1)
-                    margin = int8_margin(logits)
-                    keep = rule(student, step.expert_state, margin, rng) & ~frame.off_track
-                    record["visited"] = record.get("visited", 0) + int((~frame.off_track).sum())
-                    chosen = np.flatnonzero(keep)[:max(0, target - stored)]
-                    if chosen.size:
-                        stored += store.add(point.name, seed, SampleBatch(
-                            lines=lines, expert_state=step.expert_state, student_state=student, truth=frame.truth,
-                            confidence=margin.astype(np.float64),
-                            driver=np.array(["expert"] * cfg.cars), car=np.arange(cfg.cars),
-                            step=np.full(cfg.cars, t), exposure_ms=frame.student_exposure_ms,
-                            expert_exposure_ms=frame.expert_exposure_ms,
-                            light_dn_per_ms=frame.light_dn_per_ms).select(chosen))
-                step = drive.step()
-                steps += 1
-            record["collect_sessions"] = sessions
-            record["kept"] = store.count([point.name])
-            self._save(manifest)
+        with task_progress(self.progress, "collecting") as bar:
+            update = bar or (lambda *args: None)
+            update(point.name, stored, target)
+            while stored < target:
+                if steps >= cfg.max_collect_steps:
+                    raise RunError(f"point {point.name!r}: {stored} of {target} samples after "
+                                   f"{cfg.max_collect_steps} fleet steps; raise max_collect_steps or cars")
+                seed = int(cfg.seed * 1_000_003 + index * 10_007 + sessions)
+                world = VectorWorld(cfg.cars, world_config, seed=seed)
+                if cfg.driver == "expert":
+                    drive = ExpertDrive(world)
+                else:
+                    drive = FleetDrive(world, lambda x: run_int8(deployed, x), cfg.driver, beta=beta,
+                                       safety_px=cfg.safety_px, seed=seed)
+                step = drive.reset()
+                sessions += 1
+                for t in range(SESSION_STEPS):
+                    if stored >= target:
+                        break
+                    if t % cfg.stride == 0:
+                        frame = step.frame
+                        lines = apply_published_lut(frame.student)
+                        logits = run_int8(deployed, lines) if step.student_logits is None else step.student_logits
+                        student = logits.argmax(axis=1)
+                        if step.expert_drives is None:
+                            driver = np.full(cfg.cars, "expert")
+                        else:
+                            driver = np.where(step.expert_drives, "expert", "student")
+                            record["student_frames"] = (record.get("student_frames", 0)
+                                                        + int((~step.expert_drives).sum()))
+                        record["off_track"] = record.get("off_track", 0) + int(frame.off_track.sum())
+                        margin = int8_margin(logits)
+                        keep = rule(student, step.expert_state, margin, rng) & ~frame.off_track
+                        record["visited"] = record.get("visited", 0) + int((~frame.off_track).sum())
+                        chosen = np.flatnonzero(keep)[:max(0, target - stored)]
+                        if chosen.size:
+                            stored += store.add(point.name, seed, SampleBatch(
+                                lines=lines, expert_state=step.expert_state, student_state=student, truth=frame.truth,
+                                confidence=margin.astype(np.float64),
+                                driver=driver, car=np.arange(cfg.cars),
+                                step=np.full(cfg.cars, t), exposure_ms=frame.student_exposure_ms,
+                                expert_exposure_ms=frame.expert_exposure_ms,
+                                light_dn_per_ms=frame.light_dn_per_ms).select(chosen))
+                            update(point.name, stored, target)
+                    step = drive.step()
+                    steps += 1
+                record["collect_sessions"] = sessions
+                record["kept"] = store.count([point.name])
+                self._save(manifest)
 
     # -- the whole loop ----------------------------------------------------
 
@@ -356,7 +403,13 @@ class ImitationLoop:
                         record["label_accuracy"] = (float((mine.expert_state == mine.truth).mean())
                                                     if len(mine) else None)
                         collected = store.dataset(name="loop-samples")
-                        dataset = combine([initial, collected], f"initial+{point.name}")
+                        parts = [initial, collected]
+                        if self.config.rehearsal:
+                            parts.append(rehearsal_buffer([load_dataset(sets[k], LoadConfig(cache=False))
+                                                           for k in ("sim-2.0", "sim-1.5")],
+                                                          self.config.rehearsal, self.config.seed))
+                            record["rehearsal"] = self.config.rehearsal
+                        dataset = combine(parts, f"initial+{point.name}")
                     record["training_rows"] = len(dataset.split("training"))
                     self._save(manifest)
                     self.on_stage(f"{point.name}: training {', '.join(self.config.models)} x "
@@ -378,6 +431,25 @@ class ImitationLoop:
             return manifest
 
 
+def rehearsal_buffer(datasets: list[Dataset], size: int, seed: int = 0) -> Dataset:
+    """Return a class-balanced draw of ``size`` training rows from ``datasets`` (the rehearsal buffer).
+
+    Each state gets ``size // 7`` rows (the first ``size % 7`` states one more),
+    drawn without replacement; a state with fewer rows gives all it has.
+    """
+    merged = combine(datasets, "rehearsal")
+    pool = merged.split("training")
+    rng = np.random.default_rng([seed, size])
+    picked = []
+    for state in range(NUM_STATES):
+        rows = np.flatnonzero(pool.states == state)
+        want = size // NUM_STATES + (1 if state < size % NUM_STATES else 0)
+        picked.append(rng.choice(rows, size=min(want, len(rows)), replace=False))
+    chosen = np.sort(np.concatenate(picked))
+    return Dataset("rehearsal", {"training": pool.select(chosen)},
+                   [{**source, "rehearsal_rows": int(chosen.size)} for source in merged.sources])
+
+
 def read_manifest(out: str | Path) -> dict[str, Any]:
     """Return the checked ``loop.json`` of a loop run directory.
 
@@ -393,7 +465,8 @@ def read_manifest(out: str | Path) -> dict[str, Any]:
     except (OSError, ValueError) as exc:
         raise RunError(f"{where}: not readable JSON ({exc})") from None
     if not isinstance(manifest, dict) or manifest.get("format") != LOOP_FORMAT:
-        raise RunError(f"{where}: field 'format' is {manifest.get('format') if isinstance(manifest, dict) else None!r}, "
+        found = manifest.get("format") if isinstance(manifest, dict) else None
+        raise RunError(f"{where}: field 'format' is {found!r}, "
                        f"expected {LOOP_FORMAT!r}")
     schedule_from_json(manifest.get("schedule", {}), f"{where}: schedule")
     return manifest
@@ -407,4 +480,4 @@ def report(manifest: dict[str, Any]) -> dict[str, Any]:
             "expert": manifest.get("expert", {})}
 
 
-__all__ = ["ImitationLoop", "LoopConfig", "read_manifest", "report"]
+__all__ = ["ImitationLoop", "LoopConfig", "read_manifest", "rehearsal_buffer", "report"]

@@ -4,7 +4,10 @@
   point, on the deployment test and on the simulated Dset-1.0 test.
 - Fig. 3B: the deployed network at every point on the simulated Dset-1.0 and
   Dset-2.0 tests (learning the 1 ms conditions, forgetting the 2 ms ones once
-  the phases add only 1 ms data).
+  the phases add only 1 ms data). With ``compare`` (for example the same loop
+  run with ``--rehearsal N``), the other runs' curves are drawn dashed beside
+  this run's, each labelled with how its configuration differs.
+- The test drives of ``tinydrive loop wheel`` (``wheel.json``), when there are any.
 """
 
 from __future__ import annotations
@@ -30,8 +33,22 @@ def _points(manifest: dict[str, Any]) -> list[dict[str, Any]]:
     return [p for p in manifest["points"] if p.get("status") == "complete"]
 
 
-def write_loop_report(run_dir: str | Path, manifest: dict[str, Any]) -> list[Path]:
-    """Write ``fig3a.png``, ``fig3b.png`` and ``report.md`` into the loop run; return their paths."""
+def _label(manifest: dict[str, Any], base: dict[str, Any]) -> str:
+    """How ``manifest``'s configuration differs from ``base``'s, in a few words."""
+    mine, theirs = manifest["config"], base["config"]
+    diff = [f"{k} {mine.get(k)}" for k in sorted(mine) if mine.get(k) != theirs.get(k)]
+    return ", ".join(diff) or "same configuration"
+
+
+def write_loop_report(run_dir: str | Path, manifest: dict[str, Any],
+                      compare: list[dict[str, Any]] | None = None) -> list[Path]:
+    """Write ``fig3a.png``, ``fig3b.png`` and ``report.md`` into the loop run; return their paths.
+
+    Args:
+        compare: manifests of other loop runs drawn beside this one in Fig. 3B and tabled in report.md.
+    """
+    from tinydrive.loop.wheel import read_wheel, render_wheel
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -63,10 +80,14 @@ def write_loop_report(run_dir: str | Path, manifest: dict[str, Any]) -> list[Pat
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    for test in FIG_3B_TESTS:
-        means = [100 * p["accuracy"][test][deployed]["int8"]["mean"] for p in points]
-        stds = [100 * p["accuracy"][test][deployed]["int8"]["std"] for p in points]
-        ax.errorbar(range(len(points)), means, yerr=stds, marker="o", capsize=3, label=f"{test} test")
+    runs = [("", manifest, "-")] + [(f" ({_label(other, manifest)})", other, "--") for other in compare or []]
+    for suffix, run, style in runs:
+        their = _points(run)
+        for colour, test in zip(("C0", "C1"), FIG_3B_TESTS):
+            means = [100 * p["accuracy"][test][deployed]["int8"]["mean"] for p in their]
+            stds = [100 * p["accuracy"][test][deployed]["int8"]["std"] for p in their]
+            ax.errorbar(range(len(their)), means, yerr=stds, marker="o", capsize=3, linestyle=style, color=colour,
+                        label=f"{test} test{suffix}")
     ax.set_xticks(range(len(points)), names)
     ax.set_ylabel("accuracy %")
     ax.set_title(f"Fig. 3B: {deployed.upper()} (int8) on the 1.0 and 2.0 ms tests")
@@ -89,5 +110,22 @@ def write_loop_report(run_dir: str | Path, manifest: dict[str, Any]) -> list[Pat
     lines += ["", "Expert (CVA, its own camera under its PID) on the same test frames: "
               + ", ".join(f"{k} {100 * v:.1f} %" for k, v in expert.items()), "",
               "![Fig. 3A](fig3a.png)", "", "![Fig. 3B](fig3b.png)", ""]
+    if compare:
+        lines += [f"Fig. 3B data, {deployed} int8 (mean +- std over seeds):", "",
+                  "| run | " + " | ".join(f"{p['name']} {t}" for p in points for t in FIG_3B_TESTS) + " |",
+                  "|---|" + "---|" * (len(points) * len(FIG_3B_TESTS))]
+        for label, run in [("this run", manifest)] + [(_label(o, manifest), o) for o in compare]:
+            by_name = {p["name"]: p for p in _points(run)}
+            cells = []
+            for p in points:
+                q = by_name.get(p["name"])
+                for t in FIG_3B_TESTS:
+                    cell = q["accuracy"][t][deployed]["int8"] if q else None
+                    cells.append("-" if cell is None else f"{100 * cell['mean']:.1f} +- {100 * cell['std']:.1f}")
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        lines.append("")
+    for point, drive in read_wheel(run_dir).items():
+        lines += [f"Test drive (`tinydrive loop wheel`), the {point} student against the expert, "
+                  f"{drive['config']['laps']} laps x {drive['config']['cars']} cars:", "", render_wheel(drive), ""]
     written.append(write_atomic(run_dir / "report.md", "\n".join(lines)))
     return written

@@ -1,0 +1,186 @@
+"""The student at the wheel: a loop point's int8 student drives the deployment circuit, lap after lap.
+
+The same fleet (same sessions: light, floor, mounting) is driven twice from
+the same start: once by the expert (:class:`~tinydrive.loop.drive.ExpertDrive`,
+the CVA on Cam-CVA under its auto-exposure) and once by the student
+(:class:`~tinydrive.loop.drive.FleetDrive` with no safety override: its int8
+states on Cam-VNN at 1 ms open and close the speed zones and pick the turn
+when the line is lost; the centre finder runs on its own camera). Each car
+drives until it has completed ``laps`` full laps (the first crossing of the
+finish starts the clock) or the step budget runs out. Reported per driver:
+frames off the track, laps completed, lap times, and how often the driver's
+states were the map's truth. ``tinydrive loop wheel RUN`` adds the result to
+``RUN/wheel.json`` (one entry per point driven).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tinydrive.errors import RunError, printable
+from tinydrive.loop.drive import ExpertDrive, FleetDrive
+from tinydrive.loop.imitation import read_manifest
+from tinydrive.loop.schedule import schedule_from_json
+from tinydrive.progress import task_progress
+from tinydrive.quant.engine import run as run_int8
+from tinydrive.quant.store import load_quant_run
+from tinydrive.sim.world import VectorWorld
+from tinydrive.storage import claim_folder, write_json
+from tinydrive.validate import check_int, check_seed
+
+WHEEL_JSON = "wheel.json"
+WHEEL_FORMAT = "tinydrive-wheel/1"
+
+
+@dataclass(frozen=True)
+class WheelConfig:
+    """The test drive.
+
+    Attributes:
+        laps: full laps per car.
+        cars: the fleet (each car its own session of the deployment environment).
+        seed: the fleet's sessions.
+        max_lap_s: the step budget, per lap (a car off the track may never finish one).
+    """
+
+    laps: int = 10
+    cars: int = 16
+    seed: int = 0
+    max_lap_s: float = 60.0
+
+    def __post_init__(self) -> None:
+        check_int(self.laps, "laps", 1, 10_000)
+        check_int(self.cars, "cars", 1, 4096)
+        check_seed(self.seed, "seed")
+        if not self.max_lap_s > 0:
+            raise RunError(f"max_lap_s = {self.max_lap_s!r}: expected a positive number of seconds")
+
+
+def _drive(drive: ExpertDrive, laps: int, max_steps: int, update=None, label: str = "") -> dict[str, Any]:
+    """Drive until every car has ``laps`` full laps or ``max_steps``; return the figures."""
+    step = drive.reset()
+    n = drive.world.num_cars
+    start_lap = step.frame.lap.copy()
+    crossings: list[list[float]] = [[] for _ in range(n)]
+    last_lap = step.frame.lap.copy()
+    off = np.zeros(n, dtype=np.int64)
+    frames = np.zeros(n, dtype=np.int64)
+    right = np.zeros(n, dtype=np.int64)
+    steps = 0
+    start = time.perf_counter()
+    while steps < max_steps:
+        frame = step.frame
+        done = np.array([len(c) > laps for c in crossings])
+        if done.all():
+            break
+        active = ~done
+        states = step.expert_state if step.student_state is None else step.student_state
+        off += frame.off_track & active
+        frames += active
+        right += (states == frame.truth) & active
+        step = drive.step()
+        steps += 1
+        for car in np.flatnonzero(step.frame.lap > last_lap):
+            crossings[car].append(step.frame.time_s)
+        last_lap = step.frame.lap.copy()
+        if update is not None and steps % 200 == 0:
+            update(label, int(sum(min(max(len(c) - 1, 0), laps) for c in crossings)), laps * n)
+    lap_times = [float(t) for c in crossings for t in np.diff(c[:laps + 1])]
+    full = [min(max(len(c) - 1, 0), laps) for c in crossings]
+    if update is not None:
+        update(label, int(sum(full)), laps * n)
+    return {"cars": n, "laps_per_car": laps, "laps_completed": int(sum(full)),
+            "cars_finished": int(sum(f >= laps for f in full)),
+            "frames": int(frames.sum()), "off_track_frames": int(off.sum()),
+            "off_track_fraction": float(off.sum() / max(frames.sum(), 1)),
+            "state_accuracy": float(right.sum() / max(frames.sum(), 1)),
+            "lap_time_s": {"mean": float(np.mean(lap_times)) if lap_times else None,
+                           "median": float(np.median(lap_times)) if lap_times else None,
+                           "std": float(np.std(lap_times, ddof=1)) if len(lap_times) > 1 else None,
+                           "n": len(lap_times)},
+            "steps": steps, "start_laps": [int(v) for v in start_lap],
+            "seconds": time.perf_counter() - start}
+
+
+def wheel_test(run_dir: str | Path, point: str | None = None, config: WheelConfig | None = None,
+               progress: bool = True) -> dict[str, Any]:
+    """Drive the deployment circuit with the expert and with a point's student; return (and write) the result.
+
+    Raises:
+        RunError: not a loop run, an unknown or unfinished point (named).
+    """
+    config = config or WheelConfig()
+    run_dir = Path(run_dir)
+    manifest = read_manifest(run_dir)
+    schedule = schedule_from_json(manifest["schedule"], str(run_dir / "loop.json"))
+    finished = [p for p in manifest["points"] if p.get("status") == "complete"]
+    if not finished:
+        raise RunError(f"{run_dir}: no finished point has a student to drive")
+    names = [p["name"] for p in finished]
+    if point is None:
+        record = finished[-1]
+    elif point in names:
+        record = finished[names.index(point)]
+    else:
+        raise RunError(f"--point {point!r}: expected a finished point of {run_dir} ({', '.join(names)})")
+    deployed = manifest["config"]["deployed"]
+    int8 = load_quant_run(run_dir / record["folder"] / f"{deployed}-int8").load_models()
+    seed = min(int8)
+    student = int8[seed]
+    world_config = replace(schedule.deployment.world(), student_exposure_ms=schedule.initial_exposure_ms)
+    dt = world_config.vehicle.dt_s
+    max_steps = int(round(config.max_lap_s * (config.laps + 1) / dt))
+    with claim_folder(run_dir), task_progress(progress, "wheel") as update:
+        expert = _drive(ExpertDrive(VectorWorld(config.cars, world_config, seed=config.seed)), config.laps,
+                        max_steps, update, "expert")
+        fleet = FleetDrive(VectorWorld(config.cars, world_config, seed=config.seed), lambda x: run_int8(student, x),
+                           "student", safety_px=None, seed=config.seed)
+        learner = _drive(fleet, config.laps, max_steps, update, f"{deployed} int8 ({record['name']})")
+        result = {"point": record["name"], "model": deployed, "seed": seed, "config": asdict(config),
+                  "expert": expert, "student": learner}
+        drives = read_wheel(run_dir)
+        drives[record["name"]] = result
+        write_json(run_dir / WHEEL_JSON, {"format": WHEEL_FORMAT, "drives": drives})
+    return result
+
+
+def read_wheel(run_dir: str | Path) -> dict[str, Any]:
+    """Return the test drives recorded in ``RUN/wheel.json``, by point name (empty when there are none).
+
+    Raises:
+        RunError: the file is there but is not JSON or not a wheel record (named).
+    """
+    path = Path(run_dir) / WHEEL_JSON
+    if not path.is_file():
+        return {}
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise RunError(f"{printable(str(path))}: not readable JSON ({exc})") from None
+    if not isinstance(data, dict) or data.get("format") != WHEEL_FORMAT or not isinstance(data.get("drives"), dict):
+        raise RunError(f"{printable(str(path))}: not a tinydrive test-drive record (expected format {WHEEL_FORMAT!r} "
+                       "and an object 'drives')")
+    return data["drives"]
+
+
+def render_wheel(result: dict[str, Any]) -> str:
+    """Return the test drive as a Markdown table (a row per driver)."""
+    rows = ["| driver | laps done | cars finished | off-track frames | lap time (s), median | states right |",
+            "|---|---|---|---|---|---|"]
+    for who, label in (("expert", "expert (CVA, auto-exposure)"),
+                       ("student", f"{result['model']} int8 at 1 ms ({result['point']})")):
+        r = result[who]
+        lap = r["lap_time_s"]["median"]
+        rows.append(f"| {label} | {r['laps_completed']} / {r['cars'] * r['laps_per_car']} | {r['cars_finished']} / "
+                    f"{r['cars']} | {r['off_track_frames']} ({100 * r['off_track_fraction']:.2f} %) | "
+                    f"{'-' if lap is None else f'{lap:.2f}'} | {100 * r['state_accuracy']:.1f} % |")
+    return "\n".join(rows)
+
+
+__all__ = ["WheelConfig", "read_wheel", "render_wheel", "wheel_test"]
