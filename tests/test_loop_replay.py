@@ -62,3 +62,19 @@ def test_the_cli_replays_and_names_a_folder_without_the_published_sets(replayed,
     code, out, err = run_cli(capsys, "loop", "replay", "--data", tmp_path, "--out", tmp_path / "r")
     assert code == 1 and "Dset-2.0 was not found in" in err and not (tmp_path / "r").exists()
     assert json.loads((replayed / "replay.json").read_text())["format"] == "tinydrive-replay/1"
+
+
+def test_the_papers_protocol_merges_each_phases_collected_rows_into_dset_1_0(published, tmp_path):
+    from dataclasses import replace
+
+    config = replace(SMALL, seeds=(0,), test_sets=("Dset-1.0",), base="Dset-1.0")
+    manifest = replay(published, tmp_path / "paper", config, progress=False)
+    grown = load_dataset(published_set("Dset-2.0+I1", published)).split("training")
+    base20 = load_dataset(published_set("Dset-2.0", published)).split("training")
+    collected = int((~np.isin(row_hashes(grown.lines), row_hashes(base20.lines))).sum())
+    assert collected == 1756  # the data README's count of I1's collected rows
+    runs = manifest["runs"]
+    assert runs["Dset-1.0/vnn1"]["training_rows"] == 7000
+    assert runs["Dset-1.0+I1/vnn1"]["training_rows"] == 7000 + collected
+    assert runs["Dset-1.0+I1/vnn1"]["phase"] == "+25%"
+    assert "| vnn1 | Dset-1.0+I1 (+25%) | 8756 |" in replay_table(manifest)

@@ -23,6 +23,7 @@ from tinydrive.deploy.export import ExportFormat
 from tinydrive.errors import ConfigError, TinydriveError, printable
 from tinydrive.loop.generate import LABELS
 from tinydrive.loop.drive import DRIVERS
+from tinydrive.loop.replay import REPLAY_BASES
 from tinydrive.loop.rules import RULES
 from tinydrive.nets.models import MODEL_NAMES
 from tinydrive.quant.model import SCHEMES
@@ -46,6 +47,7 @@ Calibration = _choices("Calibration", CALIBRATIONS)
 Label = _choices("Label", LABELS)
 Rule = _choices("Rule", RULES)
 Driver = _choices("Driver", DRIVERS)
+ReplayBase = _choices("ReplayBase", REPLAY_BASES)
 
 app = typer.Typer(
     help="tinydrive: tiny CNNs that drive a line-scan mini-vehicle robustly.",
@@ -595,6 +597,8 @@ def loop_replay(
     seeds: str = typer.Option("0,1,2", "--seeds", help="Comma-separated seeds, one student each."),
     no_augment: bool = typer.Option(False, "--no-augment", help="Train every student on the lines as recorded."),
     epochs: Optional[int] = typer.Option(None, "--epochs", help="Override the training schedule's epochs."),
+    base: ReplayBase = typer.Option("Dset-2.0", "--base", help="Dset-2.0: train on the published sets as they are; "
+                                    "Dset-1.0: merge each phase's collected rows into Dset-1.0 (the paper's text)."),
     as_json: bool = _json_option(),
     quiet: bool = _quiet_option(),
 ) -> None:
@@ -606,7 +610,7 @@ def loop_replay(
     from tinydrive.storage import check_output_path
 
     config = ReplayConfig(models=_parse_models(models), seeds=_parse_seeds(seeds), augment=not no_augment,
-                          epochs=epochs)
+                          epochs=epochs, base=base.value)
     manifest = replay(data, check_output_path(out), config, progress=not quiet, on_stage=None if quiet else _err)
     if as_json:
         _print_json(manifest)

@@ -8,6 +8,11 @@ published Dset-2.0, 1.5 and 1.0 test splits, twice: on the whole split, and
 deduplicated (the test rows whose exact line occurs in that training set
 dropped: the I-sets hold 1065 Dset-2.0 test rows, see the data README).
 
+``base="Dset-1.0"`` follows the paper's text instead of the published files:
+the samples collected in each phase (an I-set's rows that are not Dset-2.0
+training rows: 1756 / 3468 / 6934) are merged into the Dset-1.0 training set
+("Dset-1.0+I1", ...), and the first point is Dset-1.0 alone.
+
 The run directory::
 
     OUT/
@@ -31,7 +36,7 @@ import numpy as np
 
 from tinydrive import __version__
 from tinydrive.data import load_dataset
-from tinydrive.data.dataset import Dataset
+from tinydrive.data.dataset import Dataset, combine, row_hashes
 from tinydrive.data.published import published_set
 from tinydrive.errors import ConfigError, RunError, printable
 from tinydrive.nets.models import MODEL_NAMES, architecture
@@ -46,6 +51,8 @@ REPLAY_JSON = "replay.json"
 REPLAY_TRAIN_SETS = ("Dset-2.0", "Dset-2.0+I1", "Dset-2.0+I2", "Dset-2.0+I3")
 #: The published test splits every run is evaluated on.
 REPLAY_TEST_SETS = ("Dset-2.0", "Dset-1.5", "Dset-1.0")
+#: What the phase sets are built on: the published files as they are, or the paper's text (merged into Dset-1.0).
+REPLAY_BASES = ("Dset-2.0", "Dset-1.0")
 #: The paper's point names for the four training sets (Fig. 3A's x-axis).
 PHASE_OF = {"Dset-2.0": "Dset-2.0", "Dset-2.0+I1": "+25%", "Dset-2.0+I2": "+50%", "Dset-2.0+I3": "+100%"}
 
@@ -60,6 +67,8 @@ class ReplayConfig:
         augment: line-scan augmentation (the default training's).
         epochs: override the default schedule's epochs (None keeps it).
         train_sets, test_sets: published set names.
+        base: ``"Dset-2.0"`` (train on the published sets as they are) or ``"Dset-1.0"``
+            (each phase's collected rows merged into Dset-1.0's training set, as the paper says).
     """
 
     models: tuple[str, ...] = MODEL_NAMES
@@ -68,8 +77,11 @@ class ReplayConfig:
     epochs: int | None = None
     train_sets: tuple[str, ...] = REPLAY_TRAIN_SETS
     test_sets: tuple[str, ...] = REPLAY_TEST_SETS
+    base: str = "Dset-2.0"
 
     def __post_init__(self) -> None:
+        if self.base not in REPLAY_BASES:
+            raise ConfigError(f"base {self.base!r}: expected one of {', '.join(REPLAY_BASES)}")
         for name in self.models:
             architecture(name)
         if not self.models:
@@ -94,6 +106,22 @@ def _summary(values: list[float]) -> dict[str, Any]:
             "per_seed": [float(v) for v in arr]}
 
 
+def _training_set(name: str, base: str, paths: dict[str, Path]) -> tuple[str, Dataset]:
+    """Return the label and the data of one replay training set (see the module docstring)."""
+    if base == "Dset-2.0":
+        return name, load_dataset(paths[name])
+    label = name.replace("Dset-2.0", "Dset-1.0", 1)
+    initial = load_dataset(paths["Dset-1.0"])
+    if name == "Dset-2.0":
+        return label, initial
+    grown = load_dataset(paths[name])
+    rows = grown.split("training")
+    collected = ~np.isin(row_hashes(rows.lines), row_hashes(load_dataset(paths["Dset-2.0"]).split("training").lines))
+    part = Dataset(f"{name} collected", {"training": rows.select(collected)},
+                   [{**source, "collected_rows": int(collected.sum())} for source in grown.sources])
+    return label, combine([initial, part], label)
+
+
 def replay(data: str | Path, out: str | Path, config: ReplayConfig | None = None, progress: bool = True,
            on_stage: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Train on each published phase set and evaluate on the published tests; return (and write) ``replay.json``.
@@ -110,7 +138,8 @@ def replay(data: str | Path, out: str | Path, config: ReplayConfig | None = None
     on_stage = on_stage or (lambda text: None)
     out = Path(out)
     # every set found before anything is written
-    paths = {name: published_set(name, data) for name in (*config.train_sets, *config.test_sets)}
+    needed = (*config.train_sets, *config.test_sets) + (("Dset-1.0", "Dset-2.0") if config.base == "Dset-1.0" else ())
+    paths = {name: published_set(name, data) for name in needed}
     with claim_folder(out):
         manifest_path = out / REPLAY_JSON
         mine = {"config": config.to_json(), "data": str(data)}
@@ -130,8 +159,8 @@ def replay(data: str | Path, out: str | Path, config: ReplayConfig | None = None
         tests: dict[str, Dataset] = {name: load_dataset(paths[name]) for name in config.test_sets}
         manifest["tests"] = {name: len(ds.split("test")) for name, ds in tests.items()}
         schedule = Schedule() if config.epochs is None else Schedule(epochs=config.epochs)
-        for train_name in config.train_sets:
-            dataset = load_dataset(paths[train_name])
+        for published_name in config.train_sets:
+            train_name, dataset = _training_set(published_name, config.base, paths)
             for model in config.models:
                 key = f"{train_name}/{model}"
                 if manifest["runs"].get(key, {}).get("status") == "complete":
@@ -158,7 +187,8 @@ def replay(data: str | Path, out: str | Path, config: ReplayConfig | None = None
                     accuracy[test_name] = {"all": {**_summary(whole.accuracy), "n": whole.n},
                                            "dedupe": {**_summary(deduped.accuracy), "n": deduped.n,
                                                       "dropped": deduped.dropped}}
-                manifest["runs"][key] = {"train_set": train_name, "phase": PHASE_OF.get(train_name, train_name),
+                manifest["runs"][key] = {"train_set": train_name,
+                                         "phase": PHASE_OF.get(published_name, published_name),
                                          "model": model, "run": str(run_dir.relative_to(out)),
                                          "training_rows": len(dataset.split("training")),
                                          "seconds": seconds, "accuracy": accuracy, "status": "complete"}
@@ -198,7 +228,10 @@ def replay_table(manifest: dict[str, Any]) -> str:
     head = ["network", "trained on", "rows"] + [f"{t} test" for t in tests] + [f"{t} dedupe" for t in tests]
     rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for model in manifest["config"]["models"]:
-        for train_name in manifest["config"]["train_sets"]:
+        for published_name in manifest["config"]["train_sets"]:
+            train_name = published_name
+            if manifest["config"].get("base") == "Dset-1.0":
+                train_name = published_name.replace("Dset-2.0", "Dset-1.0", 1)
             rec = manifest["runs"].get(f"{train_name}/{model}")
             if rec is None:
                 continue
@@ -211,5 +244,5 @@ def replay_table(manifest: dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
-__all__ = ["PHASE_OF", "REPLAY_TEST_SETS", "REPLAY_TRAIN_SETS", "ReplayConfig", "read_replay", "replay",
+__all__ = ["PHASE_OF", "REPLAY_BASES", "REPLAY_TEST_SETS", "REPLAY_TRAIN_SETS", "ReplayConfig", "read_replay", "replay",
            "replay_table"]
