@@ -152,6 +152,27 @@ def write_atomic(path: str | Path, data: bytes | str, durable: bool = True) -> P
     return path
 
 
+def read_format_json(path: str | Path, expected_format: str, missing: str,
+                     error: type[TinydriveError] = RunError) -> dict[str, Any]:
+    """Read a manifest written by :func:`write_json` whose field ``format`` must be ``expected_format``.
+
+    Raises:
+        error: ``missing`` when there is no file; the file named when it is not JSON or another format.
+    """
+    path = Path(path)
+    where = printable(str(path))
+    if not path.is_file():
+        raise error(missing)
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise error(f"{where}: not readable JSON ({exc})") from None
+    found = data.get("format") if isinstance(data, dict) else None
+    if found != expected_format:
+        raise error(f"{where}: field 'format' is {found!r}, expected {expected_format!r}")
+    return data
+
+
 def write_json(path: str | Path, data: Any) -> Path:
     """Write ``data`` as indented JSON (atomically, see :func:`write_atomic`); return the path."""
     return write_atomic(path, json.dumps(data, indent=1) + "\n")

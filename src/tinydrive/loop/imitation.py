@@ -3,10 +3,12 @@
 1. Train students from scratch on the initial set (and, as a second point, on
    simulated Dset-2.0 + 1.5 + 1.0).
 2. Deploy the last point's int8 student to a fleet in the deployment
-   environment; the expert drives and labels; keep the frames a rule picks
-   (the paper: where student and expert disagree) until the samples reach a
-   target fraction of the initial set.
-3. Retrain from scratch on the initial set + everything kept so far; push; repeat.
+   environment; the expert drives (or the student, or a DAgger mix:
+   ``LoopConfig.driver``) and labels; keep the frames a rule picks (the paper:
+   where student and expert disagree) until the samples reach a target
+   fraction of the initial set.
+3. Retrain from scratch on the initial set + everything kept so far (+ a
+   rehearsal buffer of earlier conditions, ``LoopConfig.rehearsal``); push; repeat.
 
 The schedule (:class:`~tinydrive.loop.schedule.LoopSchedule`) and the keep rule
 (:mod:`tinydrive.loop.rules`) are swappable objects. The run directory::
@@ -23,6 +25,8 @@ The schedule (:class:`~tinydrive.loop.schedule.LoopSchedule`) and the keep rule
                                 labelled by the map, fixed before the loop starts
       points/NN-NAME/MODEL/     each point's float run per network (a training run directory)
       points/NN-NAME/MODEL-int8/  its int8 models (a quantized run directory)
+      wheel.json                the test drives of ``tinydrive loop wheel`` (tinydrive.loop.wheel)
+      fig3a.png, fig3b.png, report.md   written by ``tinydrive loop report``
 
 ``--resume`` continues from it: a finished point is never redone, a training
 resumes from its checkpoint, a collection continues counting the samples
@@ -57,7 +61,7 @@ from tinydrive.quant.engine import run as run_int8
 from tinydrive.quant.quantize import QuantConfig
 from tinydrive.quant.store import load_quant_run, quantize_run
 from tinydrive.sim.world import VectorWorld
-from tinydrive.storage import claim_folder, write_json
+from tinydrive.storage import claim_folder, read_format_json, write_json
 from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, load_run
 from tinydrive.validate import check_int, check_seed
 
@@ -458,16 +462,8 @@ def read_manifest(out: str | Path) -> dict[str, Any]:
     """
     path = Path(out) / LOOP_JSON
     where = printable(str(path))
-    if not path.is_file():
-        raise RunError(f"{printable(str(out))}: no {LOOP_JSON}; not a directory written by `tinydrive loop`")
-    try:
-        manifest = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise RunError(f"{where}: not readable JSON ({exc})") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != LOOP_FORMAT:
-        found = manifest.get("format") if isinstance(manifest, dict) else None
-        raise RunError(f"{where}: field 'format' is {found!r}, "
-                       f"expected {LOOP_FORMAT!r}")
+    manifest = read_format_json(path, LOOP_FORMAT, f"{printable(str(out))}: no {LOOP_JSON}; not a directory "
+                                "written by `tinydrive loop`")
     schedule_from_json(manifest.get("schedule", {}), f"{where}: schedule")
     return manifest
 

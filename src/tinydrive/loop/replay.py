@@ -40,7 +40,7 @@ from tinydrive.data.dataset import Dataset, combine, row_hashes
 from tinydrive.data.published import published_set
 from tinydrive.errors import ConfigError, RunError, printable
 from tinydrive.nets.models import MODEL_NAMES, architecture
-from tinydrive.storage import claim_folder, write_json
+from tinydrive.storage import claim_folder, read_format_json, write_json
 from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, load_run
 from tinydrive.train.evaluate import evaluate_split
 from tinydrive.validate import check_int, check_seed
@@ -207,15 +207,8 @@ def read_replay(out: str | Path) -> dict[str, Any]:
     """
     path = Path(out) / REPLAY_JSON
     where = printable(str(path))
-    if not path.is_file():
-        raise RunError(f"{printable(str(out))}: no {REPLAY_JSON}; not a directory written by `tinydrive loop replay`")
-    try:
-        manifest = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise RunError(f"{where}: not readable JSON ({exc})") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != REPLAY_FORMAT:
-        found = manifest.get("format") if isinstance(manifest, dict) else None
-        raise RunError(f"{where}: field 'format' is {found!r}, expected {REPLAY_FORMAT!r}")
+    manifest = read_format_json(path, REPLAY_FORMAT, f"{printable(str(out))}: no {REPLAY_JSON}; not a directory "
+                                "written by `tinydrive loop replay`")
     for field in ("config", "runs"):
         if not isinstance(manifest.get(field), dict):
             raise RunError(f"{where}: field {field!r} missing or not an object")

@@ -15,7 +15,6 @@ states were the map's truth. ``tinydrive loop wheel RUN`` adds the result to
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -31,7 +30,7 @@ from tinydrive.progress import task_progress
 from tinydrive.quant.engine import run as run_int8
 from tinydrive.quant.store import load_quant_run
 from tinydrive.sim.world import VectorWorld
-from tinydrive.storage import claim_folder, write_json
+from tinydrive.storage import claim_folder, read_format_json, write_json
 from tinydrive.validate import check_int, check_seed
 
 WHEEL_JSON = "wheel.json"
@@ -159,13 +158,9 @@ def read_wheel(run_dir: str | Path) -> dict[str, Any]:
     path = Path(run_dir) / WHEEL_JSON
     if not path.is_file():
         return {}
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise RunError(f"{printable(str(path))}: not readable JSON ({exc})") from None
-    if not isinstance(data, dict) or data.get("format") != WHEEL_FORMAT or not isinstance(data.get("drives"), dict):
-        raise RunError(f"{printable(str(path))}: not a tinydrive test-drive record (expected format {WHEEL_FORMAT!r} "
-                       "and an object 'drives')")
+    data = read_format_json(path, WHEEL_FORMAT, "")
+    if not isinstance(data.get("drives"), dict):
+        raise RunError(f"{printable(str(path))}: field 'drives' missing or not an object")
     return data["drives"]
 
 

@@ -80,7 +80,9 @@ def write_loop_report(run_dir: str | Path, manifest: dict[str, Any],
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    runs = [("", manifest, "-")] + [(f" ({_label(other, manifest)})", other, "--") for other in compare or []]
+    styles = ("--", ":", "-.")
+    runs = [("", manifest, "-")] + [(f" ({_label(other, manifest)})", other, styles[i % len(styles)])
+                                    for i, other in enumerate(compare or [])]
     for suffix, run, style in runs:
         their = _points(run)
         for colour, test in zip(("C0", "C1"), FIG_3B_TESTS):
@@ -92,7 +94,7 @@ def write_loop_report(run_dir: str | Path, manifest: dict[str, Any],
     ax.set_ylabel("accuracy %")
     ax.set_title(f"Fig. 3B: {deployed.upper()} (int8) on the 1.0 and 2.0 ms tests")
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=8)
     written.append(write_atomic(run_dir / "fig3b.png", _figure_png(fig)))
     plt.close(fig)
 
