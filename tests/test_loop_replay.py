@@ -76,5 +76,5 @@ def test_the_papers_protocol_merges_each_phases_collected_rows_into_dset_1_0(pub
     runs = manifest["runs"]
     assert runs["Dset-1.0/vnn1"]["training_rows"] == 7000
     assert runs["Dset-1.0+I1/vnn1"]["training_rows"] == 7000 + collected
-    assert runs["Dset-1.0+I1/vnn1"]["phase"] == "+25%"
+    assert runs["Dset-1.0+I1/vnn1"]["phase"] == "+25%" and runs["Dset-1.0/vnn1"]["phase"] == "Dset-1.0"
     assert "| vnn1 | Dset-1.0+I1 (+25%) | 8756 |" in replay_table(manifest)

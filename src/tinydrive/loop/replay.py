@@ -188,7 +188,8 @@ def replay(data: str | Path, out: str | Path, config: ReplayConfig | None = None
                                            "dedupe": {**_summary(deduped.accuracy), "n": deduped.n,
                                                       "dropped": deduped.dropped}}
                 manifest["runs"][key] = {"train_set": train_name,
-                                         "phase": PHASE_OF.get(published_name, published_name),
+                                         "phase": config.base if published_name == "Dset-2.0"
+                                         else PHASE_OF.get(published_name, published_name),
                                          "model": model, "run": str(run_dir.relative_to(out)),
                                          "training_rows": len(dataset.split("training")),
                                          "seconds": seconds, "accuracy": accuracy, "status": "complete"}
