@@ -73,6 +73,18 @@ def test_dagger_hands_the_wheel_to_the_expert_at_its_share_and_the_safety_overri
         LoopConfig(driver="robot")
 
 
+def test_a_marshal_puts_a_car_that_left_the_track_back_on_it():
+    world = VectorWorld(3, seed=4)
+    world.x[1] += 2.0  # two metres to the side: off the track
+    assert world.observe().off_track.tolist() == [False, True, False]
+    piece, lap, x0 = world.piece.copy(), world.lap.copy(), world.x.copy()
+    world.place_on_track(world.observe().off_track)
+    frame = world.observe()
+    assert not frame.off_track.any()
+    assert np.array_equal(world.piece, piece) and np.array_equal(world.lap, lap)
+    assert world.x[0] == x0[0] and world.x[2] == x0[2]  # the others untouched
+
+
 def test_a_dagger_loop_records_who_drove_every_sample_and_decays_beta(dagger):
     manifest = read_manifest(dagger)
     collects = [p for p in manifest["points"] if p["kind"] == "collect"]
@@ -108,7 +120,7 @@ def test_the_student_at_the_wheel_is_measured_against_the_expert_on_the_same_ses
     for who in ("expert", "student"):
         r = result[who]
         assert r["frames"] == r["cars"] * r["steps"] or r["cars_finished"] > 0
-        assert 0 <= r["off_track_frames"] <= r["frames"] and 0 <= r["state_accuracy"] <= 1
+        assert 0 <= r["excursions"] <= r["frames"] and 0 <= r["state_accuracy"] <= 1
     assert result["student"]["state_accuracy"] != result["expert"]["state_accuracy"]
     assert set(read_wheel(dagger)) == {"+25%"}
     code, out, err = run_cli(capsys, "loop", "wheel", dagger, "--point", "+75%")

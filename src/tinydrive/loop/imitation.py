@@ -48,6 +48,7 @@ from tinydrive import __version__
 from tinydrive.data import LoadConfig, combine, load_dataset
 from tinydrive.data.dataset import Dataset
 from tinydrive.data.lut import apply_published_lut
+from tinydrive.deploy.host import int8_predictor
 from tinydrive.errors import ConfigError, RunError, printable
 from tinydrive.loop.drive import DRIVERS, ExpertDrive, FleetDrive
 from tinydrive.loop.generate import GenerateConfig, generate
@@ -57,7 +58,6 @@ from tinydrive.loop.store import SampleBatch, SampleStore
 from tinydrive.nets.models import MODEL_NAMES, architecture
 from tinydrive.progress import task_progress
 from tinydrive.states import NUM_STATES
-from tinydrive.quant.engine import run as run_int8
 from tinydrive.quant.quantize import QuantConfig
 from tinydrive.quant.store import load_quant_run, quantize_run
 from tinydrive.sim.world import VectorWorld
@@ -295,7 +295,7 @@ class ImitationLoop:
                  record: dict[str, Any], manifest: dict[str, Any]) -> None:
         cfg, sch = self.config, self.schedule
         int8 = load_quant_run(deployed_dir).load_models()
-        deployed = int8[min(int8)]  # the first seed's student drives the fleet's decisions
+        deployed = int8_predictor(int8[min(int8)])  # the first seed's student; bit for bit the engine's logits
         rule = keep_rule(cfg.rule)
         world_config = replace(sch.environment_of(point).world(), student_exposure_ms=sch.initial_exposure_ms)
         collection = 1 + sum(p.kind == "collect" for p in sch.points[:index])
@@ -317,7 +317,7 @@ class ImitationLoop:
                 if cfg.driver == "expert":
                     drive = ExpertDrive(world)
                 else:
-                    drive = FleetDrive(world, lambda x: run_int8(deployed, x), cfg.driver, beta=beta,
+                    drive = FleetDrive(world, deployed, cfg.driver, beta=beta,
                                        safety_px=cfg.safety_px, seed=seed)
                 step = drive.reset()
                 sessions += 1
@@ -327,7 +327,7 @@ class ImitationLoop:
                     if t % cfg.stride == 0:
                         frame = step.frame
                         lines = apply_published_lut(frame.student)
-                        logits = run_int8(deployed, lines) if step.student_logits is None else step.student_logits
+                        logits = deployed(lines) if step.student_logits is None else step.student_logits
                         student = logits.argmax(axis=1)
                         if step.expert_drives is None:
                             driver = np.full(cfg.cars, "expert")

@@ -7,9 +7,12 @@ the CVA on Cam-CVA under its auto-exposure) and once by the student
 states on Cam-VNN at 1 ms open and close the speed zones and pick the turn
 when the line is lost; the centre finder runs on its own camera). Each car
 drives until it has completed ``laps`` full laps (the first crossing of the
-finish starts the clock) or the step budget runs out. Reported per driver:
-frames off the track, laps completed, lap times, and how often the driver's
-states were the map's truth. ``tinydrive loop wheel RUN`` adds the result to
+finish starts the clock) or the step budget runs out; a car that leaves the
+track is put back at the start of its piece by a marshal
+(:meth:`~tinydrive.sim.world.VectorWorld.place_on_track`), and the clock runs
+on. Reported per driver: excursions off the track (and the light level at
+each), laps completed, lap times, and how often the driver's states were the
+map's truth. ``tinydrive loop wheel RUN`` adds the result to
 ``RUN/wheel.json`` (one entry per point driven).
 """
 
@@ -27,7 +30,7 @@ from tinydrive.loop.drive import ExpertDrive, FleetDrive
 from tinydrive.loop.imitation import read_manifest
 from tinydrive.loop.schedule import schedule_from_json
 from tinydrive.progress import task_progress
-from tinydrive.quant.engine import run as run_int8
+from tinydrive.deploy.host import int8_predictor
 from tinydrive.quant.store import load_quant_run
 from tinydrive.sim.world import VectorWorld
 from tinydrive.storage import claim_folder, read_format_json, write_json
@@ -71,6 +74,7 @@ def _drive(drive: ExpertDrive, laps: int, max_steps: int, update=None, label: st
     off = np.zeros(n, dtype=np.int64)
     frames = np.zeros(n, dtype=np.int64)
     right = np.zeros(n, dtype=np.int64)
+    excursion_light: list[float] = []
     steps = 0
     start = time.perf_counter()
     while steps < max_steps:
@@ -80,11 +84,15 @@ def _drive(drive: ExpertDrive, laps: int, max_steps: int, update=None, label: st
             break
         active = ~done
         states = step.expert_state if step.student_state is None else step.student_state
-        off += frame.off_track & active
         frames += active
         right += (states == frame.truth) & active
         step = drive.step()
         steps += 1
+        left = step.frame.off_track & active
+        if left.any():  # a marshal puts the car back at the start of its piece; the clock runs on
+            off += left
+            excursion_light.extend(float(v) for v in step.frame.light_dn_per_ms[left])
+            drive.world.place_on_track(left)
         for car in np.flatnonzero(step.frame.lap > last_lap):
             crossings[car].append(step.frame.time_s)
         last_lap = step.frame.lap.copy()
@@ -96,8 +104,11 @@ def _drive(drive: ExpertDrive, laps: int, max_steps: int, update=None, label: st
         update(label, int(sum(full)), laps * n)
     return {"cars": n, "laps_per_car": laps, "laps_completed": int(sum(full)),
             "cars_finished": int(sum(f >= laps for f in full)),
-            "frames": int(frames.sum()), "off_track_frames": int(off.sum()),
-            "off_track_fraction": float(off.sum() / max(frames.sum(), 1)),
+            "frames": int(frames.sum()), "excursions": int(off.sum()),
+            "excursions_per_lap": float(off.sum() / max(sum(full), 1)),
+            "excursion_light_dn_per_ms": {"median": float(np.median(excursion_light)) if excursion_light else None,
+                                          "max": float(np.max(excursion_light)) if excursion_light else None},
+            "light_dn_per_ms_range": [float(v) for v in drive.world.config.scene.light_dn_per_ms],
             "state_accuracy": float(right.sum() / max(frames.sum(), 1)),
             "lap_time_s": {"mean": float(np.mean(lap_times)) if lap_times else None,
                            "median": float(np.median(lap_times)) if lap_times else None,
@@ -138,7 +149,7 @@ def wheel_test(run_dir: str | Path, point: str | None = None, config: WheelConfi
     with claim_folder(run_dir), task_progress(progress, "wheel") as update:
         expert = _drive(ExpertDrive(VectorWorld(config.cars, world_config, seed=config.seed)), config.laps,
                         max_steps, update, "expert")
-        fleet = FleetDrive(VectorWorld(config.cars, world_config, seed=config.seed), lambda x: run_int8(student, x),
+        fleet = FleetDrive(VectorWorld(config.cars, world_config, seed=config.seed), int8_predictor(student),
                            "student", safety_px=None, seed=config.seed)
         learner = _drive(fleet, config.laps, max_steps, update, f"{deployed} int8 ({record['name']})")
         result = {"point": record["name"], "model": deployed, "seed": seed, "config": asdict(config),
@@ -166,14 +177,17 @@ def read_wheel(run_dir: str | Path) -> dict[str, Any]:
 
 def render_wheel(result: dict[str, Any]) -> str:
     """Return the test drive as a Markdown table (a row per driver)."""
-    rows = ["| driver | laps done | cars finished | off-track frames | lap time (s), median | states right |",
-            "|---|---|---|---|---|---|"]
+    rows = ["| driver | laps done | cars finished | excursions (per lap) | light at an excursion, median | "
+            "lap time (s), median | states right |",
+            "|---|---|---|---|---|---|---|"]
     for who, label in (("expert", "expert (CVA, auto-exposure)"),
                        ("student", f"{result['model']} int8 at 1 ms ({result['point']})")):
         r = result[who]
         lap = r["lap_time_s"]["median"]
+        light = r["excursion_light_dn_per_ms"]["median"]
         rows.append(f"| {label} | {r['laps_completed']} / {r['cars'] * r['laps_per_car']} | {r['cars_finished']} / "
-                    f"{r['cars']} | {r['off_track_frames']} ({100 * r['off_track_fraction']:.2f} %) | "
+                    f"{r['cars']} | {r['excursions']} ({r['excursions_per_lap']:.2f}) | "
+                    f"{'-' if light is None else f'{light:.1f} DN/ms'} | "
                     f"{'-' if lap is None else f'{lap:.2f}'} | {100 * r['state_accuracy']:.1f} % |")
     return "\n".join(rows)
 

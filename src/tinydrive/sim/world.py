@@ -249,6 +249,23 @@ class VectorWorld:
             self.spot_velocity = np.zeros(n, dtype=np.float32)
         return self.observe()
 
+    def place_on_track(self, cars: np.ndarray) -> None:
+        """Put the cars of the boolean mask ``cars`` back on the centreline at the start of their current piece.
+
+        What a marshal does when a car leaves the track during a test drive:
+        heading along the piece, wheels straight, the aim's sway reset;
+        speed, lap count, light and sensors are left as they are. Draws no
+        random numbers.
+        """
+        cars = np.asarray(cars, dtype=bool)
+        if cars.shape != (self.num_cars,):
+            raise SimError(f"cars has shape {cars.shape}: expected ({self.num_cars},), one flag per car")
+        for i in np.flatnonzero(cars):
+            pose = self.circuit.pieces[int(self.piece[i])].start
+            self.x[i], self.y[i], self.heading[i] = pose.x_m, pose.y_m, pose.heading_rad
+        self.steer = np.where(cars, 0.0, self.steer)
+        self.sway = np.where(cars, 0.0, self.sway)
+
     # ------------------------------------------------------------------ rendering
 
     def _scan_points(self) -> tuple[np.ndarray, np.ndarray]:

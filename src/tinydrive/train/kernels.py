@@ -16,14 +16,9 @@ between PyTorch's layouts and the kernel's flat channels-last layout.
 from __future__ import annotations
 
 import ctypes
-import errno
-import hashlib
 import logging
 import os
 import platform
-import shutil
-import subprocess
-import tempfile
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -34,12 +29,10 @@ import numpy as np
 import torch
 
 from tinydrive.data.lut import LUT_KNEE, LUT_OFFSET, LUT_SPLIT
-from tinydrive.errors import TinydriveError
 from tinydrive.nets.models import Conv, LayerShape, LineNet, Pool, layer_shapes
-from tinydrive.paths import cache_dir
 from tinydrive.states import NUM_STATES
 from tinydrive.train.augment import INNER
-from tinydrive.storage import discard, private_directory, record_verified, safe_to_load, verified
+from tinydrive.native import compile_library, load_library
 
 log = logging.getLogger("tinydrive")
 
@@ -64,7 +57,6 @@ _FALLBACK_FLAGS = ["-O3", "-ffp-contract=fast", *_LINK]
 
 _lib: ctypes.CDLL | None = None
 _lib_error: str | None = None
-_private_build: Path | None = None
 _lock = threading.Lock()
 
 
@@ -79,65 +71,14 @@ def _cpu_identity() -> str:
 
 
 def _compile(flags: list[str]) -> Path:
-    """Return a verified compiled library for ``flags``: from the cache, or freshly built.
-
-    The cache is ``$TINYDRIVE_CACHE/kernels``, a folder owned by this user with
-    mode 0700; a library is loaded only when it is owned by this user and its
-    size and SHA-256 match the record written beside it when it was built, so
-    a truncated or planted file is rebuilt, never loaded. Where the cache
-    cannot be used (read-only, another user's), the library is built in a
-    private temporary folder for this process only, and that is said.
-    """
-    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
-    if not compiler:
-        raise OSError("no C compiler found (set CC or install gcc)")
+    """Return a verified compiled library for ``flags``: from the cache (``$TINYDRIVE_CACHE/kernels``), or
+    freshly built (see :mod:`tinydrive.native`)."""
     flags = [*(f"-D{name}={value}" for name, value in SHARED_DEFINES.items()), *flags]
-    source = _SOURCE.read_bytes()
-    key = hashlib.sha256(source + " ".join([compiler, *flags, _cpu_identity()]).encode()).hexdigest()[:16]
-    name = f"kernels-{key}.so"
-    folder = private_directory(cache_dir() / "kernels")
-    if folder is not None:
-        target = folder / name
-        if target.is_file():
-            if safe_to_load(target) and verified(target):
-                return target
-            discard(target)  # damaged, or not ours: rebuild it
-        try:
-            return _build(compiler, flags, folder, target)
-        except PermissionError:
-            pass
-        except OSError as exc:
-            if exc.errno not in (errno.EROFS, errno.ENOSPC, errno.EDQUOT, errno.EACCES):
-                raise
-    global _private_build
-    if _private_build is None:
-        _private_build = Path(tempfile.mkdtemp(prefix="tinydrive-kernels-"))  # mode 0700, unique: ours alone
-        log.warning("the kernel cache %s is not usable (read-only, full or not this user's): compiling the "
-                    "training kernels into %s for this run only", cache_dir() / "kernels", _private_build)
-    return _build(compiler, flags, _private_build, _private_build / name)
-
-
-def _build(compiler: str, flags: list[str], folder: Path, target: Path) -> Path:
-    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".so")
-    os.close(fd)
-    try:
-        result = subprocess.run([compiler, *flags, "-o", tmp, str(_SOURCE), "-lm"], capture_output=True, text=True)
-        if result.returncode != 0:
-            raise OSError(f"{compiler} failed: {result.stderr.strip()[:500]}")
-        os.chmod(tmp, 0o700)
-        os.replace(tmp, target)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    try:
-        record_verified(target)
-    except TinydriveError:
-        pass  # built just now, so safe to load; without its record the next run rebuilds it
-    return target
+    return compile_library([_SOURCE], flags, "kernels", "training kernels", _cpu_identity())
 
 
 def _load() -> ctypes.CDLL | None:
-    global _lib, _lib_error, _private_build
+    global _lib, _lib_error
     with _lock:
         if _lib is not None or _lib_error is not None:
             return _lib
@@ -149,11 +90,7 @@ def _load() -> ctypes.CDLL | None:
         candidates = [[*override.split(), *_LINK]] if override else [_FLAGS, _FALLBACK_FLAGS]
         for flags in candidates:
             try:
-                path = _compile(flags)
-                lib = ctypes.CDLL(str(path))
-                if _private_build is not None and path.parent == _private_build:
-                    shutil.rmtree(_private_build, ignore_errors=True)  # loaded: the file is no longer needed
-                    _private_build = None
+                lib = load_library(_compile(flags))
                 break
             except OSError as exc:
                 errors.append(str(exc))

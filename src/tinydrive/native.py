@@ -1,0 +1,117 @@
+"""Compiling C into shared libraries on first use, cached and verified (the training kernels, host int8 models).
+
+A library is built with the system C compiler (``$CC``, else ``cc``/``gcc``)
+into ``$TINYDRIVE_CACHE/NAME`` (a folder owned by this user with mode 0700),
+keyed by the hash of its sources, the compiler, the flags and whatever else
+the caller names (the CPU for ``-march=native``). It is loaded only when it is
+owned by this user and its size and SHA-256 match the record written beside it
+when it was built, so a truncated or planted file is rebuilt, never loaded.
+Where the cache cannot be used (read-only, full, another user's), the library
+is built in a private temporary folder for this process only, which
+:func:`load_library` removes once the library is loaded.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import errno
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+from tinydrive.errors import TinydriveError
+from tinydrive.paths import cache_dir
+from tinydrive.storage import discard, private_directory, record_verified, safe_to_load, verified
+
+log = logging.getLogger("tinydrive")
+
+#: Private build folders of this process, per cache name (used when the cache is not usable).
+_private_builds: dict[str, Path] = {}
+
+
+def compiler() -> str:
+    """Return the C compiler to use.
+
+    Raises:
+        OSError: none is found.
+    """
+    found = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if not found:
+        raise OSError("no C compiler found (set CC or install gcc)")
+    return found
+
+
+def compile_library(sources: list[Path], flags: list[str], name: str, what: str, key_extra: str = "") -> Path:
+    """Return a verified shared library built from ``sources`` with ``flags``: from the cache, or freshly built.
+
+    Args:
+        name: the cache folder and the file name's prefix.
+        what: how the library is called in the warning when the cache is not usable.
+        key_extra: more that identifies the build (for example the CPU).
+
+    Raises:
+        OSError: no compiler, or it failed (its first 500 characters of error output quoted).
+    """
+    cc = compiler()
+    content = b"".join(Path(s).read_bytes() for s in sources)
+    key = hashlib.sha256(content + " ".join([cc, *flags, key_extra]).encode()).hexdigest()[:16]
+    file_name = f"{name}-{key}.so"
+    folder = private_directory(cache_dir() / name)
+    if folder is not None:
+        target = folder / file_name
+        if target.is_file():
+            if safe_to_load(target) and verified(target):
+                return target
+            discard(target)  # damaged, or not ours: rebuild it
+        try:
+            return _build(cc, sources, flags, folder, target)
+        except PermissionError:
+            pass
+        except OSError as exc:
+            if exc.errno not in (errno.EROFS, errno.ENOSPC, errno.EDQUOT, errno.EACCES):
+                raise
+    if name not in _private_builds:
+        _private_builds[name] = Path(tempfile.mkdtemp(prefix=f"tinydrive-{name}-"))  # mode 0700, unique: ours
+        log.warning("the %s cache %s is not usable (read-only, full or not this user's): compiling the %s into %s "
+                    "for this run only", name, cache_dir() / name, what, _private_builds[name])
+    return _build(cc, sources, flags, _private_builds[name], _private_builds[name] / file_name)
+
+
+def _build(cc: str, sources: list[Path], flags: list[str], folder: Path, target: Path) -> Path:
+    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".so")
+    os.close(fd)
+    try:
+        result = subprocess.run([cc, *flags, "-o", tmp, *map(str, sources), "-lm"], capture_output=True, text=True)
+        if result.returncode != 0:
+            raise OSError(f"{cc} failed: {result.stderr.strip()[:500]}")
+        os.chmod(tmp, 0o700)
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    try:
+        record_verified(target)
+    except TinydriveError:
+        pass  # built just now, so safe to load; without its record the next run rebuilds it
+    return target
+
+
+def load_library(path: Path) -> ctypes.CDLL:
+    """Load a library from :func:`compile_library`; a private build's folder is removed once it is loaded.
+
+    Raises:
+        OSError: the library does not load.
+    """
+    lib = ctypes.CDLL(str(path))
+    for name, folder in list(_private_builds.items()):
+        if path.parent == folder:
+            shutil.rmtree(folder, ignore_errors=True)  # loaded: the file is no longer needed
+            del _private_builds[name]
+    return lib
+
+
+__all__ = ["compile_library", "compiler", "load_library"]
