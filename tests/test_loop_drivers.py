@@ -123,6 +123,10 @@ def test_the_student_at_the_wheel_is_measured_against_the_expert_on_the_same_ses
         assert 0 <= r["excursions"] <= r["frames"] and 0 <= r["state_accuracy"] <= 1
     assert result["student"]["state_accuracy"] != result["expert"]["state_accuracy"]
     assert set(read_wheel(dagger)) == {"+25%"}
+    wheel_test(dagger, "+25%", WheelConfig(laps=1, cars=2, max_lap_s=1.0, environment="initial"), progress=False)
+    assert set(read_wheel(dagger)) == {"+25%", "+25% @ initial"}
+    with pytest.raises(RunError, match=r"--environment 'moon': expected one of deployment, initial, \+25%, \+50%"):
+        wheel_test(dagger, None, WheelConfig(environment="moon"), progress=False)
     code, out, err = run_cli(capsys, "loop", "wheel", dagger, "--point", "+75%")
     assert code == 1 and "--point '+75%': expected a finished point" in err
     code, out, err = run_cli(capsys, "loop", "report", dagger, "--compare", dagger)

@@ -625,6 +625,8 @@ def loop_wheel(
     laps: int = typer.Option(10, "--laps", help="Laps per car."),
     cars: int = typer.Option(16, "--cars", help="Cars in the fleet (each its own session)."),
     seed: int = _seed_option("the test drive"),
+    environment: str = typer.Option("deployment", "--environment", help="Where to drive: deployment, initial, or "
+                                    "a collection point's name (its environment)."),
     as_json: bool = _json_option(),
     quiet: bool = _quiet_option(),
 ) -> None:
@@ -632,7 +634,7 @@ def loop_wheel(
     against the expert's, written to RUN/wheel.json."""
     from tinydrive.loop.wheel import WheelConfig, wheel_test, render_wheel
 
-    result = wheel_test(run_dir, point, WheelConfig(laps=laps, cars=cars, seed=seed), progress=not quiet)
+    result = wheel_test(run_dir, point, WheelConfig(laps=laps, cars=cars, seed=seed, environment=environment), progress=not quiet)
     if as_json:
         _print_json(result)
     else:

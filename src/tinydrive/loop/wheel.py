@@ -48,13 +48,17 @@ class WheelConfig:
         laps: full laps per car.
         cars: the fleet (each car its own session of the deployment environment).
         seed: the fleet's sessions.
-        max_lap_s: the step budget, per lap (a car off the track may never finish one).
+        max_lap_s: the step budget, per lap.
+        environment: where to drive: ``"deployment"`` (the schedule's deployment
+            environment), ``"initial"`` (the initial session's), or the name of a
+            collection point (its environment, e.g. ``"+100%"``'s bright venue).
     """
 
     laps: int = 10
     cars: int = 16
     seed: int = 0
     max_lap_s: float = 60.0
+    environment: str = "deployment"
 
     def __post_init__(self) -> None:
         check_int(self.laps, "laps", 1, 10_000)
@@ -120,7 +124,7 @@ def _drive(drive: ExpertDrive, laps: int, max_steps: int, update=None, label: st
 
 def wheel_test(run_dir: str | Path, point: str | None = None, config: WheelConfig | None = None,
                progress: bool = True) -> dict[str, Any]:
-    """Drive the deployment circuit with the expert and with a point's student; return (and write) the result.
+    """Drive with the expert and with a point's student (same sessions); return (and add to wheel.json) the result.
 
     Raises:
         RunError: not a loop run, an unknown or unfinished point (named).
@@ -143,7 +147,11 @@ def wheel_test(run_dir: str | Path, point: str | None = None, config: WheelConfi
     int8 = load_quant_run(run_dir / record["folder"] / f"{deployed}-int8").load_models()
     seed = min(int8)
     student = int8[seed]
-    world_config = replace(schedule.deployment.world(), student_exposure_ms=schedule.initial_exposure_ms)
+    environments = {"deployment": schedule.deployment, "initial": schedule.initial,
+                    **{p.name: schedule.environment_of(p) for p in schedule.points if p.kind == "collect"}}
+    if config.environment not in environments:
+        raise RunError(f"--environment {config.environment!r}: expected one of {', '.join(environments)}")
+    world_config = replace(environments[config.environment].world(), student_exposure_ms=schedule.initial_exposure_ms)
     dt = world_config.vehicle.dt_s
     max_steps = int(round(config.max_lap_s * (config.laps + 1) / dt))
     with claim_folder(run_dir), task_progress(progress, "wheel") as update:
@@ -155,7 +163,8 @@ def wheel_test(run_dir: str | Path, point: str | None = None, config: WheelConfi
         result = {"point": record["name"], "model": deployed, "seed": seed, "config": asdict(config),
                   "expert": expert, "student": learner}
         drives = read_wheel(run_dir)
-        drives[record["name"]] = result
+        where = "" if config.environment == "deployment" else f" @ {config.environment}"
+        drives[record["name"] + where] = result
         write_json(run_dir / WHEEL_JSON, {"format": WHEEL_FORMAT, "drives": drives})
     return result
 

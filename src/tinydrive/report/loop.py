@@ -126,8 +126,9 @@ def write_loop_report(run_dir: str | Path, manifest: dict[str, Any],
                     cells.append("-" if cell is None else f"{100 * cell['mean']:.1f} +- {100 * cell['std']:.1f}")
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
         lines.append("")
-    for point, drive in read_wheel(run_dir).items():
-        lines += [f"Test drive (`tinydrive loop wheel`), the {point} student against the expert, "
-                  f"{drive['config']['laps']} laps x {drive['config']['cars']} cars:", "", render_wheel(drive), ""]
+    for drive in read_wheel(run_dir).values():
+        lines += [f"Test drive (`tinydrive loop wheel`), the {drive['point']} student against the expert, "
+                  f"{drive['config']['laps']} laps x {drive['config']['cars']} cars, "
+                  f"{drive['config'].get('environment', 'deployment')} environment:", "", render_wheel(drive), ""]
     written.append(write_atomic(run_dir / "report.md", "\n".join(lines)))
     return written
