@@ -187,17 +187,17 @@ def read_wheel(run_dir: str | Path) -> dict[str, Any]:
 def render_wheel(result: dict[str, Any]) -> str:
     """Return the test drive as a Markdown table (a row per driver)."""
     rows = ["| driver | laps done | cars finished | excursions (per lap) | light at an excursion, median | "
-            "lap time (s), median | states right |",
+            "lap time (s), median / mean | states right |",
             "|---|---|---|---|---|---|---|"]
     for who, label in (("expert", "expert (CVA, auto-exposure)"),
                        ("student", f"{result['model']} int8 at 1 ms ({result['point']})")):
         r = result[who]
-        lap = r["lap_time_s"]["median"]
+        lap, mean = r["lap_time_s"]["median"], r["lap_time_s"]["mean"]
         light = r["excursion_light_dn_per_ms"]["median"]
         rows.append(f"| {label} | {r['laps_completed']} / {r['cars'] * r['laps_per_car']} | {r['cars_finished']} / "
                     f"{r['cars']} | {r['excursions']} ({r['excursions_per_lap']:.2f}) | "
                     f"{'-' if light is None else f'{light:.1f} DN/ms'} | "
-                    f"{'-' if lap is None else f'{lap:.2f}'} | {100 * r['state_accuracy']:.1f} % |")
+                    f"{'-' if lap is None else f'{lap:.2f} / {mean:.2f}'} | {100 * r['state_accuracy']:.1f} % |")
     return "\n".join(rows)
 
 
