@@ -222,28 +222,32 @@ class ImitationLoop:
 
     # -- sets --------------------------------------------------------------
 
+    def _generate(self, config: GenerateConfig, out: Path) -> None:
+        with task_progress(self.progress, f"generating {out.name}") as update:
+            generate(config, out, progress=update)
+
     def _sets(self) -> dict[str, Path]:
         sch, cfg = self.schedule, self.config
         initial_world = sch.initial.world()
         paths = {"initial": self.out / "sets" / "initial", "deployment-test": self.out / "sets" / "deployment-test"}
         if not (paths["initial"] / "generate.json").is_file():
             self.on_stage("generating the initial set")
-            generate(GenerateConfig(exposure_ms=sch.initial_exposure_ms, per_class=sch.initial_per_class,
-                                    test_per_class=cfg.test_per_class, seed=cfg.seed + 1, world=initial_world),
-                     paths["initial"])
+            self._generate(GenerateConfig(exposure_ms=sch.initial_exposure_ms, per_class=sch.initial_per_class,
+                                          test_per_class=cfg.test_per_class, seed=cfg.seed + 1,
+                                          world=initial_world), paths["initial"])
         if not (paths["deployment-test"] / "generate.json").is_file():
             self.on_stage("generating the deployment test set")
-            generate(GenerateConfig(exposure_ms=sch.initial_exposure_ms, per_class=1,
-                                    test_per_class=cfg.test_per_class, seed=cfg.seed + 2,
-                                    world=sch.deployment.world()), paths["deployment-test"])
+            self._generate(GenerateConfig(exposure_ms=sch.initial_exposure_ms, per_class=1,
+                                          test_per_class=cfg.test_per_class, seed=cfg.seed + 2,
+                                          world=sch.deployment.world()), paths["deployment-test"])
         # The paper's Dset-2.0 and Dset-1.5 were recorded in the same lab as Dset-1.0: so are these.
         for name, exposure, offset in (("sim-2.0", 2.0, 3), ("sim-1.5", 1.5, 4)):
             paths[name] = self.out / "sets" / name
             if not (paths[name] / "generate.json").is_file():
                 self.on_stage(f"generating the initial session's {exposure} ms set")
-                generate(GenerateConfig(exposure_ms=exposure, per_class=sch.initial_per_class,
-                                        test_per_class=cfg.test_per_class, seed=cfg.seed + offset,
-                                        world=initial_world), paths[name])
+                self._generate(GenerateConfig(exposure_ms=exposure, per_class=sch.initial_per_class,
+                                              test_per_class=cfg.test_per_class, seed=cfg.seed + offset,
+                                              world=initial_world), paths[name])
         paths["sim-1.0"] = paths["initial"]
         return paths
 
