@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from tinydrive.errors import RunError, printable
+from tinydrive.errors import ConfigError, RunError, printable
 from tinydrive.loop.drive import ExpertDrive, FleetDrive
 from tinydrive.loop.imitation import read_manifest
 from tinydrive.loop.schedule import schedule_from_json
@@ -65,7 +65,7 @@ class WheelConfig:
         check_int(self.cars, "cars", 1, 4096)
         check_seed(self.seed, "seed")
         if not self.max_lap_s > 0:
-            raise RunError(f"max_lap_s = {self.max_lap_s!r}: expected a positive number of seconds")
+            raise ConfigError(f"max_lap_s = {self.max_lap_s!r}: expected a positive number of seconds")
 
 
 def _drive(drive: ExpertDrive, laps: int, max_steps: int, update=None, label: str = "") -> dict[str, Any]:
