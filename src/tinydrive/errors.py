@@ -81,6 +81,11 @@ class StorageError(TinydriveError):
     is not a folder, an output another command is writing. Names the path and the reason."""
 
 
+class TargetError(TinydriveError):
+    """A microcontroller build or run that cannot be done: a missing toolchain or emulator (what to
+    install), an unknown board or backend (the known ones listed), a firmware that failed or hung."""
+
+
 def printable(text: str) -> str:
     """Return ``text`` safe to print: bytes of a file name that are not UTF-8 (surrogate escapes) as ``\\xNN``."""
     try:

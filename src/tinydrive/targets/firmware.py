@@ -1,0 +1,222 @@
+"""Cortex-M4 firmware of an int8 model: startup, linker script, the model, a harness; one bootable ELF.
+
+``build_firmware(model, out)`` cross-compiles with Debian's
+``gcc-arm-none-eabi`` (``-mcpu=cortex-m4 -mthumb``) into ``out/fw.elf`` for
+the memory map of QEMU's ``mps2-an386`` board (4 MB of code memory at
+0x00000000, 4 MB of SRAM at 0x20000000; the sizes a real board would need are
+checked from the ELF, not from this map). Freestanding: no C library, the
+startup code copies ``.data``, clears ``.bss`` and calls ``main``.
+
+The harness keeps the I/O at the edges: it opens ``lines.bin`` (uint8 lines
+of 143 bytes, after the published contrast table) and ``logits.bin`` in the
+emulator's working directory through ARM semihosting (``BKPT 0xAB``), runs the
+model on each line in chunks of :data:`CHUNK_LINES` and writes 7 int8 logits
+per line, then exits through semihosting with status 0. Nothing else in the
+image knows about I/O, so another host (unicorn, a board's debugger) can serve
+the same semihosting calls.
+
+Backends: ``reference`` is the plain generated C of :mod:`tinydrive.deploy.c_export`
+(the arithmetic that equals the integer engine).
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+from tinydrive.deploy.c_export import export_c
+from tinydrive.errors import ConfigError, TargetError
+from tinydrive.quant.model import QuantModel
+from tinydrive.states import LINE_WIDTH, NUM_STATES
+
+#: The firmware backends (what runs the model's layers).
+BACKENDS = ("reference",)
+#: Optimisation levels a firmware may be built with.
+OPT_LEVELS = ("-O2", "-Os")
+#: Lines read, run and written per semihosting round trip.
+CHUNK_LINES = 64
+#: The cross compiler (Debian package gcc-arm-none-eabi).
+CROSS_CC = "arm-none-eabi-gcc"
+CPU_FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=soft"]
+
+_LINKER_SCRIPT = """/* tinydrive firmware: QEMU mps2-an386 memory map (code SSRAM at 0, SRAM at 0x20000000) */
+MEMORY
+{
+  CODE (rx) : ORIGIN = 0x00000000, LENGTH = 4M
+  RAM (rwx) : ORIGIN = 0x20000000, LENGTH = 4M
+}
+ENTRY(td_reset)
+SECTIONS
+{
+  .vectors : { KEEP(*(.vectors)) } > CODE
+  .text : { *(.text*) } > CODE
+  .rodata : { *(.rodata*) } > CODE
+  .ARM.exidx : { *(.ARM.exidx*) } > CODE
+  _td_data_load = LOADADDR(.data);
+  .data : { _td_data_start = .; *(.data*) _td_data_end = .; } > RAM AT > CODE
+  .bss (NOLOAD) : { _td_bss_start = .; *(.bss*) *(COMMON) _td_bss_end = .; } > RAM
+  _td_stack_top = ORIGIN(RAM) + LENGTH(RAM);
+}
+"""
+
+_STARTUP = """/* tinydrive firmware startup: vector table and reset handler (freestanding). */
+#include <stdint.h>
+
+extern uint32_t _td_data_load, _td_data_start, _td_data_end, _td_bss_start, _td_bss_end, _td_stack_top;
+int main(void);
+void td_exit(int status);
+
+void td_reset(void)
+{
+    uint32_t *src = &_td_data_load, *dst = &_td_data_start;
+    while (dst < &_td_data_end) *dst++ = *src++;
+    for (dst = &_td_bss_start; dst < &_td_bss_end; ) *dst++ = 0;
+    td_exit(main());
+}
+
+/* any fault ends the run with a status the host reports */
+void td_fault(void) { td_exit(3); }
+
+__attribute__((section(".vectors"), used))
+static const void *const td_vectors[16] = {
+    &_td_stack_top, (const void *)td_reset, (const void *)td_fault, (const void *)td_fault,
+    (const void *)td_fault, (const void *)td_fault, (const void *)td_fault, 0, 0, 0, 0,
+    (const void *)td_fault, (const void *)td_fault, 0, (const void *)td_fault, (const void *)td_fault,
+};
+"""
+
+_HARNESS = """/* tinydrive firmware harness: lines.bin -> the model -> logits.bin, through ARM semihosting. */
+#include <stdint.h>
+#include "{header}"
+
+#define TD_SYS_OPEN 0x01
+#define TD_SYS_CLOSE 0x02
+#define TD_SYS_WRITE 0x05
+#define TD_SYS_READ 0x06
+#define TD_SYS_EXIT 0x18
+#define TD_SYS_EXIT_EXTENDED 0x20
+#define TD_ADP_STOPPED_APPLICATION_EXIT 0x20026
+#define TD_LINE {width}
+#define TD_STATES {states}
+#define TD_CHUNK {chunk}
+
+static int td_semihost(int op, void *arg)
+{{
+    register int r0 __asm__("r0") = op;
+    register void *r1 __asm__("r1") = arg;
+    __asm__ volatile("bkpt 0xab" : "+r"(r0) : "r"(r1) : "memory");
+    return r0;
+}}
+
+void td_exit(int status)
+{{
+    uint32_t block[2] = {{TD_ADP_STOPPED_APPLICATION_EXIT, (uint32_t)status}};
+    td_semihost(TD_SYS_EXIT_EXTENDED, block);
+    for (;;) {{}}
+}}
+
+static int td_open(const char *name, int len, int mode)
+{{
+    uint32_t block[3] = {{(uint32_t)name, (uint32_t)mode, (uint32_t)len}};
+    return td_semihost(TD_SYS_OPEN, block);
+}}
+
+static uint8_t td_lines[TD_CHUNK * TD_LINE];
+static int8_t td_logits[TD_CHUNK * TD_STATES];
+
+int main(void)
+{{
+    int in = td_open("lines.bin", 9, 1), out = td_open("logits.bin", 10, 5);  /* modes "rb", "wb" */
+    if (in < 0 || out < 0) return 2;
+    for (;;) {{
+        uint32_t block[3] = {{(uint32_t)in, (uint32_t)td_lines, sizeof td_lines}};
+        int missing = td_semihost(TD_SYS_READ, block), n, i;
+        n = (int)(sizeof td_lines - (uint32_t)missing) / TD_LINE;
+        for (i = 0; i < n; ++i) {run}(td_lines + i * TD_LINE, td_logits + i * TD_STATES);
+        if (n > 0) {{
+            uint32_t wblock[3] = {{(uint32_t)out, (uint32_t)td_logits, (uint32_t)(n * TD_STATES)}};
+            if (td_semihost(TD_SYS_WRITE, wblock) != 0) return 4;
+        }}
+        if (n < TD_CHUNK) break;
+    }}
+    {{
+        uint32_t c1 = (uint32_t)in, c2 = (uint32_t)out;
+        td_semihost(TD_SYS_CLOSE, &c1);
+        td_semihost(TD_SYS_CLOSE, &c2);
+    }}
+    return 0;
+}}
+"""
+
+
+@dataclass(frozen=True)
+class FirmwareConfig:
+    """How the firmware is built.
+
+    Attributes:
+        backend: what runs the layers (:data:`BACKENDS`).
+        opt: the compiler's optimisation level (:data:`OPT_LEVELS`).
+    """
+
+    backend: str = "reference"
+    opt: str = "-O2"
+
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"backend {self.backend!r}: expected one of {', '.join(BACKENDS)}")
+        if self.opt not in OPT_LEVELS:
+            raise ConfigError(f"opt {self.opt!r}: expected one of {', '.join(OPT_LEVELS)}")
+
+
+@dataclass(frozen=True)
+class Firmware:
+    """A built firmware: the ELF and what it holds."""
+
+    elf: Path
+    model: str
+    scheme: str
+    config: FirmwareConfig
+
+
+def cross_compiler() -> str:
+    """Return the path of the Cortex-M cross compiler.
+
+    Raises:
+        TargetError: it is not installed (says which package to install).
+    """
+    found = shutil.which(CROSS_CC)
+    if found is None:
+        raise TargetError(f"{CROSS_CC} not found: install Debian's gcc-arm-none-eabi "
+                          "(apt-get install gcc-arm-none-eabi)")
+    return found
+
+
+def build_firmware(model: QuantModel, out: str | Path, config: FirmwareConfig | None = None) -> Firmware:
+    """Cross-compile ``model`` into ``out/fw.elf`` (see the module docstring); return the firmware.
+
+    Raises:
+        TargetError: no cross compiler, or the build failed (its first lines of error output quoted).
+    """
+    config = config or FirmwareConfig()
+    cc = cross_compiler()
+    out = Path(out)
+    src = out / "src"
+    module = export_c(model, src)
+    (src / "link.ld").write_text(_LINKER_SCRIPT)
+    (src / "startup.c").write_text(_STARTUP)
+    (src / "harness.c").write_text(_HARNESS.format(header=module.header.name, width=LINE_WIDTH, states=NUM_STATES,
+                                                   chunk=CHUNK_LINES, run=module.function))
+    elf = out / "fw.elf"
+    command = [cc, *CPU_FLAGS, config.opt, "-std=c99", "-ffreestanding", "-nostdlib", "-Wall", "-Wextra",
+               "-ffunction-sections", "-fdata-sections", "-Wl,--gc-sections", "-T", str(src / "link.ld"),
+               str(src / "startup.c"), str(src / "harness.c"), str(module.source), "-lgcc", "-o", str(elf)]
+    result = subprocess.run(command, capture_output=True, text=True)
+    if result.returncode != 0:
+        raise TargetError(f"{model.model}: the firmware build failed: {result.stderr.strip()[:800]}")
+    return Firmware(elf=elf, model=model.model, scheme=model.scheme, config=config)
+
+
+__all__ = ["BACKENDS", "CHUNK_LINES", "Firmware", "FirmwareConfig", "OPT_LEVELS", "build_firmware",
+           "cross_compiler"]

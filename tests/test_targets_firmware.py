@@ -1,0 +1,53 @@
+"""The int8 models as Cortex-M4 firmware, booted on QEMU's mps2-an386: the host engine's logits, bit for bit."""
+
+from __future__ import annotations
+
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+from tinydrive.errors import ConfigError, TargetError
+from tinydrive.nets import MODEL_NAMES
+from tinydrive.quant import QuantConfig, quantize
+from tinydrive.quant import run as run_int8
+from tinydrive.targets import FirmwareConfig, build_firmware, run_qemu
+
+HAVE_TOOLS = shutil.which("arm-none-eabi-gcc") is not None and shutil.which("qemu-system-arm") is not None
+needs_tools = pytest.mark.skipif(not HAVE_TOOLS and os.environ.get("CI") != "true",
+                                 reason="needs gcc-arm-none-eabi and qemu-system-arm (installed by .ci/run)")
+
+
+@needs_tools
+@pytest.mark.parametrize("scheme", ["tflite", "pow2"])
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_the_firmware_equals_the_host_engine_on_the_whole_dset10_test_set(name, scheme, trained, dset10, tmp_path):
+    q = quantize(trained[name], dset10.split("training").lines, QuantConfig(scheme=scheme))
+    firmware = build_firmware(q, tmp_path / "fw")
+    test = dset10.split("test")
+    assert len(test) == 2466
+    assert np.array_equal(run_qemu(firmware, test.lines), run_int8(q, test.lines))
+
+
+@needs_tools
+def test_a_firmware_that_hangs_is_stopped_by_the_budget(trained, dset10, tmp_path):
+    q = quantize(trained["vnn1"], dset10.split("training").lines, QuantConfig())
+    firmware = build_firmware(q, tmp_path / "fw", FirmwareConfig(opt="-Os"))
+    with pytest.raises(TargetError, match=r"the firmware did not finish within 0 s in QEMU \(2466 lines\); stopped"):
+        run_qemu(firmware, dset10.split("test").lines, timeout_s=0.05)
+
+
+def test_unknown_backends_and_levels_and_missing_tools_are_named(monkeypatch):
+    with pytest.raises(ConfigError, match="backend 'x-cube-ai': expected one of reference"):
+        FirmwareConfig(backend="x-cube-ai")
+    with pytest.raises(ConfigError, match="opt '-O3': expected one of -O2, -Os"):
+        FirmwareConfig(opt="-O3")
+    monkeypatch.setenv("PATH", "/nonexistent")
+    from tinydrive.targets.firmware import cross_compiler
+    from tinydrive.targets.qemu import qemu_binary
+
+    with pytest.raises(TargetError, match=r"install Debian's gcc-arm-none-eabi"):
+        cross_compiler()
+    with pytest.raises(TargetError, match=r"install Debian's qemu-system-arm"):
+        qemu_binary()
