@@ -51,3 +51,30 @@ def test_unknown_backends_and_levels_and_missing_tools_are_named(monkeypatch):
         cross_compiler()
     with pytest.raises(TargetError, match=r"install Debian's qemu-system-arm"):
         qemu_binary()
+
+
+@needs_tools
+def test_the_cli_builds_and_runs_a_quantized_run(tmp_path, capsys):
+    import json
+
+    from conftest import make_tree
+    from test_hardening import run_cli
+    from tinydrive.data import LoadConfig, load_dataset
+    from tinydrive.quant.store import quantize_run
+    from tinydrive.train import TrainConfig, preset, train
+
+    toy = make_tree(tmp_path / "Toy", {"training": 20, "test": 5})
+    data = load_dataset(toy, LoadConfig(cache=False))
+    run = train(TrainConfig(model="vnn2", seeds=(0,), schedule=preset("fast", epochs=2)), data, tmp_path / "run",
+                progress=False)
+    quantize_run(run, data, QuantConfig(), tmp_path / "q")
+    code, out, err = run_cli(capsys, "targets", "run", tmp_path / "q", "--data", toy, "--json")
+    assert code == 0, err
+    report = json.loads(out)
+    assert report["n"] == 35 and report["equal_to_host"] is True and report["lines_differing"] == 0
+    code, out, err = run_cli(capsys, "targets", "build", tmp_path / "q", "--out", tmp_path / "fw", "--opt", "-Os")
+    assert code == 0 and (tmp_path / "fw" / "fw.elf").read_bytes()[:4] == b"\x7fELF"
+    code, out, err = run_cli(capsys, "targets", "build", tmp_path / "q", "--out", tmp_path / "fw")
+    assert code == 1 and "fw" in err  # an output that already holds something is refused
+    code, out, err = run_cli(capsys, "targets", "run", tmp_path / "q", "--data", toy, "--backend", "gap8")
+    assert code != 0 and "gap8" in err

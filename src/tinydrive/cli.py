@@ -25,6 +25,7 @@ from tinydrive.loop.generate import LABELS
 from tinydrive.loop.drive import DRIVERS
 from tinydrive.loop.replay import REPLAY_BASES
 from tinydrive.loop.rules import RULES
+from tinydrive.targets.firmware import BACKENDS as TARGET_BACKENDS
 from tinydrive.nets.models import MODEL_NAMES
 from tinydrive.quant.model import SCHEMES
 from tinydrive.quant.quantize import CALIBRATIONS
@@ -48,6 +49,7 @@ Label = _choices("Label", LABELS)
 Rule = _choices("Rule", RULES)
 Driver = _choices("Driver", DRIVERS)
 ReplayBase = _choices("ReplayBase", REPLAY_BASES)
+TargetBackend = _choices("TargetBackend", TARGET_BACKENDS)
 
 app = typer.Typer(
     help="tinydrive: tiny CNNs that drive a line-scan mini-vehicle robustly.",
@@ -66,6 +68,9 @@ app.add_typer(expert_app, name="expert")
 loop_app = typer.Typer(help="The closed imitation loop: deploy, keep what the expert labels differently, retrain. "
                        "`tinydrive loop --out RUN` runs it; `loop report RUN`, `loop export RUN` read it.")
 app.add_typer(loop_app, name="loop")
+targets_app = typer.Typer(help="Microcontroller targets: the int8 models as Cortex-M4 firmware on an emulated board. "
+                          "`targets build Q --out DIR`, `targets run Q --data PATH`.")
+app.add_typer(targets_app, name="targets")
 
 _state = {"debug": bool(os.environ.get("TINYDRIVE_DEBUG"))}
 
@@ -734,6 +739,76 @@ def export_command(
     _out("\n".join(str(path) for path in exported.files))
     if exported.summary:
         _err(exported.summary)
+
+
+# --------------------------------------------------------------------------
+# targets
+
+
+def _pick_seed(quantized: Path, seed: Optional[int]):
+    from tinydrive.errors import ModelError
+    from tinydrive.quant.store import load_quantized
+
+    models = load_quantized(quantized)
+    chosen = seed if seed is not None else sorted(models)[0]
+    if chosen not in models:
+        raise ModelError(f"{printable(str(quantized))}: no seed {chosen}; it has seeds {sorted(models)}")
+    return chosen, models[chosen]
+
+
+@targets_app.command("build")
+def targets_build(
+    quantized: Path = typer.Argument(..., metavar="Q", help="A quantized run (directory) or one .int8.safetensors."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output directory (new): fw.elf and its sources."),
+    backend: TargetBackend = typer.Option("reference", "--backend", help="What runs the layers."),
+    opt: str = typer.Option("-O2", "--opt", help="Optimisation level: -O2 or -Os."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Which seed of the quantized run (default: the first)."),
+) -> None:
+    """Cross-compile an int8 model into Cortex-M4 firmware for QEMU's mps2-an386 board."""
+    from tinydrive.storage import claim_folder, require_new_output
+    from tinydrive.targets import FirmwareConfig, build_firmware
+
+    config = FirmwareConfig(backend=backend.value, opt=opt)
+    _, model = _pick_seed(quantized, seed)
+    require_new_output(out)
+    with claim_folder(out):
+        firmware = build_firmware(model, out, config)
+    _out(str(firmware.elf))
+
+
+@targets_app.command("run")
+def targets_run(
+    quantized: Path = typer.Argument(..., metavar="Q", help="A quantized run (directory) or one .int8.safetensors."),
+    data: Path = typer.Option(..., "--data", "-d", help="A dataset whose test split the firmware runs."),
+    backend: TargetBackend = typer.Option("reference", "--backend", help="What runs the layers."),
+    opt: str = typer.Option("-O2", "--opt", help="Optimisation level: -O2 or -Os."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Which seed of the quantized run (default: the first)."),
+    as_json: bool = _json_option(),
+) -> None:
+    """Build the firmware, boot it in QEMU on the test split of DATA, and compare every logit with the host's."""
+    import tempfile
+
+    import numpy as np
+
+    from tinydrive.data import load_dataset
+    from tinydrive.quant.engine import run as run_engine
+    from tinydrive.targets import FirmwareConfig, build_firmware, run_qemu
+
+    config = FirmwareConfig(backend=backend.value, opt=opt)
+    chosen, model = _pick_seed(quantized, seed)
+    test = load_dataset(data).split("test")
+    with tempfile.TemporaryDirectory(prefix="tinydrive-fw-") as tmp:
+        logits = run_qemu(build_firmware(model, tmp, config), test.lines)
+    host = run_engine(model, test.lines)
+    report = {"model": model.model, "scheme": model.scheme, "seed": chosen, "backend": config.backend,
+              "opt": config.opt, "n": len(test), "accuracy": float((logits.argmax(axis=1) == test.states).mean()),
+              "equal_to_host": bool(np.array_equal(logits, host)),
+              "lines_differing": int((logits != host).any(axis=1).sum())}
+    if as_json:
+        _print_json(report)
+        return
+    _out(f"{model.model} int8 ({model.scheme}) on QEMU {config.backend} {config.opt}: {report['n']} lines, accuracy "
+         f"{100 * report['accuracy']:.2f} %, logits equal to the host engine's: {report['equal_to_host']}")
 
 
 #: Click's base exception (typer may vendor click: take it from typer's own BadParameter).
