@@ -31,6 +31,25 @@ def test_the_firmware_equals_the_host_engine_on_the_whole_dset10_test_set(name, 
 
 
 @needs_tools
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_cmsis_nn_gives_the_engines_logits_bit_for_bit_on_the_whole_dset10_test_set(name, trained, dset10, tmp_path):
+    q = quantize(trained[name], dset10.split("training").lines, QuantConfig(scheme="tflite"))
+    firmware = build_firmware(q, tmp_path / "fw", FirmwareConfig(backend="cmsis-nn"))
+    test = dset10.split("test")
+    assert np.array_equal(run_qemu(firmware, test.lines), run_int8(q, test.lines))
+
+
+@needs_tools
+def test_cmsis_nn_refuses_a_pow2_model_and_names_a_missing_source_folder(trained, dset10, tmp_path):
+    q = quantize(trained["vnn1"], dset10.split("training").lines, QuantConfig(scheme="pow2"))
+    with pytest.raises(TargetError, match="the cmsis-nn backend needs a model of the tflite scheme"):
+        build_firmware(q, tmp_path / "fw", FirmwareConfig(backend="cmsis-nn"))
+    q = quantize(trained["vnn1"], dset10.split("training").lines, QuantConfig(scheme="tflite"))
+    with pytest.raises(TargetError, match=r"nowhere: no CMSIS-NN here .*pass --cmsis-nn DIR or set TINYDRIVE_CMSIS_NN"):
+        build_firmware(q, tmp_path / "fw2", FirmwareConfig(backend="cmsis-nn", cmsis_nn=str(tmp_path / "nowhere")))
+
+
+@needs_tools
 def test_a_firmware_that_hangs_is_stopped_by_the_budget(trained, dset10, tmp_path):
     q = quantize(trained["vnn1"], dset10.split("training").lines, QuantConfig())
     firmware = build_firmware(q, tmp_path / "fw", FirmwareConfig(opt="-Os"))
@@ -39,7 +58,7 @@ def test_a_firmware_that_hangs_is_stopped_by_the_budget(trained, dset10, tmp_pat
 
 
 def test_unknown_backends_and_levels_and_missing_tools_are_named(monkeypatch):
-    with pytest.raises(ConfigError, match="backend 'x-cube-ai': expected one of reference"):
+    with pytest.raises(ConfigError, match="backend 'x-cube-ai': expected one of reference, cmsis-nn"):
         FirmwareConfig(backend="x-cube-ai")
     with pytest.raises(ConfigError, match="opt '-O3': expected one of -O2, -Os"):
         FirmwareConfig(opt="-O3")

@@ -745,6 +745,11 @@ def export_command(
 # targets
 
 
+def _cmsis_nn_option():
+    return typer.Option(None, "--cmsis-nn", help="CMSIS-NN source folder for --backend cmsis-nn (default: "
+                        "$TINYDRIVE_CMSIS_NN, else ../shared/third_party/CMSIS-NN beside the repository).")
+
+
 def _pick_seed(quantized: Path, seed: Optional[int]):
     from tinydrive.errors import ModelError
     from tinydrive.quant.store import load_quantized
@@ -762,13 +767,14 @@ def targets_build(
     out: Path = typer.Option(..., "--out", "-o", help="Output directory (new): fw.elf and its sources."),
     backend: TargetBackend = typer.Option("reference", "--backend", help="What runs the layers."),
     opt: str = typer.Option("-O2", "--opt", help="Optimisation level: -O2 or -Os."),
+    cmsis_nn: Optional[Path] = _cmsis_nn_option(),
     seed: Optional[int] = typer.Option(None, "--seed", help="Which seed of the quantized run (default: the first)."),
 ) -> None:
     """Cross-compile an int8 model into Cortex-M4 firmware for QEMU's mps2-an386 board."""
     from tinydrive.storage import claim_folder, require_new_output
     from tinydrive.targets import FirmwareConfig, build_firmware
 
-    config = FirmwareConfig(backend=backend.value, opt=opt)
+    config = FirmwareConfig(backend=backend.value, opt=opt, cmsis_nn=str(cmsis_nn) if cmsis_nn else None)
     _, model = _pick_seed(quantized, seed)
     require_new_output(out)
     with claim_folder(out):
@@ -782,6 +788,7 @@ def targets_run(
     data: Path = typer.Option(..., "--data", "-d", help="A dataset whose test split the firmware runs."),
     backend: TargetBackend = typer.Option("reference", "--backend", help="What runs the layers."),
     opt: str = typer.Option("-O2", "--opt", help="Optimisation level: -O2 or -Os."),
+    cmsis_nn: Optional[Path] = _cmsis_nn_option(),
     seed: Optional[int] = typer.Option(None, "--seed", help="Which seed of the quantized run (default: the first)."),
     as_json: bool = _json_option(),
 ) -> None:
@@ -794,7 +801,7 @@ def targets_run(
     from tinydrive.quant.engine import run as run_engine
     from tinydrive.targets import FirmwareConfig, build_firmware, run_qemu
 
-    config = FirmwareConfig(backend=backend.value, opt=opt)
+    config = FirmwareConfig(backend=backend.value, opt=opt, cmsis_nn=str(cmsis_nn) if cmsis_nn else None)
     chosen, model = _pick_seed(quantized, seed)
     test = load_dataset(data).split("test")
     with tempfile.TemporaryDirectory(prefix="tinydrive-fw-") as tmp:

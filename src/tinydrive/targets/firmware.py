@@ -16,7 +16,8 @@ image knows about I/O, so another host (unicorn, a board's debugger) can serve
 the same semihosting calls.
 
 Backends: ``reference`` is the plain generated C of :mod:`tinydrive.deploy.c_export`
-(the arithmetic that equals the integer engine).
+(the arithmetic that equals the integer engine); ``cmsis-nn`` runs the layers
+through Arm's CMSIS-NN (:mod:`tinydrive.targets.cmsis`, ``tflite`` scheme only).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from tinydrive.quant.model import QuantModel
 from tinydrive.states import LINE_WIDTH, NUM_STATES
 
 #: The firmware backends (what runs the model's layers).
-BACKENDS = ("reference",)
+BACKENDS = ("reference", "cmsis-nn")
 #: Optimisation levels a firmware may be built with.
 OPT_LEVELS = ("-O2", "-Os")
 #: Lines read, run and written per semihosting round trip.
@@ -76,6 +77,33 @@ void td_reset(void)
     td_exit(main());
 }
 
+/* the C library calls the compiler and CMSIS-NN may emit (no C library is linked) */
+typedef __SIZE_TYPE__ td_size_t;
+void *memcpy(void *dst, const void *src, td_size_t n)
+{
+    uint8_t *d = dst;
+    const uint8_t *s = src;
+    if ((((uint32_t)d | (uint32_t)s) & 3u) == 0) {
+        for (; n >= 4; n -= 4, d += 4, s += 4) *(uint32_t *)d = *(const uint32_t *)s;
+    }
+    while (n--) *d++ = *s++;
+    return dst;
+}
+void *memmove(void *dst, const void *src, td_size_t n)
+{
+    uint8_t *d = dst;
+    const uint8_t *s = src;
+    if (d <= s || d >= s + n) return memcpy(dst, src, n);
+    while (n--) d[n] = s[n];
+    return dst;
+}
+void *memset(void *dst, int value, td_size_t n)
+{
+    uint8_t *d = dst;
+    while (n--) *d++ = (uint8_t)value;
+    return dst;
+}
+
 /* any fault ends the run with a status the host reports */
 void td_fault(void) { td_exit(3); }
 
@@ -89,7 +117,8 @@ static const void *const td_vectors[16] = {
 
 _HARNESS = """/* tinydrive firmware harness: lines.bin -> the model -> logits.bin, through ARM semihosting. */
 #include <stdint.h>
-#include "{header}"
+
+int {run}(const uint8_t *line, int8_t *logits);
 
 #define TD_SYS_OPEN 0x01
 #define TD_SYS_CLOSE 0x02
@@ -158,10 +187,12 @@ class FirmwareConfig:
     Attributes:
         backend: what runs the layers (:data:`BACKENDS`).
         opt: the compiler's optimisation level (:data:`OPT_LEVELS`).
+        cmsis_nn: the CMSIS-NN source folder (None: :func:`tinydrive.targets.cmsis.cmsis_nn_dir`'s default).
     """
 
     backend: str = "reference"
     opt: str = "-O2"
+    cmsis_nn: str | None = None
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -203,15 +234,26 @@ def build_firmware(model: QuantModel, out: str | Path, config: FirmwareConfig | 
     cc = cross_compiler()
     out = Path(out)
     src = out / "src"
-    module = export_c(model, src)
+    extra: list[str] = []
+    if config.backend == "cmsis-nn":
+        from tinydrive.targets.cmsis import cmsis_core_include, cmsis_nn_dir, cmsis_nn_library, export_cmsis_c
+
+        cmsis = cmsis_nn_dir(config.cmsis_nn)
+        source, function = export_cmsis_c(model, src)
+        library = cmsis_nn_library(cc, CPU_FLAGS, config.opt, cmsis)
+        extra = ["-I", str(cmsis / "Include"), "-I", str(cmsis_core_include(cmsis))]
+        model_files = [str(source), str(library)]
+    else:
+        module = export_c(model, src)
+        function, model_files = module.function, [str(module.source)]
     (src / "link.ld").write_text(_LINKER_SCRIPT)
     (src / "startup.c").write_text(_STARTUP)
-    (src / "harness.c").write_text(_HARNESS.format(header=module.header.name, width=LINE_WIDTH, states=NUM_STATES,
-                                                   chunk=CHUNK_LINES, run=module.function))
+    (src / "harness.c").write_text(_HARNESS.format(width=LINE_WIDTH, states=NUM_STATES, chunk=CHUNK_LINES,
+                                                   run=function))
     elf = out / "fw.elf"
     command = [cc, *CPU_FLAGS, config.opt, "-std=c99", "-ffreestanding", "-nostdlib", "-Wall", "-Wextra",
-               "-ffunction-sections", "-fdata-sections", "-Wl,--gc-sections", "-T", str(src / "link.ld"),
-               str(src / "startup.c"), str(src / "harness.c"), str(module.source), "-lgcc", "-o", str(elf)]
+               "-ffunction-sections", "-fdata-sections", "-Wl,--gc-sections", "-T", str(src / "link.ld"), *extra,
+               str(src / "startup.c"), str(src / "harness.c"), *model_files, "-lgcc", "-o", str(elf)]
     result = subprocess.run(command, capture_output=True, text=True)
     if result.returncode != 0:
         raise TargetError(f"{model.model}: the firmware build failed: {result.stderr.strip()[:800]}")
