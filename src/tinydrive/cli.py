@@ -117,6 +117,27 @@ def _quiet_option():
     return typer.Option(False, "--quiet", "-q", help="No progress bar.")
 
 
+def _quantized_argument():
+    return typer.Argument(..., metavar="Q", help="A quantized run (directory) or one .int8.safetensors.")
+
+
+def _model_seed_option():
+    return typer.Option(None, "--seed", help="Which seed of the quantized run (default: the first).")
+
+
+def _backend_option():
+    return typer.Option("reference", "--backend", help="What runs the layers.")
+
+
+def _opt_option():
+    return typer.Option("-O2", "--opt", help="Optimisation level: -O2 or -Os.")
+
+
+def _cmsis_nn_option():
+    return typer.Option(None, "--cmsis-nn", help="CMSIS-NN source folder for --backend cmsis-nn (default: "
+                        "$TINYDRIVE_CMSIS_NN, else ../shared/third_party/CMSIS-NN beside the repository).")
+
+
 def _seed_option(what: str):
     return typer.Option(0, "--seed", help=f"Seed of {what}: everything random derives from it.")
 
@@ -712,27 +733,22 @@ def quantize_command(
 
 @app.command("export")
 def export_command(
-    quantized: Path = typer.Argument(..., metavar="Q", help="A quantized run (directory) or one .int8.safetensors."),
+    quantized: Path = _quantized_argument(),
     fmt: ExportFormat = typer.Option("c", "--format", help="c (a C99 module), tflite (int8 flatbuffer, tflite "
                                      "scheme), onnx (the float model the int8 one came from) or onnx-qdq (the "
                                      "int8 model as QuantizeLinear/DequantizeLinear ONNX, tflite scheme)."),
     out: Path = typer.Option(..., "--out", "-o", help="Output directory."),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Which seed of the quantized run (default: the first)."),
+    seed: Optional[int] = _model_seed_option(),
     as_json: bool = _json_option(),
 ) -> None:
     """Export an int8 model for deployment; reports flash and RAM."""
     from tinydrive.deploy.export import export_model
-    from tinydrive.errors import ModelError
-    from tinydrive.quant.store import load_quantized
     from tinydrive.storage import check_output_path, claim_folder
 
     check_output_path(out)
-    models = load_quantized(quantized)
-    chosen = seed if seed is not None else sorted(models)[0]
-    if chosen not in models:
-        raise ModelError(f"{printable(str(quantized))}: no seed {chosen}; it has seeds {sorted(models)}")
+    chosen, model = _pick_seed(quantized, seed)
     with claim_folder(out):
-        exported = export_model(models[chosen], fmt, out, where=quantized)
+        exported = export_model(model, fmt, out, where=quantized)
     if as_json:
         _print_json({**exported.info, "seed": chosen})
         return
@@ -743,11 +759,6 @@ def export_command(
 
 # --------------------------------------------------------------------------
 # targets
-
-
-def _cmsis_nn_option():
-    return typer.Option(None, "--cmsis-nn", help="CMSIS-NN source folder for --backend cmsis-nn (default: "
-                        "$TINYDRIVE_CMSIS_NN, else ../shared/third_party/CMSIS-NN beside the repository).")
 
 
 def _pick_seed(quantized: Path, seed: Optional[int]):
@@ -763,12 +774,12 @@ def _pick_seed(quantized: Path, seed: Optional[int]):
 
 @targets_app.command("build")
 def targets_build(
-    quantized: Path = typer.Argument(..., metavar="Q", help="A quantized run (directory) or one .int8.safetensors."),
+    quantized: Path = _quantized_argument(),
     out: Path = typer.Option(..., "--out", "-o", help="Output directory (new): fw.elf and its sources."),
-    backend: TargetBackend = typer.Option("reference", "--backend", help="What runs the layers."),
-    opt: str = typer.Option("-O2", "--opt", help="Optimisation level: -O2 or -Os."),
+    backend: TargetBackend = _backend_option(),
+    opt: str = _opt_option(),
     cmsis_nn: Optional[Path] = _cmsis_nn_option(),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Which seed of the quantized run (default: the first)."),
+    seed: Optional[int] = _model_seed_option(),
 ) -> None:
     """Cross-compile an int8 model into Cortex-M4 firmware for QEMU's mps2-an386 board."""
     from tinydrive.storage import claim_folder, require_new_output
@@ -784,12 +795,12 @@ def targets_build(
 
 @targets_app.command("run")
 def targets_run(
-    quantized: Path = typer.Argument(..., metavar="Q", help="A quantized run (directory) or one .int8.safetensors."),
+    quantized: Path = _quantized_argument(),
     data: Path = typer.Option(..., "--data", "-d", help="A dataset whose test split the firmware runs."),
-    backend: TargetBackend = typer.Option("reference", "--backend", help="What runs the layers."),
-    opt: str = typer.Option("-O2", "--opt", help="Optimisation level: -O2 or -Os."),
+    backend: TargetBackend = _backend_option(),
+    opt: str = _opt_option(),
     cmsis_nn: Optional[Path] = _cmsis_nn_option(),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Which seed of the quantized run (default: the first)."),
+    seed: Optional[int] = _model_seed_option(),
     as_json: bool = _json_option(),
 ) -> None:
     """Build the firmware, boot it in QEMU on the test split of DATA, and compare every logit with the host's."""

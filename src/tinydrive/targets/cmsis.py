@@ -1,8 +1,8 @@
 """The ``cmsis-nn`` firmware backend: an int8 model (``tflite`` scheme) through Arm's CMSIS-NN kernels.
 
 CMSIS-NN is used from its source folder, never copied: ``--cmsis-nn DIR``, else
-``$TINYDRIVE_CMSIS_NN``, else ``../shared/third_party/CMSIS-NN`` beside the
-repository; the CMSIS-Core headers it needs from ``CMSIS-Core/Include`` beside
+``$TINYDRIVE_CMSIS_NN``, else ``../shared/third_party/CMSIS-NN`` (see
+:func:`tinydrive.paths.cmsis_nn_candidates`); the CMSIS-Core headers it needs from ``CMSIS-Core/Include`` beside
 it (``$TINYDRIVE_CMSIS_CORE`` overrides). Its int8 sources (the float ones
 left out) are compiled once per optimisation level into a static library in
 ``$TINYDRIVE_CACHE/cmsis-nn``, keyed by the hash of every source and header
@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from tinydrive.errors import TargetError
-from tinydrive.paths import cache_dir
+from tinydrive.paths import cache_dir, cmsis_nn_candidates
 from tinydrive.quant.model import QuantModel
 from tinydrive.states import LINE_WIDTH, NUM_STATES
 from tinydrive.storage import private_directory
@@ -46,16 +46,12 @@ def cmsis_nn_dir(override: str | Path | None = None) -> Path:
     Raises:
         TargetError: it is not there (says where it looked and how to point elsewhere).
     """
-    if override is not None:
-        folder = Path(override)
-    elif os.environ.get("TINYDRIVE_CMSIS_NN"):
-        folder = Path(os.environ["TINYDRIVE_CMSIS_NN"])
-    else:
-        folder = Path(__file__).resolve().parents[3].parent / "shared" / "third_party" / "CMSIS-NN"
-    if not (folder / "Include" / "arm_nnfunctions.h").is_file():
-        raise TargetError(f"{folder}: no CMSIS-NN here (expected Include/arm_nnfunctions.h); pass --cmsis-nn DIR or "
-                          "set TINYDRIVE_CMSIS_NN to a CMSIS-NN source folder")
-    return folder
+    candidates = [Path(override)] if override is not None else cmsis_nn_candidates()
+    for folder in candidates:
+        if (folder / "Include" / "arm_nnfunctions.h").is_file():
+            return folder
+    raise TargetError(f"{', '.join(map(str, candidates))}: no CMSIS-NN here (expected Include/arm_nnfunctions.h); "
+                      "pass --cmsis-nn DIR or set TINYDRIVE_CMSIS_NN to a CMSIS-NN source folder")
 
 
 def cmsis_core_include(cmsis_nn: Path) -> Path:
