@@ -91,9 +91,23 @@ def test_the_cli_builds_and_runs_a_quantized_run(tmp_path, capsys):
     assert code == 0, err
     report = json.loads(out)
     assert report["n"] == 35 and report["equal_to_host"] is True and report["lines_differing"] == 0
+    # the measured stack is real (painted at reset, found by its high-water mark) and every size is counted
+    assert 64 <= report["stack_bytes"] < 65536 and report["rom_bytes"] > 1000
+    assert report["ram_bytes"] > report["stack_bytes"] and report["fits"] == {"stm32l476": True, "k64f": True}
     code, out, err = run_cli(capsys, "targets", "build", tmp_path / "q", "--out", tmp_path / "fw", "--opt", "-Os")
     assert code == 0 and (tmp_path / "fw" / "fw.elf").read_bytes()[:4] == b"\x7fELF"
     code, out, err = run_cli(capsys, "targets", "build", tmp_path / "q", "--out", tmp_path / "fw")
     assert code == 1 and "fw" in err  # an output that already holds something is refused
     code, out, err = run_cli(capsys, "targets", "run", tmp_path / "q", "--data", toy, "--backend", "gap8")
     assert code != 0 and "gap8" in err
+
+
+def test_a_model_too_big_for_a_board_does_not_fit_and_an_unknown_board_is_named():
+    from tinydrive.targets.memory import Memory
+
+    big = Memory(rom_bytes=2 * 1024 * 1024, static_ram_bytes=1000, stack_bytes=100, harness_bytes=0)
+    assert not big.fits("stm32l476") and not big.fits("k64f")
+    ram_heavy = Memory(rom_bytes=1000, static_ram_bytes=200 * 1024, stack_bytes=100, harness_bytes=0)
+    assert not ram_heavy.fits("stm32l476") and ram_heavy.fits("k64f")  # 128 KB against 256 KB of SRAM
+    with pytest.raises(ConfigError, match="board 'gap9': expected one of stm32l476, k64f"):
+        big.fits("gap9")

@@ -810,23 +810,32 @@ def targets_run(
 
     from tinydrive.data import load_dataset
     from tinydrive.quant.engine import run as run_engine
-    from tinydrive.targets import FirmwareConfig, build_firmware, run_qemu
+    from tinydrive.targets import FirmwareConfig, build_firmware
+    from tinydrive.targets.memory import BOARDS, firmware_memory
+    from tinydrive.targets.qemu import run_firmware
 
     config = FirmwareConfig(backend=backend.value, opt=opt, cmsis_nn=str(cmsis_nn) if cmsis_nn else None)
     chosen, model = _pick_seed(quantized, seed)
     test = load_dataset(data).split("test")
     with tempfile.TemporaryDirectory(prefix="tinydrive-fw-") as tmp:
-        logits = run_qemu(build_firmware(model, tmp, config), test.lines)
+        firmware = build_firmware(model, tmp, config)
+        result = run_firmware(firmware, test.lines)
+        memory = firmware_memory(firmware, result.stack_bytes)
+    logits = result.logits
     host = run_engine(model, test.lines)
     report = {"model": model.model, "scheme": model.scheme, "seed": chosen, "backend": config.backend,
               "opt": config.opt, "n": len(test), "accuracy": float((logits.argmax(axis=1) == test.states).mean()),
               "equal_to_host": bool(np.array_equal(logits, host)),
-              "lines_differing": int((logits != host).any(axis=1).sum())}
+              "lines_differing": int((logits != host).any(axis=1).sum()),
+              "rom_bytes": memory.rom_bytes, "ram_bytes": memory.ram_bytes, "stack_bytes": memory.stack_bytes,
+              "fits": {board: memory.fits(board) for board in BOARDS}}
     if as_json:
         _print_json(report)
         return
     _out(f"{model.model} int8 ({model.scheme}) on QEMU {config.backend} {config.opt}: {report['n']} lines, accuracy "
-         f"{100 * report['accuracy']:.2f} %, logits equal to the host engine's: {report['equal_to_host']}")
+         f"{100 * report['accuracy']:.2f} %, logits equal to the host engine's: {report['equal_to_host']}; ROM "
+         f"{memory.rom_bytes} B, RAM {memory.ram_bytes} B (stack {memory.stack_bytes} B); fits "
+         + ", ".join(f"{board} {'yes' if ok else 'NO'}" for board, ok in report["fits"].items()))
 
 
 #: Click's base exception (typer may vendor click: take it from typer's own BadParameter).

@@ -69,9 +69,23 @@ extern uint32_t _td_data_load, _td_data_start, _td_data_end, _td_bss_start, _td_
 int main(void);
 void td_exit(int status);
 
+/* the top TD_STACK_PAINT bytes of the stack are painted at reset; td_stack_used() finds the high-water mark */
+#define TD_STACK_PAINT 65536u
+#define TD_PAINT 0xA5A5A5A5u
+
+uint32_t td_stack_used(void)
+{
+    const uint32_t *p = (const uint32_t *)((uint8_t *)&_td_stack_top - TD_STACK_PAINT);
+    while (p < &_td_stack_top && *p == TD_PAINT) ++p;
+    return (uint32_t)((const uint8_t *)&_td_stack_top - (const uint8_t *)p);
+}
+
 void td_reset(void)
 {
-    uint32_t *src = &_td_data_load, *dst = &_td_data_start;
+    uint32_t *src = &_td_data_load, *dst = &_td_data_start, *sp;
+    __asm__ volatile("mov %0, sp" : "=r"(sp));
+    for (dst = (uint32_t *)((uint8_t *)&_td_stack_top - TD_STACK_PAINT); dst < sp - 16; ) *dst++ = TD_PAINT;
+    dst = &_td_data_start;
     while (dst < &_td_data_end) *dst++ = *src++;
     for (dst = &_td_bss_start; dst < &_td_bss_end; ) *dst++ = 0;
     td_exit(main());
@@ -119,6 +133,7 @@ _HARNESS = """/* tinydrive firmware harness: lines.bin -> the model -> logits.bi
 #include <stdint.h>
 
 int {run}(const uint8_t *line, int8_t *logits);
+uint32_t td_stack_used(void);
 
 #define TD_SYS_OPEN 0x01
 #define TD_SYS_CLOSE 0x02
@@ -171,9 +186,16 @@ int main(void)
         if (n < TD_CHUNK) break;
     }}
     {{
-        uint32_t c1 = (uint32_t)in, c2 = (uint32_t)out;
+        uint32_t c1 = (uint32_t)in, c2 = (uint32_t)out, used = td_stack_used(), c3;
+        int stack = td_open("stack.bin", 9, 5);
+        uint32_t sblock[3] = {{(uint32_t)stack, (uint32_t)&used, 4}};
         td_semihost(TD_SYS_CLOSE, &c1);
         td_semihost(TD_SYS_CLOSE, &c2);
+        if (stack >= 0) {{
+            td_semihost(TD_SYS_WRITE, sblock);
+            c3 = (uint32_t)stack;
+            td_semihost(TD_SYS_CLOSE, &c3);
+        }}
     }}
     return 0;
 }}

@@ -11,6 +11,7 @@ from __future__ import annotations
 import shutil
 import subprocess
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -37,8 +38,25 @@ def qemu_binary() -> str:
     return found
 
 
+@dataclass(frozen=True)
+class QemuRun:
+    """What a firmware run gave: the logits and the stack's high-water mark (bytes)."""
+
+    logits: np.ndarray
+    stack_bytes: int
+
+
 def run_qemu(firmware: Firmware, lines: np.ndarray, timeout_s: float | None = None) -> np.ndarray:
     """Run ``firmware`` on ``lines`` ``(N, 143)`` uint8 in QEMU; return the int8 logits ``(N, 7)``.
+
+    Raises:
+        TargetError: as :func:`run_firmware`.
+    """
+    return run_firmware(firmware, lines, timeout_s).logits
+
+
+def run_firmware(firmware: Firmware, lines: np.ndarray, timeout_s: float | None = None) -> QemuRun:
+    """Run ``firmware`` on ``lines`` ``(N, 143)`` uint8 in QEMU; return the logits and the stack used.
 
     Raises:
         TargetError: no QEMU, the firmware failed (its exit status), hung (the budget named) or
@@ -64,11 +82,14 @@ def run_qemu(firmware: Firmware, lines: np.ndarray, timeout_s: float | None = No
                               f"(2: could not open its files, 3: a fault, 4: a failed write) "
                               f"{result.stderr.strip()[:300]}")
         out = (work / "logits.bin").read_bytes() if (work / "logits.bin").exists() else b""
+        stack = (work / "stack.bin").read_bytes() if (work / "stack.bin").exists() else b""
     logits = np.frombuffer(out, dtype=np.int8)
     if logits.size != len(lines) * NUM_STATES:
         raise TargetError(f"{firmware.elf}: wrote {logits.size} logits for {len(lines)} lines, expected "
                           f"{len(lines) * NUM_STATES}")
-    return logits.reshape(len(lines), NUM_STATES).copy()
+    if len(stack) != 4:
+        raise TargetError(f"{firmware.elf}: did not report its stack high-water mark (stack.bin)")
+    return QemuRun(logits=logits.reshape(len(lines), NUM_STATES).copy(), stack_bytes=int.from_bytes(stack, "little"))
 
 
-__all__ = ["BOARD", "qemu_binary", "run_qemu"]
+__all__ = ["BOARD", "QemuRun", "qemu_binary", "run_firmware", "run_qemu"]
