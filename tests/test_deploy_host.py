@@ -26,6 +26,9 @@ def test_the_host_build_equals_the_engine_on_the_whole_dset10_test_set(name, sch
 
 def test_without_a_compiler_the_engine_runs_instead_and_says_so(trained, dset10, monkeypatch, caplog):
     q = quantize(trained["vnn1"], dset10.split("training").lines, QuantConfig())
+    import logging
+
+    monkeypatch.setattr(logging.getLogger("tinydrive"), "propagate", True)  # the CLI's handler may have cut it off
     monkeypatch.setenv("CC", "/nonexistent/cc")
     predict = int8_predictor(q)
     assert not isinstance(predict, HostModel)

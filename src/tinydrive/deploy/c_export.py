@@ -155,7 +155,8 @@ class CModule:
                 "ram_bytes": self.ram_bytes, "function": self.function}
 
 
-def _array(ctype: str, name: str, values: np.ndarray, per_line: int = 24) -> str:
+def c_array(ctype: str, name: str, values: np.ndarray, per_line: int = 24) -> str:
+    """Return ``values`` as a C99 ``static const`` array definition named ``name``."""
     flat = [int(v) for v in np.asarray(values).ravel()]
     rows = [", ".join(str(v) for v in flat[i:i + per_line]) for i in range(0, len(flat), per_line)]
     body = ",\n    ".join(rows)
@@ -198,11 +199,11 @@ def export_c(model: QuantModel, out_dir: str | Path) -> CModule:
     for i, layer in enumerate(model.layers):
         src, dst = f"arena + {offsets[i]}", f"arena + {offsets[i + 1]}"
         if layer.kind in ("conv", "dense"):
-            tables.append(_array("int8_t", f"L{i}_W", layer.weight))
-            tables.append(_array("int32_t", f"L{i}_B", layer.bias))
-            tables.append(_array("int32_t", f"L{i}_S", layer.shift))
+            tables.append(c_array("int8_t", f"L{i}_W", layer.weight))
+            tables.append(c_array("int32_t", f"L{i}_B", layer.bias))
+            tables.append(c_array("int32_t", f"L{i}_S", layer.shift))
             if model.scheme == "tflite":
-                tables.append(_array("int32_t", f"L{i}_M", layer.multiplier))
+                tables.append(c_array("int32_t", f"L{i}_M", layer.multiplier))
         mult = f"L{i}_M" if model.scheme == "tflite" else "0"
         if layer.kind == "conv":
             out_ch, in_ch, k = layer.weight.shape

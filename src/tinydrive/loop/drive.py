@@ -73,13 +73,15 @@ class DriveConfig:
 class DriveStep:
     """One frame of every car with what the expert made of its Cam-CVA line.
 
-    ``student_state``, ``student_logits`` and ``driver`` (True where the
-    expert drives the car's next action) are set by :class:`FleetDrive`.
+    ``student_lines`` (Cam-VNN after the published contrast table),
+    ``student_state``, ``student_logits`` and ``expert_drives`` (True where
+    the expert drives the car's next action) are set by :class:`FleetDrive`.
     """
 
     frame: Frame
     expert_state: np.ndarray
     expert_centre_px: np.ndarray
+    student_lines: np.ndarray | None = None
     student_state: np.ndarray | None = None
     student_logits: np.ndarray | None = None
     expert_drives: np.ndarray | None = None
@@ -184,7 +186,8 @@ class FleetDrive(ExpertDrive):
 
     def _analyse(self, frame: Frame) -> DriveStep:
         step = super()._analyse(frame)
-        logits = self.student(apply_published_lut(frame.student))
+        lines = apply_published_lut(frame.student)
+        logits = self.student(lines)
         student_state = logits.argmax(axis=1)
         _, centre = self.follower.update(self._gained(frame.student))
         lost = ~np.isfinite(centre)
@@ -196,7 +199,8 @@ class FleetDrive(ExpertDrive):
             with np.errstate(invalid="ignore"):
                 expert_drives |= np.abs(step.expert_centre_px - cam_centre) > self.safety_px
         self._student = (student_state, centre, expert_drives)
-        step.student_state, step.student_logits, step.expert_drives = student_state, logits, expert_drives
+        step.student_lines, step.student_state, step.student_logits = lines, student_state, logits
+        step.expert_drives = expert_drives
         return step
 
     def step(self) -> DriveStep:
@@ -207,7 +211,3 @@ class FleetDrive(ExpertDrive):
                                 states=np.where(expert, state, student_state), expert_exposure_ms=self._next_exposure)
         self.step_count += 1
         return self._analyse(frame)
-
-    def drivers(self, step: DriveStep) -> np.ndarray:
-        """Return who acts on ``step``'s frame, per car: ``"expert"`` or ``"student"``."""
-        return np.where(step.expert_drives, "expert", "student")

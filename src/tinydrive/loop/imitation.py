@@ -63,6 +63,7 @@ from tinydrive.quant.store import load_quant_run, quantize_run
 from tinydrive.sim.world import VectorWorld
 from tinydrive.storage import claim_folder, read_format_json, write_json
 from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, load_run
+from tinydrive.train.evaluate import seed_summary
 from tinydrive.validate import check_int, check_seed
 
 log = logging.getLogger("tinydrive")
@@ -152,12 +153,6 @@ class LoopConfig:
 def _slug(index: int, point: Point) -> str:
     safe = "".join(c if c.isalnum() or c in "-_" else "" for c in point.name.replace("+", "plus-").replace("%", "pc"))
     return f"{index:02d}-{safe or 'point'}"
-
-
-def _mean_std(values: list[float]) -> dict[str, Any]:
-    arr = np.asarray(values, dtype=np.float64)
-    return {"mean": float(arr.mean()), "std": float(arr.std(ddof=1)) if len(arr) > 1 else 0.0,
-            "per_seed": [float(v) for v in arr]}
 
 
 class ImitationLoop:
@@ -291,7 +286,7 @@ class ImitationLoop:
             int8 = load_quant_run(folder / f"{model}-int8").load_models()
             for name, split in tests.items():
                 accuracy[name][model] = {
-                    kind: _mean_std([float((m.predict(split.lines) == split.states).mean()) for m in ms.values()])
+                    kind: seed_summary([float((m.predict(split.lines) == split.states).mean()) for m in ms.values()])
                     for kind, ms in (("float", floats), ("int8", int8))}
         return accuracy
 
@@ -330,8 +325,11 @@ class ImitationLoop:
                         break
                     if t % cfg.stride == 0:
                         frame = step.frame
-                        lines = apply_published_lut(frame.student)
-                        logits = deployed(lines) if step.student_logits is None else step.student_logits
+                        if step.student_logits is None:  # the expert drives: the student is asked here
+                            lines = apply_published_lut(frame.student)
+                            logits = deployed(lines)
+                        else:  # the student was asked while driving
+                            lines, logits = step.student_lines, step.student_logits
                         student = logits.argmax(axis=1)
                         if step.expert_drives is None:
                             driver = np.full(cfg.cars, "expert")

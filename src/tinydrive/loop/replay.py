@@ -42,7 +42,7 @@ from tinydrive.errors import ConfigError, RunError, printable
 from tinydrive.nets.models import MODEL_NAMES, architecture
 from tinydrive.storage import claim_folder, read_format_json, write_json
 from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, load_run
-from tinydrive.train.evaluate import evaluate_split
+from tinydrive.train.evaluate import evaluate_split, seed_summary
 from tinydrive.validate import check_int, check_seed
 
 REPLAY_FORMAT = "tinydrive-replay/1"
@@ -98,12 +98,6 @@ class ReplayConfig:
     def to_json(self) -> dict[str, Any]:
         """Return the configuration as JSON-ready data."""
         return json.loads(json.dumps(asdict(self)))
-
-
-def _summary(values: list[float]) -> dict[str, Any]:
-    arr = np.asarray(values, dtype=np.float64)
-    return {"mean": float(arr.mean()), "std": float(arr.std(ddof=1)) if len(arr) > 1 else 0.0,
-            "per_seed": [float(v) for v in arr]}
 
 
 def _training_set(name: str, base: str, paths: dict[str, Path]) -> tuple[str, Dataset]:
@@ -184,8 +178,8 @@ def replay(data: str | Path, out: str | Path, config: ReplayConfig | None = None
                     split = test.split("test")
                     whole = evaluate_split(models, split, test_name, test_name, "test")
                     deduped = evaluate_split(models, split, test_name, test_name, "test", hashes)
-                    accuracy[test_name] = {"all": {**_summary(whole.accuracy), "n": whole.n},
-                                           "dedupe": {**_summary(deduped.accuracy), "n": deduped.n,
+                    accuracy[test_name] = {"all": {**seed_summary(whole.accuracy), "n": whole.n},
+                                           "dedupe": {**seed_summary(deduped.accuracy), "n": deduped.n,
                                                       "dropped": deduped.dropped}}
                 manifest["runs"][key] = {"train_set": train_name,
                                          "phase": config.base if published_name == "Dset-2.0"

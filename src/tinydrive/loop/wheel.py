@@ -155,14 +155,17 @@ def wheel_test(run_dir: str | Path, point: str | None = None, config: WheelConfi
     dt = world_config.vehicle.dt_s
     max_steps = int(round(config.max_lap_s * (config.laps + 1) / dt))
     with claim_folder(run_dir), task_progress(progress, "wheel") as update:
-        expert = _drive(ExpertDrive(VectorWorld(config.cars, world_config, seed=config.seed)), config.laps,
-                        max_steps, update, "expert")
+        drives = read_wheel(run_dir)
+        # the expert's drive depends only on the run's schedule and the test's configuration: driven once
+        expert = next((d["expert"] for d in drives.values() if d.get("config") == asdict(config)), None)
+        if expert is None:
+            expert = _drive(ExpertDrive(VectorWorld(config.cars, world_config, seed=config.seed)), config.laps,
+                            max_steps, update, "expert")
         fleet = FleetDrive(VectorWorld(config.cars, world_config, seed=config.seed), int8_predictor(student),
                            "student", safety_px=None, seed=config.seed)
         learner = _drive(fleet, config.laps, max_steps, update, f"{deployed} int8 ({record['name']})")
         result = {"point": record["name"], "model": deployed, "seed": seed, "config": asdict(config),
                   "expert": expert, "student": learner}
-        drives = read_wheel(run_dir)
         where = "" if config.environment == "deployment" else f" @ {config.environment}"
         drives[record["name"] + where] = result
         write_json(run_dir / WHEEL_JSON, {"format": WHEEL_FORMAT, "drives": drives})

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tinydrive.deploy.c_export import c_array
 from tinydrive.errors import TargetError
 from tinydrive.paths import cache_dir, cmsis_nn_candidates
 from tinydrive.quant.model import QuantModel
@@ -111,12 +112,6 @@ def cmsis_nn_library(cc: str, cpu_flags: list[str], opt: str, cmsis_nn: Path) ->
     return library
 
 
-def _array(ctype: str, name: str, values: np.ndarray, per_line: int = 24) -> str:
-    flat = [int(v) for v in np.asarray(values).ravel()]
-    rows = [", ".join(str(v) for v in flat[i:i + per_line]) for i in range(0, len(flat), per_line)]
-    return f"static const {ctype} {name}[{len(flat)}] = {{\n    " + ",\n    ".join(rows) + "\n};\n"
-
-
 def export_cmsis_c(model: QuantModel, out_dir: str | Path) -> tuple[Path, str]:
     """Write the CMSIS-NN module of ``model`` into ``out_dir``; return its source path and entry point.
 
@@ -140,9 +135,9 @@ def export_cmsis_c(model: QuantModel, out_dir: str | Path) -> tuple[Path, str]:
             out_ch, in_ch, k = layer.weight.shape
             in_len = layer.in_shape[1]
             out_len = layer.out_shape[1]
-            tables.append(_array("int8_t", f"L{i}_W", np.transpose(layer.weight, (0, 2, 1))))  # [out][k][in]
-            tables += [_array("int32_t", f"L{i}_B", layer.bias), _array("int32_t", f"L{i}_M", layer.multiplier),
-                       _array("int32_t", f"L{i}_S", layer.shift)]
+            tables.append(c_array("int8_t", f"L{i}_W", np.transpose(layer.weight, (0, 2, 1))))  # [out][k][in]
+            tables += [c_array("int32_t", f"L{i}_B", layer.bias), c_array("int32_t", f"L{i}_M", layer.multiplier),
+                       c_array("int32_t", f"L{i}_S", layer.shift)]
             calls.append(f"""    {{
         const cmsis_nn_conv_params cp = {{.input_offset = {-layer.in_zero}, .output_offset = {layer.out_zero},
             .stride = {{.w = {layer.stride}, .h = 1}}, .padding = {{.w = 0, .h = 0}}, .dilation = {{.w = 1, .h = 1}},
@@ -169,8 +164,8 @@ def export_cmsis_c(model: QuantModel, out_dir: str | Path) -> tuple[Path, str]:
             if len(layer.in_shape) == 2:  # after a conv/pool: (C, L) channel-major -> channels-last columns
                 ch, length = layer.in_shape
                 weight = weight.reshape(n_out, ch, length).transpose(0, 2, 1).reshape(n_out, n_in)
-            tables += [_array("int8_t", f"L{i}_W", weight), _array("int32_t", f"L{i}_B", layer.bias),
-                       _array("int32_t", f"L{i}_M", layer.multiplier), _array("int32_t", f"L{i}_S", layer.shift)]
+            tables += [c_array("int8_t", f"L{i}_W", weight), c_array("int32_t", f"L{i}_B", layer.bias),
+                       c_array("int32_t", f"L{i}_M", layer.multiplier), c_array("int32_t", f"L{i}_S", layer.shift)]
             calls.append(f"""    {{
         const cmsis_nn_fc_params fp = {{.input_offset = {-layer.in_zero}, .filter_offset = 0,
             .output_offset = {layer.out_zero}, .activation = {{.min = {layer.act_min}, .max = {layer.act_max}}}}};

@@ -20,9 +20,16 @@ from tinydrive.errors import RunError
 from tinydrive.states import STATES, confusion_matrix
 
 
-def _mean_std(values: list[float]) -> tuple[float, float]:
+def mean_std(values: list[float]) -> tuple[float, float]:
+    """Return the mean and the sample standard deviation (0 for one value) of per-seed figures."""
     arr = np.asarray(values, dtype=np.float64)
     return float(arr.mean()), float(arr.std(ddof=1)) if len(arr) > 1 else 0.0
+
+
+def seed_summary(values: list[float]) -> dict[str, Any]:
+    """Return ``{"mean", "std", "per_seed"}`` of per-seed figures (as :func:`mean_std`)."""
+    mean, std = mean_std(values)
+    return {"mean": mean, "std": std, "per_seed": [float(v) for v in values]}
 
 
 class Predictor(Protocol):
@@ -73,13 +80,13 @@ class SetResult:
             if n == 0:
                 continue
             accs = [float(c[i, i] / n) for c in self.confusion]
-            mean, std = _mean_std(accs)
+            mean, std = mean_std(accs)
             out[state] = {"n": n, "accuracy_mean": mean, "accuracy_std": std, "accuracy_per_seed": accs}
         return out
 
     def to_json(self) -> dict[str, Any]:
         """Return the JSON-ready form (the stable shape of ``eval --json`` results)."""
-        mean, std = _mean_std(self.accuracy)
+        mean, std = mean_std(self.accuracy)
         return {
             "data": self.data,
             "name": self.name,
