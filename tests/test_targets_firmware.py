@@ -22,12 +22,31 @@ needs_tools = pytest.mark.skipif(not HAVE_TOOLS and os.environ.get("CI") != "tru
 @needs_tools
 @pytest.mark.parametrize("scheme", ["tflite", "pow2"])
 @pytest.mark.parametrize("name", MODEL_NAMES)
-def test_the_firmware_equals_the_host_engine_on_the_whole_dset10_test_set(name, scheme, trained, dset10, tmp_path):
+def test_the_dsp_and_the_plain_c_firmwares_equal_the_host_engine_on_the_whole_dset10_test_set(name, scheme, trained,
+                                                                                               dset10, tmp_path):
     q = quantize(trained[name], dset10.split("training").lines, QuantConfig(scheme=scheme))
-    firmware = build_firmware(q, tmp_path / "fw")
     test = dset10.split("test")
     assert len(test) == 2466
-    assert np.array_equal(run_qemu(firmware, test.lines), run_int8(q, test.lines))
+    host = run_int8(q, test.lines)
+    dsp = run_qemu(build_firmware(q, tmp_path / "dsp", FirmwareConfig(backend="tinydrive")), test.lines)
+    plain = run_qemu(build_firmware(q, tmp_path / "plain", FirmwareConfig(backend="reference")), test.lines)
+    assert np.array_equal(plain, host)
+    assert np.array_equal(dsp, plain)  # the DSP kernels equal the plain generated C, every logit
+
+
+@needs_tools
+@pytest.mark.parametrize("scheme", ["tflite", "pow2"])
+def test_the_dsp_kernels_hold_on_extreme_lines(scheme, trained, dset10, tmp_path):
+    # saturated, black, alternating and random lines push the accumulators to their ends and every rounding
+    # case of the requantization identities the DSP kernels use
+    rng = np.random.default_rng(7)
+    lines = np.concatenate([np.zeros((1, 143)), np.full((1, 143), 255), np.tile([0, 255], (2, 72))[:, :143],
+                            rng.integers(0, 256, size=(500, 143))]).astype(np.uint8)
+    for name in ("vnn4", "lenet5"):
+        q = quantize(trained[name], dset10.split("training").lines, QuantConfig(scheme=scheme))
+        got = run_qemu(build_firmware(q, tmp_path / f"{name}-fw", FirmwareConfig(backend="tinydrive", opt="-Os")),
+                       lines)
+        assert np.array_equal(got, run_int8(q, lines))
 
 
 @needs_tools
@@ -52,13 +71,13 @@ def test_cmsis_nn_refuses_a_pow2_model_and_names_a_missing_source_folder(trained
 @needs_tools
 def test_a_firmware_that_hangs_is_stopped_by_the_budget(trained, dset10, tmp_path):
     q = quantize(trained["vnn1"], dset10.split("training").lines, QuantConfig())
-    firmware = build_firmware(q, tmp_path / "fw", FirmwareConfig(opt="-Os"))
+    firmware = build_firmware(q, tmp_path / "fw", FirmwareConfig(backend="reference", opt="-Os"))
     with pytest.raises(TargetError, match=r"the firmware did not finish within 0 s in QEMU \(2466 lines\); stopped"):
         run_qemu(firmware, dset10.split("test").lines, timeout_s=0.05)
 
 
 def test_unknown_backends_and_levels_and_missing_tools_are_named(monkeypatch):
-    with pytest.raises(ConfigError, match="backend 'x-cube-ai': expected one of reference, cmsis-nn"):
+    with pytest.raises(ConfigError, match="backend 'x-cube-ai': expected one of reference, tinydrive, cmsis-nn"):
         FirmwareConfig(backend="x-cube-ai")
     with pytest.raises(ConfigError, match="opt '-O3': expected one of -O2, -Os"):
         FirmwareConfig(opt="-O3")

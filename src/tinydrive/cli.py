@@ -69,7 +69,8 @@ loop_app = typer.Typer(help="The closed imitation loop: deploy, keep what the ex
                        "`tinydrive loop --out RUN` runs it; `loop report RUN`, `loop export RUN` read it.")
 app.add_typer(loop_app, name="loop")
 targets_app = typer.Typer(help="Microcontroller targets: the int8 models as Cortex-M4 firmware on an emulated board. "
-                          "`targets build Q --out DIR`, `targets run Q --data PATH`.")
+                          "`targets build Q --out DIR`, `targets run Q --data PATH`, `targets estimate Q`, "
+                          "`targets constants`, `targets check-paper`, `targets pareto Q... --out DIR`.")
 app.add_typer(targets_app, name="targets")
 
 _state = {"debug": bool(os.environ.get("TINYDRIVE_DEBUG"))}
@@ -126,7 +127,8 @@ def _model_seed_option():
 
 
 def _backend_option():
-    return typer.Option("reference", "--backend", help="What runs the layers.")
+    return typer.Option("tinydrive", "--backend", help="What runs the layers: tinydrive (our Cortex-M4 DSP kernels), "
+                        "cmsis-nn (Arm's CMSIS-NN, tflite scheme) or reference (the plain generated C).")
 
 
 def _opt_option():
@@ -836,6 +838,158 @@ def targets_run(
          f"{100 * report['accuracy']:.2f} %, logits equal to the host engine's: {report['equal_to_host']}; ROM "
          f"{memory.rom_bytes} B, RAM {memory.ram_bytes} B (stack {memory.stack_bytes} B); fits "
          + ", ".join(f"{board} {'yes' if ok else 'NO'}" for board, ok in report["fits"].items()))
+
+
+def _estimate_rows(models, mcus, backends, data, layers, cmsis_nn, quiet, label, require_fit=False):
+    from tinydrive.progress import epoch_progress
+    from tinydrive.targets.estimate import estimate, estimate_lines
+
+    lines, _source = estimate_lines(data)
+    with epoch_progress(not quiet, label, total=sum(_measured_builds(m, mcus, backends) for m in models)) as bar:
+        return estimate(models, mcus=mcus, backends=backends, lines=lines, layers=layers,
+                        cmsis_nn=str(cmsis_nn) if cmsis_nn else None, progress=bar.advance, require_fit=require_fit)
+
+
+def _measured_builds(model, mcus, backends) -> int:
+    from tinydrive.targets.constants import MCU_BACKENDS, MEASURED_BACKENDS
+
+    wanted = {b for m in mcus for b in MCU_BACKENDS[m] if backends is None or b in backends}
+    if model.scheme != "tflite":
+        wanted -= {"cmsis-nn", "x-cube-ai"}
+    if "x-cube-ai" in wanted:
+        wanted.add("cmsis-nn")
+    return len(wanted & set(MEASURED_BACKENDS))
+
+
+def _fmt(value, spec: str) -> str:
+    return "-" if value is None else format(value, spec)
+
+
+@targets_app.command("estimate")
+def targets_estimate(
+    quantized: Path = _quantized_argument(),
+    mcu: Optional[list[str]] = typer.Option(None, "--mcu", help="stm32l476, k64f or gap8; repeat (default: all)."),
+    backend: Optional[list[str]] = typer.Option(None, "--backend", help="tinydrive, cmsis-nn, reference, x-cube-ai, "
+                                                "pulp-nn or pulp-nn-1core; repeat (default: each MCU's all)."),
+    layers: bool = typer.Option(False, "--layers", help="Per-layer rows too (cycles, MAC/cycle per stage)."),
+    data: Optional[Path] = typer.Option(None, "--data", "-d", help="Dataset whose first test lines the firmware "
+                                        "runs (default: the published Dset-1.0, else seeded random lines)."),
+    cmsis_nn: Optional[Path] = _cmsis_nn_option(),
+    seed: Optional[int] = _model_seed_option(),
+    quiet: bool = _quiet_option(),
+    as_json: bool = _json_option(),
+) -> None:
+    """Latency, cycles, MAC/cycle, energy, ROM and RAM of an int8 model on each MCU and backend."""
+    from tinydrive.targets.constants import MCUS, check_backend, check_mcu
+
+    mcus = tuple(check_mcu(m) for m in mcu) if mcu else MCUS
+    backends = tuple(check_backend(b) for b in backend) if backend else None
+    _chosen, model = _pick_seed(quantized, seed)
+    rows = _estimate_rows([model], mcus, backends, data, layers, cmsis_nn, quiet or as_json, "estimating",
+                          require_fit=bool(mcu))
+    if as_json:
+        _print_json(rows)
+        return
+    _out(f"{model.model} int8 ({model.scheme}); cycles include the flash wait states; measured = firmware run in "
+         "unicorn, else modelled (see `tinydrive targets constants`)")
+    _out(f"{'mcu':10s} {'backend':14s} {'how':9s} {'cycles':>10s} {'ms':>8s} {'uJ':>8s} {'MAC/cyc':>8s} "
+         f"{'ROM B':>8s} {'RAM B':>8s}")
+    for row in rows:
+        if "stage" in row:
+            _out(f"{'':10s}   {row['stage']:10s} {row['kind']:14s} core {row['core_cycles']:>9d} wait "
+                 f"{row['wait_cycles']:>7d} MACs {row['macs']:>7d} MAC/cycle {row['macs_per_cycle']:.3f}")
+            continue
+        _out(f"{row['mcu']:10s} {row['backend']:14s} {'measured' if row['measured'] else 'modelled':9s} "
+             f"{row['cycles']:>10d} {row['latency_ms']:>8.3f} {row['energy_uj']:>8.2f} {row['macs_per_cycle']:>8.3f} "
+             f"{_fmt(row['rom_bytes'], '>8d')} {_fmt(row['ram_bytes'], '>8d')}")
+
+
+@targets_app.command("constants")
+def targets_constants(
+    cmsis_nn: Optional[Path] = _cmsis_nn_option(),
+    as_json: bool = _json_option(),
+) -> None:
+    """Every constant of the latency and energy models with its kind and source (calibrated ones measured now)."""
+    from tinydrive.targets.constants import constants
+    from tinydrive.targets.estimate import calibrate
+
+    table = constants() + list(calibrate(str(cmsis_nn) if cmsis_nn else None).values())
+    if as_json:
+        _print_json([c.to_json() for c in table])
+        return
+    for c in table:
+        _out(f"{c.name:38s} {c.value:>14.6g} {c.unit:18s} {c.kind:10s} {c.source}")
+
+
+@targets_app.command("check-paper")
+def targets_check_paper(
+    cmsis_nn: Optional[Path] = _cmsis_nn_option(),
+    quiet: bool = _quiet_option(),
+    as_json: bool = _json_option(),
+) -> None:
+    """Every deployment figure the paper states, ours beside it (ours / paper; calibration figures apart)."""
+    from tinydrive.progress import epoch_progress
+    from tinydrive.targets.cva_c import cva_k64f_ms
+    from tinydrive.targets.estimate import estimate
+    from tinydrive.targets.paper import TOLERANCE, check_paper, reference_models
+
+    models = reference_models()
+    from tinydrive.targets.constants import MCUS
+
+    with epoch_progress(not (quiet or as_json), "measuring", total=sum(_measured_builds(m, MCUS, None)
+                                                                        for m in models)) as bar:
+        rows = estimate(models, cmsis_nn=str(cmsis_nn) if cmsis_nn else None, progress=bar.advance)
+    result = check_paper(rows, cva_ms=cva_k64f_ms())
+    if as_json:
+        _print_json([r.to_json() for r in result])
+        return
+    _out(f"{'figure':62s} {'paper':>8s} {'ours':>9s} {'ours/paper':>10s}  verdict")
+    for r in result:
+        verdict = "calibration (not a check)" if r.calibration else (
+            ("ok" if r.within else "OUTSIDE") + (" (bound)" if r.bound == "upper" else f" (+-{TOLERANCE:.0%})"))
+        _out(f"{r.figure:62s} {r.paper:>8.2f} {r.ours:>9.3f} {r.ratio:>10.2f}  {verdict}  [{r.unit}; {r.how}]")
+
+
+@targets_app.command("pareto")
+def targets_pareto(
+    runs: list[Path] = typer.Argument(..., metavar="RUN_OR_Q...", help="Quantized runs (or .int8.safetensors), or "
+                                      "float runs (quantized here, tflite scheme, on the training split of --data)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output directory: pareto.png and pareto.csv."),
+    data: Optional[Path] = typer.Option(None, "--data", "-d", help="Dset-1.0 (its test split gives the accuracy; "
+                                        "default: the published one)."),
+    cmsis_nn: Optional[Path] = _cmsis_nn_option(),
+    quiet: bool = _quiet_option(),
+) -> None:
+    """The paper's Fig. 4: accuracy vs latency per target and backend, balloon area = energy; the Pareto front."""
+    from tinydrive.data import load_dataset
+    from tinydrive.paths import data_dir
+    from tinydrive.quant import QuantConfig, quantize
+    from tinydrive.quant.engine import predict
+    from tinydrive.quant.store import is_quantized_run, load_quantized
+    from tinydrive.targets.constants import MCUS
+    from tinydrive.targets.pareto import pareto_points, write_pareto
+
+    dset = load_dataset(data if data is not None else data_dir() / "Dset-1.0.tar.gz")
+    test = dset.split("test")
+    models = []
+    for run in runs:
+        if is_quantized_run(run) or str(run).endswith(".safetensors"):
+            found = load_quantized(run)
+            models.append(found[sorted(found)[0]])
+        else:
+            from tinydrive.train import load_run
+
+            nets = load_run(run).load_models()
+            models.append(quantize(nets[sorted(nets)[0]], dset.split("training").lines, QuantConfig(scheme="tflite")))
+    accuracies = {(m.model, m.scheme): float((predict(m, test.lines) == test.states).mean()) for m in models}
+    rows = _estimate_rows(models, MCUS, None, data, False, cmsis_nn, quiet, "estimating")
+    points = pareto_points(rows, accuracies)
+    csv_path, png_path = write_pareto(points, out)
+    front = [p for p in points if p["on_front"]]
+    _out(f"{len(points)} points ({len(models)} models x target/backend pairs); the Pareto front: "
+         + ", ".join(f"{p['model']} {p['scheme']} {p['mcu']} {p['backend']} ({p['latency_ms']:.3f} ms, "
+                     f"{100 * p['accuracy']:.1f} %)" for p in front))
+    _out(f"wrote {png_path} and {csv_path}")
 
 
 #: Click's base exception (typer may vendor click: take it from typer's own BadParameter).

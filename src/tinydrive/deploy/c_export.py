@@ -198,6 +198,7 @@ def export_c(model: QuantModel, out_dir: str | Path) -> CModule:
     flash = model.weight_bytes()  # the const tables written below, nothing else
     for i, layer in enumerate(model.layers):
         src, dst = f"arena + {offsets[i]}", f"arena + {offsets[i + 1]}"
+        calls.append(f'    TD_MARK("L{i}");')
         if layer.kind in ("conv", "dense"):
             tables.append(c_array("int8_t", f"L{i}_W", layer.weight))
             tables.append(c_array("int32_t", f"L{i}_B", layer.bias))
@@ -246,6 +247,9 @@ int {prefix}_run(const uint8_t line[{LINE_WIDTH}], int8_t logits[{NUM_STATES}]);
 #include "{prefix}.h"
 
 #define TD_TFLITE {1 if model.scheme == "tflite" else 0}
+#ifndef TD_MARK
+#define TD_MARK(name) /* a layer marker for the firmware's cycle counter; nothing here */
+#endif
 {_KERNELS}
 /* ---- parameters ------------------------------------------------------------ */
 
@@ -255,8 +259,10 @@ static int8_t arena[{arena}];
 int {prefix}_run(const uint8_t line[{LINE_WIDTH}], int8_t logits[{NUM_STATES}])
 {{
     int i, best = 0;
+    TD_MARK("in");
     for (i = 0; i < {LINE_WIDTH}; ++i) arena[{offsets[0]} + i] = (int8_t)((int32_t)line[i] - 128); /* q = x - 128 */
 {chr(10).join(calls)}
+    TD_MARK("out");
     for (i = 0; i < {NUM_STATES}; ++i) {{
         logits[i] = arena[{last} + i];
         if (logits[i] > logits[best]) best = i;

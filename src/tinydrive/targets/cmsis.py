@@ -131,6 +131,7 @@ def export_cmsis_c(model: QuantModel, out_dir: str | Path) -> tuple[Path, str]:
     for i, layer in enumerate(model.layers):
         largest = max(largest, int(np.prod(layer.out_shape)))
         src, dst = ("td_a", "td_b") if i % 2 == 0 else ("td_b", "td_a")
+        calls.append(f'    TD_MARK("L{i}");')
         if layer.kind == "conv":
             out_ch, in_ch, k = layer.weight.shape
             in_len = layer.in_shape[1]
@@ -184,6 +185,9 @@ def export_cmsis_c(model: QuantModel, out_dir: str | Path) -> tuple[Path, str]:
 #include "arm_nnfunctions.h"
 
 #define TD_SCRATCH {SCRATCH_BYTES}
+#ifndef TD_MARK
+#define TD_MARK(name)
+#endif
 
 {"".join(tables)}
 static int8_t td_a[{largest}], td_b[{largest}];
@@ -193,8 +197,10 @@ int {prefix}_run(const uint8_t line[{LINE_WIDTH}], int8_t logits[{NUM_STATES}])
 {{
     cmsis_nn_context ctx = {{td_scratch, TD_SCRATCH}};
     int i, best = 0;
+    TD_MARK("in");
     for (i = 0; i < {LINE_WIDTH}; ++i) td_a[i] = (int8_t)((int32_t)line[i] - 128);
 {chr(10).join(calls)}
+    TD_MARK("out");
     for (i = 0; i < {NUM_STATES}; ++i) {{
         logits[i] = {last}[i];
         if (logits[i] > logits[best]) best = i;

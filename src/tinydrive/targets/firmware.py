@@ -16,7 +16,8 @@ image knows about I/O, so another host (unicorn, a board's debugger) can serve
 the same semihosting calls.
 
 Backends: ``reference`` is the plain generated C of :mod:`tinydrive.deploy.c_export`
-(the arithmetic that equals the integer engine); ``cmsis-nn`` runs the layers
+(the arithmetic that equals the integer engine); ``tinydrive`` our Cortex-M4 DSP kernels
+(:mod:`tinydrive.targets.dsp`, both schemes); ``cmsis-nn`` runs the layers
 through Arm's CMSIS-NN (:mod:`tinydrive.targets.cmsis`, ``tflite`` scheme only).
 """
 
@@ -33,7 +34,7 @@ from tinydrive.quant.model import QuantModel
 from tinydrive.states import LINE_WIDTH, NUM_STATES
 
 #: The firmware backends (what runs the model's layers).
-BACKENDS = ("reference", "cmsis-nn")
+BACKENDS = ("reference", "tinydrive", "cmsis-nn")
 #: Optimisation levels a firmware may be built with.
 OPT_LEVELS = ("-O2", "-Os")
 #: Lines read, run and written per semihosting round trip.
@@ -83,6 +84,12 @@ uint32_t td_stack_used(void)
 void td_reset(void)
 {
     uint32_t *src = &_td_data_load, *dst = &_td_data_start, *sp;
+#ifdef TD_FPU
+    /* grant full access to the FPU (CPACR CP10, CP11) before any floating-point instruction */
+    *(volatile uint32_t *)0xE000ED88u |= 0xFu << 20;
+    __asm__ volatile("dsb" ::: "memory");
+    __asm__ volatile("isb" ::: "memory");
+#endif
     __asm__ volatile("mov %0, sp" : "=r"(sp));
     for (dst = (uint32_t *)((uint8_t *)&_td_stack_top - TD_STACK_PAINT); dst < sp - 16; ) *dst++ = TD_PAINT;
     dst = &_td_data_start;
@@ -127,6 +134,12 @@ static const void *const td_vectors[16] = {
     (const void *)td_fault, (const void *)td_fault, (const void *)td_fault, 0, 0, 0, 0,
     (const void *)td_fault, (const void *)td_fault, 0, (const void *)td_fault, (const void *)td_fault,
 };
+"""
+
+#: Layer markers: a global label per call site, for the cycle counter (tinydrive.targets.cycles); no instruction.
+#: ``%=`` makes each copy unique when the compiler duplicates a marker's block.
+_MARKERS = """/* tinydrive firmware: markers, a global label td_mark_<name>_<n> where the code reaches them (no instruction) */
+#define TD_MARK(name) __asm__ volatile(".global td_mark_" name "_%=\\ntd_mark_" name "_%=:" ::: "memory")
 """
 
 _HARNESS = """/* tinydrive firmware harness: lines.bin -> the model -> logits.bin, through ARM semihosting. */
@@ -178,7 +191,10 @@ int main(void)
         uint32_t block[3] = {{(uint32_t)in, (uint32_t)td_lines, sizeof td_lines}};
         int missing = td_semihost(TD_SYS_READ, block), n, i;
         n = (int)(sizeof td_lines - (uint32_t)missing) / TD_LINE;
-        for (i = 0; i < n; ++i) {run}(td_lines + i * TD_LINE, td_logits + i * TD_STATES);
+        for (i = 0; i < n; ++i) {{
+            {run}(td_lines + i * TD_LINE, td_logits + i * TD_STATES);
+            TD_MARK("harness");
+        }}
         if (n > 0) {{
             uint32_t wblock[3] = {{(uint32_t)out, (uint32_t)td_logits, (uint32_t)(n * TD_STATES)}};
             if (td_semihost(TD_SYS_WRITE, wblock) != 0) return 4;
@@ -212,7 +228,7 @@ class FirmwareConfig:
         cmsis_nn: the CMSIS-NN source folder (None: :func:`tinydrive.targets.cmsis.cmsis_nn_dir`'s default).
     """
 
-    backend: str = "reference"
+    backend: str = "tinydrive"
     opt: str = "-O2"
     cmsis_nn: str | None = None
 
@@ -265,22 +281,48 @@ def build_firmware(model: QuantModel, out: str | Path, config: FirmwareConfig | 
         library = cmsis_nn_library(cc, CPU_FLAGS, config.opt, cmsis)
         extra = ["-I", str(cmsis / "Include"), "-I", str(cmsis_core_include(cmsis))]
         model_files = [str(source), str(library)]
+    elif config.backend == "tinydrive":
+        from tinydrive.targets.dsp import export_dsp_c
+
+        source, function = export_dsp_c(model, src)
+        model_files = [str(source)]
     else:
         module = export_c(model, src)
         function, model_files = module.function, [str(module.source)]
+    return link_firmware(out, function, model_files, opt=config.opt, model=model.model, scheme=model.scheme,
+                         extra=extra, config=config)
+
+
+def link_firmware(out: str | Path, function: str, model_files: list[str], opt: str = "-O2", model: str = "",
+                  scheme: str = "", extra: list[str] | None = None, fpu: bool = False,
+                  config: FirmwareConfig | None = None) -> Firmware:
+    """Write the startup, linker script and harness beside ``model_files`` (in ``out/src``) and link
+    ``out/fw.elf``, the harness calling ``function`` per line. ``fpu``: build for the Cortex-M4F's FPU
+    (single precision, soft-float calling convention) and enable it at reset.
+
+    Raises:
+        TargetError: no cross compiler, or the build failed (its first lines of error output quoted).
+    """
+    cc = cross_compiler()
+    out = Path(out)
+    src = out / "src"
+    src.mkdir(parents=True, exist_ok=True)
     (src / "link.ld").write_text(_LINKER_SCRIPT)
+    (src / "td_mark.h").write_text(_MARKERS)
     (src / "startup.c").write_text(_STARTUP)
     (src / "harness.c").write_text(_HARNESS.format(width=LINE_WIDTH, states=NUM_STATES, chunk=CHUNK_LINES,
                                                    run=function))
     elf = out / "fw.elf"
-    command = [cc, *CPU_FLAGS, config.opt, "-std=c99", "-ffreestanding", "-nostdlib", "-Wall", "-Wextra",
-               "-ffunction-sections", "-fdata-sections", "-Wl,--gc-sections", "-T", str(src / "link.ld"), *extra,
+    cpu = [*CPU_FLAGS[:-1], "-mfpu=fpv4-sp-d16", "-mfloat-abi=softfp", "-DTD_FPU"] if fpu else CPU_FLAGS
+    command = [cc, *cpu, opt, "-std=c99", "-ffreestanding", "-nostdlib", "-Wall", "-Wextra",
+               "-ffunction-sections", "-fdata-sections", "-Wl,--gc-sections", "-T", str(src / "link.ld"),
+               "-include", str(src / "td_mark.h"), *(extra or []),
                str(src / "startup.c"), str(src / "harness.c"), *model_files, "-lgcc", "-o", str(elf)]
     result = subprocess.run(command, capture_output=True, text=True)
     if result.returncode != 0:
-        raise TargetError(f"{model.model}: the firmware build failed: {result.stderr.strip()[:800]}")
-    return Firmware(elf=elf, model=model.model, scheme=model.scheme, config=config)
+        raise TargetError(f"{model or function}: the firmware build failed: {result.stderr.strip()[:800]}")
+    return Firmware(elf=elf, model=model, scheme=scheme, config=config or FirmwareConfig(opt=opt))
 
 
 __all__ = ["BACKENDS", "CHUNK_LINES", "Firmware", "FirmwareConfig", "OPT_LEVELS", "build_firmware",
-           "cross_compiler"]
+           "cross_compiler", "link_firmware"]

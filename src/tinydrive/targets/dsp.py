@@ -1,0 +1,413 @@
+"""The ``tinydrive`` firmware backend: generated C with Cortex-M4 DSP kernels (SMLAD, SSAT through ACLE).
+
+The arithmetic is the reference engine's, bit for bit (the firmware test runs
+every network of both schemes against it), rearranged for the Cortex-M4:
+
+- **Zero points folded into the bias.** ``sum (q - Z_in) w = sum q w - Z_in sum w``,
+  so each output channel's bias becomes ``bias - Z_in * sum(w)`` at export
+  and the inner loop multiplies the int8 values themselves.
+- **Dual 16-bit MACs.** Activations are kept as int16, weights stored as int16
+  pairs, and ``__smlad`` does two multiply-accumulates per instruction. A
+  convolution computes 4 output channels x 2 positions per pass (8
+  accumulators, each loaded word used twice or four times).
+- **Channels-last activations.** Between layers the activations are
+  ``[position][channel]``, so the receptive field of one output position is
+  a contiguous run of ``K * C`` int16 values: no im2col copy. The first
+  convolution (one input channel) reads pairs from two copies of the line,
+  one shifted by a pixel, so every pair load is word-aligned.
+- **Pooling fused into the convolution.** Requantization and the clamp are
+  non-decreasing in the accumulator (the multiplier is positive), so
+  ``max(requant(a_k)) = requant(max(a_k))``: a convolution followed by a max
+  pool takes the maximum of the raw accumulators and requantizes once per
+  pooled output, and computes only the positions some pooling window reads.
+- **Cheaper requantization, same values.** For a positive multiplier,
+  gemmlowp's SaturatingRoundingDoublingHighMul equals
+  ``(a * m + 2^30) >> 31`` (floor), and RoundingDivideByPOT(x, e) equals
+  ``(x + 2^(e-1) - (x < 0)) >> e`` for ``e >= 1``; both identities are exact
+  (see the proof in docs/targets.md), provided the accumulator stays inside
+  the bound :func:`export_dsp_c` checks.
+
+Every stage of the generated ``run`` function is preceded by a marker
+(``TD_MARK("L<i>")``, the index of its first layer) that the cycle counter
+(:mod:`tinydrive.targets.cycles`) uses to attribute cycles to layers; outside
+the firmware build the markers compile to nothing.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from tinydrive.deploy.c_export import c_array
+from tinydrive.errors import ModelError
+from tinydrive.quant.model import QLayer, QuantModel
+from tinydrive.states import LINE_WIDTH, NUM_STATES
+
+#: Output channels computed per pass of a convolution or dense kernel.
+BLOCK = 4
+#: int16 elements of each copy of the line (143 + padding, even: the shifted copy starts word-aligned).
+_LINE_COPY = LINE_WIDTH + 9
+#: Accumulators must stay below this (so that the cheaper rounding identities cannot overflow).
+ACC_BOUND = 1 << 30
+
+_PRELUDE = r"""#include <stdint.h>
+#include <arm_acle.h>
+
+#ifndef TD_MARK
+#define TD_MARK(name)
+#endif
+
+/* one unaligned-safe 32-bit load (two int16 values): GCC emits a single LDR on the Cortex-M4 */
+static inline uint32_t td_ld(const int16_t *p)
+{
+    uint32_t v;
+    __builtin_memcpy(&v, p, 4);
+    return v;
+}
+
+static inline int32_t td_clamp(int32_t v, int32_t lo, int32_t hi)
+{
+    if (lo == -128 && hi == 127) return __ssat(v, 8); /* the constant bounds fold: one SSAT */
+    if (hi == 127) { v = __ssat(v, 8); return v < lo ? lo : v; }
+    return v < lo ? lo : (v > hi ? hi : v);
+}
+"""
+
+_REQUANT_TFLITE = r"""
+/* TFLM MultiplyByQuantizedMultiplier for a positive multiplier and |acc| < 2^30 (see tinydrive/targets/dsp.py) */
+static inline int32_t td_rq(int32_t acc, int32_t m, int32_t left, int32_t right)
+{
+    int32_t x = (int32_t)((uint32_t)acc << left);
+    x = (int32_t)(((int64_t)x * m + (1 << 30)) >> 31);
+    if (right > 0) x = (x + (1 << (right - 1)) + (x >> 31)) >> right;
+    return x;
+}
+
+/* the same when the layer never shifts left and always right (right >= 1) */
+static inline int32_t td_rq_right(int32_t acc, int32_t m, int32_t right)
+{
+    const int32_t x = (int32_t)(((int64_t)acc * m + (1 << 30)) >> 31);
+    return (x + (1 << (right - 1)) + (x >> 31)) >> right;
+}
+"""
+
+_REQUANT_POW2 = r"""
+/* power-of-two requantization: (acc + 2^(s-1)) >> s, or a saturated left shift (|acc| < 2^30) */
+static inline int32_t td_rq(int32_t acc, int32_t shift)
+{
+    int64_t v;
+    if (shift > 0) return (acc + (1 << (shift - 1))) >> shift;
+    v = (int64_t)acc * ((int64_t)1 << (-shift));
+    return v > INT32_MAX ? INT32_MAX : (v < INT32_MIN ? INT32_MIN : (int32_t)v);
+}
+
+/* the same when every shift of the layer is a right shift (shift >= 1) */
+static inline int32_t td_rq_right(int32_t acc, int32_t shift)
+{
+    return (acc + (1 << (shift - 1))) >> shift;
+}
+"""
+
+
+def _pad(n: int, to: int) -> int:
+    return -(-n // to) * to
+
+
+def _aligned(table: str) -> str:
+    """A table definition word-aligned (its pairs are read as 32-bit words)."""
+    return table.replace("] = {", "] __attribute__((aligned(4))) = {", 1)
+
+
+def _folded_bias(layer: QLayer, weight: np.ndarray) -> np.ndarray:
+    """bias - Z_in * sum(w) per output channel, checked against :data:`ACC_BOUND`."""
+    w = weight.astype(np.int64).reshape(weight.shape[0], -1)
+    bias = layer.bias.astype(np.int64) - int(layer.in_zero) * w.sum(axis=1)
+    left = np.maximum(layer.shift.astype(np.int64), 0) if layer.multiplier is not None and \
+        np.any(layer.multiplier) else np.zeros(len(bias), np.int64)
+    bound = (np.abs(bias) + 128 * np.abs(w).sum(axis=1)) * (2 ** left)
+    if np.any(bound >= ACC_BOUND):
+        raise ModelError(f"accumulators of up to {int(bound.max())} exceed the DSP kernels' bound 2^30: "
+                         "use --backend reference")
+    return bias
+
+
+def _requant_expr(model: QuantModel, layer: QLayer, name: str, acc: str, channel: str) -> str:
+    """The requantization of ``acc`` reading channel ``channel``'s constants from the tables."""
+    short = _right_shifts_only(model, layer)
+    if model.scheme == "tflite":
+        if short:
+            return f"td_rq_right({acc}, {name}_M[{channel}], {name}_RS[{channel}])"
+        return f"td_rq({acc}, {name}_M[{channel}], {name}_LS[{channel}], {name}_RS[{channel}])"
+    return f"td_rq{'_right' if short else ''}({acc}, {name}_S[{channel}])"
+
+
+def _right_shifts_only(model: QuantModel, layer: QLayer) -> bool:
+    """Whether every channel of ``layer`` shifts right (no left shift): the requantization's short form."""
+    shift = layer.shift.astype(np.int64)
+    return bool(np.all(shift < 0)) if model.scheme == "tflite" else bool(np.all(shift > 0))
+
+
+def _channel_constants(model: QuantModel, name: str, layer: QLayer) -> str:
+    """C declarations of one output channel's bias and requantization constants (hoisted out of the loop)."""
+    common = f"const int32_t bias = {name}_B[c]"
+    if model.scheme == "tflite":
+        return f"{common}, m = {name}_M[c], ls = {name}_LS[c], rs = {name}_RS[c];"
+    return f"{common}, sh = {name}_S[c];"
+
+
+def _requant_local(model: QuantModel, layer: QLayer, acc: str) -> str:
+    """The requantization of ``acc`` with the hoisted constants (the short form where the layer allows)."""
+    short = _right_shifts_only(model, layer)
+    if model.scheme == "tflite":
+        return f"td_rq_right({acc}, m, rs)" if short else f"td_rq({acc}, m, ls, rs)"
+    return f"td_rq_right({acc}, sh)" if short else f"td_rq({acc}, sh)"
+
+
+def _requant_tables(model: QuantModel, name: str, layer: QLayer, padded: int) -> list[str]:
+    extra = padded - len(layer.shift)
+    shift = np.concatenate([layer.shift.astype(np.int64), np.zeros(extra, np.int64)])
+    if model.scheme == "tflite":
+        mult = np.concatenate([layer.multiplier.astype(np.int64), np.full(extra, 1 << 30, np.int64)])
+        if np.any(mult <= 0):
+            raise ModelError(f"{model.model}: a non-positive requantization multiplier: use --backend reference")
+        return [c_array("int32_t", f"{name}_M", mult), c_array("int32_t", f"{name}_LS", np.maximum(shift, 0)),
+                c_array("int32_t", f"{name}_RS", np.maximum(-shift, 0))]
+    return [c_array("int32_t", f"{name}_S", shift)]
+
+
+def _dot_kernel(name: str, n: int, step: int, pass_elems: int) -> str:
+    """A naked Thumb-2 function: for each pass, 4 output channels x 2 positions, the ``n``-long dot products.
+
+    ``td_dot_<name>(x, w, acc, x_end)``: positions at ``x`` and ``x + step`` (int16 elements), the block's
+    weights at ``w`` as [pair][channel][2], eight int32 sums per pass stored to ``acc`` (position-major),
+    then ``x += pass_elems`` until ``x_end``. Registers: r0 x, r1 w, r2-r9 the sums, r10/r11 the two
+    positions' pair, r12/lr two channels' weight pair; the loop state lives on the stack.
+    """
+    pairs = n // 2
+    x1, last_w = 2 * step + 4 * (pairs - 1), 16 * pairs - 4
+    if x1 > 4095 or last_w > 4095 or 2 * pass_elems > 4095:
+        raise ModelError(f"layer {name}: a receptive field of {n} values is too long for the DSP kernel's "
+                         "immediate offsets: use --backend reference")
+    asm = ["push {r4-r11, lr}", "push {r2, r3}", "1:"]
+    for p in range(pairs):
+        op = "smuad" if p == 0 else "smlad"
+        x, w = 4 * p, 16 * p
+
+        def mac(acc: int, c: str, wr: str) -> str:
+            return f"{op} r{acc}, {c}, {wr}" if p == 0 else f"{op} r{acc}, {c}, {wr}, r{acc}"
+
+        asm += [f"ldr r10, [r0, #{x}]", f"ldr r11, [r0, #{2 * step + x}]", f"ldr r12, [r1, #{w}]",
+                f"ldr lr, [r1, #{w + 4}]", mac(2, "r10", "r12"), mac(6, "r11", "r12"), mac(3, "r10", "lr"),
+                mac(7, "r11", "lr"), f"ldr r12, [r1, #{w + 8}]", f"ldr lr, [r1, #{w + 12}]", mac(4, "r10", "r12"),
+                mac(8, "r11", "r12"), mac(5, "r10", "lr"), mac(9, "r11", "lr")]
+    asm += ["ldr r10, [sp]", "stm r10!, {r2-r9}", "str r10, [sp]", f"add r0, r0, #{2 * pass_elems}",
+            "ldr r10, [sp, #4]", "cmp r0, r10", "bne 1b", "add sp, sp, #8", "pop {r4-r11, pc}"]
+    text = "\n".join(f'        "{line}\\n"' for line in asm)
+    return f"""__attribute__((naked, noinline)) static void td_dot_{name}(const int16_t *x, const int16_t *w, int32_t *acc,
+                                                             const int16_t *x_end)
+{{
+    __asm__ volatile(
+{text}
+    );
+}}
+"""
+
+
+def _conv_stage(model: QuantModel, i: int, conv: QLayer, pool: QLayer | None, src: str, dst: str,
+                dst_last: bool) -> tuple[list[str], str, int, int]:
+    """Tables and the stage function of conv layer ``i`` (and the pool after it); the accumulator words it
+    needs and how many elements of its source buffer it reads."""
+    out_ch, in_ch, k = conv.weight.shape
+    in_len, out_len, stride = conv.in_shape[1], conv.out_shape[1], conv.stride
+    pk, ps = (pool.kernel, pool.stride) if pool is not None else (1, 1)
+    pooled = (out_len - pk) // ps + 1
+    needed = (pooled - 1) * ps + pk  # conv positions some pooling window reads
+    ocp = _pad(out_ch, BLOCK)
+    weight = np.zeros((ocp, k, in_ch), np.int64)
+    weight[:out_ch] = np.transpose(conv.weight, (0, 2, 1))  # [out][k][in]: channels-last receptive field
+    if in_ch == 1:
+        n = _pad(k, 2)
+        flat = np.zeros((ocp, n), np.int64)
+        flat[:, :k] = weight[:, :, 0]
+    elif in_ch % 2 == 0:
+        n = k * in_ch
+        flat = weight.reshape(ocp, n)
+    else:
+        raise ModelError(f"{model.model}: layer {i} has {in_ch} input channels; the DSP kernels take 1 or an even "
+                         "number: use --backend reference")
+    bias = np.zeros(ocp, np.int64)
+    bias[:out_ch] = _folded_bias(conv, conv.weight)
+    name = f"L{i}"
+    # [block][pair][channel in block][2]: one pointer walks the 4 channels' pairs together
+    packed = flat.reshape(ocp // BLOCK, BLOCK, n // 2, 2).transpose(0, 2, 1, 3)
+    tables = [_aligned(c_array("int16_t", f"{name}_W", packed)), c_array("int32_t", f"{name}_B", bias),
+              *_requant_tables(model, name, conv, ocp)]
+    # the second position's field at a constant distance from the first's (one pointer; the shifted copy of the
+    # line sits right after td_x_a); a pass past the last needed position reads the buffers' zero padding
+    if in_ch == 1:
+        step = _LINE_COPY - 1 + stride if stride % 2 else stride
+    else:
+        step = stride * in_ch
+    store = "int8_t" if dst_last else "int16_t"
+    rq = _requant_local(model, conv, "best + bias")
+    passes = _pad(needed, 2) // 2
+    x_start = f"{src}_a" if in_ch == 1 else src
+    pass_elems = 2 * stride * in_ch
+    body = f"""
+/* layer {i}: conv {in_ch}->{out_ch}, k {k}, stride {stride}, {in_len}->{out_len}{
+    f"; fused max pool {pk}/{ps} -> {pooled}" if pool is not None else ""} ({needed} positions computed) */
+{_dot_kernel(name, n, step, pass_elems)}
+static void td_stage{i}({store} *y)
+{{
+    int ob, j, q, r;
+    for (ob = 0; ob < {ocp // BLOCK}; ++ob) {{
+        td_dot_{name}({x_start}, {name}_W + ob * {n * BLOCK}, td_acc, {x_start} + {passes * pass_elems});
+"""
+    body += f"""        for (q = 0; q < {min(BLOCK, out_ch)}; ++q) {{
+            const int c = ob * {BLOCK} + q;
+            const int32_t *acc = td_acc + q;
+            {store} *out = y + c;
+            {_channel_constants(model, name, conv)}
+            if (c >= {out_ch}) break;
+            for (j = 0; j < {pooled}; ++j, acc += {BLOCK * ps}, out += {out_ch}) {{
+                int32_t best = acc[0];
+#pragma GCC unroll 8
+                for (r = 1; r < {pk}; ++r) if (acc[{BLOCK} * r] > best) best = acc[{BLOCK} * r];
+                *out = ({store})td_clamp({conv.out_zero} + {rq}, {conv.act_min}, {conv.act_max});
+            }}
+        }}
+    }}
+}}
+"""
+    # elements of the source buffer the last pass reads (its second position may be past the needed ones)
+    reads = (_pad(needed, 2) - 1) * stride * in_ch + n if in_ch > 1 else 0
+    return tables, body, _pad(needed, 2) * BLOCK, reads
+
+
+def _dense_stage(model: QuantModel, i: int, layer: QLayer, src: str, last: bool) -> tuple[list[str], str]:
+    n_out, n_in = layer.weight.shape
+    weight = layer.weight.astype(np.int64)
+    if len(layer.in_shape) == 2:  # after a conv/pool: channel-major columns -> our channels-last activations
+        ch, length = layer.in_shape
+        weight = weight.reshape(n_out, ch, length).transpose(0, 2, 1).reshape(n_out, n_in)
+    ocp, n = _pad(n_out, BLOCK), _pad(n_in, 2)
+    flat = np.zeros((ocp, n), np.int64)
+    flat[:n_out, :n_in] = weight
+    bias = np.zeros(ocp, np.int64)
+    bias[:n_out] = _folded_bias(layer, layer.weight)
+    name = f"L{i}"
+    packed = flat.reshape(ocp // BLOCK, BLOCK, n // 2, 2).transpose(0, 2, 1, 3)
+    tables = [_aligned(c_array("int16_t", f"{name}_W", packed)), c_array("int32_t", f"{name}_B", bias),
+              *_requant_tables(model, name, layer, ocp)]
+    store = "int8_t" if last else "int16_t"
+    rq = _requant_expr(model, layer, name, f"a[q] + {name}_B[c]", "c")
+    body = f"""
+/* layer {i}: dense {n_in}->{n_out} */
+static void td_stage{i}({store} *y)
+{{
+    int ob, q;
+    for (ob = 0; ob < {ocp // BLOCK}; ++ob) {{
+        const int16_t *w = {name}_W + ob * {n * BLOCK};
+        int32_t a[4] = {{0, 0, 0, 0}}, a0 = 0, a1 = 0, a2 = 0, a3 = 0;
+        int p;
+#pragma GCC unroll 8
+        for (p = 0; p < {n // 2}; ++p) {{
+            const uint32_t c0 = td_ld({src} + 2 * p);
+            const int16_t *wp = w + {2 * BLOCK} * p;
+            a0 = __smlad(c0, td_ld(wp), a0);
+            a1 = __smlad(c0, td_ld(wp + 2), a1);
+            a2 = __smlad(c0, td_ld(wp + 4), a2);
+            a3 = __smlad(c0, td_ld(wp + 6), a3);
+        }}
+        a[0] = a0; a[1] = a1; a[2] = a2; a[3] = a3;
+        for (q = 0; q < {BLOCK}; ++q) {{
+            const int c = ob * {BLOCK} + q;
+            if (c >= {n_out}) break;
+            y[c] = ({store})td_clamp({layer.out_zero} + {rq}, {layer.act_min}, {layer.act_max});
+        }}
+    }}
+}}
+"""
+    return tables, body
+
+
+def export_dsp_c(model: QuantModel, out_dir: str | Path) -> tuple[Path, str]:
+    """Write the DSP-kernel module of ``model`` (either scheme) into ``out_dir``; return its source and entry point.
+
+    The entry point has the reference module's API:
+    ``int tinydrive_<model>_run(const uint8_t line[143], int8_t logits[7])``.
+
+    Raises:
+        ModelError: a layer arrangement the DSP kernels do not cover (a pool not after a convolution,
+            an odd input channel count above 1), or accumulators that could exceed the bound the
+            kernels' rounding identities need; the message says to use the reference backend.
+    """
+    layers = model.layers
+    if layers[0].kind != "conv" or layers[-1].kind != "dense" or int(np.prod(layers[-1].out_shape)) != NUM_STATES:
+        raise ModelError(f"{model.model}: the DSP kernels need a convolution first and a {NUM_STATES}-logit dense "
+                         "layer last: use --backend reference")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    prefix = f"tinydrive_{model.model}"
+    tables: list[str] = []
+    stages: list[str] = []
+    calls: list[str] = []
+    largest, acc_words = LINE_WIDTH + 8, 8
+    i, buf = 0, 0
+    src = "td_x"
+    while i < len(layers):
+        layer = layers[i]
+        nxt = layers[i + 1] if i + 1 < len(layers) else None
+        last = nxt is None
+        dst = f"td_buf{buf}"
+        if layer.kind == "conv":
+            pool = nxt if nxt is not None and nxt.kind == "pool" else None
+            t, body, words, reads = _conv_stage(model, i, layer, pool, src, dst, last)
+            largest = max(largest, reads + 8)
+            acc_words = max(acc_words, words)
+            size = int(np.prod((pool or layer).out_shape))
+            step = 2 if pool is not None else 1
+        elif layer.kind == "dense":
+            t, body = _dense_stage(model, i, layer, src, last)
+            size, step = int(np.prod(layer.out_shape)), 1
+        else:
+            raise ModelError(f"{model.model}: layer {i} ({layer.kind}) is not after a convolution; the DSP kernels "
+                             "fuse pooling into the convolution before it: use --backend reference")
+        tables += t
+        stages.append(body)
+        largest = max(largest, _pad(size, 2) + 8)
+        target = "logits" if last else dst
+        calls.append(f'    TD_MARK("L{i}");\n    td_stage{i}({target});')
+        if not last:
+            src, buf = dst, 1 - buf
+        i += step
+    first = layers[0]
+    shifted = first.weight.shape[1] == 1 and first.stride % 2 == 1
+    source = out_dir / f"{prefix}_dsp.c"
+    source.write_text(f"""/* {prefix}_dsp.c: {model.model} int8 ({model.scheme} scheme) with Cortex-M4 DSP kernels, generated by
+   tinydrive (tinydrive/targets/dsp.py). The arithmetic is the reference engine's, bit for bit. */
+{_PRELUDE}{_REQUANT_TFLITE if model.scheme == "tflite" else _REQUANT_POW2}
+/* the line as int16 (q = x - 128), and shifted by one pixel so that odd positions' pairs are word-aligned */
+static int16_t td_x_a[{2 * _LINE_COPY}] __attribute__((aligned(4)));
+static int16_t td_buf0[{largest}] __attribute__((aligned(4)));
+static int16_t td_buf1[{largest}] __attribute__((aligned(4)));
+static int32_t td_acc[{acc_words}];
+
+{"".join(tables)}{"".join(stages)}
+int {prefix}_run(const uint8_t line[{LINE_WIDTH}], int8_t logits[{NUM_STATES}])
+{{
+    int i, best = 0;
+    TD_MARK("in");
+    for (i = 0; i < {LINE_WIDTH}; ++i) td_x_a[i] = (int16_t)((int32_t)line[i] - 128);
+{f"    for (i = 0; i < {LINE_WIDTH - 1}; ++i) td_x_a[{_LINE_COPY} + i] = td_x_a[i + 1];" if shifted else ""}
+{chr(10).join(calls)}
+    TD_MARK("out");
+    for (i = 1; i < {NUM_STATES}; ++i) if (logits[i] > logits[best]) best = i;
+    return best;
+}}
+""")
+    return source, f"{prefix}_run"
+
+
+__all__ = ["ACC_BOUND", "BLOCK", "export_dsp_c"]
