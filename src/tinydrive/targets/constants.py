@@ -44,9 +44,11 @@ _TABLE = [
     Constant("stm32l476.flash_wait_states", 4, "cycles/flash line", "sourced",
              "ST RM0351 via mcu-targets.md: 4 WS at 80 MHz, Range 1 (0 WS up to 16 MHz, +1 per 16 MHz)"),
     Constant("stm32l476.icache_lines", 32, "lines", "sourced",
-             "ST RM0351 3.3.4 (ART accelerator: instruction cache 32 lines of 4 x 64 bits); not in mcu-targets.md"),
+             "ST RM0351 3.3.4 (ART accelerator: instruction cache 32 lines of 4 x 64 bits); not in "
+             "mcu-targets.md, quoted from the manual without a copy here to re-check"),
     Constant("stm32l476.dcache_lines", 8, "lines", "sourced",
-             "ST RM0351 3.3.4 (ART accelerator: data cache 8 lines of 4 x 64 bits); not in mcu-targets.md"),
+             "ST RM0351 3.3.4 (ART accelerator: data cache 8 lines of 4 x 64 bits); not in mcu-targets.md, "
+             "quoted from the manual without a copy here to re-check"),
     Constant("flash.line_bytes", 32, "bytes", "sourced", "ST RM0351 3.3.4 (a cache line is 4 x 64 bits)"),
     Constant("stm32l476.run_current_per_mhz", 100e-6, "A/MHz", "sourced",
              "ST STM32L476 datasheet headline 'Run 100 uA/MHz' (secondary sources, mcu-targets.md)"),

@@ -11,7 +11,7 @@ harness's own work is not part of an inference.
 Flash wait states are a separate, named term: instruction fetches and data
 reads that leave the code memory go through a model of the flash cache
 (:class:`FlashCache`), and each miss costs the board's wait states
-(:data:`tinydrive.targets.boards` holds them). The core count is what the
+(:mod:`tinydrive.targets.constants` holds them). The core count is what the
 timing table gives; the wait-state term is added per board.
 
 Sources of the timing table (reference/mcu-targets.md): Arm Cortex-M4 TRM as
@@ -29,6 +29,7 @@ import numpy as np
 
 from tinydrive.errors import TargetError
 from tinydrive.states import LINE_WIDTH, NUM_STATES
+from tinydrive.targets.firmware import Firmware
 
 # ---- the Cortex-M4 timing table (cycles; sources in the module docstring) --------------------------------------
 #: ALU, MUL/MLA/MLS, SMULL/SMLAL, SMLAD, SXTB16, SSAT, IT: one cycle.
@@ -121,7 +122,7 @@ class _Block:
 
 
 class FlashCache:
-    """A least-recently-used cache of flash lines (the STM32L4 ART accelerator's geometry, see tinydrive.targets.boards).
+    """A least-recently-used cache of flash lines (the STM32L4 ART accelerator's geometry: tinydrive.targets.constants).
 
     ``access(address)`` returns whether the line was a miss (and loads it).
     """
@@ -265,13 +266,15 @@ def price_block(md, code: bytes, address: int, markers: dict[int, str] | None = 
     return segments_, counts, n, last
 
 
-def count_cycles(firmware, lines: np.ndarray, cache_lines: int = 32, cache_line_bytes: int = 32,
-                 data_cache_lines: int = 8, max_instructions: int | None = None,
+def count_cycles(firmware: Firmware, lines: np.ndarray, cache_lines: int | None = None,
+                 cache_line_bytes: int | None = None, data_cache_lines: int | None = None,
+                 max_instructions: int | None = None,
                  profile: dict[int, int] | None = None) -> CycleCount:
     """Run ``firmware`` on ``lines`` ``(N, 143)`` uint8 in unicorn (Cortex-M4); return its cycles per inference.
 
     ``cache_lines`` x ``cache_line_bytes`` is the flash instruction cache, ``data_cache_lines`` lines
-    of the same size the data cache, both LRU (see :class:`FlashCache`). ``profile``, when given, receives
+    of the same size the data cache, both LRU (see :class:`FlashCache`); None: the STM32L476 ART's
+    (:mod:`tinydrive.targets.constants`), which the K64F shares for want of its own. ``profile``, when given, receives
     the core cycles spent in each basic block (keyed by its address), all lines together.
 
     Raises:
@@ -284,6 +287,11 @@ def count_cycles(firmware, lines: np.ndarray, cache_lines: int = 32, cache_line_
         from unicorn import arm_const as A
     except ImportError as exc:  # pragma: no cover - declared dependencies
         raise TargetError(f"{exc.name} is not installed: pip install unicorn capstone") from None
+    from tinydrive.targets.constants import value
+
+    cache_lines = int(value("stm32l476.icache_lines")) if cache_lines is None else cache_lines
+    data_cache_lines = int(value("stm32l476.dcache_lines")) if data_cache_lines is None else data_cache_lines
+    cache_line_bytes = int(value("flash.line_bytes")) if cache_line_bytes is None else cache_line_bytes
     lines = np.ascontiguousarray(lines, dtype=np.uint8)
     if lines.ndim != 2 or lines.shape[1] != LINE_WIDTH or len(lines) == 0:
         raise TargetError(f"lines of shape {lines.shape}: expected (N, {LINE_WIDTH}) with N >= 1")

@@ -16,12 +16,12 @@ from dataclasses import dataclass
 from tinydrive.errors import ConfigError, TargetError
 from tinydrive.targets.firmware import Firmware
 
-#: Boards a firmware is checked against: flash and SRAM bytes, core clock (Hz).
-#: STM32L476: 1 MB flash, 128 KB SRAM (96 KB SRAM1 + 32 KB SRAM2), 80 MHz (ST datasheet DS10198);
-#: NXP K64F (MK64FN1M0VLL12): 1 MB flash, 256 KB SRAM, 120 MHz (NXP K64P144M120SF5 data sheet).
+#: Boards a firmware is checked against: flash and SRAM bytes (clocks and wait states: tinydrive.targets.constants).
+#: STM32L476: 1 MB flash, 128 KB SRAM (96 KB SRAM1 + 32 KB SRAM2) (ST datasheet DS10198);
+#: NXP K64F (MK64FN1M0VLL12): 1 MB flash, 256 KB SRAM (NXP K64P144M120SF5 data sheet).
 BOARDS = {
-    "stm32l476": {"flash_bytes": 1024 * 1024, "sram_bytes": 128 * 1024, "clock_hz": 80_000_000},
-    "k64f": {"flash_bytes": 1024 * 1024, "sram_bytes": 256 * 1024, "clock_hz": 120_000_000},
+    "stm32l476": {"flash_bytes": 1024 * 1024, "sram_bytes": 128 * 1024},
+    "k64f": {"flash_bytes": 1024 * 1024, "sram_bytes": 256 * 1024},
 }
 #: The harness's I/O buffers (not part of the model's RAM on a car).
 HARNESS_SYMBOLS = ("td_lines", "td_logits")

@@ -120,7 +120,8 @@ def check_paper(rows: list[dict] | None = None, cva_ms: float | None = None, pro
     ]
     if cva_ms is not None:
         out.insert(1, PaperRow("CVA on NXP K64F (about 2 ms)", 2.0, cva_ms, "ms", False, True,
-                               "measured: the CVA's C port in unicorn, K64F flash wait states, 120 MHz"))
+                               "measured: the CVA's C port's processing in unicorn, K64F flash wait states, 120 MHz; if the paper's "
+                               "'about 2 ms' is the CVA's whole frame period, add its 2.0 ms exposure"))
     return out
 
 

@@ -57,7 +57,7 @@ def write_pareto(points: list[dict], out: str | Path, title: str = "") -> tuple[
         writer.writerow(p)
     csv_path = write_atomic(out / "pareto.csv", text.getvalue().encode())
 
-    fig, ax = plt.subplots(figsize=(9, 6))
+    fig, ax = plt.subplots(figsize=(12, 6.5))
     pairs = sorted({(p["mcu"], p["backend"]) for p in points})
     colours = plt.get_cmap("tab10")
     markers = {"tflite": "o", "pow2": "s"}
@@ -83,7 +83,7 @@ def write_pareto(points: list[dict], out: str | Path, title: str = "") -> tuple[
     ax.set_ylabel("accuracy on the Dset-1.0 test (%)")
     ax.set_title(title or "Accuracy, latency and energy per inference (balloon area = energy)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=6, loc="lower right", ncol=2)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), markerscale=0.5, labelspacing=1.2)
     fig.tight_layout()
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=130)
