@@ -701,6 +701,32 @@ def loop_export(
 # quantize, export
 
 
+@app.command("demo")
+def demo_command(
+    out: Path = typer.Option(Path("runs/demo"), "--out", "-o", help="The run directory (default runs/demo); a "
+                             "rerun into it continues where it stopped and skips what is done."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the demo run in --out (an error if there is none)."),
+    full: bool = typer.Option(False, "--full", help="The paper's protocol: all five networks, seeds 0, 1, 2."),
+    schedule: SchedulePreset = typer.Option("fast", "--schedule", help="fast (default) or paper (1000 epochs)."),
+    epochs: Optional[int] = typer.Option(None, "--epochs", help="Override the schedule's epochs."),
+    quiet: bool = _quiet_option(),
+) -> None:
+    """The main job on the built-in track world: sets, the closed loop, int8, C and firmware, the targets, a report."""
+    from tinydrive.report.job import DEMO_JSON, Demo, DemoConfig, estimate_seconds, read_demo
+    from tinydrive.storage import check_output_path
+
+    folder = check_output_path(out)
+    if resume:
+        read_demo(folder)
+    config = DemoConfig(full=full, schedule=schedule.value, epochs=epochs)
+    if (full or schedule.value == "paper") and not (folder / DEMO_JSON).is_file():
+        _err(f"this configuration takes about {estimate_seconds(config) / 60:.0f} minutes on a 2-core machine")
+    start = time.perf_counter()
+    Demo(folder, config, progress=not quiet, say=_err).run()
+    _err(f"demo done in {time.perf_counter() - start:.0f} s: {folder / 'report.html'}")
+    _out(str(folder / "report.html"))
+
+
 @app.command("quantize")
 def quantize_command(
     run_dir: Path = typer.Argument(..., metavar="RUN", help="A run directory written by `tinydrive train`."),

@@ -1,0 +1,196 @@
+"""The run report: ``report.md`` and a self-contained ``report.html`` (figures embedded as PNG data).
+
+Both are rendered from one list of blocks (headings, paragraphs, tables,
+figures), so they say the same thing. ``write_demo_report(out, state)`` writes
+the main job's report from its run directory: the networks, the closed loop
+(Fig. 3A/3B), float vs int8, the firmware, the targets (Fig. 4), the paper's
+deployment figures beside ours, and what produced them.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+from typing import Any
+
+from tinydrive.storage import write_atomic
+
+Block = tuple  # ("h1"|"h2"|"p", text) | ("table", header, rows) | ("img", path, caption) | ("code", text)
+
+_CSS = """body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1100px;margin:2em auto;
+padding:0 1em;color:#1b1b1b;line-height:1.45}table{border-collapse:collapse;margin:1em 0;font-size:0.9em}
+th,td{border:1px solid #ccc;padding:4px 8px;text-align:right}th{background:#f3f3f3}td:first-child,
+th:first-child{text-align:left}img{max-width:100%;border:1px solid #ddd}figure{margin:1.5em 0}
+figcaption{font-size:0.9em;color:#555}code,pre{background:#f6f6f6;padding:2px 4px}pre{padding:0.8em;
+overflow-x:auto}h2{border-bottom:1px solid #ddd;padding-bottom:0.2em;margin-top:2em}"""
+
+
+def render_markdown(blocks: list[Block], base: Path) -> str:
+    """The blocks as Markdown; figure paths relative to ``base``."""
+    out: list[str] = []
+    for block in blocks:
+        kind = block[0]
+        if kind == "h1":
+            out += [f"# {block[1]}", ""]
+        elif kind == "h2":
+            out += [f"## {block[1]}", ""]
+        elif kind == "p":
+            out += [block[1], ""]
+        elif kind == "code":
+            out += ["```", block[1], "```", ""]
+        elif kind == "table":
+            header, rows = block[1], block[2]
+            out.append("| " + " | ".join(header) + " |")
+            out.append("|" + "---|" * len(header))
+            out += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+            out.append("")
+        elif kind == "img":
+            path = Path(block[1])
+            out += [f"![{block[2]}]({path.relative_to(base) if path.is_relative_to(base) else path})", ""]
+    return "\n".join(out)
+
+
+def _inline(text: str) -> str:
+    """Markdown's backticks as <code>, everything else escaped."""
+    parts = html.escape(text).split("`")
+    return "".join(f"<code>{p}</code>" if i % 2 else p for i, p in enumerate(parts))
+
+
+def render_html(blocks: list[Block], title: str) -> str:
+    """The blocks as one self-contained HTML page (every figure a ``data:image/png`` URI)."""
+    body: list[str] = []
+    for block in blocks:
+        kind = block[0]
+        if kind in ("h1", "h2"):
+            body.append(f"<{kind}>{_inline(block[1])}</{kind}>")
+        elif kind == "p":
+            body.append(f"<p>{_inline(block[1])}</p>")
+        elif kind == "code":
+            body.append(f"<pre><code>{html.escape(block[1])}</code></pre>")
+        elif kind == "table":
+            head = "".join(f"<th>{_inline(str(h))}</th>" for h in block[1])
+            rows = "".join("<tr>" + "".join(f"<td>{_inline(str(c))}</td>" for c in row) + "</tr>" for row in block[2])
+            body.append(f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>")
+        elif kind == "img":
+            data = base64.b64encode(Path(block[1]).read_bytes()).decode("ascii")
+            body.append(f'<figure><img alt="{html.escape(block[2])}" src="data:image/png;base64,{data}">'
+                        f"<figcaption>{_inline(block[2])}</figcaption></figure>")
+    return (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>'
+            f"<style>{_CSS}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n")
+
+
+def write_report(out: str | Path, blocks: list[Block], title: str) -> tuple[Path, Path]:
+    """Write ``out/report.md`` and ``out/report.html``; return their paths."""
+    out = Path(out)
+    md = write_atomic(out / "report.md", render_markdown(blocks, out))
+    page = write_atomic(out / "report.html", render_html(blocks, title))
+    return md, page
+
+
+def _pct(x: float | None) -> str:
+    return "–" if x is None else f"{100 * x:.1f} %"
+
+
+def _read(path: Path) -> Any:
+    return json.loads(path.read_text())
+
+
+def demo_blocks(out: str | Path, state: dict[str, Any]) -> list[Block]:
+    """The report of a demo run (see the module docstring)."""
+    from tinydrive.loop.imitation import read_manifest
+    from tinydrive.nets.costs import model_cost
+    from tinydrive.report.loop import write_loop_report
+
+    out = Path(out)
+    manifest = read_manifest(out / "loop")
+    write_loop_report(out / "loop", manifest)
+    points = [p for p in manifest["points"] if p.get("status") == "complete"]
+    models = manifest["config"]["models"]
+    config = state["config"]
+    blocks: list[Block] = [
+        ("h1", "tinydrive demo report"),
+        ("p", "The whole flow on the built-in track world: simulated Dset-2.0/1.5/1.0-like sets, the closed "
+              "imitation loop training the networks from scratch at every point, int8 quantization, C and "
+              "Cortex-M4 firmware checked in QEMU, cycles in unicorn, latency and energy on the STM32L476, the "
+              "NXP K64F and GAP8, and the paper's Fig. 4. Nothing here comes from the published recordings "
+              "(`tinydrive reproduce` uses them)."),
+        ("table", ["stage", "seconds"], [[name, f"{info['seconds']:.0f}"] for name, info in state["stages"].items()
+                                         if "seconds" in info]),
+        ("h2", "The networks (the paper's Table I)"),
+        ("table", ["network", "parameters", "MACs (conv + FC)", "paper: kparams", "paper: kMACs"],
+         [[m, f"{c.params:,}", f"{c.macs:,}", f"{c.paper_kparams}", f"{c.paper_kmacs}"]
+          for m in models for c in [model_cost(m)]]),
+        ("p", "The paper's Table I counts more operations (pooling, bias, activations); parameters match."),
+        ("h2", "The closed loop (Fig. 3A, 3B)"),
+        ("p", f"Networks {', '.join(models)}, seeds {config.get('full') and '0, 1, 2' or '0'}; the int8 students at "
+              "every point on the deployment test (the unseen track under the deployment light) and on the "
+              "simulated Dset-1.0 test. Expert (CVA, its own auto-exposed camera) on the same frames: "
+              + ", ".join(f"{k} {_pct(v)}" for k, v in manifest.get("expert", {}).items()) + "."),
+        ("table", ["point", "visited", "kept", "seconds", *[f"{m} deployment" for m in models],
+                   *[f"{m} sim-1.0" for m in models]],
+         [[p["name"], p.get("visited", 0), p.get("kept", 0), f"{sum(p['seconds'].values()):.0f}",
+           *[_pct(p["accuracy"]["deployment"][m]["int8"]["mean"]) for m in models],
+           *[_pct(p["accuracy"]["sim-1.0"][m]["int8"]["mean"]) for m in models]] for p in points]),
+        ("img", out / "loop" / "fig3a.png", "Fig. 3A: every network's int8 accuracy at every point"),
+        ("img", out / "loop" / "fig3b.png", "Fig. 3B: the deployed network on the 1.0 and 2.0 ms tests"),
+        ("p", "Keep rules other than the paper's (disagreement) are compared with `tinydrive loop --rule RULE`; "
+              "the demo runs the paper's rule only."),
+        ("h2", "Float and int8 (tflite scheme), last point"),
+        ("table", ["network", "deployment float", "deployment int8", "sim-1.0 float", "sim-1.0 int8"],
+         [[m, *[_pct(points[-1]["accuracy"][t][m][k]["mean"]) for t in ("deployment", "sim-1.0")
+                for k in ("float", "int8")]] for m in models]),
+    ]
+    deploy = _read(out / "deploy" / "deploy.json")
+    blocks += [
+        ("h2", "The students as Cortex-M4 firmware"),
+        ("p", "The last point's int8 students (first seed): a C99 module each, and firmware with our DSP kernels "
+              "booted in QEMU (mps2-an386) on the deployment test set, every logit compared with the host engine's."),
+        ("table", ["network", "lines", "accuracy in QEMU", "logits equal to the host", "ROM bytes", "RAM bytes",
+                   "C module"],
+         [[r["model"], r["n"], _pct(r["accuracy"]), "yes" if r["equal_to_host"] else "NO", f"{r['rom_bytes']:,}",
+           f"{r['ram_bytes']:,}", f"`{r['c_source']}`"] for r in deploy]),
+    ]
+    rows = [r for r in _read(out / "targets" / "estimate.json") if "stage" not in r]
+    blocks += [
+        ("h2", "Latency and energy per inference (the paper's Fig. 4)"),
+        ("p", "Measured: the firmware run in unicorn with the Cortex-M4 timing table plus the board's flash wait "
+              "states; modelled: X-CUBE-AI (CMSIS-NN x a factor calibrated on the paper) and GAP8 (PULP-NN rates); "
+              "energy = power x latency, the powers calibrated on the paper (`tinydrive targets constants`). "
+              "Throughput: frames per second of camera + processing, the student at 1.0 ms exposure against the "
+              "CVA at 2.0 ms."),
+        ("table", ["network", "MCU", "backend", "how", "latency ms", "energy uJ", "MAC/cycle", "fps", "fps / CVA"],
+         [[r["model"], r["mcu"], r["backend"], "measured" if r["measured"] else "modelled",
+           f"{r['latency_ms']:.3f}", f"{r['energy_uj']:.1f}", f"{r['macs_per_cycle']:.3f}",
+           f"{r['pipeline_fps']:.0f}", "–" if r.get("throughput_vs_cva") is None else f"{r['throughput_vs_cva']:.2f}"]
+          for r in rows]),
+        ("img", out / "targets" / "pareto.png", "Fig. 4: accuracy on the simulated Dset-1.0 test vs latency, "
+                                                "balloon area = energy, the Pareto front and the 1 ms target"),
+    ]
+    paper = _read(out / "targets" / "check-paper.json")
+    blocks += [
+        ("h2", "The paper's deployment figures beside ours"),
+        ("p", "`tinydrive targets check-paper` (seeded weights: the backends' cycles depend on the layer shapes). "
+              "Calibration figures fitted a constant and are not checks."),
+        ("table", ["figure", "paper", "ours", "ours / paper", "verdict"],
+         [[r["figure"], f"{r['paper']:.2f} {r['unit']}", f"{r['ours']:.3f} {r['unit']}", f"{r['ratio']:.2f}",
+           "calibration" if r["calibration"] else ("ok" if r["within"] else "outside")] for r in paper]),
+    ]
+    env = state.get("environment", {})
+    blocks += [
+        ("h2", "What produced this"),
+        ("code", env.get("command", "tinydrive demo")),
+        ("p", f"Configuration: `{json.dumps(config)}`; loop: `{json.dumps(manifest['config'])}`."),
+        ("p", "Packages: " + ", ".join(f"{k} {v}" for k, v in env.get("packages", {}).items())
+              + f"; machine: {env.get('machine', '?')}."),
+    ]
+    return blocks
+
+
+def write_demo_report(out: str | Path, state: dict[str, Any]) -> tuple[Path, Path]:
+    """Write the demo run's ``report.md`` and ``report.html``; return their paths."""
+    return write_report(out, demo_blocks(out, state), "tinydrive demo report")
+
+
+__all__ = ["demo_blocks", "render_html", "render_markdown", "write_demo_report", "write_report"]

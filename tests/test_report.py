@@ -1,0 +1,127 @@
+"""The main job (``tinydrive demo``) and its report: Markdown and a self-contained HTML page, checked in Chromium."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from tinydrive.report.document import render_html, render_markdown, write_report
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+needs_chromium = pytest.mark.skipif(CHROMIUM is None and os.environ.get("CI") != "true",
+                                    reason="needs Debian's chromium (installed by .ci/run)")
+#: Appended to a copy of the page: after load, the number of images and of broken ones become attributes.
+_CHECKER = """<script>window.addEventListener("load", () => { const imgs = [...document.images];
+document.body.setAttribute("data-images", imgs.length);
+document.body.setAttribute("data-broken", imgs.filter(i => !(i.complete && i.naturalWidth > 0)).length); });
+</script>"""
+
+
+def artifacts_dir() -> Path:
+    """Where tests keep what a person may want to look at (``$TINYDRIVE_ARTIFACTS``, default runs/test-artifacts)."""
+    folder = Path(os.environ.get("TINYDRIVE_ARTIFACTS", Path(__file__).resolve().parent.parent / "runs" /
+                                 "test-artifacts"))
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def render_in_chromium(page: Path, screenshot: Path) -> tuple[int, int, list[str]]:
+    """Load ``page`` in headless Chromium: (images, broken images, console messages of the page); screenshot it."""
+    probe = page.with_name(page.stem + ".probe.html")
+    probe.write_text(page.read_text().replace("</body>", _CHECKER + "</body>"))
+    flags = [CHROMIUM or "chromium", "--headless", "--no-sandbox", "--disable-gpu", "--allow-file-access-from-files"]
+    dom = subprocess.run([*flags, "--enable-logging=stderr", "--v=0", "--dump-dom", probe.as_uri()],
+                         capture_output=True, text=True, timeout=120)
+    assert dom.returncode == 0, dom.stderr[-2000:]
+    images = int(re.search(r'data-images="(\d+)"', dom.stdout).group(1))
+    broken = int(re.search(r'data-broken="(\d+)"', dom.stdout).group(1))
+    console = [line for line in dom.stderr.splitlines() if ":CONSOLE" in line and probe.name in line]
+    shot = subprocess.run([*flags, f"--screenshot={screenshot}", "--window-size=1200,2400", page.as_uri()],
+                          capture_output=True, text=True, timeout=120)
+    assert shot.returncode == 0 and screenshot.stat().st_size > 1000, shot.stderr[-2000:]
+    probe.unlink()
+    return images, broken, console
+
+
+def _png(path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(3, 2))
+    ax.plot([0, 1, 2], [1, 0, 1])
+    fig.savefig(path, format="png")
+    plt.close(fig)
+    return path
+
+
+def test_one_list_of_blocks_renders_as_markdown_and_as_a_self_contained_page(tmp_path):
+    png = _png(tmp_path / "fig.png")
+    blocks = [("h1", "Title"), ("p", "a `code` word & <angle>"), ("table", ["a", "b"], [[1, "x|y"], [2, "z"]]),
+              ("img", png, "a figure"), ("code", "tinydrive demo")]
+    md = render_markdown(blocks, tmp_path)
+    assert "# Title" in md and "| a | b |" in md and "![a figure](fig.png)" in md and "```\ntinydrive demo\n```" in md
+    page = render_html(blocks, "T")
+    assert "<code>code</code>" in page and "&amp; &lt;angle&gt;" in page
+    assert 'src="data:image/png;base64,' in page and "fig.png" not in page  # nothing outside the file
+    md_path, html_path = write_report(tmp_path, blocks, "T")
+    assert md_path.read_text() == md and html_path.read_text() == page
+
+
+@needs_chromium
+def test_chromium_loads_every_figure_of_a_report(tmp_path):
+    blocks = [("h1", "Report"), ("img", _png(tmp_path / "a.png"), "first"), ("img", _png(tmp_path / "b.png"), "b")]
+    _md, page = write_report(tmp_path, blocks, "Report")
+    images, broken, console = render_in_chromium(page, tmp_path / "shot.png")
+    assert (images, broken, console) == (2, 0, [])
+    # and the check would see a broken figure
+    bad = tmp_path / "bad.html"
+    bad.write_text(page.read_text().replace("</body>", '<img src="missing.png"></body>'))
+    assert render_in_chromium(bad, tmp_path / "bad.png")[:2] == (3, 1)
+
+
+@pytest.mark.slow
+@needs_chromium
+def test_the_demo_runs_the_whole_flow_resumes_at_once_and_its_report_renders(tmp_path, capsys):
+    from test_hardening import run_cli
+
+    from tinydrive.report.job import STAGES, read_demo
+
+    out = tmp_path / "demo"
+    start = time.perf_counter()
+    code, stdout, err = run_cli(capsys, "demo", "--out", out, "-q")
+    first = time.perf_counter() - start
+    assert code == 0, err
+    assert stdout.strip().endswith("report.html")
+    state = read_demo(out)
+    assert [s for s in STAGES if state["stages"][s]["status"] == "complete"] == list(STAGES)
+    for stage in STAGES:  # one line per finished stage with its time
+        assert re.search(rf"^{stage}: done in \d+ s$", err, re.M), err
+    assert first < 600, f"the demo took {first:.0f} s"
+    import json
+
+    deploy = json.loads((out / "deploy" / "deploy.json").read_text())
+    assert [r["model"] for r in deploy] == ["vnn1", "vnn2", "vnn3", "vnn4"] and all(r["equal_to_host"] for r in deploy)
+    for name in ("report.md", "report.html", "loop/fig3a.png", "targets/pareto.png", "targets/check-paper.json"):
+        assert (out / name).is_file(), name
+    start = time.perf_counter()
+    code, _stdout, err = run_cli(capsys, "demo", "--out", out, "-q")
+    assert code == 0 and time.perf_counter() - start < 30
+    assert all(f"{stage}: done before" in err for stage in STAGES)
+    images, broken, console = render_in_chromium(out / "report.html", artifacts_dir() / "demo-report.png")
+    assert images == 3 and broken == 0 and console == []
+    # a directory holding something else is refused, and nothing in it is touched
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    code, _stdout, err = run_cli(capsys, "demo", "--out", other, "-q")
+    assert code == 1 and "already holds" in err and sorted(p.name for p in other.iterdir()) == ["notes.txt"]
+    code, _stdout, err = run_cli(capsys, "demo", "--out", tmp_path / "none", "--resume", "-q")
+    assert code == 1 and "no demo run here" in err
