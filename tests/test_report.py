@@ -125,3 +125,34 @@ def test_the_demo_runs_the_whole_flow_resumes_at_once_and_its_report_renders(tmp
     assert code == 1 and "already holds" in err and sorted(p.name for p in other.iterdir()) == ["notes.txt"]
     code, _stdout, err = run_cli(capsys, "demo", "--out", tmp_path / "none", "--resume", "-q")
     assert code == 1 and "no demo run here" in err
+
+
+@pytest.mark.slow
+@needs_chromium
+def test_reproduce_puts_the_papers_figures_beside_ours_on_the_published_recordings(published, tmp_path, capsys):
+    import json
+
+    from test_hardening import run_cli
+
+    from tinydrive.report.job import REPRODUCE_STAGES, read_reproduce
+
+    out = tmp_path / "reproduce"
+    code, _stdout, err = run_cli(capsys, "reproduce", "--data", published, "--out", out, "--models", "vnn2",
+                                 "--seeds", "0", "-q")
+    assert code == 0, err
+    state = read_reproduce(out)
+    assert all(state["stages"][s]["status"] == "complete" for s in REPRODUCE_STAGES)
+    quant = json.loads((out / "quant.json").read_text())
+    assert [(r["model"], r["scheme"]) for r in quant] == [("vnn2", "tflite"), ("vnn2", "pow2")]
+    replay = json.loads((out / "replay" / "replay.json").read_text())
+    assert sorted(replay["runs"]) == ["Dset-2.0+I1/vnn2", "Dset-2.0+I2/vnn2", "Dset-2.0+I3/vnn2", "Dset-2.0/vnn2"]
+    md = (out / "report.md").read_text()
+    for heading in ("Table I", "audit", "float and int8", "Fig. 3A on real data", "Fig. 4", "deployment figures"):
+        assert heading in md, heading
+    images, broken, console = render_in_chromium(out / "report.html", artifacts_dir() / "reproduce-report.png")
+    assert images == 1 and broken == 0 and console == []
+    code, _stdout, err = run_cli(capsys, "reproduce", "--data", published, "--out", out, "--models", "vnn2",
+                                 "--seeds", "0", "-q")
+    assert code == 0 and all(f"{s}: done before" in err for s in REPRODUCE_STAGES)
+    code, _stdout, err = run_cli(capsys, "reproduce", "--data", tmp_path / "empty", "--out", tmp_path / "r2", "-q")
+    assert code == 1 and "Dset-2.0 was not found in" in err and not (tmp_path / "r2").exists()

@@ -701,6 +701,14 @@ def loop_export(
 # quantize, export
 
 
+def _run_job(job, name: str) -> None:
+    """Run a staged job (demo, reproduce), then say where its report is."""
+    start = time.perf_counter()
+    job.run()
+    _err(f"{name} done in {time.perf_counter() - start:.0f} s: {job.out / 'report.html'}")
+    _out(str(job.out / "report.html"))
+
+
 @app.command("demo")
 def demo_command(
     out: Path = typer.Option(Path("runs/demo"), "--out", "-o", help="The run directory (default runs/demo); a "
@@ -721,10 +729,72 @@ def demo_command(
     config = DemoConfig(full=full, schedule=schedule.value, epochs=epochs)
     if (full or schedule.value == "paper") and not (folder / DEMO_JSON).is_file():
         _err(f"this configuration takes about {estimate_seconds(config) / 60:.0f} minutes on a 2-core machine")
+    _run_job(Demo(folder, config, progress=not quiet, say=_err), "demo")
+
+
+@app.command("reproduce")
+def reproduce_command(
+    data: Path = typer.Option(..., "--data", "-d", help="The folder holding the published sets (Dset-2.0, "
+                              "Dset-2.0+I1..I3, Dset-1.5, Dset-1.0; folders or .tar.gz)."),
+    out: Path = typer.Option(Path("runs/reproduce"), "--out", "-o", help="The run directory (default "
+                             "runs/reproduce); a rerun into it continues and skips what is done."),
+    seeds: str = typer.Option("0,1,2", "--seeds", help="Comma-separated seeds of every training."),
+    models: str = typer.Option(",".join(MODEL_NAMES), "--models", help="Networks (comma-separated)."),
+    quiet: bool = _quiet_option(),
+) -> None:
+    """The paper's tables and figures on the published recordings, each beside the paper's, into one report."""
+    from tinydrive.report.job import Reproduce, ReproduceConfig
+    from tinydrive.storage import check_output_path
+
+    folder = check_output_path(out)
+    _run_job(Reproduce(folder, ReproduceConfig(data=str(data), seeds=_parse_seeds(seeds),
+                                               models=_parse_models(models)), progress=not quiet, say=_err),
+             "reproduce")
+
+
+@app.command("sweep")
+def sweep_command(
+    data: Path = typer.Option(..., "--data", "-d", help="The folder holding the published sets (the same path on "
+                              "every node of a cluster)."),
+    out: Path = typer.Option(..., "--out", "-o", help="The sweep's directory (new, or a sweep to continue)."),
+    models: str = typer.Option(",".join(MODEL_NAMES), "--models", help="Networks (comma-separated)."),
+    seeds: str = typer.Option("0,1,2", "--seeds", help="Comma-separated seeds, one task each."),
+    point: Optional[list[str]] = typer.Option(None, "--point", help="A training set: published set names joined "
+                                              "by commas (combined); repeat (default: Dset-2.0, Dset-2.0+I1, "
+                                              "Dset-2.0+I2, Dset-2.0+I3, one point each)."),
+    tests: str = typer.Option("Dset-2.0,Dset-1.5,Dset-1.0", "--tests", help="Published sets whose test splits "
+                              "every task evaluates."),
+    epochs: Optional[int] = typer.Option(None, "--epochs", help="Override the fast schedule's epochs."),
+    no_augment: bool = typer.Option(False, "--no-augment", help="Train on the lines as recorded."),
+    ray: Optional[str] = typer.Option(None, "--ray", help="Run on Ray: 'local' (start an instance here), 'auto' "
+                                      "(this machine's cluster) or a cluster address HOST:PORT; needs "
+                                      "tinydrive[ray]. Default: local processes."),
+    workers: int = typer.Option(1, "--workers", help="Local processes (without --ray)."),
+    as_json: bool = _json_option(),
+) -> None:
+    """Train and evaluate networks x seeds x training sets as pure tasks, locally or on a Ray cluster."""
+    from tinydrive.loop.replay import REPLAY_TRAIN_SETS
+    from tinydrive.storage import check_output_path
+    from tinydrive.train.sweep import executor_for, make_tasks, run_sweep
+
+    points = [tuple(n.strip() for n in p.split(",") if n.strip()) for p in point] if point else \
+        [(n,) for n in REPLAY_TRAIN_SETS]
+    tasks = make_tasks(data, _parse_models(models), _parse_seeds(seeds), points,
+                       tuple(t.strip() for t in tests.split(",") if t.strip()), epochs, not no_augment)
+    folder = check_output_path(out)
+    executor = executor_for(ray, workers)
     start = time.perf_counter()
-    Demo(folder, config, progress=not quiet, say=_err).run()
-    _err(f"demo done in {time.perf_counter() - start:.0f} s: {folder / 'report.html'}")
-    _out(str(folder / "report.html"))
+    try:
+        manifest = run_sweep(tasks, executor, folder, on_result=None if as_json else lambda r: _err(
+            f"{r['name']}: {', '.join(f'{k} {100 * v:.1f} %' for k, v in r['accuracy'].items())} "
+            f"({r['seconds']:.0f} s on {r['worker']})"))
+    finally:
+        if hasattr(executor, "shutdown"):
+            executor.shutdown()
+    if as_json:
+        _print_json(manifest)
+        return
+    _out(f"{len(manifest['results'])} tasks in {folder} ({executor.name}, {time.perf_counter() - start:.0f} s)")
 
 
 @app.command("quantize")

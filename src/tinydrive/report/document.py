@@ -89,8 +89,8 @@ def write_report(out: str | Path, blocks: list[Block], title: str) -> tuple[Path
     return md, page
 
 
-def _pct(x: float | None) -> str:
-    return "–" if x is None else f"{100 * x:.1f} %"
+def _pct(x: float | None, digits: int = 1) -> str:
+    return "–" if x is None else f"{100 * x:.{digits}f} %"
 
 
 def _read(path: Path) -> Any:
@@ -152,39 +152,9 @@ def demo_blocks(out: str | Path, state: dict[str, Any]) -> list[Block]:
          [[r["model"], r["n"], _pct(r["accuracy"]), "yes" if r["equal_to_host"] else "NO", f"{r['rom_bytes']:,}",
            f"{r['ram_bytes']:,}", f"`{r['c_source']}`"] for r in deploy]),
     ]
-    rows = [r for r in _read(out / "targets" / "estimate.json") if "stage" not in r]
-    blocks += [
-        ("h2", "Latency and energy per inference (the paper's Fig. 4)"),
-        ("p", "Measured: the firmware run in unicorn with the Cortex-M4 timing table plus the board's flash wait "
-              "states; modelled: X-CUBE-AI (CMSIS-NN x a factor calibrated on the paper) and GAP8 (PULP-NN rates); "
-              "energy = power x latency, the powers calibrated on the paper (`tinydrive targets constants`). "
-              "Throughput: frames per second of camera + processing, the student at 1.0 ms exposure against the "
-              "CVA at 2.0 ms."),
-        ("table", ["network", "MCU", "backend", "how", "latency ms", "energy uJ", "MAC/cycle", "fps", "fps / CVA"],
-         [[r["model"], r["mcu"], r["backend"], "measured" if r["measured"] else "modelled",
-           f"{r['latency_ms']:.3f}", f"{r['energy_uj']:.1f}", f"{r['macs_per_cycle']:.3f}",
-           f"{r['pipeline_fps']:.0f}", "–" if r.get("throughput_vs_cva") is None else f"{r['throughput_vs_cva']:.2f}"]
-          for r in rows]),
-        ("img", out / "targets" / "pareto.png", "Fig. 4: accuracy on the simulated Dset-1.0 test vs latency, "
-                                                "balloon area = energy, the Pareto front and the 1 ms target"),
-    ]
-    paper = _read(out / "targets" / "check-paper.json")
-    blocks += [
-        ("h2", "The paper's deployment figures beside ours"),
-        ("p", "`tinydrive targets check-paper` (seeded weights: the backends' cycles depend on the layer shapes). "
-              "Calibration figures fitted a constant and are not checks."),
-        ("table", ["figure", "paper", "ours", "ours / paper", "verdict"],
-         [[r["figure"], f"{r['paper']:.2f} {r['unit']}", f"{r['ours']:.3f} {r['unit']}", f"{r['ratio']:.2f}",
-           "calibration" if r["calibration"] else ("ok" if r["within"] else "outside")] for r in paper]),
-    ]
-    env = state.get("environment", {})
-    blocks += [
-        ("h2", "What produced this"),
-        ("code", env.get("command", "tinydrive demo")),
-        ("p", f"Configuration: `{json.dumps(config)}`; loop: `{json.dumps(manifest['config'])}`."),
-        ("p", "Packages: " + ", ".join(f"{k} {v}" for k, v in env.get("packages", {}).items())
-              + f"; machine: {env.get('machine', '?')}."),
-    ]
+    blocks += _targets_blocks(out, "accuracy on the simulated Dset-1.0 test")
+    blocks += _environment_blocks(state)
+    blocks.insert(-2, ("p", f"Loop configuration: `{json.dumps(manifest['config'])}`."))
     return blocks
 
 
@@ -193,4 +163,131 @@ def write_demo_report(out: str | Path, state: dict[str, Any]) -> tuple[Path, Pat
     return write_report(out, demo_blocks(out, state), "tinydrive demo report")
 
 
-__all__ = ["demo_blocks", "render_html", "render_markdown", "write_demo_report", "write_report"]
+#: The paper's figures beside which ``reproduce`` puts ours (Sec. IV, Fig. 3A text: Dset-1.0 after the loop).
+PAPER_FIG3A_AFTER_LOOP = {"vnn3": 0.941, "vnn4": 0.974, "lenet5": 0.983}
+PAPER_BEFORE_LOOP = (0.78, 0.83)
+
+
+def _targets_blocks(out: Path, accuracy_note: str) -> list[Block]:
+    rows = [r for r in _read(out / "targets" / "estimate.json") if "stage" not in r]
+    paper = _read(out / "targets" / "check-paper.json")
+    return [
+        ("h2", "Latency and energy per inference (the paper's Fig. 4)"),
+        ("p", "Measured: the firmware run in unicorn with the Cortex-M4 timing table plus the board's flash wait "
+              "states; modelled: X-CUBE-AI (CMSIS-NN x a factor calibrated on the paper) and GAP8 (PULP-NN rates); "
+              "energy = power x latency, the powers calibrated on the paper (`tinydrive targets constants`). "
+              "Throughput: frames per second of camera + processing, the student at 1.0 ms exposure against the "
+              "CVA at 2.0 ms."),
+        ("table", ["network", "scheme", "MCU", "backend", "how", "latency ms", "energy uJ", "MAC/cycle", "fps",
+                   "fps / CVA"],
+         [[r["model"], r["scheme"], r["mcu"], r["backend"], "measured" if r["measured"] else "modelled",
+           f"{r['latency_ms']:.3f}", f"{r['energy_uj']:.1f}", f"{r['macs_per_cycle']:.3f}",
+           f"{r['pipeline_fps']:.0f}", "–" if r.get("throughput_vs_cva") is None else f"{r['throughput_vs_cva']:.2f}"]
+          for r in rows]),
+        ("img", out / "targets" / "pareto.png", f"Fig. 4: {accuracy_note} vs latency, balloon area = energy, the "
+                                                "Pareto front and the 1 ms target"),
+        ("h2", "The paper's deployment figures beside ours"),
+        ("p", "`tinydrive targets check-paper` (seeded weights: the backends' cycles depend on the layer shapes). "
+              "Calibration figures fitted a constant and are not checks; the last column says why ours differs "
+              "where it does."),
+        ("table", ["figure", "paper", "ours", "ours / paper", "verdict", "how, and why it differs"],
+         [[r["figure"], f"{r['paper']:.2f} {r['unit']}", f"{r['ours']:.3f} {r['unit']}", f"{r['ratio']:.2f}",
+           "calibration" if r["calibration"] else ("ok" if r["within"] else "outside"), r["how"]] for r in paper]),
+    ]
+
+
+def _environment_blocks(state: dict[str, Any]) -> list[Block]:
+    env = state.get("environment", {})
+    return [
+        ("h2", "What produced this"),
+        ("code", env.get("command", "tinydrive")),
+        ("p", f"Configuration: `{json.dumps(state['config'])}`."),
+        ("p", "Packages: " + ", ".join(f"{k} {v}" for k, v in env.get("packages", {}).items())
+              + f"; machine: {env.get('machine', '?')}."),
+    ]
+
+
+def reproduce_blocks(out: str | Path, state: dict[str, Any]) -> list[Block]:
+    """The report of a reproduce run: each table and figure of the paper beside ours, and why they differ."""
+    from tinydrive.loop.replay import read_replay
+    from tinydrive.nets import MODEL_NAMES
+    from tinydrive.nets.costs import model_cost
+
+    out = Path(out)
+    blocks: list[Block] = [
+        ("h1", "tinydrive reproduce report"),
+        ("p", f"The paper's tables and figures on the published recordings (`{state['config']['data']}`), seeds "
+              f"{', '.join(map(str, state['config']['seeds']))}. Each table puts the paper's figure beside ours "
+              "and says where and why they differ."),
+        ("table", ["stage", "seconds"], [[name, f"{info['seconds']:.0f}"] for name, info in state["stages"].items()
+                                         if "seconds" in info]),
+        ("h2", "Table I: the networks"),
+        ("table", ["network", "parameters", "paper: parameters", "MACs (conv + FC)", "paper: MACs", "why they differ"],
+         [[m, f"{c.params:,}", f"{c.paper_params:,}", f"{c.macs:,}", f"{1000 * c.paper_kmacs:,.0f}",
+           "parameters: the paper rounds to 10; MACs: the paper counts more operations (pooling, bias, "
+           "activations, by a profiler); ours count the conv and FC products only"]
+          for m in state["config"].get("models", MODEL_NAMES) for c in [model_cost(m)]]),
+    ]
+    report = _read(out / "audit.json")
+    audit_rows = []
+    for d in report["datasets"]:
+        splits = d["splits"]
+        dup = sum(x["rows"] for x in d["duplicates_within"])
+        across = "; ".join(f"{x['b']} in {x['a']}: {x['rows']}" for x in d["duplicates_across"]) or "none"
+        audit_rows.append([d["name"] or d["path"], *[splits.get(s, {}).get("total", 0) for s in ("training", "test")],
+                           dup, across, len(d["bad_files"])])
+    blocks += [
+        ("h2", "The published recordings (audit)"),
+        ("p", "Rows per split, rows repeating an earlier row of the same split, rows of one split also in another "
+              "(train/test leakage), bad files. The paper reports no audit; where test rows also occur in training "
+              "the report's accuracies are also given on the deduplicated test rows (replay table)."),
+        ("table", ["set", "training rows", "test rows", "repeated rows", "rows in another split", "bad files"],
+         audit_rows),
+    ]
+    quant = _read(out / "quant.json")
+    sets = list(quant[0]["float"])
+    blocks += [
+        ("h2", "Accuracy, float and int8 (docs/results.md, docs/quantization.md)"),
+        ("p", "The five networks trained from scratch on the Dset-2.0 + 1.5 + 1.0 training sets (default `fast` "
+              "schedule, augmentation), quantized with ranges from the same training splits; mean over the seeds. "
+              "The paper gives no float/int8 table; its Fig. 3A accuracy on Dset-1.0 (after its closed loop) is "
+              "in the last column."),
+        ("table", ["network", "scheme", *[f"{n} float" for n in sets], *[f"{n} int8" for n in sets],
+                   "max loss (points)", "flash B", "RAM B", "paper, Dset-1.0"],
+         [[r["model"], r["scheme"], *[_pct(r["float"][n], 2) for n in sets], *[_pct(r["int8"][n], 2) for n in sets],
+           f"{100 * r['max_loss']:.2f}", f"{r['flash_bytes']:,}", f"{r['ram_bytes']:,}",
+           _pct(PAPER_FIG3A_AFTER_LOOP.get(r["model"]))] for r in quant]),
+    ]
+    manifest = read_replay(out / "replay")
+    tests = manifest["config"]["test_sets"]
+    rows = []
+    for rec in manifest["runs"].values():
+        acc = rec["accuracy"]
+        rows.append([rec["model"], f"{rec['train_set']} ({rec['phase']})", rec["training_rows"],
+                     *[f"{100 * acc[t]['all']['mean']:.1f} ± {100 * acc[t]['all']['std']:.1f}" for t in tests],
+                     f"{100 * acc['Dset-2.0']['dedupe']['mean']:.1f} (n={acc['Dset-2.0']['dedupe']['n']})"
+                     if "Dset-2.0" in acc else "–",
+                     _pct(PAPER_FIG3A_AFTER_LOOP.get(rec["model"])) if rec["train_set"].endswith("+I3") else ""])
+    blocks += [
+        ("h2", "Fig. 3A on real data: the closed loop replayed on the authors' grown sets (docs/loop.md)"),
+        ("p", "Every network trained from scratch on Dset-2.0 and on the authors' own grown sets Dset-2.0+I1, +I2, "
+              "+I3 (the frames their loop collected), evaluated on the published tests. The paper's Fig. 3A "
+              "reports 78-83 % before its loop and, after it, VNN3 94.1 %, VNN4 97.4 %, LeNet5 98.3 % on Dset-1.0 "
+              "(last column, beside the +I3 rows). Ours differ because the grown sets replay only the data, not the "
+              "car: the paper's students were trained with its own (unpublished) schedule and evaluated after "
+              "deployment; docs/loop.md discusses augmentation and the Dset-1.0 base (`loop replay --base`)."),
+        ("table", ["network", "trained on", "rows", *[f"{t} test" for t in tests], "Dset-2.0 test, dedupe",
+                   "paper, Dset-1.0 after the loop"], rows),
+    ]
+    blocks += _targets_blocks(out, "int8 accuracy (first seed) on the Dset-1.0 test")
+    blocks += _environment_blocks(state)
+    return blocks
+
+
+def write_reproduce_report(out: str | Path, state: dict[str, Any]) -> tuple[Path, Path]:
+    """Write the reproduce run's ``report.md`` and ``report.html``; return their paths."""
+    return write_report(out, reproduce_blocks(out, state), "tinydrive reproduce report")
+
+
+__all__ = ["demo_blocks", "render_html", "render_markdown", "reproduce_blocks", "write_demo_report",
+           "write_report", "write_reproduce_report"]

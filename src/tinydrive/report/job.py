@@ -24,6 +24,7 @@ so a rerun finishes at once and an interrupted run continues:
 
 from __future__ import annotations
 
+import json
 import platform
 import sys
 import time
@@ -96,10 +97,6 @@ def estimate_seconds(config: DemoConfig) -> float:
     return DEFAULT_LOOP_SECONDS * work * seeds * epochs / default_epochs + 60.0
 
 
-def _read_state(out: Path) -> dict[str, Any]:
-    return read_format_json(out / DEMO_JSON, DEMO_FORMAT, "a tinydrive demo run")
-
-
 def _environment() -> dict[str, Any]:
     import numpy
     import torch
@@ -117,25 +114,25 @@ def _environment() -> dict[str, Any]:
                                             f"{platform.release()}", "command": " ".join(["tinydrive", *sys.argv[1:]])}
 
 
-class Demo:
-    """Runs the stages of the main job into ``out`` (see the module docstring).
+class _Job:
+    """Stages run in order into a run directory, each skipped when its state file says it is done."""
 
-    Raises:
-        RunError: ``out`` holds something that is not a demo run, or a demo of another configuration.
-    """
+    STATE = DEMO_JSON
+    FORMAT = DEMO_FORMAT
+    STAGES: tuple[str, ...] = STAGES
+    WHAT = "demo"
 
-    def __init__(self, out: str | Path, config: DemoConfig | None = None, progress: bool = True,
-                 say: Callable[[str], None] | None = None):
+    def __init__(self, out: str | Path, config: Any, progress: bool = True, say: Callable[[str], None] | None = None):
         self.out = Path(out)
-        self.config = config or DemoConfig()
+        self.config = config
         self.progress = progress
         self.say = say or (lambda text: None)
 
     def _state(self) -> dict[str, Any]:
-        if (self.out / DEMO_JSON).is_file():
-            state = _read_state(self.out)
+        if (self.out / self.STATE).is_file():
+            state = read_format_json(self.out / self.STATE, self.FORMAT, f"a tinydrive {self.WHAT} run")
             if state.get("config") != self.config.to_json():
-                raise RunError(f"{printable(str(self.out / DEMO_JSON))}: a demo of another configuration "
+                raise RunError(f"{printable(str(self.out / self.STATE))}: a {self.WHAT} of another configuration "
                                f"({state.get('config')}); choose another --out")
             return state
         if self.out.exists() and (not self.out.is_dir() or any(p for p in self.out.iterdir()
@@ -143,12 +140,12 @@ class Demo:
             from tinydrive.storage import describe_contents
 
             what = describe_contents(self.out) if self.out.is_dir() else "a file"
-            raise RunError(f"{printable(str(self.out))}: already holds {what} and no demo run; choose a new --out "
-                           "(nothing was written)")
+            raise RunError(f"{printable(str(self.out))}: already holds {what} and no {self.WHAT} run; choose a new "
+                           "--out (nothing was written)")
         self.out.mkdir(parents=True, exist_ok=True)
-        state = {"format": DEMO_FORMAT, "tinydrive_version": __version__, "config": self.config.to_json(),
+        state = {"format": self.FORMAT, "tinydrive_version": __version__, "config": self.config.to_json(),
                  "stages": {}}
-        write_json(self.out / DEMO_JSON, state)
+        write_json(self.out / self.STATE, state)
         return state
 
     def run(self) -> dict[str, Any]:
@@ -157,7 +154,7 @@ class Demo:
 
         with claim_folder(self.out):
             state = self._state()
-            for stage in STAGES:
+            for stage in self.STAGES:
                 done = state["stages"].get(stage)
                 if done and done.get("status") == "complete":
                     self.say(f"{stage}: done before ({done['seconds']:.0f} s), skipped")
@@ -167,11 +164,21 @@ class Demo:
                 seconds = time.perf_counter() - start
                 state["stages"][stage] = {"status": "complete", "seconds": seconds, **(info or {})}
                 state["environment"] = _environment()
-                write_json(self.out / DEMO_JSON, state)
+                write_json(self.out / self.STATE, state)
                 self.say(f"{stage}: done in {seconds:.0f} s")
         return state
 
-    # -- stages --------------------------------------------------------------
+
+class Demo(_Job):
+    """Runs the stages of the main job into ``out`` (see the module docstring).
+
+    Raises:
+        RunError: ``out`` holds something that is not a demo run, or a demo of another configuration.
+    """
+
+    def __init__(self, out: str | Path, config: DemoConfig | None = None, progress: bool = True,
+                 say: Callable[[str], None] | None = None):
+        super().__init__(out, config or DemoConfig(), progress, say)
 
     def _loop_config(self):
         from tinydrive.loop.imitation import LoopConfig
@@ -281,16 +288,183 @@ class Demo:
         return {}
 
 
+def _read_job(out: str | Path, job: type[_Job]) -> dict[str, Any]:
+    out = Path(out)
+    if not (out / job.STATE).is_file():
+        raise RunError(f"{printable(str(out))}: no {job.WHAT} run here (no {job.STATE})")
+    return read_format_json(out / job.STATE, job.FORMAT, f"a tinydrive {job.WHAT} run")
+
+
 def read_demo(out: str | Path) -> dict[str, Any]:
     """The state of a demo run (``demo.json``).
 
     Raises:
         RunError: no demo run there.
     """
-    out = Path(out)
-    if not (out / DEMO_JSON).is_file():
-        raise RunError(f"{printable(str(out))}: no demo run here (no {DEMO_JSON})")
-    return _read_state(out)
+    return _read_job(out, Demo)
 
 
-__all__ = ["DEMO_JSON", "Demo", "DemoConfig", "STAGES", "estimate_seconds", "read_demo"]
+
+
+# ---- tinydrive reproduce ------------------------------------------------------------------------------------
+
+REPRODUCE_JSON = "reproduce.json"
+REPRODUCE_FORMAT = "tinydrive-reproduce/1"
+REPRODUCE_STAGES = ("audit", "train", "quantize", "replay", "targets", "report")
+#: The published sets the paper's tables use: the training sets of docs/results.md, and the replay's.
+TABLE_SETS = ("Dset-2.0", "Dset-1.5", "Dset-1.0")
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    """What ``tinydrive reproduce`` runs on the published recordings.
+
+    Attributes:
+        data: the folder holding the published sets (folders or ``.tar.gz``).
+        seeds: one network per seed in every training (the documented tables use 0, 1, 2).
+        models: the networks (the documented tables use all five).
+    """
+
+    data: str
+    seeds: tuple[int, ...] = (0, 1, 2)
+    models: tuple[str, ...] = tuple(MODEL_NAMES)
+
+    def __post_init__(self) -> None:
+        from tinydrive.nets.models import architecture
+
+        for model in self.models:
+            architecture(model)
+        if not self.models or not self.seeds:
+            raise ConfigError("reproduce: expected at least one network and one seed")
+
+    def to_json(self) -> dict[str, Any]:
+        """The configuration as JSON-ready data."""
+        return {"data": self.data, "seeds": list(self.seeds), "models": list(self.models)}
+
+
+class Reproduce(_Job):
+    """The paper's tables and figures on the published recordings (``tinydrive reproduce``).
+
+    Stages: ``audit`` (every published set), ``train`` (the five networks on the Dset-2.0 + 1.5 + 1.0 training
+    sets, as docs/results.md), ``quantize`` (both schemes, calibrated on those training splits, as
+    docs/quantization.md), ``replay`` (the closed loop replayed on the authors' grown sets, Fig. 3A on real
+    data, as docs/loop.md), ``targets`` (the int8 models on every target, Fig. 4 with the Dset-1.0 test
+    accuracy, check-paper) and ``report``.
+
+    Raises:
+        DatasetError: a published set is missing (named), before anything is written.
+        RunError: ``out`` holds something that is not a reproduce run of this configuration.
+    """
+
+    STATE = REPRODUCE_JSON
+    FORMAT = REPRODUCE_FORMAT
+    STAGES = REPRODUCE_STAGES
+    WHAT = "reproduce"
+
+    def __init__(self, out: str | Path, config: ReproduceConfig, progress: bool = True,
+                 say: Callable[[str], None] | None = None):
+        from tinydrive.data.published import published_set
+        from tinydrive.loop.replay import REPLAY_TEST_SETS, REPLAY_TRAIN_SETS
+
+        super().__init__(out, config, progress, say)
+        names = dict.fromkeys((*TABLE_SETS, *REPLAY_TRAIN_SETS, *REPLAY_TEST_SETS))
+        self.paths = {name: published_set(name, config.data) for name in names}
+
+    def _audit(self, state: dict[str, Any]) -> dict[str, Any]:
+        from tinydrive.data.audit import audit
+
+        report = audit(list(self.paths.values()))
+        write_json(self.out / "audit.json", report.to_json())
+        return {}
+
+    def _train(self, state: dict[str, Any]) -> dict[str, Any]:
+        from tinydrive.data import load_datasets
+        from tinydrive.train import TrainConfig, load_run, train
+
+        data = load_datasets([self.paths[n] for n in TABLE_SETS])
+        for model in self.config.models:
+            out = self.out / "train" / model
+            if (out / "run.json").is_file() and load_run(out).complete:
+                continue
+            self.say(f"training {model} x {len(self.config.seeds)} seeds on {len(data.split('training'))} lines")
+            train(TrainConfig(model=model, seeds=tuple(self.config.seeds)), data, out,
+                  resume=(out / "run.json").is_file(), progress=self.progress)
+        return {}
+
+    def _quantize(self, state: dict[str, Any]) -> dict[str, Any]:
+        import numpy as np
+
+        from tinydrive.data import load_dataset, load_datasets
+        from tinydrive.deploy.c_export import arena_plan
+        from tinydrive.quant import QuantConfig, quantize
+        from tinydrive.train import load_run
+
+        calib = load_datasets([self.paths[n] for n in TABLE_SETS]).split("training")
+        tests = {n: load_dataset(self.paths[n]).split("test") for n in TABLE_SETS}
+        rows = []
+        for model in self.config.models:
+            nets = load_run(self.out / "train" / model).load_models()
+            float_acc = {n: float(np.mean([(net.predict(t.lines) == t.states).mean() for net in nets.values()]))
+                         for n, t in tests.items()}
+            for scheme in ("tflite", "pow2"):
+                qms = {seed: quantize(net, calib.lines, QuantConfig(scheme=scheme)) for seed, net in nets.items()}
+                first = sorted(qms)[0]
+                qms[first].save(self.out / "int8" / f"{model}-{scheme}.int8.safetensors")
+                int8_acc = {n: float(np.mean([(q.predict(t.lines) == t.states).mean() for q in qms.values()]))
+                            for n, t in tests.items()}
+                int8_first = float((qms[first].predict(tests["Dset-1.0"].lines) == tests["Dset-1.0"].states).mean())
+                rows.append({"model": model, "scheme": scheme, "float": float_acc, "int8": int8_acc,
+                             "max_loss": max(float_acc[n] - int8_acc[n] for n in TABLE_SETS),
+                             "flash_bytes": qms[first].weight_bytes(), "ram_bytes": arena_plan(qms[first])[0],
+                             "dset10_int8_first_seed": int8_first})
+        write_json(self.out / "quant.json", rows)
+        return {}
+
+    def _replay(self, state: dict[str, Any]) -> dict[str, Any]:
+        from tinydrive.loop.replay import ReplayConfig, replay
+
+        replay(self.config.data, self.out / "replay", ReplayConfig(models=tuple(self.config.models),
+                                                                   seeds=tuple(self.config.seeds)),
+               progress=self.progress, on_stage=self.say)
+        return {}
+
+    def _targets(self, state: dict[str, Any]) -> dict[str, Any]:
+        from tinydrive.progress import epoch_progress
+        from tinydrive.quant.model import QuantModel
+        from tinydrive.targets.cva_c import cva_k64f_ms
+        from tinydrive.targets.estimate import estimate, estimate_lines
+        from tinydrive.targets.paper import check_paper, reference_models
+        from tinydrive.targets.pareto import pareto_points, write_pareto
+
+        quant = json.loads((self.out / "quant.json").read_text())
+        models = [QuantModel.load(self.out / "int8" / f"{r['model']}-{r['scheme']}.int8.safetensors") for r in quant]
+        accuracies = {(r["model"], r["scheme"]): r["dset10_int8_first_seed"] for r in quant}
+        lines, _source = estimate_lines(self.paths["Dset-1.0"])
+        with epoch_progress(self.progress, "estimating", total=5 * len(self.config.models) + 10) as bar:
+            rows = estimate(models, lines=lines, layers=True, progress=bar.advance)
+            reference = estimate(reference_models(), lines=lines, progress=bar.advance)
+        folder = self.out / "targets"
+        write_pareto(pareto_points(rows, accuracies), folder)
+        write_json(folder / "estimate.json", rows)
+        write_json(folder / "check-paper.json",
+                   [r.to_json() for r in check_paper(reference, cva_ms=cva_k64f_ms(self.paths["Dset-1.0"]))])
+        return {}
+
+    def _report(self, state: dict[str, Any]) -> dict[str, Any]:
+        from tinydrive.report.document import write_reproduce_report
+
+        write_reproduce_report(self.out, state)
+        return {}
+
+
+def read_reproduce(out: str | Path) -> dict[str, Any]:
+    """The state of a reproduce run (``reproduce.json``).
+
+    Raises:
+        RunError: no reproduce run there.
+    """
+    return _read_job(out, Reproduce)
+
+
+__all__ = ["DEMO_JSON", "Demo", "DemoConfig", "REPRODUCE_JSON", "Reproduce", "ReproduceConfig", "STAGES",
+           "estimate_seconds", "read_demo", "read_reproduce"]
