@@ -97,6 +97,39 @@ def _read(path: Path) -> Any:
     return json.loads(path.read_text())
 
 
+def _rules_blocks(out: Path, manifest: dict[str, Any]) -> list[Block]:
+    """The keep-rule table (``demo --full``): the deployed network at each collection point under each rule."""
+    from tinydrive.loop.imitation import read_manifest
+
+    deployed = manifest["config"]["deployed"]
+    runs = {manifest["config"]["rule"]: manifest}
+    for folder in sorted((out / "rules").glob("*/")) if (out / "rules").is_dir() else []:
+        other = read_manifest(folder)
+        runs[other["config"]["rule"]] = other
+    if len(runs) == 1:
+        return [("p", "The keep-rule comparison (the four rules, one loop each) runs with `tinydrive demo --full`; "
+                      "this run used the paper's rule, disagreement, only.")]
+    rows = []
+    for rule, run in runs.items():
+        collects = [p for p in run["points"] if p.get("status") == "complete" and p.get("kind") == "collect"]
+        rows.append([rule, *[_pct(p["accuracy"]["deployment"][deployed]["int8"]["mean"]) for p in collects],
+                     " / ".join(_pct(p.get("discovery_rate")) for p in collects),
+                     " / ".join(_pct(p.get("label_accuracy")) for p in collects)])
+    names = [p["name"] for p in manifest["points"] if p.get("kind") == "collect"]
+    return [("h2", "Keep rules"),
+            ("p", f"{deployed.upper()} int8 on the deployment test after each collection, one loop per rule (the "
+                  "same label budget); rate: frames kept of frames visited; labels: the expert's labels of the kept "
+                  "frames that are the map's truth."),
+            ("table", ["rule", *names, "rate", "labels"], rows)]
+
+
+def _sim_audit(out: Path) -> dict[str, Any]:
+    from tinydrive.data.audit import audit
+
+    folders = sorted(p for p in (out / "loop" / "sets").iterdir() if p.is_dir() and not p.name.startswith("."))
+    return audit(folders).to_json()
+
+
 def demo_blocks(out: str | Path, state: dict[str, Any]) -> list[Block]:
     """The report of a demo run (see the module docstring)."""
     from tinydrive.loop.imitation import read_manifest
@@ -123,6 +156,10 @@ def demo_blocks(out: str | Path, state: dict[str, Any]) -> list[Block]:
          [[m, f"{c.params:,}", f"{c.macs:,}", f"{c.paper_kparams}", f"{c.paper_kmacs}"]
           for m in models for c in [model_cost(m)]]),
         ("p", "The paper's Table I counts more operations (pooling, bias, activations); parameters match."),
+        ("h2", "The simulated sets (audit)"),
+        ("p", "What the loop generated (`loop/sets`): rows per split, repeated rows, rows of one split also in "
+              "another, bad files."),
+        _audit_table(_sim_audit(out)),
         ("h2", "The closed loop (Fig. 3A, 3B)"),
         ("p", f"Networks {', '.join(models)}, seeds {config.get('full') and '0, 1, 2' or '0'}; the int8 students at "
               "every point on the deployment test (the unseen track under the deployment light) and on the "
@@ -135,8 +172,7 @@ def demo_blocks(out: str | Path, state: dict[str, Any]) -> list[Block]:
            *[_pct(p["accuracy"]["sim-1.0"][m]["int8"]["mean"]) for m in models]] for p in points]),
         ("img", out / "loop" / "fig3a.png", "Fig. 3A: every network's int8 accuracy at every point"),
         ("img", out / "loop" / "fig3b.png", "Fig. 3B: the deployed network on the 1.0 and 2.0 ms tests"),
-        ("p", "Keep rules other than the paper's (disagreement) are compared with `tinydrive loop --rule RULE`; "
-              "the demo runs the paper's rule only."),
+        *_rules_blocks(out, manifest),
         ("h2", "Float and int8 (tflite scheme), last point"),
         ("table", ["network", "deployment float", "deployment int8", "sim-1.0 float", "sim-1.0 int8"],
          [[m, *[_pct(points[-1]["accuracy"][t][m][k]["mean"]) for t in ("deployment", "sim-1.0")
@@ -196,6 +232,18 @@ def _targets_blocks(out: Path, accuracy_note: str) -> list[Block]:
     ]
 
 
+def _audit_table(report: dict[str, Any]) -> Block:
+    """The audit (``data audit --json``) as a table: rows per split, repeats, leakage, bad files."""
+    rows = []
+    for d in report["datasets"]:
+        splits = d["splits"]
+        dup = sum(x["rows"] for x in d["duplicates_within"])
+        across = "; ".join(f"{x['b']} in {x['a']}: {x['rows']}" for x in d["duplicates_across"]) or "none"
+        rows.append([d["name"] or Path(d["path"]).name, *[splits.get(s, {}).get("total", 0) for s in ("training", "test")],
+                     dup, across, len(d["bad_files"])])
+    return ("table", ["set", "training rows", "test rows", "repeated rows", "rows in another split", "bad files"], rows)
+
+
 def _environment_blocks(state: dict[str, Any]) -> list[Block]:
     env = state.get("environment", {})
     return [
@@ -228,22 +276,12 @@ def reproduce_blocks(out: str | Path, state: dict[str, Any]) -> list[Block]:
            "activations, by a profiler); ours count the conv and FC products only"]
           for m in state["config"].get("models", MODEL_NAMES) for c in [model_cost(m)]]),
     ]
-    report = _read(out / "audit.json")
-    audit_rows = []
-    for d in report["datasets"]:
-        splits = d["splits"]
-        dup = sum(x["rows"] for x in d["duplicates_within"])
-        across = "; ".join(f"{x['b']} in {x['a']}: {x['rows']}" for x in d["duplicates_across"]) or "none"
-        audit_rows.append([d["name"] or d["path"], *[splits.get(s, {}).get("total", 0) for s in ("training", "test")],
-                           dup, across, len(d["bad_files"])])
-    blocks += [
-        ("h2", "The published recordings (audit)"),
-        ("p", "Rows per split, rows repeating an earlier row of the same split, rows of one split also in another "
-              "(train/test leakage), bad files. The paper reports no audit; where test rows also occur in training "
-              "the report's accuracies are also given on the deduplicated test rows (replay table)."),
-        ("table", ["set", "training rows", "test rows", "repeated rows", "rows in another split", "bad files"],
-         audit_rows),
-    ]
+    blocks += [("h2", "The published recordings (audit)"),
+               ("p", "Rows per split, rows repeating an earlier row of the same split, rows of one split also in "
+                     "another (train/test leakage), bad files. The paper reports no audit; where test rows also "
+                     "occur in training the report's accuracies are also given on the deduplicated test rows "
+                     "(replay table)."),
+               _audit_table(_read(out / "audit.json"))]
     quant = _read(out / "quant.json")
     sets = list(quant[0]["float"])
     blocks += [

@@ -41,8 +41,8 @@ DEMO_JSON = "demo.json"
 DEMO_FORMAT = "tinydrive-demo/1"
 STAGES = ("loop", "deploy", "targets", "report")
 VNN_FAMILY = ("vnn1", "vnn2", "vnn3", "vnn4")
-#: Seconds per stage measured here for the default (2 cores), to say beforehand how long ``--full`` takes.
-DEFAULT_LOOP_SECONDS = 300.0
+#: The default demo's loop stage as measured here (2 cores: 186 s), to say beforehand how long ``--full`` takes.
+DEFAULT_LOOP_SECONDS = 190.0
 
 
 @dataclass(frozen=True)
@@ -92,7 +92,12 @@ def estimate_seconds(config: DemoConfig) -> float:
     default_epochs = preset("fast").epochs
     epochs = config.epochs or preset(config.schedule).epochs
     weight = {"vnn1": 0.6, "vnn2": 0.3, "vnn3": 0.5, "vnn4": 1.0, "lenet5": 1.3}  # docs/results.md training times
-    work = sum(weight[m] for m in config.models) / sum(weight[m] for m in VNN_FAMILY)
+    family = sum(weight[m] for m in VNN_FAMILY)
+    work = sum(weight[m] for m in config.models) / family
+    if config.full:  # the rules stage: one VNN4-only loop per other keep rule
+        from tinydrive.loop.rules import RULES
+
+        work += (len(RULES) - 1) * weight["vnn4"] / family
     seeds = 1.0 + 0.5 * (len(config.seeds) - 1)  # the fused engine trains seeds together
     return DEFAULT_LOOP_SECONDS * work * seeds * epochs / default_epochs + 60.0
 
@@ -149,7 +154,7 @@ class _Job:
         return state
 
     def run(self) -> dict[str, Any]:
-        """Run every stage not done yet; return the run's state (stages with their seconds)."""
+        """Run every stage not done yet (:attr:`STAGES`); return the run's state (stages with their seconds)."""
         from tinydrive.storage import claim_folder
 
         with claim_folder(self.out):
@@ -179,6 +184,25 @@ class Demo(_Job):
     def __init__(self, out: str | Path, config: DemoConfig | None = None, progress: bool = True,
                  say: Callable[[str], None] | None = None):
         super().__init__(out, config or DemoConfig(), progress, say)
+        if self.config.full:  # the keep-rule comparison: one more loop per rule
+            self.STAGES = ("loop", "rules", "deploy", "targets", "report")
+
+    def _rules(self, state: dict[str, Any]) -> dict[str, Any]:
+        from dataclasses import replace
+
+        from tinydrive.loop.imitation import LOOP_JSON, ImitationLoop
+        from tinydrive.loop.rules import RULES
+        from tinydrive.loop.schedule import LoopSchedule
+
+        base = self._loop_config()
+        for rule in RULES:
+            if rule == base.rule:
+                continue  # the main loop's
+            folder = self.out / "rules" / rule
+            self.say(f"rules: the loop keeping frames by {rule}")
+            ImitationLoop(folder, replace(base, models=(base.deployed,), rule=rule), LoopSchedule(),
+                          resume=(folder / LOOP_JSON).is_file(), progress=self.progress, on_stage=self.say).run()
+        return {}
 
     def _loop_config(self):
         from tinydrive.loop.imitation import LoopConfig
