@@ -27,26 +27,10 @@ import numpy as np
 from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset
 from tinydrive.loop.generate import GenerateConfig, generate
+from tinydrive.report.realism import compare, realism_figure
 from tinydrive.states import STATES
 
-COLS = slice(2, 141)
 PAIRS = (("Dset-2.0", 2.0, 20), ("Dset-1.0", 1.0, 21))
-
-
-def w1(a: np.ndarray, b: np.ndarray) -> float:
-    """1-D Wasserstein distance between two samples (mean |quantile difference|)."""
-    q = np.linspace(0.0005, 0.9995, 2000)
-    return float(np.mean(np.abs(np.quantile(a, q) - np.quantile(b, q))))
-
-
-def compare(x, sx, y, sy) -> dict[str, tuple[float, float]]:
-    """Per state: (W1 of pixel values, mean |profile difference|)."""
-    out = {}
-    for i, state in enumerate(STATES):
-        a, b = x[sx == i][:, COLS].astype(float), y[sy == i][:, COLS].astype(float)
-        if len(a) and len(b):
-            out[state] = (w1(a.ravel(), b.ravel()), float(np.mean(np.abs(a.mean(0) - b.mean(0)))))
-    return out
 
 
 def main() -> int:
@@ -83,28 +67,8 @@ def main() -> int:
     print(f"{'mean W1':<16}" + "".join(f"{m:>22.1f}" for m in means))
 
     if args.png:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(4, 7, figsize=(21, 11), constrained_layout=True)
-        for r, (name, _, _) in enumerate(PAIRS):
-            p, s = published[name].split("training"), simulated[name].split("training")
-            for i, state in enumerate(STATES):
-                a, b = s.lines[s.states == i].astype(float), p.lines[p.states == i].astype(float)
-                ax[2 * r, i].plot(b.mean(0), "k", label="published")
-                ax[2 * r, i].plot(a.mean(0), "r", label="simulated")
-                ax[2 * r, i].set_title(f"{name} {state}\nW1 {table[name][state][0]:.1f} DN", fontsize=9)
-                ax[2 * r, i].set_ylim(0, 260)
-                bins = np.arange(0, 257, 8)
-                ax[2 * r + 1, i].hist(b[:, COLS].ravel(), bins, density=True, color="k", alpha=0.5)
-                ax[2 * r + 1, i].hist(a[:, COLS].ravel(), bins, density=True, color="r", alpha=0.5)
-                ax[2 * r + 1, i].set_yticks([])
-        ax[0, 0].legend(fontsize=8)
-        ax[0, 0].set_ylabel("mean profile")
-        ax[1, 0].set_ylabel("pixel values")
-        fig.savefig(args.png, dpi=70)
+        realism_figure([(name, simulated[name].split("training"), published[name].split("training"))
+                        for name, _, _ in PAIRS], args.png)
         print(f"wrote {args.png}")
     return 0
 

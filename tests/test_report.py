@@ -111,12 +111,22 @@ def test_the_demo_runs_the_whole_flow_resumes_at_once_and_its_report_renders(tmp
     assert [r["model"] for r in deploy] == ["vnn1", "vnn2", "vnn3", "vnn4"] and all(r["equal_to_host"] for r in deploy)
     for name in ("report.md", "report.html", "loop/fig3a.png", "targets/pareto.png", "targets/check-paper.json"):
         assert (out / name).is_file(), name
+    md = (out / "report.md").read_text()
+    rules = re.search(r"^\| rule \|.*\n\|.*\n((?:\|.*\n)+)", md, re.M)
+    assert rules and {line.split("|")[1].strip() for line in rules.group(1).splitlines()} == \
+        {"disagreement", "every", "low-confidence", "random"}  # the rules table, one loop per rule
+    # the rule loops copied the first loop's sets instead of generating them again
+    assert (out / "rules" / "every" / "sets" / "initial" / "generate.json").read_text() == \
+        (out / "loop" / "sets" / "initial" / "generate.json").read_text()
     start = time.perf_counter()
     code, _stdout, err = run_cli(capsys, "demo", "--out", out, "-q")
     assert code == 0 and time.perf_counter() - start < 30
     assert all(f"{stage}: done before" in err for stage in STAGES)
+    from tinydrive.data.published import published_sets_available
+
+    link = published_sets_available(("Dset-2.0", "Dset-1.0"))  # the sim-to-real figure, where the link exists
     images, broken, console = render_in_chromium(out / "report.html", artifacts_dir() / "demo-report.png")
-    assert images == 3 and broken == 0 and console == []
+    assert images == 3 + link and broken == 0 and console == []
     # a directory holding something else is refused, and nothing in it is touched
     other = tmp_path / "other"
     other.mkdir()
@@ -147,10 +157,11 @@ def test_reproduce_puts_the_papers_figures_beside_ours_on_the_published_recordin
     replay = json.loads((out / "replay" / "replay.json").read_text())
     assert sorted(replay["runs"]) == ["Dset-2.0+I1/vnn2", "Dset-2.0+I2/vnn2", "Dset-2.0+I3/vnn2", "Dset-2.0/vnn2"]
     md = (out / "report.md").read_text()
-    for heading in ("Table I", "audit", "float and int8", "Fig. 3A on real data", "Fig. 4", "deployment figures"):
+    for heading in ("Table I", "audit", "float and int8", "Fig. 3A on real data", "The link", "Fig. 4",
+                    "deployment figures"):
         assert heading in md, heading
     images, broken, console = render_in_chromium(out / "report.html", artifacts_dir() / "reproduce-report.png")
-    assert images == 1 and broken == 0 and console == []
+    assert images == 2 and broken == 0 and console == []
     code, _stdout, err = run_cli(capsys, "reproduce", "--data", published, "--out", out, "--models", "vnn2",
                                  "--seeds", "0", "-q")
     assert code == 0 and all(f"{s}: done before" in err for s in REPRODUCE_STAGES)

@@ -165,8 +165,11 @@ class ImitationLoop:
 
     def __init__(self, out: str | Path, config: LoopConfig | None = None, schedule: LoopSchedule | None = None,
                  resume: bool = False, data: list[Path] | None = None, progress: bool = True,
-                 on_stage: Callable[[str], None] | None = None):
+                 on_stage: Callable[[str], None] | None = None, sets_from: str | Path | None = None):
         self.out = Path(out)
+        # another loop run of the same scenario (schedule, seed, test size): its generated sets are copied
+        # instead of generated again (they would be the same: generation is deterministic in these)
+        self.sets_from = Path(sets_from) if sets_from is not None else None
         self.config = config or LoopConfig()
         self.schedule = schedule or LoopSchedule()
         self.data = [Path(p) for p in (data or [])]
@@ -218,6 +221,13 @@ class ImitationLoop:
     # -- sets --------------------------------------------------------------
 
     def _generate(self, config: GenerateConfig, out: Path) -> None:
+        if self.sets_from is not None:
+            source = self.sets_from / "sets" / out.name
+            stored = json.loads((source / "generate.json").read_text()) if (source / "generate.json").is_file() \
+                else {}
+            if stored.get("config") == json.loads(json.dumps(asdict(config))):  # as generate() records it
+                _copy_set(source, out)
+                return
         with task_progress(self.progress, f"generating {out.name}") as update:
             generate(config, out, progress=update)
 
@@ -435,6 +445,24 @@ class ImitationLoop:
                                   f"{100 * manifest['expert']['deployment']:.1f} %)")
                     previous = folder / f"{self.config.deployed}-int8"
             return manifest
+
+
+def _copy_set(source: Path, out: Path) -> None:
+    """Copy a generated set (hard links where the filesystem allows), staged and renamed into place."""
+    import os
+    import shutil
+
+    staged = out.with_name(out.name + ".copying")
+    shutil.rmtree(staged, ignore_errors=True)
+
+    def link(src: str, dst: str) -> None:
+        try:
+            os.link(src, dst)
+        except OSError:
+            shutil.copy2(src, dst)
+
+    shutil.copytree(source, staged, copy_function=link)
+    os.replace(staged, out)
 
 
 def rehearsal_buffer(datasets: list[Dataset], size: int, seed: int = 0) -> Dataset:

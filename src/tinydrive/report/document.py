@@ -12,6 +12,7 @@ from __future__ import annotations
 import base64
 import html
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -21,8 +22,7 @@ Block = tuple  # ("h1"|"h2"|"p", text) | ("table", header, rows) | ("img", path,
 
 _CSS = """body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1100px;margin:2em auto;
 padding:0 1em;color:#1b1b1b;line-height:1.45}table{border-collapse:collapse;margin:1em 0;font-size:0.9em}
-th,td{border:1px solid #ccc;padding:4px 8px;text-align:right}th{background:#f3f3f3}td:first-child,
-th:first-child{text-align:left}img{max-width:100%;border:1px solid #ddd}figure{margin:1.5em 0}
+th,td{border:1px solid #ccc;padding:4px 8px;text-align:left}th{background:#f3f3f3}td.n{text-align:right}img{max-width:100%;border:1px solid #ddd}figure{margin:1.5em 0}
 figcaption{font-size:0.9em;color:#555}code,pre{background:#f6f6f6;padding:2px 4px}pre{padding:0.8em;
 overflow-x:auto}h2{border-bottom:1px solid #ddd;padding-bottom:0.2em;margin-top:2em}"""
 
@@ -52,6 +52,15 @@ def render_markdown(blocks: list[Block], base: Path) -> str:
     return "\n".join(out)
 
 
+#: A table cell right-aligned as a number: digits with separators, signs, units and the +- of a spread.
+_NUMBER = re.compile(r"^[-+–]?[\d,.]+( ?(%|±|\+-) ?[\d,.]*)*( ?(%|ms|uJ|s|B|x))?$")
+
+
+def _cell(value: Any) -> str:
+    text = str(value)
+    return f'<td class="n">{_inline(text)}</td>' if _NUMBER.match(text) else f"<td>{_inline(text)}</td>"
+
+
 def _inline(text: str) -> str:
     """Markdown's backticks as <code>, everything else escaped."""
     parts = html.escape(text).split("`")
@@ -71,7 +80,7 @@ def render_html(blocks: list[Block], title: str) -> str:
             body.append(f"<pre><code>{html.escape(block[1])}</code></pre>")
         elif kind == "table":
             head = "".join(f"<th>{_inline(str(h))}</th>" for h in block[1])
-            rows = "".join("<tr>" + "".join(f"<td>{_inline(str(c))}</td>" for c in row) + "</tr>" for row in block[2])
+            rows = "".join("<tr>" + "".join(_cell(c) for c in row) + "</tr>" for row in block[2])
             body.append(f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>")
         elif kind == "img":
             data = base64.b64encode(Path(block[1]).read_bytes()).decode("ascii")
@@ -97,6 +106,19 @@ def _read(path: Path) -> Any:
     return json.loads(path.read_text())
 
 
+def _demo_link(out: Path) -> list[Block]:
+    from tinydrive.data.published import published_set, published_sets_available
+
+    if not published_sets_available(("Dset-2.0", "Dset-1.0")):
+        return [("p", "The link figures (simulated against published sets) need the published recordings "
+                      "(`$TINYDRIVE_DATA`); they were not found, so there is no link here.")]
+    sets = out / "loop" / "sets"
+    return link_blocks(out, [("Dset-2.0", sets / "sim-2.0", published_set("Dset-2.0")),
+                             ("Dset-1.0", sets / "initial", published_set("Dset-1.0"))],
+                       "The loop's simulated 2.0 ms set and its initial 1.0 ms set against the published Dset-2.0 "
+                       "and Dset-1.0 (found in `$TINYDRIVE_DATA`).")
+
+
 def _rules_blocks(out: Path, manifest: dict[str, Any]) -> list[Block]:
     """The keep-rule table (``demo --full``): the deployed network at each collection point under each rule."""
     from tinydrive.loop.imitation import read_manifest
@@ -106,9 +128,6 @@ def _rules_blocks(out: Path, manifest: dict[str, Any]) -> list[Block]:
     for folder in sorted((out / "rules").glob("*/")) if (out / "rules").is_dir() else []:
         other = read_manifest(folder)
         runs[other["config"]["rule"]] = other
-    if len(runs) == 1:
-        return [("p", "The keep-rule comparison (the four rules, one loop each) runs with `tinydrive demo --full`; "
-                      "this run used the paper's rule, disagreement, only.")]
     rows = []
     for rule, run in runs.items():
         collects = [p for p in run["points"] if p.get("status") == "complete" and p.get("kind") == "collect"]
@@ -121,6 +140,37 @@ def _rules_blocks(out: Path, manifest: dict[str, Any]) -> list[Block]:
                   "same label budget); rate: frames kept of frames visited; labels: the expert's labels of the kept "
                   "frames that are the map's truth."),
             ("table", ["rule", *names, "rate", "labels"], rows)]
+
+
+def link_blocks(out: Path, pairs: list[tuple[str, Path, Path]], note: str) -> list[Block]:
+    """The sim-to-real link: simulated ``(name, simulated set, published set)`` training splits compared per state
+    (:mod:`tinydrive.report.realism`), a table and ``out/link.png``."""
+    import numpy as np
+
+    from tinydrive.data import load_dataset
+    from tinydrive.report.realism import compare, realism_figure
+    from tinydrive.states import STATES
+
+    published = {name: load_dataset(pub) for name, _sim, pub in pairs}
+    splits = [(name, load_dataset(sim).split("training"), published[name].split("training"))
+              for name, sim, _pub in pairs]
+    tables = {f"sim vs {name}": compare(s.lines, s.states, p.lines, p.states) for name, s, p in splits}
+    if {"Dset-2.0", "Dset-1.0"} <= set(published):  # the scale: two published sessions, and one set's own splits
+        a, b = published["Dset-2.0"].split("training"), published["Dset-1.0"].split("training")
+        t = published["Dset-1.0"].split("test")
+        tables["Dset-2.0 vs Dset-1.0 (scale)"] = compare(a.lines, a.states, b.lines, b.states)
+        tables["Dset-1.0 train vs test (floor)"] = compare(t.lines, t.states, b.lines, b.states)
+    realism_figure(splits, out / "link.png")
+    rows = [[state, *[f"{tab[state][0]:.1f} / {tab[state][1]:.1f}" if state in tab else "–"
+                      for tab in tables.values()]] for state in STATES]
+    rows.append(["mean W1", *[f"{np.mean([v[0] for v in tab.values()]):.1f}" for tab in tables.values()]])
+    return [("h2", "The link: simulated against published sets"),
+            ("p", note + " Per state: the Wasserstein distance of the pixel values / the mean |difference| of the "
+                         "mean profiles, in DN, training splits; for scale, the same between two published "
+                         "sessions and between one published set's own training and test splits."),
+            ("table", ["state", *tables], rows),
+            ("img", out / "link.png", "Mean profiles and pixel histograms per state: simulated (red) over "
+                                      "published (black)")]
 
 
 def _sim_audit(out: Path) -> dict[str, Any]:
@@ -173,6 +223,7 @@ def demo_blocks(out: str | Path, state: dict[str, Any]) -> list[Block]:
         ("img", out / "loop" / "fig3a.png", "Fig. 3A: every network's int8 accuracy at every point"),
         ("img", out / "loop" / "fig3b.png", "Fig. 3B: the deployed network on the 1.0 and 2.0 ms tests"),
         *_rules_blocks(out, manifest),
+        *_demo_link(out),
         ("h2", "Float and int8 (tflite scheme), last point"),
         ("table", ["network", "deployment float", "deployment int8", "sim-1.0 float", "sim-1.0 int8"],
          [[m, *[_pct(points[-1]["accuracy"][t][m][k]["mean"]) for t in ("deployment", "sim-1.0")
@@ -317,6 +368,13 @@ def reproduce_blocks(out: str | Path, state: dict[str, Any]) -> list[Block]:
         ("table", ["network", "trained on", "rows", *[f"{t} test" for t in tests], "Dset-2.0 test, dedupe",
                    "paper, Dset-1.0 after the loop"], rows),
     ]
+    if (out / "link").is_dir():
+        from tinydrive.data.published import published_set
+
+        data = state["config"]["data"]
+        blocks += link_blocks(out, [(n, out / "link" / n, published_set(n, data)) for n in ("Dset-2.0", "Dset-1.0")],
+                              "Sets generated by the track world with `tinydrive sim generate` defaults at 2.0 and "
+                              "1.0 ms (seeds 20, 21, as benchmarks/realism.py) against the published ones.")
     blocks += _targets_blocks(out, "int8 accuracy (first seed) on the Dset-1.0 test")
     blocks += _environment_blocks(state)
     return blocks

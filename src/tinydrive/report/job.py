@@ -1,21 +1,24 @@
 """The main job, ``tinydrive demo``: the whole flow on the built-in track world, into one run directory.
 
 Stages, each skipped when the run directory says it is done (``demo.json``),
-so a rerun finishes at once and an interrupted run continues:
+so a rerun finishes at once and an interrupted run continues (once a stage
+runs again, the stages after it run too: they read its output):
 
 1. ``loop``: the closed imitation loop (:mod:`tinydrive.loop.imitation`) on the
    default scenario: it generates the simulated Dset-2.0 / 1.5 / 1.0-like sets
    and the deployment test set, trains the VNN family from scratch at every
    point, quantizes every student to int8 and evaluates it (Fig. 3A/3B); the
    loop resumes where it stopped.
-2. ``deploy``: the last point's int8 students (first seed): the C module
+2. ``rules``: the same loop for the deployed network alone under each other keep rule (the sets copied from
+   the first loop, not generated again): the rules table.
+3. ``deploy``: the last point's int8 students (first seed): the C module
    (:mod:`tinydrive.deploy.c_export`) and Cortex-M4 firmware with our DSP kernels,
    booted in QEMU on the deployment test set, every logit compared with the
    host engine's.
-3. ``targets``: cycles, latency, energy, ROM and RAM on the STM32L476, the K64F
+4. ``targets``: cycles, latency, energy, ROM and RAM on the STM32L476, the K64F
    and GAP8 (:mod:`tinydrive.targets.estimate`), the Pareto front (the paper's
    Fig. 4, accuracy on the simulated Dset-1.0 test) and ``check-paper``.
-4. ``report``: ``report.md`` and a self-contained ``report.html``
+5. ``report``: ``report.md`` and a self-contained ``report.html``
    (:mod:`tinydrive.report.document`).
 
 ``DemoConfig(full=True)`` is the paper's protocol: all five networks, seeds
@@ -39,7 +42,7 @@ from tinydrive.storage import printable, read_format_json, write_json
 
 DEMO_JSON = "demo.json"
 DEMO_FORMAT = "tinydrive-demo/1"
-STAGES = ("loop", "deploy", "targets", "report")
+STAGES = ("loop", "rules", "deploy", "targets", "report")
 VNN_FAMILY = ("vnn1", "vnn2", "vnn3", "vnn4")
 #: The default demo's loop stage as measured here (2 cores: 186 s), to say beforehand how long ``--full`` takes.
 DEFAULT_LOOP_SECONDS = 190.0
@@ -94,10 +97,9 @@ def estimate_seconds(config: DemoConfig) -> float:
     weight = {"vnn1": 0.6, "vnn2": 0.3, "vnn3": 0.5, "vnn4": 1.0, "lenet5": 1.3}  # docs/results.md training times
     family = sum(weight[m] for m in VNN_FAMILY)
     work = sum(weight[m] for m in config.models) / family
-    if config.full:  # the rules stage: one VNN4-only loop per other keep rule
-        from tinydrive.loop.rules import RULES
+    from tinydrive.loop.rules import RULES
 
-        work += (len(RULES) - 1) * weight["vnn4"] / family
+    work += (len(RULES) - 1) * weight["vnn4"] / family  # the rules stage: one VNN4-only loop per other rule
     seeds = 1.0 + 0.5 * (len(config.seeds) - 1)  # the fused engine trains seeds together
     return DEFAULT_LOOP_SECONDS * work * seeds * epochs / default_epochs + 60.0
 
@@ -159,11 +161,13 @@ class _Job:
 
         with claim_folder(self.out):
             state = self._state()
+            ran = False  # once a stage runs, the stages after it use its output: they run again too
             for stage in self.STAGES:
                 done = state["stages"].get(stage)
-                if done and done.get("status") == "complete":
+                if done and done.get("status") == "complete" and not ran:
                     self.say(f"{stage}: done before ({done['seconds']:.0f} s), skipped")
                     continue
+                ran = True
                 start = time.perf_counter()
                 info = getattr(self, f"_{stage}")(state)
                 seconds = time.perf_counter() - start
@@ -184,8 +188,6 @@ class Demo(_Job):
     def __init__(self, out: str | Path, config: DemoConfig | None = None, progress: bool = True,
                  say: Callable[[str], None] | None = None):
         super().__init__(out, config or DemoConfig(), progress, say)
-        if self.config.full:  # the keep-rule comparison: one more loop per rule
-            self.STAGES = ("loop", "rules", "deploy", "targets", "report")
 
     def _rules(self, state: dict[str, Any]) -> dict[str, Any]:
         from dataclasses import replace
@@ -201,7 +203,8 @@ class Demo(_Job):
             folder = self.out / "rules" / rule
             self.say(f"rules: the loop keeping frames by {rule}")
             ImitationLoop(folder, replace(base, models=(base.deployed,), rule=rule), LoopSchedule(),
-                          resume=(folder / LOOP_JSON).is_file(), progress=self.progress, on_stage=self.say).run()
+                          resume=(folder / LOOP_JSON).is_file(), progress=self.progress, on_stage=self.say,
+                          sets_from=self.out / "loop").run()
         return {}
 
     def _loop_config(self):
@@ -334,7 +337,7 @@ def read_demo(out: str | Path) -> dict[str, Any]:
 
 REPRODUCE_JSON = "reproduce.json"
 REPRODUCE_FORMAT = "tinydrive-reproduce/1"
-REPRODUCE_STAGES = ("audit", "train", "quantize", "replay", "targets", "report")
+REPRODUCE_STAGES = ("audit", "train", "quantize", "replay", "link", "targets", "report")
 #: The published sets the paper's tables use: the training sets of docs/results.md, and the replay's.
 TABLE_SETS = ("Dset-2.0", "Dset-1.5", "Dset-1.0")
 
@@ -372,7 +375,8 @@ class Reproduce(_Job):
     Stages: ``audit`` (every published set), ``train`` (the five networks on the Dset-2.0 + 1.5 + 1.0 training
     sets, as docs/results.md), ``quantize`` (both schemes, calibrated on those training splits, as
     docs/quantization.md), ``replay`` (the closed loop replayed on the authors' grown sets, Fig. 3A on real
-    data, as docs/loop.md), ``targets`` (the int8 models on every target, Fig. 4 with the Dset-1.0 test
+    data, as docs/loop.md), ``link`` (simulated Dset-2.0/1.0-like sets to compare with the published ones),
+    ``targets`` (the int8 models on every target, Fig. 4 with the Dset-1.0 test
     accuracy, check-paper) and ``report``.
 
     Raises:
@@ -450,6 +454,17 @@ class Reproduce(_Job):
         replay(self.config.data, self.out / "replay", ReplayConfig(models=tuple(self.config.models),
                                                                    seeds=tuple(self.config.seeds)),
                progress=self.progress, on_stage=self.say)
+        return {}
+
+    def _link(self, state: dict[str, Any]) -> dict[str, Any]:
+        from tinydrive.loop.generate import GenerateConfig, generate
+        from tinydrive.progress import task_progress
+
+        for name, exposure, seed in (("Dset-2.0", 2.0, 20), ("Dset-1.0", 1.0, 21)):  # as benchmarks/realism.py
+            folder = self.out / "link" / name
+            if not (folder / "generate.json").is_file():
+                with task_progress(self.progress, f"generating the simulated {name}") as update:
+                    generate(GenerateConfig(exposure_ms=exposure, seed=seed), folder, progress=update)
         return {}
 
     def _targets(self, state: dict[str, Any]) -> dict[str, Any]:
