@@ -85,7 +85,7 @@ def test_a_hanging_firmware_is_stopped_by_the_instruction_budget(trained, dset10
 
 @needs_tools
 def test_our_dsp_kernels_take_fewer_cycles_than_cmsis_nn_on_every_network(trained, dset10):
-    from tinydrive.targets.estimate import fused_stages, measure
+    from tinydrive.targets.estimate import measure
 
     lines = dset10.split("test").lines[:2]
     for name in MODEL_NAMES:
@@ -99,7 +99,6 @@ def test_our_dsp_kernels_take_fewer_cycles_than_cmsis_nn_on_every_network(traine
     q = quantize(trained["vnn4"], dset10.split("training").lines, QuantConfig(scheme="tflite"))
     ours = measure(q, "tinydrive", lines)
     assert ours.count.stages["L2"] < 107520 / 0.85  # the 32->16 conv (and its pool): over 0.85 MAC/cycle
-    assert fused_stages is not None
 
 
 @needs_tools

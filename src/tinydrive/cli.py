@@ -947,14 +947,9 @@ def _estimate_rows(models, mcus, backends, data, layers, cmsis_nn, quiet, label,
 
 
 def _measured_builds(model, mcus, backends) -> int:
-    from tinydrive.targets.constants import MCU_BACKENDS, MEASURED_BACKENDS
+    from tinydrive.targets.estimate import measured_backends
 
-    wanted = {b for m in mcus for b in MCU_BACKENDS[m] if backends is None or b in backends}
-    if model.scheme != "tflite":
-        wanted -= {"cmsis-nn", "x-cube-ai"}
-    if "x-cube-ai" in wanted:
-        wanted.add("cmsis-nn")
-    return len(wanted & set(MEASURED_BACKENDS))
+    return len(measured_backends(model, mcus, backends))
 
 
 def _fmt(value, spec: str) -> str:

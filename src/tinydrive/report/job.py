@@ -282,8 +282,7 @@ class Demo(_Job):
 
     def _targets(self, state: dict[str, Any]) -> dict[str, Any]:
         from tinydrive.progress import epoch_progress
-        from tinydrive.targets.constants import MCUS, MCU_BACKENDS, MEASURED_BACKENDS
-        from tinydrive.targets.estimate import estimate, estimate_lines
+        from tinydrive.targets.estimate import estimate, estimate_lines, measured_backends
         from tinydrive.targets.paper import check_paper, reference_models
         from tinydrive.targets.pareto import pareto_points, write_pareto
 
@@ -291,10 +290,11 @@ class Demo(_Job):
         last = [p for p in manifest["points"] if p.get("status") == "complete"][-1]
         students = self._students()
         test_lines, _source = estimate_lines(self.out / "loop" / "sets" / "initial")
-        builds = len(students) * len({b for m in MCUS for b in MCU_BACKENDS[m]} & set(MEASURED_BACKENDS))
-        with epoch_progress(self.progress, "estimating", total=builds + 10) as bar:
-            rows = estimate(list(students.values()), lines=test_lines, layers=True, progress=bar.advance)
-            reference = estimate(reference_models(), progress=bar.advance)
+        models, reference_set = list(students.values()), reference_models()
+        builds = sum(len(measured_backends(m)) for m in models + reference_set)
+        with epoch_progress(self.progress, "estimating", total=builds) as bar:
+            rows = estimate(models, lines=test_lines, layers=True, progress=bar.advance)
+            reference = estimate(reference_set, progress=bar.advance)
         accuracies = {(m, q.scheme): last["accuracy"]["sim-1.0"][m]["int8"]["per_seed"][0]
                       for m, q in students.items()}
         points = pareto_points(rows, accuracies)
@@ -471,7 +471,7 @@ class Reproduce(_Job):
         from tinydrive.progress import epoch_progress
         from tinydrive.quant.model import QuantModel
         from tinydrive.targets.cva_c import cva_k64f_ms
-        from tinydrive.targets.estimate import estimate, estimate_lines
+        from tinydrive.targets.estimate import estimate, estimate_lines, measured_backends
         from tinydrive.targets.paper import check_paper, reference_models
         from tinydrive.targets.pareto import pareto_points, write_pareto
 
@@ -479,9 +479,11 @@ class Reproduce(_Job):
         models = [QuantModel.load(self.out / "int8" / f"{r['model']}-{r['scheme']}.int8.safetensors") for r in quant]
         accuracies = {(r["model"], r["scheme"]): r["dset10_int8_first_seed"] for r in quant}
         lines, _source = estimate_lines(self.paths["Dset-1.0"])
-        with epoch_progress(self.progress, "estimating", total=5 * len(self.config.models) + 10) as bar:
+        reference_set = reference_models()
+        builds = sum(len(measured_backends(m)) for m in models + reference_set)
+        with epoch_progress(self.progress, "estimating", total=builds) as bar:
             rows = estimate(models, lines=lines, layers=True, progress=bar.advance)
-            reference = estimate(reference_models(), lines=lines, progress=bar.advance)
+            reference = estimate(reference_set, lines=lines, progress=bar.advance)
         folder = self.out / "targets"
         write_pareto(pareto_points(rows, accuracies), folder)
         write_json(folder / "estimate.json", rows)

@@ -81,17 +81,6 @@ _TABLE = [
              "no published figure found: waking the cluster, offloading from the fabric controller, the input DMA"),
 ]
 
-#: Paper figures the calibrated constants are fitted to (see :func:`tinydrive.targets.estimate.calibrate`).
-CALIBRATION_TARGETS = {
-    "gap8.power_w": "VNN4 on GAP8: 18.9 uJ per inference (paper Sec. IV-C)",
-    "k64f.power_w": "VNN4 on GAP8 uses 65.2 % less energy than VNN2 on the K64F: 54.3 uJ for VNN2 on the K64F "
-                    "(CMSIS-NN), over its measured latency",
-    "stm32l476.power_w": "VNN2 on the STM32L476 uses the same energy as VNN4 on GAP8 (18.9 uJ; CMSIS-NN), over its "
-                         "measured latency",
-    "x-cube-ai.slowdown_vs_cmsis_nn": "X-CUBE-AI up to 27.8 % slower than CMSIS-NN on the STM32L476",
-}
-
-
 def constants() -> list[Constant]:
     """The model constants (calibrated powers excluded: :func:`tinydrive.targets.estimate.calibrate` adds them)."""
     return list(_TABLE)
@@ -132,5 +121,5 @@ def check_backend(backend: str) -> str:
     return backend
 
 
-__all__ = ["CALIBRATION_TARGETS", "Constant", "MCUS", "MCU_BACKENDS", "MEASURED_BACKENDS", "check_backend",
+__all__ = ["Constant", "MCUS", "MCU_BACKENDS", "MEASURED_BACKENDS", "check_backend",
            "check_mcu", "constants", "value"]

@@ -18,8 +18,8 @@ the car.
 
 :func:`cva_cycles` measures the CVA's processing time per line in unicorn on
 published Dset-1.0 test frames (each stream from its start, as the expert runs) (the paper: about 2 ms on the K64F, with a
-2.0 ms acquisition), and :func:`throughput` gives the frames per second of
-the whole pipeline, ``1 / (acquisition + processing)``, per target.
+2.0 ms acquisition), and the estimate rows give the frames per second of the whole pipeline,
+``1 / (acquisition + processing)``, per target (:mod:`tinydrive.targets.estimate`).
 """
 
 from __future__ import annotations
@@ -385,14 +385,6 @@ def cva_k64f_ms(data: str | Path | None = None) -> float | None:
     return cva_latency_ms("k64f", data)
 
 
-def throughput(cva_ms: float, network_ms: float) -> dict[str, float]:
-    """Frames per second of the whole pipeline, ``1 / (acquisition + processing)``: the CVA at its 2.0 ms
-    exposure vs a network at 1.0 ms, and their ratio."""
-    cva_fps = 1e3 / (CVA_EXPOSURE_MS + cva_ms)
-    net_fps = 1e3 / (VNN_EXPOSURE_MS + network_ms)
-    return {"cva_fps": cva_fps, "network_fps": net_fps, "ratio": net_fps / cva_fps}
-
-
 __all__ = ["CVA_EXPOSURE_MS", "FPU_FLAGS", "VNN_EXPOSURE_MS", "build_cva_firmware", "cva_cycles", "cva_k64f_ms",
            "cva_latency_ms",
-           "decode_cva_output", "export_cva_c", "throughput"]
+           "decode_cva_output", "export_cva_c"]

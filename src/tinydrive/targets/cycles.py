@@ -124,7 +124,7 @@ class _Block:
 class FlashCache:
     """A least-recently-used cache of flash lines (the STM32L4 ART accelerator's geometry: tinydrive.targets.constants).
 
-    ``access(address)`` returns whether the line was a miss (and loads it).
+    ``access_line(line)`` returns whether the line was a miss (and loads it).
     """
 
     def __init__(self, lines: int, line_bytes: int):

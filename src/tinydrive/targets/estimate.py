@@ -238,6 +238,24 @@ def _layer_rows(base: dict, stages: list[tuple[str, list[int], float, float]], m
     return out
 
 
+def wanted_pairs(model: QuantModel, mcus: tuple[str, ...] = MCUS,
+                 backends: tuple[str, ...] | None = None) -> set[tuple[str, str]]:
+    """The (MCU, backend) rows :func:`estimate` gives ``model``: every backend of each MCU (or those asked for)
+    that its scheme allows (CMSIS-NN and X-CUBE-AI need the ``tflite`` scheme)."""
+    wanted = {(mcu, b) for mcu in mcus for b in MCU_BACKENDS[mcu] if backends is None or b in backends}
+    if model.scheme != "tflite":
+        wanted = {(m, b) for m, b in wanted if b not in ("cmsis-nn", "x-cube-ai")}
+    return wanted
+
+
+def measured_backends(model: QuantModel, mcus: tuple[str, ...] = MCUS,
+                      backends: tuple[str, ...] | None = None) -> list[str]:
+    """The firmwares :func:`estimate` builds and runs for ``model`` (X-CUBE-AI's rows need CMSIS-NN's)."""
+    wanted = wanted_pairs(model, mcus, backends)
+    return sorted({b for _m, b in wanted if b in MEASURED_BACKENDS} |
+                  ({"cmsis-nn"} if any(b == "x-cube-ai" for _m, b in wanted) else set()))
+
+
 def estimate(models: list[QuantModel], mcus: tuple[str, ...] = MCUS, backends: tuple[str, ...] | None = None,
              lines: np.ndarray | None = None, layers: bool = False, cmsis_nn: str | None = None,
              progress=None, require_fit: bool = False) -> list[dict]:
@@ -269,11 +287,8 @@ def estimate(models: list[QuantModel], mcus: tuple[str, ...] = MCUS, backends: t
             raise TargetError(f"{model.model}: {' and '.join(asked)} {'need' if len(asked) > 1 else 'needs'} a model of the tflite scheme (the TFLite "
                               f"int8 specification); this one is {model.scheme!r}: quantize with --scheme tflite, "
                               "or use --backend tinydrive")
-        wanted = {(mcu, b) for mcu in mcus for b in MCU_BACKENDS[mcu] if backends is None or b in backends}
-        if model.scheme != "tflite":
-            wanted = {(m, b) for m, b in wanted if b not in ("cmsis-nn", "x-cube-ai")}
-        needed = sorted({b for _m, b in wanted if b in MEASURED_BACKENDS} |
-                        ({"cmsis-nn"} if any(b == "x-cube-ai" for _m, b in wanted) else set()))
+        wanted = wanted_pairs(model, mcus, backends)
+        needed = measured_backends(model, mcus, backends)
         measured: dict[str, Measurement] = {}
         for backend in needed:
             measured[backend] = measure(model, backend, lines, cmsis_nn=cmsis_nn)
@@ -347,4 +362,4 @@ def fused_stages(rows: list[dict]) -> dict[tuple, dict[str, float]]:
 
 
 __all__ = ["ESTIMATE_LINES", "Measurement", "board_latency_s", "calibrate", "estimate", "estimate_lines",
-           "fused_stages", "gap8_cycles", "gap8_layers", "measure"]
+           "fused_stages", "gap8_cycles", "gap8_layers", "measure", "measured_backends", "wanted_pairs"]
