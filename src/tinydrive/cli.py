@@ -937,19 +937,11 @@ def targets_run(
 
 
 def _estimate_rows(models, mcus, backends, data, layers, cmsis_nn, quiet, label, require_fit=False):
-    from tinydrive.progress import epoch_progress
-    from tinydrive.targets.estimate import estimate, estimate_lines
+    from tinydrive.targets.estimate import estimate_lines, estimate_shown
 
     lines, _source = estimate_lines(data)
-    with epoch_progress(not quiet, label, total=sum(_measured_builds(m, mcus, backends) for m in models)) as bar:
-        return estimate(models, mcus=mcus, backends=backends, lines=lines, layers=layers,
-                        cmsis_nn=str(cmsis_nn) if cmsis_nn else None, progress=bar.advance, require_fit=require_fit)
-
-
-def _measured_builds(model, mcus, backends) -> int:
-    from tinydrive.targets.estimate import measured_backends
-
-    return len(measured_backends(model, mcus, backends))
+    return estimate_shown(models, not quiet, label, mcus=mcus, backends=backends, lines=lines, layers=layers,
+                          cmsis_nn=str(cmsis_nn) if cmsis_nn else None, require_fit=require_fit)
 
 
 def _fmt(value, spec: str) -> str:
@@ -1019,17 +1011,12 @@ def targets_check_paper(
     as_json: bool = _json_option(),
 ) -> None:
     """Every deployment figure the paper states, ours beside it (ours / paper; calibration figures apart)."""
-    from tinydrive.progress import epoch_progress
     from tinydrive.targets.cva_c import cva_k64f_ms
-    from tinydrive.targets.estimate import estimate
+    from tinydrive.targets.estimate import estimate_shown
     from tinydrive.targets.paper import TOLERANCE, check_paper, reference_models
 
-    models = reference_models()
-    from tinydrive.targets.constants import MCUS
-
-    with epoch_progress(not (quiet or as_json), "measuring", total=sum(_measured_builds(m, MCUS, None)
-                                                                        for m in models)) as bar:
-        rows = estimate(models, cmsis_nn=str(cmsis_nn) if cmsis_nn else None, progress=bar.advance)
+    rows = estimate_shown(reference_models(), not (quiet or as_json), "measuring",
+                          cmsis_nn=str(cmsis_nn) if cmsis_nn else None)
     result = check_paper(rows, cva_ms=cva_k64f_ms())
     if as_json:
         _print_json([r.to_json() for r in result])

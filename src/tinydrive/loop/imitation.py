@@ -448,12 +448,12 @@ class ImitationLoop:
 
 
 def _copy_set(source: Path, out: Path) -> None:
-    """Copy a generated set (hard links where the filesystem allows), staged and renamed into place."""
+    """Copy a generated set (hard links where the filesystem allows) through the staged writer that
+    :func:`generate` uses: killed half-way, what is left is refused by the reader and removed by a rerun."""
     import os
     import shutil
 
-    staged = out.with_name(out.name + ".copying")
-    shutil.rmtree(staged, ignore_errors=True)
+    from tinydrive.storage import staged_directory
 
     def link(src: str, dst: str) -> None:
         try:
@@ -461,8 +461,8 @@ def _copy_set(source: Path, out: Path) -> None:
         except OSError:
             shutil.copy2(src, dst)
 
-    shutil.copytree(source, staged, copy_function=link)
-    os.replace(staged, out)
+    with staged_directory(out) as staged:
+        shutil.copytree(source, staged, copy_function=link, dirs_exist_ok=True)
 
 
 def rehearsal_buffer(datasets: list[Dataset], size: int, seed: int = 0) -> Dataset:

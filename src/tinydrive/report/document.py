@@ -98,6 +98,12 @@ def write_report(out: str | Path, blocks: list[Block], title: str) -> tuple[Path
     return md, page
 
 
+def _stages_table(state: dict[str, Any]) -> Block:
+    """The job's stages with their seconds."""
+    return ("table", ["stage", "seconds"], [[name, f"{info['seconds']:.0f}"] for name, info in state["stages"].items()
+                                            if "seconds" in info])
+
+
 def _pct(x: float | None, digits: int = 1) -> str:
     return "–" if x is None else f"{100 * x:.{digits}f} %"
 
@@ -120,7 +126,7 @@ def _demo_link(out: Path) -> list[Block]:
 
 
 def _rules_blocks(out: Path, manifest: dict[str, Any]) -> list[Block]:
-    """The keep-rule table (``demo --full``): the deployed network at each collection point under each rule."""
+    """The keep-rule table: the deployed network at each collection point under each rule (the demo's rules stage)."""
     from tinydrive.loop.imitation import read_manifest
 
     deployed = manifest["config"]["deployed"]
@@ -191,7 +197,7 @@ def demo_blocks(out: str | Path, state: dict[str, Any]) -> list[Block]:
     write_loop_report(out / "loop", manifest)
     points = [p for p in manifest["points"] if p.get("status") == "complete"]
     models = manifest["config"]["models"]
-    config = state["config"]
+    seeds = ", ".join(map(str, manifest["config"]["seeds"]))
     blocks: list[Block] = [
         ("h1", "tinydrive demo report"),
         ("p", "The whole flow on the built-in track world: simulated Dset-2.0/1.5/1.0-like sets, the closed "
@@ -199,8 +205,7 @@ def demo_blocks(out: str | Path, state: dict[str, Any]) -> list[Block]:
               "Cortex-M4 firmware checked in QEMU, cycles in unicorn, latency and energy on the STM32L476, the "
               "NXP K64F and GAP8, and the paper's Fig. 4. Nothing here comes from the published recordings "
               "(`tinydrive reproduce` uses them)."),
-        ("table", ["stage", "seconds"], [[name, f"{info['seconds']:.0f}"] for name, info in state["stages"].items()
-                                         if "seconds" in info]),
+        _stages_table(state),
         ("h2", "The networks (the paper's Table I)"),
         ("table", ["network", "parameters", "MACs (conv + FC)", "paper: kparams", "paper: kMACs"],
          [[m, f"{c.params:,}", f"{c.macs:,}", f"{c.paper_kparams}", f"{c.paper_kmacs}"]
@@ -211,7 +216,7 @@ def demo_blocks(out: str | Path, state: dict[str, Any]) -> list[Block]:
               "another, bad files."),
         _audit_table(_sim_audit(out)),
         ("h2", "The closed loop (Fig. 3A, 3B)"),
-        ("p", f"Networks {', '.join(models)}, seeds {config.get('full') and '0, 1, 2' or '0'}; the int8 students at "
+        ("p", f"Networks {', '.join(models)}, seeds {seeds}; the int8 students at "
               "every point on the deployment test (the unseen track under the deployment light) and on the "
               "simulated Dset-1.0 test. Expert (CVA, its own auto-exposed camera) on the same frames: "
               + ", ".join(f"{k} {_pct(v)}" for k, v in manifest.get("expert", {}).items()) + "."),
@@ -252,7 +257,6 @@ def write_demo_report(out: str | Path, state: dict[str, Any]) -> tuple[Path, Pat
 
 #: The paper's figures beside which ``reproduce`` puts ours (Sec. IV, Fig. 3A text: Dset-1.0 after the loop).
 PAPER_FIG3A_AFTER_LOOP = {"vnn3": 0.941, "vnn4": 0.974, "lenet5": 0.983}
-PAPER_BEFORE_LOOP = (0.78, 0.83)
 
 
 def _targets_blocks(out: Path, accuracy_note: str) -> list[Block]:
@@ -318,8 +322,7 @@ def reproduce_blocks(out: str | Path, state: dict[str, Any]) -> list[Block]:
         ("p", f"The paper's tables and figures on the published recordings (`{state['config']['data']}`), seeds "
               f"{', '.join(map(str, state['config']['seeds']))}. Each table puts the paper's figure beside ours "
               "and says where and why they differ."),
-        ("table", ["stage", "seconds"], [[name, f"{info['seconds']:.0f}"] for name, info in state["stages"].items()
-                                         if "seconds" in info]),
+        _stages_table(state),
         ("h2", "Table I: the networks"),
         ("table", ["network", "parameters", "paper: parameters", "MACs (conv + FC)", "paper: MACs", "why they differ"],
          [[m, f"{c.params:,}", f"{c.paper_params:,}", f"{c.macs:,}", f"{1000 * c.paper_kmacs:,.0f}",

@@ -44,7 +44,7 @@ DEMO_JSON = "demo.json"
 DEMO_FORMAT = "tinydrive-demo/1"
 STAGES = ("loop", "rules", "deploy", "targets", "report")
 VNN_FAMILY = ("vnn1", "vnn2", "vnn3", "vnn4")
-#: The default demo's loop stage as measured here (2 cores: 186 s), to say beforehand how long ``--full`` takes.
+#: The default demo's loop stage as measured here (2 cores), to say beforehand how long ``--full`` takes.
 DEFAULT_LOOP_SECONDS = 190.0
 
 
@@ -177,6 +177,22 @@ class _Job:
                 self.say(f"{stage}: done in {seconds:.0f} s")
         return state
 
+    def _write_targets(self, models: list[Any], accuracies: dict[tuple[str, str], float], lines: Any,
+                       cva_ms: float | None, reference_lines: Any = None, title: str = "") -> None:
+        """The targets stage's files: every model on every target (``estimate.json``), Fig. 4 from ``accuracies``
+        ((model, scheme) -> accuracy) and ``check-paper.json`` from the paper's reference models."""
+        from tinydrive.targets.estimate import estimate_shown
+        from tinydrive.targets.paper import check_paper, reference_models
+        from tinydrive.targets.pareto import pareto_points, write_pareto
+
+        rows = estimate_shown(models, self.progress, "estimating", lines=lines, layers=True)
+        reference = estimate_shown(reference_models(), self.progress, "estimating the reference models",
+                                   lines=reference_lines)
+        folder = self.out / "targets"
+        write_pareto(pareto_points(rows, accuracies), folder, title=title)
+        write_json(folder / "estimate.json", rows)
+        write_json(folder / "check-paper.json", [r.to_json() for r in check_paper(reference, cva_ms=cva_ms)])
+
 
 class Demo(_Job):
     """Runs the stages of the main job into ``out`` (see the module docstring).
@@ -236,10 +252,10 @@ class Demo(_Job):
             raise RunError(f"{printable(str(self.out / 'loop'))}: the loop has no complete point")
         return manifest, self.out / "loop" / points[-1]["folder"]
 
-    def _students(self) -> dict[str, Any]:
+    def _students(self, folder: Path) -> dict[str, Any]:
+        """The int8 students (first seed) of the loop point in ``folder``, by network."""
         from tinydrive.quant.store import load_quantized
 
-        _manifest, folder = self._last_point()
         students = {}
         for model in self.config.models:
             found = load_quantized(folder / f"{model}-int8")
@@ -259,7 +275,7 @@ class Demo(_Job):
 
         test = load_dataset(self.out / "loop" / "sets" / "deployment-test").split("test")
         rows = []
-        students = self._students()
+        students = self._students(self._last_point()[1])
         with epoch_progress(self.progress, "deploying", total=len(students)) as bar:
             for model, q in students.items():
                 folder = self.out / "deploy" / model
@@ -281,31 +297,18 @@ class Demo(_Job):
         return {}
 
     def _targets(self, state: dict[str, Any]) -> dict[str, Any]:
-        from tinydrive.progress import epoch_progress
-        from tinydrive.targets.estimate import estimate, estimate_lines, measured_backends
-        from tinydrive.targets.paper import check_paper, reference_models
-        from tinydrive.targets.pareto import pareto_points, write_pareto
+        from tinydrive.targets.cva_c import cva_k64f_ms
+        from tinydrive.targets.estimate import estimate_lines
 
-        manifest, _folder = self._last_point()
+        manifest, folder = self._last_point()
         last = [p for p in manifest["points"] if p.get("status") == "complete"][-1]
-        students = self._students()
+        students = self._students(folder)
         test_lines, _source = estimate_lines(self.out / "loop" / "sets" / "initial")
-        models, reference_set = list(students.values()), reference_models()
-        builds = sum(len(measured_backends(m)) for m in models + reference_set)
-        with epoch_progress(self.progress, "estimating", total=builds) as bar:
-            rows = estimate(models, lines=test_lines, layers=True, progress=bar.advance)
-            reference = estimate(reference_set, progress=bar.advance)
         accuracies = {(m, q.scheme): last["accuracy"]["sim-1.0"][m]["int8"]["per_seed"][0]
                       for m, q in students.items()}
-        points = pareto_points(rows, accuracies)
-        folder = self.out / "targets"
-        write_pareto(points, folder, title="Fig. 4 (demo): accuracy on the simulated Dset-1.0 test vs latency, "
-                                           "balloon area = energy")
-        write_json(folder / "estimate.json", rows)
-        from tinydrive.targets.cva_c import cva_k64f_ms
-
-        paper = [r.to_json() for r in check_paper(reference, cva_ms=cva_k64f_ms())]
-        write_json(folder / "check-paper.json", paper)
+        self._write_targets(list(students.values()), accuracies, test_lines, cva_k64f_ms(),
+                            title="Fig. 4 (demo): accuracy on the simulated Dset-1.0 test vs latency, balloon area "
+                                  "= energy")
         return {}
 
     def _report(self, state: dict[str, Any]) -> dict[str, Any]:
@@ -438,9 +441,10 @@ class Reproduce(_Job):
                 qms = {seed: quantize(net, calib.lines, QuantConfig(scheme=scheme)) for seed, net in nets.items()}
                 first = sorted(qms)[0]
                 qms[first].save(self.out / "int8" / f"{model}-{scheme}.int8.safetensors")
-                int8_acc = {n: float(np.mean([(q.predict(t.lines) == t.states).mean() for q in qms.values()]))
+                per_seed = {n: [float((qms[s].predict(t.lines) == t.states).mean()) for s in sorted(qms)]
                             for n, t in tests.items()}
-                int8_first = float((qms[first].predict(tests["Dset-1.0"].lines) == tests["Dset-1.0"].states).mean())
+                int8_acc = {n: float(np.mean(accs)) for n, accs in per_seed.items()}
+                int8_first = per_seed["Dset-1.0"][0]
                 rows.append({"model": model, "scheme": scheme, "float": float_acc, "int8": int8_acc,
                              "max_loss": max(float_acc[n] - int8_acc[n] for n in TABLE_SETS),
                              "flash_bytes": qms[first].weight_bytes(), "ram_bytes": arena_plan(qms[first])[0],
@@ -468,27 +472,15 @@ class Reproduce(_Job):
         return {}
 
     def _targets(self, state: dict[str, Any]) -> dict[str, Any]:
-        from tinydrive.progress import epoch_progress
         from tinydrive.quant.model import QuantModel
         from tinydrive.targets.cva_c import cva_k64f_ms
-        from tinydrive.targets.estimate import estimate, estimate_lines, measured_backends
-        from tinydrive.targets.paper import check_paper, reference_models
-        from tinydrive.targets.pareto import pareto_points, write_pareto
+        from tinydrive.targets.estimate import estimate_lines
 
         quant = json.loads((self.out / "quant.json").read_text())
         models = [QuantModel.load(self.out / "int8" / f"{r['model']}-{r['scheme']}.int8.safetensors") for r in quant]
         accuracies = {(r["model"], r["scheme"]): r["dset10_int8_first_seed"] for r in quant}
         lines, _source = estimate_lines(self.paths["Dset-1.0"])
-        reference_set = reference_models()
-        builds = sum(len(measured_backends(m)) for m in models + reference_set)
-        with epoch_progress(self.progress, "estimating", total=builds) as bar:
-            rows = estimate(models, lines=lines, layers=True, progress=bar.advance)
-            reference = estimate(reference_set, lines=lines, progress=bar.advance)
-        folder = self.out / "targets"
-        write_pareto(pareto_points(rows, accuracies), folder)
-        write_json(folder / "estimate.json", rows)
-        write_json(folder / "check-paper.json",
-                   [r.to_json() for r in check_paper(reference, cva_ms=cva_k64f_ms(self.paths["Dset-1.0"]))])
+        self._write_targets(models, accuracies, lines, cva_k64f_ms(self.paths["Dset-1.0"]), reference_lines=lines)
         return {}
 
     def _report(self, state: dict[str, Any]) -> dict[str, Any]:

@@ -144,14 +144,15 @@ def gap8_cycles(name: str, cores: int = 8) -> float:
 _CALIBRATION: dict[str, Constant] = {}
 
 
-def _vnn2_reference_model() -> QuantModel:
-    """VNN2 (tflite scheme) with seeded initial weights, quantized on seeded random lines: the calibration
-    measures CMSIS-NN's cycles, which depend on the layer shapes, not on trained weights."""
+def reference_model(name: str) -> QuantModel:
+    """Network ``name`` (tflite scheme) with seeded initial weights, quantized on seeded random lines: what the
+    calibration and ``check-paper`` measure, since the backends' cycles depend on the layer shapes, not on
+    trained weights."""
     from tinydrive.nets.models import build
     from tinydrive.quant import QuantConfig, quantize
 
     rng = np.random.default_rng(0)
-    return quantize(build("vnn2", seed=0), rng.integers(0, 256, size=(64, LINE_WIDTH), dtype=np.uint8),
+    return quantize(build(name, seed=0), rng.integers(0, 256, size=(64, LINE_WIDTH), dtype=np.uint8),
                     QuantConfig(scheme="tflite"))
 
 
@@ -174,7 +175,7 @@ def calibrate(cmsis_nn: str | None = None) -> dict[str, Constant]:
     if _CALIBRATION:
         return dict(_CALIBRATION)
     lines, _ = estimate_lines(n=ESTIMATE_LINES)
-    vnn2 = measure(_vnn2_reference_model(), "cmsis-nn", lines, cmsis_nn=cmsis_nn)
+    vnn2 = measure(reference_model("vnn2"), "cmsis-nn", lines, cmsis_nn=cmsis_nn)
     t_gap = gap8_cycles("vnn4") / value("gap8.cluster_clock_hz")
     t_k64f = board_latency_s(vnn2.count, "k64f")
     t_stm = board_latency_s(vnn2.count, "stm32l476")
@@ -314,7 +315,7 @@ def estimate(models: list[QuantModel], mcus: tuple[str, ...] = MCUS, backends: t
             source = measured["cmsis-nn" if backend == "x-cube-ai" else backend]
             count = source.count
             core, wait = count.cycles, count.wait_cycles(ws)
-            t = (core + wait) / value(f"{mcu}.clock_hz")
+            t = board_latency_s(count, mcu)
             extra = {"core_cycles": round(core), "wait_cycles": round(wait), "stack_bytes": source.stack_bytes}
             if backend == "x-cube-ai":
                 factor = value("x-cube-ai.slowdown_vs_cmsis_nn")
@@ -337,6 +338,20 @@ def estimate(models: list[QuantModel], mcus: tuple[str, ...] = MCUS, backends: t
                           for stage, cyc in count.stages.items()]
                 rows += _layer_rows(row, stages, model)
     return rows
+
+
+def estimate_shown(models: list[QuantModel], show: bool, label: str = "estimating", mcus: tuple[str, ...] = MCUS,
+                   backends: tuple[str, ...] | None = None, **kwargs) -> list[dict]:
+    """:func:`estimate` with a progress bar (``show``) advancing once per firmware built and run.
+
+    Raises:
+        As :func:`estimate`.
+    """
+    from tinydrive.progress import epoch_progress
+
+    total = sum(len(measured_backends(m, mcus, backends)) for m in models)
+    with epoch_progress(show, label, total=total) as bar:
+        return estimate(models, mcus=mcus, backends=backends, progress=bar.advance, **kwargs)
 
 
 def fused_stages(rows: list[dict]) -> dict[tuple, dict[str, float]]:
@@ -362,4 +377,5 @@ def fused_stages(rows: list[dict]) -> dict[tuple, dict[str, float]]:
 
 
 __all__ = ["ESTIMATE_LINES", "Measurement", "board_latency_s", "calibrate", "estimate", "estimate_lines",
-           "fused_stages", "gap8_cycles", "gap8_layers", "measure", "measured_backends", "wanted_pairs"]
+           "estimate_shown", "fused_stages", "gap8_cycles", "gap8_layers", "measure", "measured_backends",
+           "reference_model", "wanted_pairs"]

@@ -14,11 +14,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-import numpy as np
-
 from tinydrive.nets import MODEL_NAMES
-from tinydrive.states import LINE_WIDTH
-from tinydrive.targets.estimate import estimate
+from tinydrive.targets.estimate import estimate, reference_model
 
 #: A modelled or measured figure is "within" when ours / paper lies in [1 - TOLERANCE, 1 + TOLERANCE].
 TOLERANCE = 0.25
@@ -56,13 +53,9 @@ class PaperRow:
 
 
 def reference_models() -> list:
-    """The five networks with seeded initial weights, quantized (tflite) on seeded random lines."""
-    from tinydrive.nets.models import build
-    from tinydrive.quant import QuantConfig, quantize
-
-    rng = np.random.default_rng(0)
-    lines = rng.integers(0, 256, size=(64, LINE_WIDTH), dtype=np.uint8)
-    return [quantize(build(name, seed=0), lines, QuantConfig(scheme="tflite")) for name in MODEL_NAMES]
+    """The five networks with seeded initial weights, quantized (tflite) on seeded random lines
+    (:func:`tinydrive.targets.estimate.reference_model`)."""
+    return [reference_model(name) for name in MODEL_NAMES]
 
 
 def check_paper(rows: list[dict] | None = None, cva_ms: float | None = None, progress=None) -> list[PaperRow]:

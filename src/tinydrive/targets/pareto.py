@@ -1,10 +1,11 @@
 """The paper's Fig. 4: accuracy on the Dset-1.0 test vs latency per inference, balloon area = energy.
 
-``pareto(models, accuracies, out)`` estimates every model on every
-target/backend pair (:func:`tinydrive.targets.estimate.estimate`), marks the
-accuracy-latency Pareto front (no other point is both faster and at least
-as accurate), and writes ``pareto.csv`` and ``pareto.png`` (log latency axis,
-the 1 ms target as a vertical line).
+``pareto_points(rows, accuracies)`` joins the estimate rows of every model on
+every target/backend pair (:func:`tinydrive.targets.estimate.estimate`) with
+the models' accuracies and marks the accuracy-latency Pareto front (no other
+point is both faster and at least as accurate); ``write_pareto(points, out)``
+writes ``pareto.csv`` and ``pareto.png`` (log latency axis, the 1 ms target as
+a vertical line).
 """
 
 from __future__ import annotations

@@ -20,6 +20,7 @@ there are not run again.
 from __future__ import annotations
 
 import io
+import json
 import tarfile
 import tempfile
 import time
@@ -66,16 +67,7 @@ class SweepTask:
 
     def to_json(self) -> dict[str, Any]:
         """The task as JSON-ready data."""
-        return json_ready(asdict(self))
-
-
-def json_ready(value: Any) -> Any:
-    """Tuples as lists, recursively (for JSON)."""
-    if isinstance(value, (list, tuple)):
-        return [json_ready(v) for v in value]
-    if isinstance(value, dict):
-        return {k: json_ready(v) for k, v in value.items()}
-    return value
+        return json.loads(json.dumps(asdict(self)))  # tuples as JSON lists
 
 
 def _sha256_of(path: Path) -> str:
