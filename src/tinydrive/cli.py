@@ -679,21 +679,27 @@ def loop_export(
     """Write the samples collected up to a point in the published layout (a training split, expert labels)."""
     from tinydrive.data.writer import write_dataset
     from tinydrive.loop.imitation import SAMPLES, read_manifest
+    from tinydrive.loop.schedule import schedule_from_json
     from tinydrive.loop.store import SampleStore
     from tinydrive.storage import require_new_output, staged_directory
 
     manifest = read_manifest(run_dir)
-    names = [p["name"] for p in manifest["points"]]
+    # the schedule's points, not only those the manifest has reached: a collection under way is exported too
+    names = [p.name for p in schedule_from_json(manifest["schedule"], str(Path(run_dir) / "loop.json")).points]
     if phase is not None and phase not in names:
         raise ConfigError(f"--phase {phase!r}: expected one of the run's points ({', '.join(names)})")
     upto = names if phase is None else names[:names.index(phase) + 1]
     require_new_output(out)
-    with SampleStore(Path(run_dir) / SAMPLES) as store:
+    with SampleStore(Path(run_dir) / SAMPLES, create=False) as store:
         store.check()
+        counts = store.counts()
         dataset = store.dataset(upto, name=out.name)
         with staged_directory(out) as partial:
             write_dataset(dataset, partial)
-    _err(f"wrote {len(dataset.split('training'))} samples of {', '.join(upto)} to {out}")
+    status = {p.get("name"): p.get("status") for p in manifest["points"]}
+    parts = [f"{counts.get(n, 0)} of {n}" + ("" if status.get(n) == "complete" or not counts.get(n)
+                                             else " (collection not finished)") for n in upto if counts.get(n)]
+    _err(f"wrote {len(dataset.split('training'))} samples ({', '.join(parts) or 'none collected yet'}) to {out}")
     _out(str(out))
 
 

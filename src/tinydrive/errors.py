@@ -68,6 +68,11 @@ class RunError(TinydriveError):
     """A run directory is missing, incomplete or inconsistent."""
 
 
+class CollectionError(RunError):
+    """A loop collection that cannot reach its target: its rate so far (frames kept of frames visited)
+    and the bound it would pass are named."""
+
+
 class TrackError(ConfigError):
     """A circuit description that cannot be built: names the file, piece and field."""
 

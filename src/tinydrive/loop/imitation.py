@@ -16,7 +16,8 @@ The schedule (:class:`~tinydrive.loop.schedule.LoopSchedule`) and the keep rule
     RUN/
       loop.json                 manifest: configuration, schedule, per point its status, the
                                 time of each stage, frames visited and kept, accuracies
-      samples.sqlite            every kept frame (tinydrive.loop.store), committed per batch
+      samples.sqlite            every kept frame (tinydrive.loop.store), committed per batch together
+                                with where the collection stands; made with the run, never remade
       sets/initial/             the initial set (1.0 ms; published layout, generated once): its
                                 test split is the simulated Dset-1.0 test
       sets/sim-2.0/, sim-1.5/   the same session at 2.0 and 1.5 ms (the paper's lab sets; with
@@ -29,8 +30,13 @@ The schedule (:class:`~tinydrive.loop.schedule.LoopSchedule`) and the keep rule
       fig3a.png, fig3b.png, report.md   written by ``tinydrive loop report``
 
 ``--resume`` continues from it: a finished point is never redone, a training
-resumes from its checkpoint, a collection continues counting the samples
-already committed.
+resumes from its checkpoint, a collection continues from the position
+committed with its last batch (its session driven again, only the frames
+after that position looked at), so that a run killed at any moment and
+resumed ends with the samples (every column of every row) and the weights of
+an uninterrupted run. A collection whose rate so far cannot reach its target
+within ``LoopConfig.max_visits_per_sample`` frames per sample stops before
+its next session and says so (:class:`~tinydrive.errors.CollectionError`).
 """
 
 from __future__ import annotations
@@ -49,12 +55,12 @@ from tinydrive.data import LoadConfig, combine, load_dataset
 from tinydrive.data.dataset import Dataset
 from tinydrive.data.lut import apply_published_lut
 from tinydrive.deploy.host import int8_predictor
-from tinydrive.errors import ConfigError, RunError, printable
+from tinydrive.errors import CollectionError, ConfigError, RunError, printable
 from tinydrive.loop.drive import DRIVERS, ExpertDrive, FleetDrive
 from tinydrive.loop.generate import GenerateConfig, generate
 from tinydrive.loop.rules import keep_rule, int8_margin
 from tinydrive.loop.schedule import LoopSchedule, Point, schedule_from_json
-from tinydrive.loop.store import SampleBatch, SampleStore
+from tinydrive.loop.store import CollectPosition, SampleBatch, SampleStore
 from tinydrive.nets.models import MODEL_NAMES, architecture
 from tinydrive.progress import task_progress
 from tinydrive.states import NUM_STATES
@@ -73,6 +79,9 @@ LOOP_JSON = "loop.json"
 SAMPLES = "samples.sqlite"
 #: Fleet steps between new sessions during a collection (fresh cars, light and sensors).
 SESSION_STEPS = 1500
+#: A collection may always look at this many frames before its rate is judged (one session of 16 cars,
+#: stride 4, so that a small fleet's first session is never cut short).
+MIN_VISITS_BOUND = 6000
 
 
 @dataclass(frozen=True)
@@ -101,6 +110,9 @@ class LoopConfig:
         test_per_class: frames per state of the deployment test set.
         seed: every session's seed derives from it.
         max_collect_steps: fleet steps a collection may take before it gives up.
+        max_visits_per_sample: the frames a collection may look at per sample it wants; it gives
+            up (before its next session) once its rate so far says it needs more. The rules' rates
+            in docs/loop.md are 10-99 %, that is 1-10 frames per sample: 100 allows a rate of 1 %.
     """
 
     models: tuple[str, ...] = MODEL_NAMES
@@ -118,6 +130,7 @@ class LoopConfig:
     test_per_class: int = 300
     seed: int = 0
     max_collect_steps: int = 200_000
+    max_visits_per_sample: int = 100
 
     def __post_init__(self) -> None:
         for name in self.models:
@@ -144,6 +157,8 @@ class LoopConfig:
         if not self.safety_px > 0:
             raise ConfigError(f"safety_px = {self.safety_px!r}: expected a positive number of pixels")
         check_int(self.rehearsal, "rehearsal", 0, 1_000_000)
+        check_int(self.max_collect_steps, "max_collect_steps", 1, 100_000_000)
+        check_int(self.max_visits_per_sample, "max_visits_per_sample", 1, 1_000_000)
 
     def to_json(self) -> dict[str, Any]:
         """Return the configuration as JSON-ready data."""
@@ -302,6 +317,19 @@ class ImitationLoop:
 
     def _collect(self, index: int, point: Point, store: SampleStore, target: int, deployed_dir: Path,
                  record: dict[str, Any], manifest: dict[str, Any]) -> None:
+        """Keep frames until the store holds ``target`` samples, from where the store says the collection stands.
+
+        Every batch is committed with the position it brings the collection to
+        (:class:`~tinydrive.loop.store.CollectPosition`). Sessions are deterministic in their seed, so
+        a resumed collection drives its session again from the start, looks again only at the frames
+        after the committed position, and ends with the samples, in the order and with the counts, of
+        an uninterrupted one.
+
+        Raises:
+            CollectionError: the rate so far cannot reach the target within the bound of
+                ``max_visits_per_sample`` frames per wanted sample, or ``max_collect_steps``.
+            RunError: the store holds samples of this point but no position (an older run).
+        """
         cfg, sch = self.config, self.schedule
         int8 = load_quant_run(deployed_dir).load_models()
         deployed = int8_predictor(int8[min(int8)])  # the first seed's student; bit for bit the engine's logits
@@ -310,18 +338,36 @@ class ImitationLoop:
         collection = 1 + sum(p.kind == "collect" for p in sch.points[:index])
         beta = cfg.dagger_beta ** collection if cfg.driver == "dagger" else (1.0 if cfg.driver == "expert" else 0.0)
         record["driver"], record["beta"] = cfg.driver, beta
-        sessions = record.setdefault("collect_sessions", 0)
-        rng = np.random.default_rng([cfg.seed, index, sessions])
-        steps = 0
+        mine = store.count([point.name])
+        position = store.position(point.name)
+        if position is None:
+            if mine:
+                raise RunError(f"{printable(str(store.path))}: {mine} samples of point {point.name!r} but no "
+                               "record of where their collection stopped (a run of an older tinydrive); it cannot "
+                               "be resumed exactly: start a new run")
+            position = CollectPosition()
         stored = store.count()  # counted once, then kept here: no query per fleet step
+        wanted = max(0, target - (stored - mine))  # this point's share of the target
+        bound = max(cfg.max_visits_per_sample * wanted, MIN_VISITS_BOUND)
+
+        def publish() -> None:
+            record["visited"], record["off_track"] = position.visited, position.off_track
+            if cfg.driver != "expert":
+                record["student_frames"] = position.student_frames
+            record["collect_sessions"] = position.sessions
+            record["kept"] = store.count([point.name])
+
         with task_progress(self.progress, "collecting") as bar:
             update = bar or (lambda *args: None)
             update(point.name, stored, target)
             while stored < target:
-                if steps >= cfg.max_collect_steps:
-                    raise RunError(f"point {point.name!r}: {stored} of {target} samples after "
-                                   f"{cfg.max_collect_steps} fleet steps; raise max_collect_steps or cars")
-                seed = int(cfg.seed * 1_000_003 + index * 10_007 + sessions)
+                self._check_rate(point, position, stored - (target - wanted), wanted, bound)
+                if position.session * SESSION_STEPS >= cfg.max_collect_steps:
+                    raise CollectionError(f"point {point.name!r}: {stored} of {target} samples after "
+                                          f"{position.session * SESSION_STEPS} fleet steps, the bound "
+                                          f"(max_collect_steps = {cfg.max_collect_steps})")
+                session = position.session
+                seed = int(cfg.seed * 1_000_003 + index * 10_007 + session)
                 world = VectorWorld(cfg.cars, world_config, seed=seed)
                 if cfg.driver == "expert":
                     drive = ExpertDrive(world)
@@ -329,11 +375,11 @@ class ImitationLoop:
                     drive = FleetDrive(world, deployed, cfg.driver, beta=beta,
                                        safety_px=cfg.safety_px, seed=seed)
                 step = drive.reset()
-                sessions += 1
+                looked = position.frame  # a resumed session: the frames up to here are counted and stored
                 for t in range(SESSION_STEPS):
                     if stored >= target:
                         break
-                    if t % cfg.stride == 0:
+                    if t % cfg.stride == 0 and t > looked:
                         frame = step.frame
                         if step.student_logits is None:  # the expert drives: the student is asked here
                             lines = apply_published_lut(frame.student)
@@ -345,12 +391,14 @@ class ImitationLoop:
                             driver = np.full(cfg.cars, "expert")
                         else:
                             driver = np.where(step.expert_drives, "expert", "student")
-                            record["student_frames"] = (record.get("student_frames", 0)
-                                                        + int((~step.expert_drives).sum()))
-                        record["off_track"] = record.get("off_track", 0) + int(frame.off_track.sum())
+                            position.student_frames += int((~step.expert_drives).sum())
+                        position.off_track += int(frame.off_track.sum())
                         margin = int8_margin(logits)
+                        # one generator per frame: a resumed session draws what an uninterrupted one drew
+                        rng = np.random.default_rng([cfg.seed, index, session, t])
                         keep = rule(student, step.expert_state, margin, rng) & ~frame.off_track
-                        record["visited"] = record.get("visited", 0) + int((~frame.off_track).sum())
+                        position.visited += int((~frame.off_track).sum())
+                        position.frame = t
                         chosen = np.flatnonzero(keep)[:max(0, target - stored)]
                         if chosen.size:
                             stored += store.add(point.name, seed, SampleBatch(
@@ -359,13 +407,36 @@ class ImitationLoop:
                                 driver=driver, car=np.arange(cfg.cars),
                                 step=np.full(cfg.cars, t), exposure_ms=frame.student_exposure_ms,
                                 expert_exposure_ms=frame.expert_exposure_ms,
-                                light_dn_per_ms=frame.light_dn_per_ms).select(chosen))
+                                light_dn_per_ms=frame.light_dn_per_ms).select(chosen), position)
                             update(point.name, stored, target)
                     step = drive.step()
-                    steps += 1
-                record["collect_sessions"] = sessions
-                record["kept"] = store.count([point.name])
+                if stored < target:  # the session ran to its end: the next one starts afresh
+                    position.session, position.frame = session + 1, -1
+                    store.save_position(point.name, position)
+                publish()
                 self._save(manifest)
+        publish()
+
+    def _check_rate(self, point: Point, position: CollectPosition, kept: int, wanted: int, bound: int) -> None:
+        """Give up, before another session, on a collection whose rate so far cannot reach its target in bound.
+
+        Raises:
+            CollectionError: naming the point, the frames visited and kept, the rate and the bound.
+        """
+        if position.visited == 0 or kept >= wanted:
+            return
+        rate = kept / position.visited
+        needed = position.visited + (wanted - kept) / rate if rate > 0 else float("inf")
+        if position.visited < bound and needed <= bound:
+            return
+        at_rate = (f"at this rate the {wanted:,} samples wanted need about {needed:,.0f} frames" if rate > 0 else
+                   "at this rate it never reaches its target")
+        raise CollectionError(
+            f"point {point.name!r}: the rule {self.config.rule!r} kept {kept:,} of {position.visited:,} frames "
+            f"visited in {position.sessions} session(s) (rate {100 * rate:.3f} %); {at_rate}, more than the bound "
+            f"of {bound:,} frames ({self.config.max_visits_per_sample} per sample wanted, max_visits_per_sample): "
+            "the deployed student and this rule do not find enough frames here (another rule, or a longer "
+            "training, would)")
 
     # -- the whole loop ----------------------------------------------------
 
@@ -373,78 +444,90 @@ class ImitationLoop:
         """Run (or continue) every point; return the manifest (also in ``loop.json``)."""
         with claim_folder(self.out):
             manifest = self._start_manifest()
-            sets = self._sets()
-            tests = self._tests(sets)
-            manifest["expert"] = {
-                "deployment": json.loads((sets["deployment-test"] / "generate.json").read_text())
-                ["expert_agreement"]["test"],
-                "sim-1.0": json.loads((sets["sim-1.0"] / "generate.json").read_text())["expert_agreement"]["test"],
-                "sim-2.0": json.loads((sets["sim-2.0"] / "generate.json").read_text())["expert_agreement"]["test"]}
-            self._save(manifest)
-            initial = load_dataset(sets["initial"], LoadConfig(cache=False))
-            initial_rows = len(initial.split("training"))
-            by_name = {p["name"]: p for p in manifest["points"]}
-            previous: Path | None = None
-            with SampleStore(self.out / SAMPLES) as store:
+            # The store is made with the run, before anything else: missing later, it was lost (every
+            # collected sample was in it), and an empty one in its place would quietly start over.
+            made = bool(manifest.get("samples_created")) or any(p.get("kind") == "collect"
+                                                                  for p in manifest["points"])
+            with SampleStore(self.out / SAMPLES, create=not made) as store:
                 store.check()
-                for index, point in enumerate(self.schedule.points):
-                    folder = self.out / "points" / _slug(index, point)
-                    record = by_name.get(point.name)
-                    if record is None:
-                        record = {"name": point.name, "kind": point.kind, "folder": str(folder.relative_to(self.out)),
-                                  "status": "running", "seconds": {}, "visited": 0, "kept": 0}
-                        manifest["points"].append(record)
-                        by_name[point.name] = record
-                    if record["status"] == "complete":
-                        previous = folder / f"{self.config.deployed}-int8"
-                        continue
-                    seconds = record["seconds"]
-                    if point.kind == "initial":
-                        dataset = initial
-                    elif point.kind == "dset-all":
-                        dataset = combine([load_dataset(sets[k], LoadConfig(cache=False))
-                                           for k in ("sim-2.0", "sim-1.5", "sim-1.0")], "sim-Dset-All")
-                    else:
-                        if previous is None:
-                            raise RunError(f"point {point.name!r}: no earlier point trained a student to deploy")
-                        target = round(point.target * initial_rows)
-                        self.on_stage(f"{point.name}: collecting to {target} samples "
-                                      f"({store.count()} so far; rule {self.config.rule})")
-                        start = time.perf_counter()
-                        self._collect(index, point, store, target, previous, record, manifest)
-                        seconds["collect"] = seconds.get("collect", 0.0) + time.perf_counter() - start
-                        record["kept"] = store.count([point.name])
-                        mine = store.read([point.name])
-                        # how often the expert's label (what the student learns) is the map's truth
-                        record["label_accuracy"] = (float((mine.expert_state == mine.truth).mean())
-                                                    if len(mine) else None)
-                        collected = store.dataset(name="loop-samples")
-                        parts = [initial, collected]
-                        if self.config.rehearsal:
-                            parts.append(rehearsal_buffer([load_dataset(sets[k], LoadConfig(cache=False))
-                                                           for k in ("sim-2.0", "sim-1.5")],
-                                                          self.config.rehearsal, self.config.seed))
-                            record["rehearsal"] = self.config.rehearsal
-                        dataset = combine(parts, f"initial+{point.name}")
-                    record["training_rows"] = len(dataset.split("training"))
+                if not manifest.get("samples_created"):
+                    manifest["samples_created"] = True
                     self._save(manifest)
-                    self.on_stage(f"{point.name}: training {', '.join(self.config.models)} x "
-                                  f"{len(self.config.seeds)} seeds on {record['training_rows']} lines")
-                    seconds.update(self._train(dataset, folder))
-                    start = time.perf_counter()
-                    record["accuracy"] = self._evaluate(folder, tests)
-                    seconds["evaluate"] = time.perf_counter() - start
-                    record["discovery_rate"] = record["kept"] / record["visited"] if record.get("visited") else None
-                    record["status"] = "complete"
-                    self._save(manifest)
-                    deployed = record["accuracy"]["deployment"][self.config.deployed]["int8"]
-                    self.on_stage(f"{point.name}: done in {sum(seconds.values()):.0f} s ("
-                                  + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items())
-                                  + f"); {self.config.deployed} int8 on the deployment test "
-                                  f"{100 * deployed['mean']:.1f} +- {100 * deployed['std']:.1f} % (expert "
-                                  f"{100 * manifest['expert']['deployment']:.1f} %)")
-                    previous = folder / f"{self.config.deployed}-int8"
-            return manifest
+                return self._run(manifest, store)
+
+    def _run(self, manifest: dict[str, Any], store: SampleStore) -> dict[str, Any]:
+        """Every point of the schedule not complete yet, with the run's store open."""
+        sets = self._sets()
+        tests = self._tests(sets)
+        manifest["expert"] = {
+            "deployment": json.loads((sets["deployment-test"] / "generate.json").read_text())
+            ["expert_agreement"]["test"],
+            "sim-1.0": json.loads((sets["sim-1.0"] / "generate.json").read_text())["expert_agreement"]["test"],
+            "sim-2.0": json.loads((sets["sim-2.0"] / "generate.json").read_text())["expert_agreement"]["test"]}
+        self._save(manifest)
+        initial = load_dataset(sets["initial"], LoadConfig(cache=False))
+        initial_rows = len(initial.split("training"))
+        by_name = {p["name"]: p for p in manifest["points"]}
+        previous: Path | None = None
+        for index, point in enumerate(self.schedule.points):
+            folder = self.out / "points" / _slug(index, point)
+            record = by_name.get(point.name)
+            if record is None:
+                record = {"name": point.name, "kind": point.kind, "folder": str(folder.relative_to(self.out)),
+                          "status": "running", "seconds": {}, "visited": 0, "kept": 0}
+                manifest["points"].append(record)
+                by_name[point.name] = record
+                self._save(manifest)  # the point is known from its start (loop export reads it)
+            if record["status"] == "complete":
+                previous = folder / f"{self.config.deployed}-int8"
+                continue
+            seconds = record["seconds"]
+            if point.kind == "initial":
+                dataset = initial
+            elif point.kind == "dset-all":
+                dataset = combine([load_dataset(sets[k], LoadConfig(cache=False))
+                                   for k in ("sim-2.0", "sim-1.5", "sim-1.0")], "sim-Dset-All")
+            else:
+                if previous is None:
+                    raise RunError(f"point {point.name!r}: no earlier point trained a student to deploy")
+                target = round(point.target * initial_rows)
+                self.on_stage(f"{point.name}: collecting to {target} samples "
+                              f"({store.count()} so far; rule {self.config.rule})")
+                start = time.perf_counter()
+                self._collect(index, point, store, target, previous, record, manifest)
+                seconds["collect"] = seconds.get("collect", 0.0) + time.perf_counter() - start
+                record["kept"] = store.count([point.name])
+                mine = store.read([point.name])
+                # how often the expert's label (what the student learns) is the map's truth
+                record["label_accuracy"] = (float((mine.expert_state == mine.truth).mean())
+                                            if len(mine) else None)
+                collected = store.dataset(name="loop-samples")
+                parts = [initial, collected]
+                if self.config.rehearsal:
+                    parts.append(rehearsal_buffer([load_dataset(sets[k], LoadConfig(cache=False))
+                                                   for k in ("sim-2.0", "sim-1.5")],
+                                                  self.config.rehearsal, self.config.seed))
+                    record["rehearsal"] = self.config.rehearsal
+                dataset = combine(parts, f"initial+{point.name}")
+            record["training_rows"] = len(dataset.split("training"))
+            self._save(manifest)
+            self.on_stage(f"{point.name}: training {', '.join(self.config.models)} x "
+                          f"{len(self.config.seeds)} seeds on {record['training_rows']} lines")
+            seconds.update(self._train(dataset, folder))
+            start = time.perf_counter()
+            record["accuracy"] = self._evaluate(folder, tests)
+            seconds["evaluate"] = time.perf_counter() - start
+            record["discovery_rate"] = record["kept"] / record["visited"] if record.get("visited") else None
+            record["status"] = "complete"
+            self._save(manifest)
+            deployed = record["accuracy"]["deployment"][self.config.deployed]["int8"]
+            self.on_stage(f"{point.name}: done in {sum(seconds.values()):.0f} s ("
+                          + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items())
+                          + f"); {self.config.deployed} int8 on the deployment test "
+                          f"{100 * deployed['mean']:.1f} +- {100 * deployed['std']:.1f} % (expert "
+                          f"{100 * manifest['expert']['deployment']:.1f} %)")
+            previous = folder / f"{self.config.deployed}-int8"
+        return manifest
 
 
 def _copy_set(source: Path, out: Path) -> None:

@@ -18,16 +18,27 @@ expert disagree, labelled by the expert) is a row of ``samples``::
     expert_exposure_ms REAL              Cam-CVA's exposure (its PID)
     light_dn_per_ms REAL                 the light level at that frame
 
-The file runs in WAL mode and each batch of samples is one transaction: a
-process killed at any moment leaves every committed batch intact and no
-partial one. :meth:`SampleStore.check` runs ``PRAGMA integrity_check``.
+Beside them, ``collection`` holds each loop point's position in its
+collection (:class:`CollectPosition`: the session and the last frame of it
+looked at, the frames visited so far), as JSON::
+
+    phase          TEXT PRIMARY KEY      the loop point
+    position       TEXT                  CollectPosition as JSON
+
+The file runs in WAL mode and each batch of samples is one transaction with
+the position it brings the collection to: a process killed at any moment
+leaves every committed batch intact, no partial one, and a position that
+says exactly which frames the committed samples came from, so a resumed
+collection continues from there and equals an uninterrupted one sample for
+sample. :meth:`SampleStore.check` runs ``PRAGMA integrity_check``.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import sqlite3
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Iterable
 
@@ -60,10 +71,61 @@ CREATE TABLE IF NOT EXISTS samples (
     light_dn_per_ms REAL NOT NULL
 );
 CREATE INDEX IF NOT EXISTS samples_phase ON samples (phase);
+CREATE TABLE IF NOT EXISTS collection (phase TEXT PRIMARY KEY, position TEXT NOT NULL);
 """.format(width=LINE_WIDTH, last=NUM_STATES - 1)
 
 _COLUMNS = ("phase", "seed", "car", "step", "line", "expert_state", "student_state", "truth", "confidence",
             "driver", "exposure_ms", "expert_exposure_ms", "light_dn_per_ms")
+
+
+@dataclass
+class CollectPosition:
+    """Where a loop point's collection stands, committed with every batch it stores.
+
+    Attributes:
+        session: the collection session in progress (0, 1, ...; each one a fresh fleet).
+        frame: the last frame of that session looked at (-1: none yet); every frame up to
+            it is counted below and its kept samples are in the store.
+        visited: frames looked at on track, over all sessions.
+        off_track: frames looked at while off the track (never kept).
+        student_frames: frames where the student drove (student and DAgger drivers).
+    """
+
+    session: int = 0
+    frame: int = -1
+    visited: int = 0
+    off_track: int = 0
+    student_frames: int = 0
+
+    @property
+    def sessions(self) -> int:
+        """The sessions started so far."""
+        return self.session + (1 if self.frame >= 0 else 0)
+
+    def to_json(self) -> str:
+        """The position as a JSON text."""
+        return json.dumps(asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str, where: str) -> "CollectPosition":
+        """Read a position written by :meth:`to_json`.
+
+        Raises:
+            RunError: not such a position (``where`` names the store and phase).
+        """
+        try:
+            data = json.loads(text)
+            names = {f.name for f in fields(cls)}
+            if not isinstance(data, dict) or set(data) != names or not all(
+                    type(v) is int for v in data.values()):
+                raise ValueError(f"expected integer fields {', '.join(sorted(names))}")
+            position = cls(**data)
+            if position.session < 0 or position.frame < -1 or min(position.visited, position.off_track,
+                                                                   position.student_frames) < 0:
+                raise ValueError("expected counts of 0 or more")
+        except ValueError as exc:
+            raise RunError(f"{where}: not a collection position ({exc})") from None
+        return position
 
 
 @dataclass
@@ -111,15 +173,19 @@ class Samples:
 
 
 class SampleStore:
-    """The loop's samples in one SQLite file (created if absent).
+    """The loop's samples in one SQLite file (created if absent and ``create`` is True).
 
     Raises:
-        RunError: the file is not a sample store, is damaged, or cannot be opened.
+        RunError: the file is missing (``create=False``), is not a sample store, is damaged, or
+            cannot be opened.
     """
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, create: bool = True):
         self.path = Path(path)
         where = printable(str(self.path))
+        if not create and not self.path.is_file():
+            raise RunError(f"{where}: missing; the run's sample store is gone (every collected sample is in it), "
+                           "so nothing can be resumed or exported from it: restore the file, or start a new run")
         try:
             self._db = sqlite3.connect(self.path, isolation_level=None, timeout=30.0)
             self._db.execute("PRAGMA journal_mode=WAL")
@@ -156,13 +222,16 @@ class SampleStore:
         if result != [("ok",)]:
             raise RunError(f"{printable(str(self.path))}: damaged (integrity_check: {result[0][0]})")
 
-    def add(self, phase: str, seed: int, batch: SampleBatch) -> int:
-        """Append a batch in one transaction (all of it or nothing); return the rows added.
+    def add(self, phase: str, seed: int, batch: SampleBatch, position: CollectPosition | None = None) -> int:
+        """Append a batch and (if given) the collection's new ``position`` in one transaction (all of it or
+        nothing); return the rows added.
 
         Raises:
             RunError: a value is out of range (state, driver, line width) or the disk refused the write.
         """
         if len(batch) == 0:
+            if position is not None:
+                self.save_position(phase, position)
             return 0
         lines = np.ascontiguousarray(batch.lines, dtype=np.uint8)
         if lines.ndim != 2 or lines.shape[1] != LINE_WIDTH:
@@ -177,6 +246,8 @@ class SampleStore:
                 self._db.execute("BEGIN IMMEDIATE")
                 self._db.executemany(f"INSERT INTO samples ({', '.join(_COLUMNS)}) VALUES "
                                      f"({', '.join('?' * len(_COLUMNS))})", rows)
+                if position is not None:
+                    self._put_position(phase, position)
         except sqlite3.IntegrityError as exc:
             raise RunError(f"{printable(str(self.path))}: refused a sample batch of phase {phase!r} ({exc}); "
                            "nothing of it was stored") from None
@@ -184,6 +255,35 @@ class SampleStore:
             raise RunError(f"{printable(str(self.path))}: could not store a batch of phase {phase!r} ({exc}); "
                            "the samples committed before are intact") from None
         return len(batch)
+
+    def _put_position(self, phase: str, position: CollectPosition) -> None:
+        self._db.execute("INSERT INTO collection (phase, position) VALUES (?, ?) ON CONFLICT (phase) "
+                         "DO UPDATE SET position = excluded.position", (phase, position.to_json()))
+
+    def save_position(self, phase: str, position: CollectPosition) -> None:
+        """Record where ``phase``'s collection stands (its own transaction).
+
+        Raises:
+            RunError: the disk refused the write (the position committed before is intact).
+        """
+        try:
+            with self._db:
+                self._db.execute("BEGIN IMMEDIATE")
+                self._put_position(phase, position)
+        except sqlite3.OperationalError as exc:
+            raise RunError(f"{printable(str(self.path))}: could not store the collection position of phase "
+                           f"{phase!r} ({exc}); the samples committed before are intact") from None
+
+    def position(self, phase: str) -> CollectPosition | None:
+        """Return where ``phase``'s collection stands, or None if it never started.
+
+        Raises:
+            RunError: the stored position is not one (named).
+        """
+        row = self._db.execute("SELECT position FROM collection WHERE phase = ?", (phase,)).fetchone()
+        if row is None:
+            return None
+        return CollectPosition.from_json(row[0], f"{printable(str(self.path))}: collection of phase {phase!r}")
 
     def count(self, phases: Iterable[str] | None = None) -> int:
         """Return the number of samples (of ``phases`` only, if given)."""
