@@ -756,7 +756,8 @@ def reproduce_command(
 def sweep_command(
     data: Path = typer.Option(..., "--data", "-d", help="The folder holding the published sets (the same path on "
                               "every node of a cluster)."),
-    out: Path = typer.Option(..., "--out", "-o", help="The sweep's directory (new, or a sweep to continue)."),
+    out: Path = typer.Option(..., "--out", "-o", help="The sweep's directory (new, or a sweep to continue with "
+                             "the same --epochs, augmentation and --tests; another configuration is refused)."),
     models: str = typer.Option(",".join(MODEL_NAMES), "--models", help="Networks (comma-separated)."),
     seeds: str = typer.Option("0,1,2", "--seeds", help="Comma-separated seeds, one task each."),
     point: Optional[list[str]] = typer.Option(None, "--point", help="A training set: published set names joined "

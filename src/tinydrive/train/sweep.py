@@ -15,6 +15,20 @@ tasks therefore give the same results on any executor:
 ``run_sweep(tasks, executor, out)`` writes every task's run under
 ``out/runs/<task>`` and the results to ``out/sweep.json``; tasks already done
 there are not run again.
+
+A sweep folder holds one configuration per task name: a task is skipped only
+when its stored record (``results[<task>]["task"]`` in ``sweep.json``) has the
+same configuration, that is the same training sets, network and seed (its
+name), the same effective epochs (``None`` is the ``fast`` schedule's), the same
+augmentation, the same test sets (in any order) and the same data in each set it
+uses (the archive's SHA-256; a set read from a folder has no hash, so its path
+stands for it). A rerun with another configuration of a task already done is
+refused before anything runs, naming the task and every differing field
+(``task 2.0+1.5/vnn4/seed-0: stored epochs 3, now 5``): nothing stored is
+overwritten and ``sweep.json`` never mixes two configurations; another
+configuration goes to another ``out``. A stored result whose task record is
+missing or malformed, or whose run folder is gone, is refused the same way
+(named), never reused.
 """
 
 from __future__ import annotations
@@ -83,17 +97,22 @@ def make_tasks(data: str | Path, models: tuple[str, ...], seeds: tuple[int, ...]
 
     Raises:
         DatasetError: a published set is missing (named).
+        ConfigError: an unknown network, no point, or epochs the ``fast`` schedule refuses.
     """
     from tinydrive.data.published import published_set
     from tinydrive.nets.models import architecture
+    from tinydrive.train.schedule import preset
 
     for model in models:
         architecture(model)
+    preset("fast", epochs=epochs)  # a bad --epochs is refused here, not on every node
     if not points:
         raise ConfigError("points: expected at least one training set")
     names = sorted({n for p in points for n in p} | set(test_sets))
     sha = tuple((n, _sha256_of(published_set(n, data))) for n in names)
-    return [SweepTask(data=str(data), train_sets=tuple(p), model=m, seed=s, epochs=epochs, augment=augment,
+    # absolute (symbolic links kept): a folder set is known by its path, which must not depend on the working folder
+    root = str(Path(data).absolute())
+    return [SweepTask(data=root, train_sets=tuple(p), model=m, seed=s, epochs=epochs, augment=augment,
                       test_sets=tuple(test_sets), sha256=sha) for p in points for m in models for s in seeds]
 
 
@@ -131,7 +150,7 @@ def run_task(task: SweepTask) -> dict[str, Any]:
             raise DatasetError(f"{path}: SHA-256 {found[:12]} on this node, {expected[:12]} where the sweep was made")
     start = time.perf_counter()
     data = load_datasets([published_set(n, task.data) for n in task.train_sets])
-    schedule = preset("fast", **({"epochs": task.epochs} if task.epochs else {}))
+    schedule = preset("fast", epochs=task.epochs)
     augment = AugmentConfig(enabled=task.augment)
     with tempfile.TemporaryDirectory(prefix="tinydrive-task-") as tmp:
         run = train(TrainConfig(model=task.model, seeds=(task.seed,), schedule=schedule, augment=augment), data,
@@ -281,12 +300,131 @@ def read_sweep(out: str | Path) -> dict[str, Any]:
     return read_format_json(out / SWEEP_JSON, SWEEP_FORMAT, "a tinydrive sweep")
 
 
+_TASK_FIELDS: dict[str, Callable[[Any], bool]] = {
+    "data": lambda v: isinstance(v, str),
+    "train_sets": lambda v: isinstance(v, list) and bool(v) and all(isinstance(n, str) for n in v),
+    "model": lambda v: isinstance(v, str),
+    "seed": lambda v: isinstance(v, int) and not isinstance(v, bool),
+    "epochs": lambda v: v is None or (isinstance(v, int) and not isinstance(v, bool) and v >= 1),
+    "augment": lambda v: isinstance(v, bool),
+    "test_sets": lambda v: isinstance(v, list) and all(isinstance(n, str) for n in v),
+    "sha256": lambda v: isinstance(v, list) and all(
+        isinstance(p, list) and len(p) == 2 and all(isinstance(x, str) for x in p) for p in v),
+}
+
+
+def _configuration(task: SweepTask) -> dict[str, Any]:
+    """What a task's result depends on beyond its name, by field: the one place that says when two tasks agree.
+
+    The epochs are the effective ones (``None`` is the ``fast`` schedule's), the test sets a sorted tuple (their
+    order changes nothing), and each set the task reads is known by its archive's SHA-256, or by its path when it
+    is a folder (no hash): the ``data`` path itself does not matter when the hashes agree.
+    """
+    from tinydrive.train.schedule import preset
+
+    sha = dict(task.sha256)
+    config: dict[str, Any] = {"epochs": preset("fast", epochs=task.epochs).epochs, "augment": task.augment,
+                              "test_sets": tuple(sorted(task.test_sets))}
+    for name in sorted(set(task.train_sets) | set(task.test_sets)):
+        found = sha.get(name)
+        config[f"data {name}"] = (f"folder {Path(task.data) / name}" if found == "folder" else
+                                  f"sha256 {found}" if found else "unknown")
+    return config
+
+
+def _differences(stored: SweepTask, task: SweepTask, was: str = "stored") -> list[str]:
+    """``"stored epochs 3, now 5"`` for every field of :func:`_configuration` in which the two tasks differ."""
+    before, now = _configuration(stored), _configuration(task)
+
+    def shown(value: Any) -> str:
+        if isinstance(value, tuple):
+            return ",".join(value)
+        return value[:19] if str(value).startswith("sha256 ") else str(value)  # 12 digits tell archives apart
+
+    fields = list(now) + [f for f in before if f not in now]
+    return [f"{was} {field} {shown(before.get(field, 'none'))}, now {shown(now.get(field, 'none'))}"
+            for field in fields if before.get(field) != now.get(field)]
+
+
+def _stored_task(out: Path, name: str, result: Any) -> SweepTask:
+    """The task a result of ``sweep.json`` was computed for, checked to be a whole, usable record.
+
+    Raises:
+        RunError: the result, its task record or a field of it is missing or of the wrong kind, the record is
+            of another task, or its run folder is gone (``sweep.json`` and the task named).
+    """
+    where = f"{printable(str(out / SWEEP_JSON))}: results[{name!r}]"
+    remedy = (f"expected the record tinydrive writes for a finished task; remove this result and runs/{name} "
+              "to run the task again, or choose a new --out")
+    if not isinstance(result, dict):
+        raise RunError(f"{where} is {type(result).__name__}, not a task's result: {remedy}")
+    record = result.get("task")
+    if not isinstance(record, dict):
+        raise RunError(f"{where}: field 'task' is {'missing' if record is None else type(record).__name__}: "
+                       f"{remedy}")
+    for field, ok in _TASK_FIELDS.items():
+        if field not in record:
+            raise RunError(f"{where}: field 'task.{field}' is missing: {remedy}")
+        if not ok(record[field]):
+            raise RunError(f"{where}: field 'task.{field}' is {record[field]!r}: {remedy}")
+    unknown = sorted(set(record) - set(_TASK_FIELDS))
+    if unknown:
+        raise RunError(f"{where}: field 'task.{unknown[0]}' is not a field of a task: {remedy}")
+    stored = SweepTask(**{k: tuple(tuple(p) for p in v) if k == "sha256" else tuple(v) if isinstance(v, list)
+                          else v for k, v in record.items()})
+    if stored.name != name:
+        raise RunError(f"{where}: field 'task' is the record of task {stored.name}: {remedy}")
+    accuracy = result.get("accuracy")
+    missing = [n for n in stored.test_sets if not isinstance(accuracy, dict) or not isinstance(
+        accuracy.get(n), (int, float)) or isinstance(accuracy.get(n), bool)]
+    if missing:
+        raise RunError(f"{where}: field 'accuracy' has no accuracy on {missing[0]}: {remedy}")
+    run = result.get("run")
+    if not isinstance(run, str) or Path(run) != Path("runs", name) or not (out / run).is_dir():
+        raise RunError(f"{where}: field 'run' is {run!r}, not a run folder in {printable(str(out))}: {remedy}")
+    return stored
+
+
+def _tasks_to_run(tasks: list[SweepTask], manifest: dict[str, Any], out: Path) -> list[SweepTask]:
+    """The tasks not done yet in ``out``, each once; the others checked against what is stored.
+
+    Raises:
+        RunError: two tasks of one name differ, or a task done in ``out`` was done with another configuration
+            (each differing field named, for up to three tasks) or its stored result is unusable.
+    """
+    given: dict[str, SweepTask] = {}
+    for task in tasks:
+        differences = _differences(given.setdefault(task.name, task), task, was="first")
+        if differences:
+            raise RunError(f"task {task.name} is given twice with different configurations "
+                           f"({'; '.join(differences)}): expected one configuration per task")
+    results = manifest.get("results")
+    if not isinstance(results, dict):
+        raise RunError(f"{printable(str(out / SWEEP_JSON))}: field 'results' is {type(results).__name__}, "
+                       "expected the results by task name")
+    changed = []
+    for name, task in given.items():
+        if name in results:
+            differences = _differences(_stored_task(out, name, results[name]), task)
+            if differences:
+                changed.append(f"task {name}: {'; '.join(differences)}")
+    if changed:
+        more = f" (and {len(changed) - 3} more tasks)" if len(changed) > 3 else ""
+        raise RunError(f"{printable(str(out))}: {' | '.join(changed[:3])}{more}: a sweep folder holds one "
+                       "configuration per task, nothing was run; choose a new --out for this configuration")
+    return [task for name, task in given.items() if name not in results]
+
+
 def run_sweep(tasks: list[SweepTask], executor, out: str | Path,
               on_result: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Run the tasks not done yet in ``out`` on ``executor``; write their runs and ``sweep.json``; return it.
 
+    A task already in ``sweep.json`` with the same configuration is not run again; with another one the whole
+    sweep is refused before anything runs (see the module docstring).
+
     Raises:
-        RunError: ``out`` holds something that is not a sweep of these tasks.
+        RunError: ``out`` holds something that is not a sweep of these tasks: another configuration of a task
+            done there (the task and every differing field named), or a stored result that cannot be trusted.
     """
     from tinydrive.storage import claim_folder
 
@@ -300,7 +438,7 @@ def run_sweep(tasks: list[SweepTask], executor, out: str | Path,
                 raise RunError(f"{printable(str(out))}: is not empty ({', '.join(others[:3])}) and holds no sweep; "
                                "choose a new --out")
             manifest = {"format": SWEEP_FORMAT, "results": {}}
-        todo = [t for t in tasks if t.name not in manifest["results"]]
+        todo = _tasks_to_run(tasks, manifest, out)
 
         def keep(result: dict[str, Any]) -> None:
             folder = out / "runs" / result["name"]
