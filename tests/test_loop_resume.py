@@ -256,8 +256,9 @@ def test_a_rule_that_keeps_nothing_stops_after_its_first_session_with_its_rate(r
     try:
         start = time.perf_counter()
         with pytest.raises(CollectionError, match=r"point 'a': the rule 'low-confidence' kept 0 of [\d,]+ frames "
-                                                  r"visited in 1 session\(s\) \(rate 0\.000 %\); at this rate it "
-                                                  r"never reaches its target"):
+                                                  r"visited in 1 session\(s\) \(rate 0\.000 %\): at this rate the "
+                                                  r"280 samples wanted are never reached, and the bound is 28,000 "
+                                                  r"\(max_visits_per_sample = 100"):
             ImitationLoop(out, never, SCHEDULE, resume=True, progress=False).run()
         assert time.perf_counter() - start < 120
     finally:
@@ -266,3 +267,40 @@ def test_a_rule_that_keeps_nothing_stops_after_its_first_session_with_its_rate(r
         position = store.position("a")
     assert position == CollectPosition(session=1, frame=-1, visited=position.visited, off_track=position.off_track)
     assert position.visited + position.off_track == CONFIG.cars * 1500 // CONFIG.stride  # one session, no more
+    manifest = read_manifest(out)
+    assert manifest["points"][1]["status"] == "stopped" and "are never reached" in manifest["points"][1]["stopped"]
+
+
+def test_the_demos_rules_stage_reports_a_rule_that_cannot_reach_its_target_and_finishes(reference, tmp_path,
+                                                                                       monkeypatch):
+    """`tinydrive demo --epochs 1` kept 0 frames by low confidence for 20 minutes: now a row that says stopped."""
+    import shutil
+
+    import tinydrive.loop.rules as rules
+    import tinydrive.loop.schedule as schedule
+    from tinydrive.report.document import _rules_blocks
+    from tinydrive.report.job import Demo, DemoConfig
+
+    out = tmp_path / "demo"
+    shutil.copytree(reference, out / "loop")
+    demo = Demo(out, DemoConfig(epochs=CONFIG.epochs), progress=False)
+    monkeypatch.setattr(demo, "_loop_config", lambda: CONFIG)
+    from dataclasses import dataclass
+
+    @dataclass(frozen=True)
+    class Small(schedule.LoopSchedule):  # the demo's LoopSchedule() is this test's schedule
+        initial_per_class: int = SCHEDULE.initial_per_class
+        points: tuple = SCHEDULE.points
+
+    monkeypatch.setattr(schedule, "LoopSchedule", Small)
+    original = rules.RULES["low-confidence"]
+    monkeypatch.setitem(rules.RULES, "low-confidence", lambda: original(margin_steps=-1))  # keeps nothing
+    info = demo._rules({})
+    assert list(info["stopped"]) == ["low-confidence"] and "are never reached" in info["stopped"]["low-confidence"]
+    for rule in ("every", "random"):  # the other rules ran to their end
+        assert all(p["status"] == "complete" for p in read_manifest(out / "rules" / rule)["points"])
+    table = next(block for block in _rules_blocks(out, read_manifest(out / "loop")) if block[0] == "table")
+    rows = {row[0]: row for row in table[2]}
+    assert table[1] == ["rule", "a", "b", "rate", "labels"]
+    assert rows["low-confidence"][1:3] == ["stopped", "–"] and rows["low-confidence"][3] == "0.0 %"
+    assert all("%" in cell for cell in rows["every"][1:3])

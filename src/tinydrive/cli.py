@@ -559,6 +559,9 @@ def loop_run(
                                       "collection (decays as its powers)."),
     rehearsal: int = typer.Option(0, "--rehearsal", help="Keep a class-balanced buffer of N simulated Dset-2.0/1.5 "
                                   "training samples in every retraining after a collection (0: none)."),
+    max_visits_per_sample: int = typer.Option(100, "--max-visits-per-sample", help="A collection stops (before its "
+                                              "next session) once its rate so far says it needs more frames visited "
+                                              "than this per sample it wants."),
     schedule: Optional[Path] = typer.Option(None, "--schedule", help="A loop schedule (.yaml/.json) replacing the "
                                             "default scenario."),
     data: Optional[list[Path]] = typer.Option(None, "--data", "-d", help="Published sets whose test splits are "
@@ -584,7 +587,8 @@ def loop_run(
     else:
         config = LoopConfig(models=_parse_models(models), deployed=deploy.value, seeds=_parse_seeds(seeds),
                             augment=not no_augment, epochs=epochs, cars=cars, rule=rule.value, driver=driver.value,
-                            dagger_beta=dagger_beta, rehearsal=rehearsal, seed=seed)
+                            dagger_beta=dagger_beta, rehearsal=rehearsal, seed=seed,
+                            max_visits_per_sample=max_visits_per_sample)
         plan = load_schedule(schedule) if schedule else LoopSchedule()
         paths = list(data or [])
     start = time.perf_counter()

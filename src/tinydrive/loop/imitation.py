@@ -429,14 +429,13 @@ class ImitationLoop:
         needed = position.visited + (wanted - kept) / rate if rate > 0 else float("inf")
         if position.visited < bound and needed <= bound:
             return
-        at_rate = (f"at this rate the {wanted:,} samples wanted need about {needed:,.0f} frames" if rate > 0 else
-                   "at this rate it never reaches its target")
+        at_rate = f"need about {needed:,.0f} frames visited" if rate > 0 else "are never reached"
         raise CollectionError(
             f"point {point.name!r}: the rule {self.config.rule!r} kept {kept:,} of {position.visited:,} frames "
-            f"visited in {position.sessions} session(s) (rate {100 * rate:.3f} %); {at_rate}, more than the bound "
-            f"of {bound:,} frames ({self.config.max_visits_per_sample} per sample wanted, max_visits_per_sample): "
-            "the deployed student and this rule do not find enough frames here (another rule, or a longer "
-            "training, would)")
+            f"visited in {position.sessions} session(s) (rate {100 * rate:.3f} %): at this rate the {wanted:,} "
+            f"samples wanted {at_rate}, and the bound is {bound:,} (max_visits_per_sample = "
+            f"{self.config.max_visits_per_sample} frames per sample wanted); the deployed student and this rule do "
+            "not find enough frames here: another rule, or a longer training, would")
 
     # -- the whole loop ----------------------------------------------------
 
@@ -494,7 +493,15 @@ class ImitationLoop:
                 self.on_stage(f"{point.name}: collecting to {target} samples "
                               f"({store.count()} so far; rule {self.config.rule})")
                 start = time.perf_counter()
-                self._collect(index, point, store, target, previous, record, manifest)
+                try:
+                    self._collect(index, point, store, target, previous, record, manifest)
+                except CollectionError as exc:  # recorded, so that reports can say which point stopped and why
+                    record["status"], record["stopped"] = "stopped", str(exc)
+                    seconds["collect"] = seconds.get("collect", 0.0) + time.perf_counter() - start
+                    self._save(manifest)
+                    raise
+                record.pop("stopped", None)
+                record["status"] = "running"
                 seconds["collect"] = seconds.get("collect", 0.0) + time.perf_counter() - start
                 record["kept"] = store.count([point.name])
                 mine = store.read([point.name])

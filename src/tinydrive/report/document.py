@@ -134,18 +134,35 @@ def _rules_blocks(out: Path, manifest: dict[str, Any]) -> list[Block]:
     for folder in sorted((out / "rules").glob("*/")) if (out / "rules").is_dir() else []:
         other = read_manifest(folder)
         runs[other["config"]["rule"]] = other
-    rows = []
-    for rule, run in runs.items():
-        collects = [p for p in run["points"] if p.get("status") == "complete" and p.get("kind") == "collect"]
-        rows.append([rule, *[_pct(p["accuracy"]["deployment"][deployed]["int8"]["mean"]) for p in collects],
-                     " / ".join(_pct(p.get("discovery_rate")) for p in collects),
-                     " / ".join(_pct(p.get("label_accuracy")) for p in collects)])
     names = [p["name"] for p in manifest["points"] if p.get("kind") == "collect"]
-    return [("h2", "Keep rules"),
-            ("p", f"{deployed.upper()} int8 on the deployment test after each collection, one loop per rule (the "
-                  "same label budget); rate: frames kept of frames visited; labels: the expert's labels of the kept "
-                  "frames that are the map's truth."),
-            ("table", ["rule", *names, "rate", "labels"], rows)]
+    rows, notes = [], []
+    for rule, run in runs.items():
+        by_name = {p.get("name"): p for p in run["points"]}
+        cells, rates, labels = [], [], []
+        for name in names:
+            p = by_name.get(name, {})
+            if p.get("status") == "complete":
+                cells.append(_pct(p["accuracy"]["deployment"][deployed]["int8"]["mean"]))
+                rates.append(_pct(p.get("discovery_rate")))
+                labels.append(_pct(p.get("label_accuracy")))
+            elif p.get("status") == "stopped":
+                cells.append("stopped")
+                rates.append(_pct(p["kept"] / p["visited"] if p.get("visited") else None))
+                labels.append("–")
+                notes.append(f"{rule}: {p.get('stopped', 'stopped')}")
+            else:
+                cells.append("–")
+        rows.append([rule, *cells, " / ".join(rates), " / ".join(labels)])
+    blocks: list[Block] = [
+        ("h2", "Keep rules"),
+        ("p", f"{deployed.upper()} int8 on the deployment test after each collection, one loop per rule (the "
+              "same label budget); rate: frames kept of frames visited; labels: the expert's labels of the kept "
+              "frames that are the map's truth."),
+        ("table", ["rule", *names, "rate", "labels"], rows)]
+    if notes:
+        blocks.append(("p", "A collection stops when its rate so far cannot reach its target within the bound of "
+                            "frames visited per sample wanted; no point after it is trained. " + " ".join(notes)))
+    return blocks
 
 
 def link_blocks(out: Path, pairs: list[tuple[str, Path, Path]], note: str) -> list[Block]:

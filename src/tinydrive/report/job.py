@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from tinydrive import __version__
-from tinydrive.errors import ConfigError, RunError
+from tinydrive.errors import CollectionError, ConfigError, RunError
 from tinydrive.nets import MODEL_NAMES
 from tinydrive.storage import printable, read_format_json, write_json
 
@@ -213,15 +213,22 @@ class Demo(_Job):
         from tinydrive.loop.schedule import LoopSchedule
 
         base = self._loop_config()
+        stopped = {}
         for rule in RULES:
             if rule == base.rule:
                 continue  # the main loop's
             folder = self.out / "rules" / rule
             self.say(f"rules: the loop keeping frames by {rule}")
-            ImitationLoop(folder, replace(base, models=(base.deployed,), rule=rule), LoopSchedule(),
-                          resume=(folder / LOOP_JSON).is_file(), progress=self.progress, on_stage=self.say,
-                          sets_from=self.out / "loop").run()
-        return {}
+            try:
+                ImitationLoop(folder, replace(base, models=(base.deployed,), rule=rule), LoopSchedule(),
+                              resume=(folder / LOOP_JSON).is_file(), progress=self.progress, on_stage=self.say,
+                              sets_from=self.out / "loop").run()
+            except CollectionError as exc:
+                # a rule that finds too few frames with this student (an undertrained one keeps none by low
+                # confidence) is a result of the comparison, not a failure of the demo: the table says so
+                self.say(f"rules: {rule} stopped: {exc}")
+                stopped[rule] = str(exc)
+        return {"stopped": stopped}
 
     def _loop_config(self):
         from tinydrive.loop.imitation import LoopConfig

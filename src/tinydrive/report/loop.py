@@ -109,6 +109,9 @@ def write_loop_report(run_dir: str | Path, manifest: dict[str, Any],
         lines.append(f"| {p['name']} | {p.get('visited', 0)} | {p.get('kept', 0)} | "
                      f"{'-' if rate is None else f'{100 * rate:.1f} %'} | {sum(p['seconds'].values()):.0f} | "
                      + " | ".join(cells) + " |")
+    for p in manifest["points"]:
+        if p.get("status") == "stopped":
+            lines += ["", f"Point {p['name']} stopped collecting: {p.get('stopped', '')}"]
     lines += ["", "Expert (CVA, its own camera under its PID) on the same test frames: "
               + ", ".join(f"{k} {100 * v:.1f} %" for k, v in expert.items()), "",
               "![Fig. 3A](fig3a.png)", "", "![Fig. 3B](fig3b.png)", ""]
