@@ -880,15 +880,15 @@ def targets_build(
     seed: Optional[int] = _model_seed_option(),
 ) -> None:
     """Cross-compile an int8 model into Cortex-M4 firmware for QEMU's mps2-an386 board."""
-    from tinydrive.storage import claim_folder, require_new_output
+    from tinydrive.storage import require_new_output, staged_directory
     from tinydrive.targets import FirmwareConfig, build_firmware
 
     config = FirmwareConfig(backend=backend.value, opt=opt, cmsis_nn=str(cmsis_nn) if cmsis_nn else None)
-    _, model = _pick_seed(quantized, seed)
     require_new_output(out)
-    with claim_folder(out):
-        firmware = build_firmware(model, out, config)
-    _out(str(firmware.elf))
+    _, model = _pick_seed(quantized, seed)
+    with staged_directory(out) as partial:  # a failed build (no cross compiler, ...) leaves nothing at --out
+        firmware = build_firmware(model, partial, config)
+    _out(str(out / firmware.elf.relative_to(partial)))
 
 
 @targets_app.command("run")
@@ -901,12 +901,17 @@ def targets_run(
     seed: Optional[int] = _model_seed_option(),
     as_json: bool = _json_option(),
 ) -> None:
-    """Build the firmware, boot it in QEMU on the test split of DATA, and compare every logit with the host's."""
+    """Build the firmware, boot it in QEMU on the test split of DATA, and compare every logit with the host's.
+
+    The report is printed either way; logits that differ from the host engine's on any line are a
+    failure (exit 1, one line on stderr saying how many lines differ).
+    """
     import tempfile
 
     import numpy as np
 
     from tinydrive.data import load_dataset
+    from tinydrive.errors import TargetError
     from tinydrive.quant.engine import run as run_engine
     from tinydrive.targets import FirmwareConfig, build_firmware
     from tinydrive.targets.memory import BOARDS, firmware_memory
@@ -929,11 +934,16 @@ def targets_run(
               "fits": {board: memory.fits(board) for board in BOARDS}}
     if as_json:
         _print_json(report)
-        return
-    _out(f"{model.model} int8 ({model.scheme}) on QEMU {config.backend} {config.opt}: {report['n']} lines, accuracy "
-         f"{100 * report['accuracy']:.2f} %, logits equal to the host engine's: {report['equal_to_host']}; ROM "
-         f"{memory.rom_bytes} B, RAM {memory.ram_bytes} B (stack {memory.stack_bytes} B); fits "
-         + ", ".join(f"{board} {'yes' if ok else 'NO'}" for board, ok in report["fits"].items()))
+    else:
+        _out(f"{model.model} int8 ({model.scheme}) on QEMU {config.backend} {config.opt}: {report['n']} lines, "
+             f"accuracy {100 * report['accuracy']:.2f} %, logits equal to the host engine's: "
+             f"{report['equal_to_host']}; ROM {memory.rom_bytes} B, RAM {memory.ram_bytes} B (stack "
+             f"{memory.stack_bytes} B); fits " + ", ".join(f"{board} {'yes' if ok else 'NO'}"
+                                                           for board, ok in report["fits"].items()))
+    if not report["equal_to_host"]:
+        raise TargetError(f"{printable(str(quantized))}: the {config.backend} firmware's logits differ from the host "
+                          f"engine's on {report['lines_differing']} of {report['n']} lines (seed {chosen}): the "
+                          "firmware does not compute this model")
 
 
 def _estimate_rows(models, mcus, backends, data, layers, cmsis_nn, quiet, label, require_fit=False):

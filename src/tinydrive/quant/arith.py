@@ -28,6 +28,14 @@ import numpy as np
 from tinydrive.errors import ModelError
 
 INT32_MIN, INT32_MAX = -(2 ** 31), 2 ** 31 - 1
+#: The shifts each scheme's requantization is exact for, both ends included (what a loaded model must hold).
+#: tflite: the exponent e of ``M = m 2^(e-31)``, TFLite's ``QuantizeMultiplier`` range (RoundingDivideByPOT
+#: divides by at most 2^31; a left shift e > 0 must also keep the accumulator in int32, checked per model).
+#: pow2: the shift s; a right shift of at most 31 keeps ``2^(s-1)`` an int32, a left shift of at most 31
+#: keeps an int32 accumulator times ``2^-s`` inside int64 before the saturation.
+SHIFT_RANGE = {"tflite": (-31, 30), "pow2": (-31, 31)}
+#: Smallest nonzero Q31 multiplier :func:`quantize_multiplier` makes: ``m 2^-31`` lies in [0.5, 1).
+Q31_MIN = 1 << 30
 
 
 def quantize_multiplier(real: float) -> tuple[int, int]:

@@ -27,7 +27,7 @@ from torch import nn
 from tinydrive.errors import ModelError
 from tinydrive.nets.models import LineNet, lines_to_input
 from tinydrive.quant.arith import INT32_MAX, INT32_MIN, quantize_multiplier
-from tinydrive.quant.model import SCHEMES, QLayer, QuantModel
+from tinydrive.quant.model import SCHEMES, QLayer, QuantModel, check_model
 from tinydrive.states import LINE_WIDTH
 
 #: The int8 input: q = x - 128 for uint8 pixels x.
@@ -153,8 +153,10 @@ def quantize(net: LineNet, calibration_lines: np.ndarray, config: QuantConfig | 
     """Quantize ``net`` with activation ranges from ``calibration_lines`` (uint8, (N, 143)).
 
     Raises:
-        ModelError: an unsupported layer, NaN/Inf weights, or calibration
-            lines that are empty or not (N, 143) uint8-valued.
+        ModelError: an unsupported layer, NaN/Inf weights, calibration
+            lines that are empty or not (N, 143) uint8-valued, or a result
+            :func:`tinydrive.quant.model.check_model` refuses (an int32
+            accumulator or requantization out of range).
     """
     config = config or QuantConfig()
     lines = np.asarray(calibration_lines)
@@ -233,7 +235,9 @@ def quantize(net: LineNet, calibration_lines: np.ndarray, config: QuantConfig | 
                              in_scale=in_scale, out_scale=out_scale, weight_scale=weight_scale))
         in_scale, in_zero = out_scale, out_zero
         shape = out_shape
-    return QuantModel(model=net.name, scheme=config.scheme, layers=layers, input_scale=input_scale,
-                      input_zero=input_zero, calibration={"method": config.calibration,
-                                                          "percentile": config.percentile,
-                                                          "rows": int(len(lines)), **(calibration_info or {})})
+    model = QuantModel(model=net.name, scheme=config.scheme, layers=layers, input_scale=input_scale,
+                       input_zero=input_zero, calibration={"method": config.calibration,
+                                                           "percentile": config.percentile,
+                                                           "rows": int(len(lines)), **(calibration_info or {})})
+    check_model(model, net.name)  # what the loader would refuse is refused here, before it is saved or run
+    return model

@@ -110,6 +110,8 @@ def read_quant_meta(path: str | Path) -> dict[str, Any]:
     fields.text("scheme", SCHEMES)
     if "classes" in meta:
         fields.classes("classes")
+    if not fields.text("run"):  # the float run (``eval --dedupe`` reads its training rows)
+        raise fields.fail("run", "", "the path of the training run the models were quantized from")
     seeds = fields.seeds("seeds")
     files = fields.mapping("files")
     for seed in seeds:
