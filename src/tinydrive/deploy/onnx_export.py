@@ -56,12 +56,23 @@ def export_qdq_onnx(model, out_dir: str | Path) -> Path:
     return write_artifact(out_dir, f"tinydrive_{model.model}.int8-qdq.onnx", qdq_onnx_bytes(model))
 
 
-def onnxruntime_logits(model: bytes | str | Path, lines: np.ndarray) -> np.ndarray:
-    """Float logits of uint8 lines (B, 143) from onnxruntime (CPU)."""
+def onnxruntime_logits(model: bytes | str | Path, lines: np.ndarray, fused: bool = False) -> np.ndarray:
+    """Float logits of uint8 lines (B, 143) from onnxruntime (CPU).
+
+    ``fused=False`` runs the graph as written (onnxruntime's basic optimizations: a QDQ graph's
+    DequantizeLinear -> float op -> QuantizeLinear, the ONNX semantics of the file); ``fused=True``
+    lets onnxruntime fuse QDQ pairs into its own integer kernels (its default, ORT_ENABLE_ALL),
+    whose requantization rounds otherwise: with onnxruntime 1.32 the int8 logits are up to 4 steps
+    from the engine's on VNN1 and the states agree on 94.5-98.5 % of the Dset-1.0 test lines
+    (docs/quantization.md), against 1 step and >= 99 % as written.
+    """
     import onnxruntime as ort
 
     source = model if isinstance(model, bytes) else str(model)
-    session = ort.InferenceSession(source, providers=["CPUExecutionProvider"])
+    options = ort.SessionOptions()
+    if not fused:
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_BASIC
+    session = ort.InferenceSession(source, options, providers=["CPUExecutionProvider"])
     x = lines_to_input(torch.from_numpy(np.ascontiguousarray(lines))).numpy()
     return session.run(["logits"], {"line": x})[0]
 
