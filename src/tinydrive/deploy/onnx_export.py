@@ -62,9 +62,9 @@ def onnxruntime_logits(model: bytes | str | Path, lines: np.ndarray, fused: bool
     ``fused=False`` runs the graph as written (onnxruntime's basic optimizations: a QDQ graph's
     DequantizeLinear -> float op -> QuantizeLinear, the ONNX semantics of the file); ``fused=True``
     lets onnxruntime fuse QDQ pairs into its own integer kernels (its default, ORT_ENABLE_ALL),
-    whose requantization rounds otherwise: with onnxruntime 1.32 the int8 logits are up to 4 steps
-    from the engine's on VNN1 and the states agree on 94.5-98.5 % of the Dset-1.0 test lines
-    (docs/quantization.md), against 1 step and >= 99 % as written.
+    whose requantization rounds otherwise: with onnxruntime 1.32 the int8 logits are 4-16 steps
+    from the engine's and the states agree on 94.5-99.8 % of the Dset-1.0 test lines
+    (docs/quantization.md), against 1 step and 100 % as written.
     """
     import onnxruntime as ort
 
