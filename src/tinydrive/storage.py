@@ -157,16 +157,20 @@ def read_format_json(path: str | Path, expected_format: str, missing: str,
     """Read a manifest written by :func:`write_json` whose field ``format`` must be ``expected_format``.
 
     Raises:
-        error: ``missing`` when there is no file; the file named when it is not JSON or another format.
+        error: ``missing`` when there is no file; the file named when it is unreadable, not JSON, nested deeper
+            than :data:`tinydrive.validate.MAX_NESTING`, or another format.
     """
+    from tinydrive.validate import parse_json
+
     path = Path(path)
     where = printable(str(path))
     if not path.is_file():
         raise error(missing)
     try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise error(f"{where}: not readable JSON ({exc})") from None
+        text = path.read_bytes()
+    except OSError as exc:
+        raise error(f"{where}: cannot be read ({os_reason(exc)})") from None
+    data = parse_json(text, where, error)
     found = data.get("format") if isinstance(data, dict) else None
     if found != expected_format:
         raise error(f"{where}: field 'format' is {found!r}, expected {expected_format!r}")
@@ -200,6 +204,9 @@ def save_safetensors(path: str | Path, tensors: dict[str, Any], metadata: dict[s
 
 #: The largest safetensors file read (a LeNet5 checkpoint of 10 seeds is about 6 MB).
 MAX_SAFETENSORS_BYTES = 256 << 20
+#: The largest safetensors header read: tinydrive's are a few kilobytes (an int8 VNN1 with its structure 3.4 KB,
+#: a checkpoint with its RNG states under 1 KB); the format allows 100 MB, which is not ours.
+MAX_SAFETENSORS_HEADER_BYTES = 1 << 20
 
 
 def read_safetensors(path: str | Path, error: type[TinydriveError],
@@ -210,19 +217,25 @@ def read_safetensors(path: str | Path, error: type[TinydriveError],
     safetensors library refuses) and parsed from memory.
 
     Raises:
-        ``error``: the file is missing, larger than MAX_SAFETENSORS_BYTES, truncated or not safetensors
-            ("not a safetensors ``what``").
+        ``error``: the file is missing, larger than MAX_SAFETENSORS_BYTES, truncated, its header larger than
+            MAX_SAFETENSORS_HEADER_BYTES or nested deeper than :data:`tinydrive.validate.MAX_NESTING`, or not
+            safetensors ("not a safetensors ``what``").
     """
     from safetensors import SafetensorError
     from safetensors.numpy import load
+
+    from tinydrive.validate import parse_json
 
     where = printable(str(path))
     data = read_bounded(path, MAX_SAFETENSORS_BYTES, "safetensors file", error)
     size = int.from_bytes(data[:8], "little") if len(data) >= 8 else -1
     if size < 0 or 8 + size > len(data):
         raise error(f"{where}: not a safetensors {what} (truncated: {len(data):,} bytes)")
+    if size > MAX_SAFETENSORS_HEADER_BYTES:
+        raise error(f"{where}: not a safetensors {what} of tinydrive (a header of {size:,} bytes; expected at most "
+                    f"{MAX_SAFETENSORS_HEADER_BYTES:,})")
+    header = parse_json(data[8:8 + size], f"{where}: not a safetensors {what}: its header", error)
     try:
-        header = json.loads(data[8:8 + size])
         metadata = header.get("__metadata__") or {}
         tensors = load(data)
     except (ValueError, AttributeError, SafetensorError) as exc:
@@ -538,3 +551,32 @@ def read_bounded(path: str | Path, limit_bytes: int, what: str, error: Callable[
         return path.read_bytes()
     except OSError as exc:
         raise error(f"{printable(str(path))}: cannot be read ({os_reason(exc)})") from None
+
+
+def read_document(path: str | Path, limit_bytes: int, what: str, error: type[TinydriveError]) -> Any:
+    """Return the data of a YAML (``.yaml``/``.yml``) or JSON (``.json``) file a user wrote (a circuit, a schedule).
+
+    The file is at most ``limit_bytes``; YAML is read by :func:`tinydrive.validate.parse_yaml` (plain data,
+    YAML 1.2 numbers, aliases that would expand it past a bound refused before they are expanded), JSON by
+    :func:`tinydrive.validate.parse_json`; both refuse a document nested deeper than
+    :data:`tinydrive.validate.MAX_NESTING`.
+
+    Raises:
+        error: missing, another suffix, larger than ``limit_bytes``, unreadable, not UTF-8, not valid YAML/JSON or
+            over a bound; one line naming the file (``what`` says what it should be).
+    """
+    from tinydrive.validate import parse_json, parse_yaml
+
+    path = Path(path)
+    where = printable(str(path))
+    suffix = path.suffix.lower()
+    if suffix not in (".yaml", ".yml", ".json"):
+        raise error(f"{where}: expected a .yaml, .yml or .json {what}")
+    if not path.is_file():
+        raise error(f"{where}: {what} not found")
+    data = read_bounded(path, limit_bytes, what, error)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(f"{where}: not UTF-8 text ({exc})") from None
+    return parse_json(text, where, error) if suffix == ".json" else parse_yaml(text, where, error)

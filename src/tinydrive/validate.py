@@ -1,15 +1,20 @@
-"""Checks of the values tinydrive reads back: run.json, quant.json, safetensors metadata, seeds.
+"""Checks of the values tinydrive reads back: run.json, quant.json, safetensors metadata, seeds, YAML.
 
 A stored file may have been edited, truncated or written by another
 version. Each check names the file, the field and the value that is wrong
 and what was expected, and raises the error class the caller gives (a
 :class:`~tinydrive.errors.RunError` for a run, a
 :class:`~tinydrive.errors.ModelError` for a weights file, ...).
+
+The parsers (:func:`parse_json`, :func:`parse_yaml`) refuse documents nested
+deeper than :data:`MAX_NESTING`, and YAML whose aliases would expand it past
+:data:`MAX_YAML_VALUES`, before anything is built from them.
 """
 
 from __future__ import annotations
 
 import json
+import re
 from typing import Any
 
 from tinydrive.errors import ConfigError, TinydriveError, printable
@@ -36,12 +41,146 @@ def check_seed(value: Any, name: str = "seed", error: type[TinydriveError] = Con
     return int(value)
 
 
+#: What tinydrive writes and reads is nested a few levels (a loop.json's accuracy tables: 7). Python's parsers
+#: recurse once per level and fail near 1,000 (a RecursionError), so a deeper document is refused before.
+MAX_NESTING = 64
+
+#: YAML aliases (``*name``) repeat a node without repeating its text: nine nested anchors of nine aliases
+#: each (under 1 KB) stand for 9^9 values, which any walk over them (a check, an error message) expands.
+#: A document may stand for at most this many values once expanded: twice what the largest file read
+#: (1 MB, MAX_CIRCUIT_FILE_BYTES) holds without aliases (``[0,0,...]``: two bytes a value).
+MAX_YAML_VALUES = 1_000_000
+
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"', re.S)
+_NOT_BRACKET = re.compile(r"[^\[\]{}]+")
+
+
+class _Refused(Exception):
+    """A YAML document refused by a bound (its message says which, and where)."""
+
+
+def json_nesting(text: str | bytes) -> int:
+    """Return how deep the arrays and objects of JSON ``text`` nest (0 for a bare value), without parsing it."""
+    import numpy as np
+
+    if isinstance(text, bytes):
+        text = text.decode("utf-8", "replace")
+    brackets = _NOT_BRACKET.sub("", _JSON_STRING.sub("", text))
+    if not brackets:
+        return 0
+    codes = np.frombuffer(brackets.encode("ascii"), np.uint8)
+    steps = np.where((codes == ord("[")) | (codes == ord("{")), 1, -1).astype(np.int32)
+    return int(np.cumsum(steps).max())
+
+
 def parse_json(text: str | bytes, where: str, error: type[TinydriveError]) -> Any:
-    """Return the parsed JSON ``text`` read from ``where``, or raise ``error`` saying it is not JSON."""
+    """Return the parsed JSON ``text`` read from ``where``.
+
+    Raises:
+        error: not JSON, or nested deeper than :data:`MAX_NESTING` (refused before it is parsed).
+    """
+    depth = json_nesting(text)
+    if depth > MAX_NESTING:
+        raise error(f"{where}: JSON nested {depth:,} levels deep: expected at most {MAX_NESTING} (refused before "
+                    "it is parsed)")
     try:
         return json.loads(text)
     except (ValueError, UnicodeDecodeError) as exc:
         raise error(f"{where}: not valid JSON ({exc})") from None
+
+
+def _yaml_loader():
+    """PyYAML's SafeLoader (plain data, no objects) reading YAML 1.2 numbers, bounded.
+
+    It refuses a document nested deeper than :data:`MAX_NESTING`, or whose aliases expand a node past
+    :data:`MAX_YAML_VALUES` values or :data:`MAX_NESTING` levels, as each node is composed: before anything
+    is constructed or expanded (the composed nodes are the text's own; an alias is a reference to one). A key
+    given twice in a mapping is refused too (PyYAML keeps the last one).
+
+    PyYAML follows YAML 1.1, where a float needs a dot (``1.0e12``), so it reads ``1e12`` as a string; YAML 1.2
+    (and every other parser a user writes a file with) reads a number.
+    """
+    import yaml
+
+    def at(mark) -> str:
+        return f"line {mark.line + 1}, column {mark.column + 1}"
+
+    class Loader(yaml.SafeLoader):
+        def __init__(self, stream):
+            super().__init__(stream)
+            self.expanded: dict[int, tuple[int, int]] = {}  # id(node) -> (values, depth) once expanded
+            self.depth = 0
+
+        def compose_node(self, parent, index):
+            event = self.peek_event()
+            if isinstance(event, yaml.AliasEvent):
+                node = super().compose_node(parent, index)
+                if id(node) not in self.expanded:
+                    raise _Refused(f"alias *{event.anchor} inside its own anchor ({at(event.start_mark)}): "
+                                   "expected a document that ends")
+                return node
+            self.depth += 1
+            if self.depth > MAX_NESTING:
+                raise _Refused(f"nested deeper than {MAX_NESTING} levels ({at(event.start_mark)}): expected at "
+                               f"most {MAX_NESTING}")
+            try:
+                node = super().compose_node(parent, index)
+            finally:
+                self.depth -= 1
+            if isinstance(node, yaml.MappingNode):
+                children = [child for pair in node.value for child in pair]
+                keys = [(key.tag, key.value) for key, _ in node.value if isinstance(key, yaml.ScalarNode)]
+                if len(set(keys)) != len(keys):  # PyYAML would keep the last one silently
+                    twice = next(k for i, k in enumerate(keys) if k in keys[:i])[1]
+                    raise _Refused(f"mapping at {at(event.start_mark)} gives the key {twice!r} twice: expected "
+                                   "each key once")
+            else:
+                children = node.value if isinstance(node, yaml.SequenceNode) else []
+            values = 1 + sum(self.expanded[id(child)][0] for child in children)
+            depth = 1 + max((self.expanded[id(child)][1] for child in children), default=0)
+            if values > MAX_YAML_VALUES:
+                raise _Refused(f"aliases (*name) expand the node at {at(event.start_mark)} to {values:,} values: "
+                               f"expected at most {MAX_YAML_VALUES:,} (refused before it is expanded)")
+            if depth > MAX_NESTING:
+                raise _Refused(f"aliases (*name) nest the node at {at(event.start_mark)} {depth:,} levels deep: "
+                               f"expected at most {MAX_NESTING}")
+            self.expanded[id(node)] = (values, depth)
+            return node
+
+    Loader.add_implicit_resolver(
+        "tag:yaml.org,2002:float",
+        re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?(?:[eE][-+]?[0-9]+)
+                    |[-+]?(?:[0-9][0-9_]*)\.[0-9_]*
+                    |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                    |[-+]?\.(?:inf|Inf|INF)
+                    |\.(?:nan|NaN|NAN))$""", re.X),
+        list("-+0123456789."))
+    return Loader
+
+
+def parse_yaml(text: str, where: str, error: type[TinydriveError]) -> Any:
+    """Return the parsed YAML ``text`` read from ``where`` (plain data only: PyYAML's safe subset, YAML 1.2 numbers
+    such as ``1e12``).
+
+    Raises:
+        error: not YAML, nested deeper than :data:`MAX_NESTING`, or aliases that would expand it past
+            :data:`MAX_YAML_VALUES` values (refused as it is read, before it is expanded); one line, with the
+            line and column.
+    """
+    import yaml
+
+    try:
+        return yaml.load(text, Loader=_yaml_loader())
+    except _Refused as exc:
+        raise error(f"{where}: YAML {exc}") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        if getattr(exc, "problem", None) and mark is not None:
+            context = f" ({exc.context})" if getattr(exc, "context", None) else ""
+            reason = f"{exc.problem}{context}, line {mark.line + 1}, column {mark.column + 1}"
+        else:
+            reason = " ".join(str(exc).split())
+        raise error(f"{where}: not valid YAML ({reason})") from None
 
 
 def _bounds(low: float | None, high: float | None) -> str:

@@ -41,7 +41,6 @@ A circuit file (YAML or JSON)::
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -53,7 +52,7 @@ import numpy as np
 
 from tinydrive.errors import TrackError
 from tinydrive.states import STATE_INDEX
-from tinydrive.storage import read_bounded
+from tinydrive.storage import read_document
 
 #: Material codes of the floor map.
 FLOOR, WHITE, BLACK = 0, 1, 2
@@ -534,59 +533,15 @@ def _pose(where: str, name: str, value: Any) -> Pose:
 def load_circuit(path: str | Path, resolution_m: float = 0.0025) -> Circuit:
     """Read a circuit from a YAML (``.yaml``/``.yml``) or JSON (``.json``) file and validate it.
 
+    The file is read by :func:`tinydrive.storage.read_document` (at most MAX_CIRCUIT_FILE_BYTES; YAML 1.2
+    numbers such as ``5e-1``; aliases that would expand it past a bound refused before they are expanded).
+
     Raises:
-        TrackError: the file is missing, unreadable, not YAML/JSON, or the
+        TrackError: the file is missing, unreadable, too large, not YAML/JSON, or the
             circuit is invalid (see :func:`build_circuit`).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise TrackError(f"{path}: circuit file not found")
-    data = read_bounded(path, MAX_CIRCUIT_FILE_BYTES, "circuit file", TrackError)
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise TrackError(f"{path}: not UTF-8 text ({exc})") from None
-    suffix = path.suffix.lower()
-    if suffix == ".json":
-        try:
-            description = json.loads(text)
-        except ValueError as exc:
-            raise TrackError(f"{path}: not valid JSON: {exc}") from None
-    elif suffix in (".yaml", ".yml"):
-        import yaml
-
-        try:
-            description = yaml.load(text, Loader=_yaml_loader())  # a SafeLoader: no objects, YAML 1.2 floats
-        except yaml.YAMLError as exc:
-            raise TrackError(f"{path}: not valid YAML: {exc}") from None
-    else:
-        raise TrackError(f"{path}: expected a .yaml, .yml or .json circuit file")
+    description = read_document(path, MAX_CIRCUIT_FILE_BYTES, "circuit file", TrackError)
     return build_circuit(description, source=str(path), resolution_m=resolution_m)
-
-
-def _yaml_loader():
-    """PyYAML's SafeLoader, reading numbers in exponent notation (``1e12``, ``5e-1``) as numbers.
-
-    PyYAML follows YAML 1.1, where a float needs a dot (``1.0e12``), so it
-    reads ``1e12`` as a string; YAML 1.2 (and every other parser a user
-    writes a circuit with) reads a number.
-    """
-    import re
-
-    import yaml
-
-    class Loader(yaml.SafeLoader):
-        pass
-
-    Loader.add_implicit_resolver(
-        "tag:yaml.org,2002:float",
-        re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?(?:[eE][-+]?[0-9]+)
-                    |[-+]?(?:[0-9][0-9_]*)\.[0-9_]*
-                    |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
-                    |[-+]?\.(?:inf|Inf|INF)
-                    |\.(?:nan|NaN|NAN))$""", re.X),
-        list("-+0123456789."))
-    return Loader
 
 
 #: Name of the circuit that ships with the package.
