@@ -49,7 +49,7 @@ def test_a_user_schedule_replaces_only_what_it_names(tmp_path):
     ("deployment: {circuit: nowhere}", "deployment: unknown circuit 'nowhere'"),
     ("repeats: 3", "unknown field 'repeats'"),
     ("points: [{name: i, kind: initial, seeds: 3}]", r"points\[0\]: unknown field\(s\) seeds"),
-    ("[unclosed", "not valid yaml"),
+    ("[unclosed", "not valid YAML"),
 ])
 def test_a_bad_schedule_file_is_one_error_naming_the_file_and_field(tmp_path, text, needle):
     path = tmp_path / "bad.yaml"

@@ -38,7 +38,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields as dataclass_fields, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -49,11 +49,11 @@ from tinydrive.data import LoadConfig, combine, load_dataset
 from tinydrive.data.dataset import Dataset
 from tinydrive.data.lut import apply_published_lut
 from tinydrive.deploy.host import int8_predictor
-from tinydrive.errors import ConfigError, RunError, printable
+from tinydrive.errors import ConfigError, RunError, TinydriveError, printable
 from tinydrive.loop.drive import DRIVERS, ExpertDrive, FleetDrive
 from tinydrive.loop.generate import GenerateConfig, generate
 from tinydrive.loop.rules import keep_rule, int8_margin
-from tinydrive.loop.schedule import LoopSchedule, Point, schedule_from_json
+from tinydrive.loop.schedule import POINT_KINDS, LoopSchedule, Point, schedule_from_json
 from tinydrive.loop.store import SampleBatch, SampleStore
 from tinydrive.nets.models import MODEL_NAMES, architecture
 from tinydrive.progress import task_progress
@@ -64,7 +64,7 @@ from tinydrive.sim.world import VectorWorld
 from tinydrive.storage import claim_folder, read_format_json, write_json
 from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, load_run
 from tinydrive.train.evaluate import seed_summary
-from tinydrive.validate import check_int, check_seed
+from tinydrive.validate import Fields, check_int, check_seed
 
 log = logging.getLogger("tinydrive")
 
@@ -487,15 +487,112 @@ def rehearsal_buffer(datasets: list[Dataset], size: int, seed: int = 0) -> Datas
 def read_manifest(out: str | Path) -> dict[str, Any]:
     """Return the checked ``loop.json`` of a loop run directory.
 
+    Every field a reader uses (``loop --resume``, ``loop report``, ``loop export``, ``loop wheel``, the demo's
+    report) is checked once here: the configuration is a valid :class:`LoopConfig`, the schedule a valid
+    :class:`~tinydrive.loop.schedule.LoopSchedule`, ``points`` a list of point records (name, kind, status,
+    folder inside the run, counts, seconds, rates) and every complete point's accuracy table nested as the
+    report reads it (test set -> network -> float/int8 -> mean, std, per_seed).
+
     Raises:
-        RunError: missing, not JSON, or not a loop run (named).
+        RunError: missing, not JSON, not a loop run, or a field of the wrong type or out of range (file and
+            field named).
     """
     path = Path(out) / LOOP_JSON
     where = printable(str(path))
     manifest = read_format_json(path, LOOP_FORMAT, f"{printable(str(out))}: no {LOOP_JSON}; not a directory "
                                 "written by `tinydrive loop`")
-    schedule_from_json(manifest.get("schedule", {}), f"{where}: schedule")
+    top = Fields(manifest, where, RunError)
+    config = _manifest_config(top)
+    try:
+        schedule_from_json(top.get("schedule", {}), f"{where}: schedule")
+    except ConfigError as exc:
+        raise RunError(str(exc)) from None
+    data = top.items("data", default=[])
+    if not all(isinstance(p, str) for p in data):
+        raise top.fail("data", data, "a list of dataset paths")
+    expert = top.mapping("expert", default={})
+    for test in expert.data:
+        expert.number(test, 0.0, 1.0)
+    names = []
+    for i, record in enumerate(top.items("points")):
+        names.append(_check_point(Fields(record, where, RunError, f"points[{i}]"), config))
+    if len(set(names)) != len(names):
+        raise top.fail("points", names, "points of distinct names")
     return manifest
+
+
+#: The test sets every point of a loop is scored on (``ImitationLoop._tests``; ``--data`` adds more).
+_LOOP_TESTS = ("deployment", "sim-1.0", "sim-2.0")
+
+
+def _manifest_config(top: Fields) -> LoopConfig:
+    """Return loop.json's ``config`` as a :class:`LoopConfig` (absent fields: the defaults), types checked."""
+    stored = top.mapping("config")
+    kinds = {f.name: f.type for f in dataclass_fields(LoopConfig)}
+    values: dict[str, Any] = {}
+    for key, value in stored.data.items():
+        kind = kinds.get(key)
+        if kind is None:
+            raise RunError(f"{top.where}: unknown field {printable(repr('config.' + str(key)))[:80]}; expected one of "
+                           f"{', '.join(kinds)}")
+        if kind.startswith("tuple["):
+            item = str if "str" in kind else int
+            if not isinstance(value, list) or not all(isinstance(v, item) and not isinstance(v, bool) for v in value):
+                raise stored.fail(key, value, f"a list of {'names' if item is str else 'integers'}")
+            value = tuple(value)
+        elif kind == "bool":
+            if not isinstance(value, bool):
+                raise stored.fail(key, value, "true or false")
+        elif kind == "str":
+            value = stored.text(key)
+        elif kind == "float":
+            value = stored.number(key)
+        elif value is not None or "None" not in kind:
+            value = stored.integer(key)
+        values[key] = value
+    try:
+        return LoopConfig(**values)
+    except TinydriveError as exc:
+        raise RunError(f"{top.where}: field 'config': {exc}") from None
+
+
+def _check_point(point: Fields, config: LoopConfig) -> str:
+    """Check one record of loop.json's ``points`` (what the loop, its report and export read); return its name."""
+    name = point.text("name")
+    point.text("kind", POINT_KINDS)
+    status = point.text("status", ("running", "complete"))
+    folder = point.text("folder")
+    if Path(folder).is_absolute() or ".." in Path(folder).parts:
+        raise point.fail("folder", folder, "a folder inside the run (points/NN-NAME)")
+    seconds = point.mapping("seconds")
+    for stage in seconds.data:
+        seconds.number(stage, 0.0)
+    for key in ("visited", "kept", "training_rows", "collect_sessions", "student_frames", "off_track", "rehearsal"):
+        if key in point.data:
+            point.integer(key, 0)
+    for key, high in (("discovery_rate", None), ("label_accuracy", 1.0), ("beta", 1.0)):
+        if point.data.get(key) is not None:  # discovery_rate: kept / visited, above 1 after a kill and resume
+            point.number(key, 0.0, high)
+    if "driver" in point.data:
+        point.text("driver")
+    if status == "complete" or "accuracy" in point.data:
+        accuracy = point.mapping("accuracy")
+        for test in (*_LOOP_TESTS, *(t for t in accuracy.data if t not in _LOOP_TESTS)):
+            by_model = accuracy.mapping(test)
+            for model in (*config.models, *(m for m in by_model.data if m not in config.models)):
+                cell = by_model.mapping(model)
+                for kind in ("float", "int8"):
+                    summary = cell.mapping(kind)
+                    summary.number("mean", 0.0, 1.0)
+                    summary.number("std", 0.0, 1.0)
+                    per_seed = summary.items("per_seed")
+                    if not per_seed or not all(_fraction(v) for v in per_seed):
+                        raise summary.fail("per_seed", per_seed, "a non-empty list of accuracies from 0 to 1")
+    return name
+
+
+def _fraction(value: Any) -> bool:
+    return not isinstance(value, bool) and isinstance(value, (int, float)) and 0.0 <= value <= 1.0
 
 
 def report(manifest: dict[str, Any]) -> dict[str, Any]:

@@ -15,23 +15,44 @@ retrained from scratch on everything so far, phase after phase.
   initial set, retrain).
 - :class:`LoopSchedule`: the initial session, the deployment environment, the
   points; :func:`load_schedule` reads one from YAML or JSON, naming the file
-  and field of every mistake.
+  and field of every mistake: every field's type, finite numbers, and bounds
+  on what the loop can do (:data:`MAX_COLLECT_TARGET`, :data:`MAX_POINTS`, the
+  initial set's size as ``sim generate``'s, the simulator's ranges), all checked
+  before anything is generated.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 from tinydrive.errors import ConfigError, printable
+from tinydrive.loop.generate import MAX_PER_CLASS
 from tinydrive.sim.camera import SceneRanges
 from tinydrive.sim.track import circuit_by_name
 from tinydrive.sim.world import WorldConfig
+from tinydrive.storage import read_document
+from tinydrive.validate import Fields, check_int
 
 #: The kinds of point a schedule may hold.
 POINT_KINDS = ("initial", "dset-all", "collect")
+
+#: The largest collect target, in initial sets. Every point retrains every network from scratch on the initial
+#: set and all samples kept so far, so a phase to ``target`` costs about (1 + target) initial sets of training
+#: (VNN4: about 15 s per initial set's worth, docs/loop.md) and leaves target x the initial set in the sample
+#: store. The paper's phases go to +100 % (1.0); ten initial sets is ten times further and still minutes per
+#: network at the default 1,000 lines per state, while a typo (1e9) would collect for ever.
+MAX_COLLECT_TARGET = 10.0
+#: Each point trains every network x seed from scratch (minutes per point): more points is days, a typo.
+MAX_POINTS = 100
+#: A point's name is its folder's name and its column in the report.
+MAX_NAME_CHARS = 100
+#: A schedule file is a few kilobytes (the default as YAML: 2.5 KB); MAX_POINTS points with every environment
+#: field are about 50 KB. PyYAML reads dense YAML at about 50 KB/s, so this bounds the reading to seconds.
+MAX_SCHEDULE_FILE_BYTES = 256 << 10
 
 Span = tuple[float, float]
 
@@ -141,11 +162,17 @@ class Point:
     environment: Environment = field(default_factory=Environment)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not 1 <= len(self.name) <= MAX_NAME_CHARS:
+            raise ConfigError(f"point name {printable(repr(self.name))[:80]}: expected a string of 1 to "
+                              f"{MAX_NAME_CHARS} characters")
         if self.kind not in POINT_KINDS:
             raise ConfigError(f"point {self.name!r}: kind {self.kind!r}: expected one of {', '.join(POINT_KINDS)}")
-        if self.kind == "collect" and not self.target > 0:
-            raise ConfigError(f"point {self.name!r}: target = {self.target!r}: expected a fraction above 0 of the "
-                              "initial set")
+        if self.kind == "collect" and not 0 < self.target <= MAX_COLLECT_TARGET:
+            raise ConfigError(f"point {self.name!r}: target = {self.target!r}: expected a fraction of the initial "
+                              f"set above 0 and at most {MAX_COLLECT_TARGET:g} (MAX_COLLECT_TARGET)")
+        if self.kind != "collect" and (self.target != 0 or self.environment.changes()):
+            raise ConfigError(f"point {self.name!r}: kind {self.kind} collects nothing: target and environment "
+                              "apply only to collect points")
 
 
 @dataclass(frozen=True)
@@ -173,8 +200,16 @@ class LoopSchedule:
     )
 
     def __post_init__(self) -> None:
+        check_int(self.initial_per_class, "schedule: initial_per_class", 1, MAX_PER_CLASS)  # as sim generate's
+        try:
+            WorldConfig(student_exposure_ms=self.initial_exposure_ms)  # the sensor's integration range
+        except (ConfigError, TypeError) as exc:
+            raise ConfigError(f"schedule: initial_exposure_ms: {exc}") from None
         if not self.points:
             raise ConfigError("schedule: points: expected at least one point")
+        if len(self.points) > MAX_POINTS:
+            raise ConfigError(f"schedule: points: {len(self.points):,} points: expected at most {MAX_POINTS} "
+                              "(MAX_POINTS; each trains every network from scratch)")
         names = [p.name for p in self.points]
         if len(set(names)) != len(names):
             raise ConfigError(f"schedule: points: names must be distinct, got {names}")
@@ -195,24 +230,37 @@ class LoopSchedule:
         return json.loads(json.dumps(asdict(self)))
 
 
+#: The environment fields that are a range ``[low, high]``; the others but ``circuit`` are one number.
+_SPANS = tuple(f.name for f in fields(Environment) if f.type.startswith("Span"))
+
+
 def _environment(data: Any, where: str) -> Environment:
     if data is None:
         return Environment()
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a mapping of environment fields, got {type(data).__name__}")
-    known = {f.name: f for f in fields(Environment)}
-    values = {}
+    checked = Fields(data, where, ConfigError)
+    known = [f.name for f in fields(Environment)]
+    values: dict[str, Any] = {}
     for key, value in data.items():
         if key not in known:
-            raise ConfigError(f"{where}: unknown field {key!r}; expected one of {', '.join(known)}")
-        if isinstance(value, list):
-            if len(value) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-                raise ConfigError(f"{where}.{key} = {value!r}: expected [low, high]")
+            raise ConfigError(f"{where}: unknown field {printable(repr(key))[:80]}; expected one of {', '.join(known)}")
+        if value is None:  # the simulator's default (what to_json writes for an unchanged field)
+            continue
+        if key == "circuit":
+            value = checked.text(key)
+            if not 1 <= len(value) <= 4096:  # PATH_MAX
+                raise checked.fail(key, value, "a built-in circuit name or a circuit file (1 to 4,096 characters)")
+        elif key in _SPANS:
+            if not isinstance(value, list) or len(value) != 2 or not all(_finite(v) for v in value):
+                raise checked.fail(key, value, "[low, high], two finite numbers")
             value = (float(value[0]), float(value[1]))
+        else:
+            value = checked.number(key)
         values[key] = value
     environment = Environment(**values)
     try:
-        environment.world()  # the simulator checks every value and names the field
+        environment.world()  # the simulator checks every value's range and names the field
         if environment.circuit is not None:
             circuit_by_name(environment.circuit)
     except ConfigError as exc:
@@ -220,34 +268,45 @@ def _environment(data: Any, where: str) -> Environment:
     return environment
 
 
+def _finite(value: Any) -> bool:
+    return not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+
+
 def schedule_from_json(data: Any, where: str = "schedule") -> LoopSchedule:
     """Return the schedule described by ``data`` (a mapping; missing fields take the defaults).
 
+    Every field is checked before anything runs: its type, finite numbers, the simulator's ranges, the
+    bounds of :class:`Point` and :class:`LoopSchedule`.
+
     Raises:
-        ConfigError: an unknown field, a point of an unknown kind, targets that do not increase,
-            or a value the simulator refuses; the message names ``where`` and the field.
+        ConfigError: an unknown field, a value of the wrong type, out of range or not finite, a point of an
+            unknown kind, targets that do not increase; the message names ``where`` and the field.
     """
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
     known = {f.name for f in fields(LoopSchedule)}
     for key in data:
         if key not in known:
-            raise ConfigError(f"{where}: unknown field {key!r}; expected one of {', '.join(sorted(known))}")
+            raise ConfigError(f"{where}: unknown field {printable(repr(key))[:80]}; expected one of "
+                              f"{', '.join(sorted(known))}")
+    checked = Fields(data, where, ConfigError)
     default = LoopSchedule()
     values: dict[str, Any] = {}
     for key in ("initial", "deployment"):
         if key in data:
             values[key] = _environment(data[key], f"{where}: {key}")
-    for key, kind in (("initial_exposure_ms", float), ("initial_per_class", int)):
-        if key in data:
-            value = data[key]
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or (kind is int and value != int(value)):
-                raise ConfigError(f"{where}: {key} = {value!r}: expected a number")
-            values[key] = kind(value)
+    if "initial_exposure_ms" in data:
+        values["initial_exposure_ms"] = checked.number("initial_exposure_ms")
+    if "initial_per_class" in data:
+        count = data["initial_per_class"]
+        values["initial_per_class"] = int(count) if isinstance(count, float) and count.is_integer() else count
     if "points" in data:
         raw = data["points"]
         if not isinstance(raw, list):
-            raise ConfigError(f"{where}: points: expected a list of points")
+            raise checked.fail("points", raw, "a list of points")
+        if len(raw) > MAX_POINTS:
+            raise ConfigError(f"{where}: points: {len(raw):,} points: expected at most {MAX_POINTS} (MAX_POINTS; "
+                              "each trains every network from scratch)")
         points = []
         for i, item in enumerate(raw):
             at = f"{where}: points[{i}]"
@@ -255,13 +314,14 @@ def schedule_from_json(data: Any, where: str = "schedule") -> LoopSchedule:
                 raise ConfigError(f"{at}: expected a mapping with 'name' and 'kind'")
             unknown = set(item) - {"name", "kind", "target", "environment"}
             if unknown:
-                raise ConfigError(f"{at}: unknown field(s) {', '.join(sorted(unknown))}; expected name, kind, "
-                                  "target, environment")
+                raise ConfigError(f"{at}: unknown field(s) {printable(', '.join(sorted(map(str, unknown))))[:80]}; "
+                                  "expected name, kind, target, environment")
+            point = Fields(item, at, ConfigError)
             try:
-                points.append(Point(str(item["name"]), str(item["kind"]), float(item.get("target", 0.0)),
+                points.append(Point(point.text("name"), point.text("kind"), point.number("target", default=0.0),
                                     _environment(item.get("environment"), f"{at}.environment")))
-            except (TypeError, ValueError) as exc:
-                raise ConfigError(f"{at}: {exc}") from None
+            except ConfigError as exc:
+                raise ConfigError(str(exc) if str(exc).startswith(at) else f"{at}: {exc}") from None
         values["points"] = tuple(points)
     try:
         return replace(default, **values)
@@ -271,25 +331,11 @@ def schedule_from_json(data: Any, where: str = "schedule") -> LoopSchedule:
 
 
 def load_schedule(path: str | Path) -> LoopSchedule:
-    """Read a schedule from a ``.yaml``/``.yml`` or ``.json`` file.
+    """Read a schedule from a ``.yaml``/``.yml`` or ``.json`` file (through :func:`tinydrive.storage.read_document`:
+    at most MAX_SCHEDULE_FILE_BYTES, aliases that would expand it past a bound refused before they are expanded).
 
     Raises:
-        ConfigError: unreadable, not YAML/JSON, or an invalid schedule (file and field named).
+        ConfigError: missing, unreadable, too large, not YAML/JSON, or an invalid schedule (file and field named).
     """
-    path = Path(path)
-    where = printable(str(path))
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{where}: cannot read the schedule ({exc})") from None
-    try:
-        if path.suffix.lower() in (".yaml", ".yml"):
-            import yaml
-
-            data = yaml.safe_load(text)
-        else:
-            data = json.loads(text)
-    except Exception as exc:  # noqa: BLE001 - any parse failure is the file's fault
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ConfigError(f"{where}: not valid {path.suffix.lstrip('.') or 'JSON'} ({first})") from None
-    return schedule_from_json(data, where)
+    data = read_document(path, MAX_SCHEDULE_FILE_BYTES, "schedule", ConfigError)
+    return schedule_from_json(data, printable(str(path)))

@@ -20,6 +20,13 @@ import numpy as np
 from tinydrive.errors import ConfigError
 
 
+#: The fastest car simulated. Motion blur within the exposure is not modelled (docs/loop.md): at 5 m/s the car
+#: moves 5 mm during the student's 1.0 ms exposure, under a pixel's 7 mm footprint on the floor; faster, the
+#: blur left out would matter. Nor is tyre slip: the kinematic bicycle is already generous at 2 m/s in a
+#: 0.45 m turn (v^2 / r = 0.9 g). Faster than this is a typo, not a car.
+MAX_SPEED_M_S = 5.0
+
+
 @dataclass(frozen=True)
 class VehicleConfig:
     """Vehicle and controller parameters.
@@ -50,6 +57,10 @@ class VehicleConfig:
                      "steer_tau_s", "frame_period_ms", "sway_tau_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"VehicleConfig.{name} = {getattr(self, name)!r}: expected a positive number")
+        for name in ("speed_m_s", "limited_speed_m_s"):
+            if not getattr(self, name) <= MAX_SPEED_M_S:
+                raise ConfigError(f"VehicleConfig.{name} = {getattr(self, name)!r}: expected at most "
+                                  f"{MAX_SPEED_M_S:g} m/s (MAX_SPEED_M_S: what the kinematic model is good for)")
         if self.sway_px < 0:
             raise ConfigError(f"VehicleConfig.sway_px = {self.sway_px!r}: expected >= 0")
         if self.max_steer_deg >= 80:
