@@ -410,8 +410,11 @@ def sim_generate(
     with task_progress(not quiet, "collecting") as update:
         summary = generate(config, out, progress=update)
     agreement = ", ".join(f"{k} {100 * v:.1f} %" for k, v in summary["expert_agreement"].items())
+    dropped = "; ".join(f"{split} " + ", ".join(f"{sum(states.values())} {reason}" for reason, states in why.items())
+                        for split, why in summary["dropped"].items() if split != "why")
     _err(f"wrote {summary['files']} files to {out} in {time.perf_counter() - start:.1f} s "
-         f"(expert agrees with the map on {agreement})")
+         f"(expert agrees with the map on {agreement}; frames dropped, not counted in the quotas: {dropped}; "
+         f"see generate.json)")
     _out(str(out))
 
 

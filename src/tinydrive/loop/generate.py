@@ -6,8 +6,22 @@ auto-exposed); Cam-VNN records every car's view at the set's fixed exposure
 kept until its quota is met and written as consecutive file numbers, car by
 car in time order, like the published recordings where every state is one
 continuous run. The training and test splits come from different sessions
-(different cars, lighting and sensors), so the test split shares nothing
-with the training split.
+(different cars, lighting and sensors).
+
+Each frame is judged by the row the reader will read back from its file
+(after the lookup table and the JPEG round trip, :func:`stored_rows`) and
+dropped, without counting towards its state's quota, when that row is
+
+* ``black`` or ``flat`` (degenerate, :func:`degenerate_rows`): no light (its
+  brightest pixel at most :data:`BLACK_MAX_DN` DN) or no contrast (its pixels
+  span at most :data:`FLAT_SPAN_DN` DN: saturated); it carries no state;
+* ``repeat``: byte-identical to a row already in the split;
+* ``in_training`` (test split): byte-identical to a row of the training split.
+
+So every state holds ``per_class`` / ``test_per_class`` rows, no row repeats
+within a split and the test split shares no row with the training split
+(what ``tinydrive data audit`` checks). ``generate.json``'s ``dropped``
+counts the dropped frames per split, reason and state, and says why.
 
 The output directory (built in a hidden sibling ``.DIR.partial`` and renamed
 to ``DIR`` when every file is written, so ``DIR`` is complete or absent; a
@@ -19,7 +33,7 @@ partial folder left by a killed run is removed by the next run, which says so)::
       manifest.csv                      one row per file: split, state, file, car, step,
                                         time_s, exposure_ms, expert_exposure_ms,
                                         light_dn_per_ms, truth, expert, seed
-      generate.json                     the configuration and the counts
+      generate.json                     the configuration, the counts and the dropped frames
 
 The same configuration and seed give byte-identical files.
 """
@@ -39,13 +53,14 @@ import numpy as np
 from tinydrive import __version__
 from tinydrive.data.dataset import Dataset, Split
 from tinydrive.data.published import DEFAULT_TRAIN_SETS, published_set, published_sets_available
-from tinydrive.data.lut import apply_published_lut
-from tinydrive.data.writer import write_dataset
+from tinydrive.data.lut import LUT_CONSTANT_COLUMNS, apply_published_lut
+from tinydrive.data.reader import decode_line
+from tinydrive.data.writer import encode_line, write_dataset
 from tinydrive.errors import ConfigError, SimError
 from tinydrive.loop.drive import DriveConfig, ExpertDrive
 from tinydrive.sim.track import PIECE_STATES, circuit_by_name
 from tinydrive.sim.world import MAX_CARS, VectorWorld, WorldConfig
-from tinydrive.states import NUM_STATES, STATES
+from tinydrive.states import LINE_WIDTH, NUM_STATES, STATES
 from tinydrive.storage import require_new_output, staged_directory, write_atomic, write_json
 from tinydrive.paths import data_dir
 from tinydrive.validate import check_int, check_seed
@@ -120,39 +135,134 @@ def check_circuit_states(config: GenerateConfig) -> None:
                        f"{' / '.join(pieces)} piece(s)")
 
 
+# A frame is degenerate when its stored line carries no state: no contrast, or no light. The two ends of
+# the sensor's range differ: at 255 the clip removes even the noise, so a saturated line is flat; black
+# sits on the 2 DN offset with about 1 DN of noise, so a black line keeps a few DN of span but no bright
+# pixel. Both thresholds were chosen on simulated lines driven like a training split (64 cars, stride 4,
+# seed 100, stored through the lookup table and JPEG), never on published data:
+#
+# * FLAT_SPAN_DN: 48,000 lines per exposure. At 2.0 ms 1,132 Crossing lines are exactly 255 (every pixel
+#   clipped) and 181 more span 1-5 DN (every pixel >= 250: clipped but for a few border pixels the JPEG
+#   smooths to within a few DN of 255); from 6 DN on the counts run on evenly into lines whose vignetted
+#   borders show. At 1.0 ms, where nothing clips, no line spans less than 13 DN, and at 1.0, 1.5 and 2.0 ms
+#   no line of a state other than Crossing less than 56 DN. 5 DN takes the clipped lines, keeps every line
+#   that shows some of the scene.
+# * BLACK_MAX_DN: 12,800 lines per exposure. At 0.01-0.03 ms (white gives 1-3 DN of signal) the brightest
+#   pixel of a line is 4-12 DN, offset and noise only; at 0.2 ms, where the white track shows at ~20 DN
+#   against its ~2 DN edge lines, it is 16-39 DN. 15 DN lies between.
+#: A stored line whose pixels span at most this many DN (max - min) is flat: saturated (or black at 0).
+FLAT_SPAN_DN = 5
+#: A stored line whose brightest pixel is at most this many DN is black: the sensor's offset and noise.
+BLACK_MAX_DN = 15
+#: The columns that decide: the pixels the lookup table does not hold at 255 (column 0 is no pixel).
+JUDGED_COLUMNS = np.array([c for c in range(LINE_WIDTH) if c not in LUT_CONSTANT_COLUMNS])
+#: Why a frame is dropped (the keys of ``generate.json``'s ``dropped``), and what it means.
+DROP_REASONS = {
+    "black": f"the stored line's brightest pixel is at most {BLACK_MAX_DN} DN: no light, only the sensor's "
+             "offset and noise",
+    "flat": f"the stored line's pixels span at most {FLAT_SPAN_DN} DN: saturated (clipped at 255), no contrast",
+    "repeat": "the stored line is byte-identical to one already in the split",
+    "in_training": "the stored line (test split) is byte-identical to one in the training split",
+}
+
+
+def stored_rows(lines: np.ndarray) -> np.ndarray:
+    """Return the rows the reader reads back from ``lines`` (N, 143) written as a set's files (uint8).
+
+    Each line goes through the JPEG round trip of :func:`~tinydrive.data.writer.encode_line` and
+    :func:`~tinydrive.data.reader.decode_line`, so two lines that differ only in what the JPEG
+    rounds away give the same row, as they would in the set.
+    """
+    lines = np.asarray(lines, np.uint8)
+    if not len(lines):
+        return np.zeros((0, LINE_WIDTH), np.uint8)
+    return np.stack([decode_line(encode_line(line)) for line in lines])
+
+
+def degenerate_rows(rows: np.ndarray) -> list[str | None]:
+    """Return, per stored row (N, 143), why it carries no state (``"black"``, ``"flat"``) or None.
+
+    See :data:`BLACK_MAX_DN` and :data:`FLAT_SPAN_DN` (and the comment above them for how they were chosen).
+    """
+    pixels = np.asarray(rows)[:, JUDGED_COLUMNS].astype(np.int16)
+    brightest = pixels.max(axis=1)
+    black = brightest <= BLACK_MAX_DN
+    flat = brightest - pixels.min(axis=1) <= FLAT_SPAN_DN
+    return ["black" if b else "flat" if f else None for b, f in zip(black, flat)]
+
+
 @dataclass
 class GeneratedSplit:
-    """The frames collected for one split, in file order."""
+    """The frames collected for one split, in file order.
+
+    Attributes:
+        lines: the lines as written (through the lookup table unless ``published_lut`` is off).
+        states: their state folders.
+        columns: the manifest's columns.
+        rows: the stored rows (what the reader reads back), as bytes, for the next split to avoid.
+        dropped: frames dropped per reason (:data:`DROP_REASONS`), counted per state.
+    """
 
     lines: np.ndarray
     states: np.ndarray
     columns: dict[str, np.ndarray]
+    rows: set[bytes] = field(default_factory=set)
+    dropped: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def dropped_json(self) -> dict[str, dict[str, int]]:
+        """Return the dropped frames as ``{reason: {state: count}}`` (states with none left out)."""
+        return {reason: {STATES[i]: int(n) for i, n in enumerate(counts) if n}
+                for reason, counts in self.dropped.items()}
 
 
-def collect(config: GenerateConfig, split: str, seed: int, quota: int, progress=None) -> GeneratedSplit:
-    """Drive one fleet until every state has ``quota`` frames; return them in file order.
+def collect(config: GenerateConfig, split: str, seed: int, quota: int, progress=None,
+            training_rows: set[bytes] | None = None) -> GeneratedSplit:
+    """Drive one fleet until every state has ``quota`` kept frames; return them in file order.
+
+    A frame whose stored row is degenerate, repeats a kept row, or is one of
+    ``training_rows`` (the training split's, when collecting the test split)
+    is dropped and counted, and does not count towards its state's quota.
 
     Raises:
         SimError: some state did not reach its quota within ``max_steps``
-            frames per car (the circuit may lack it); names the states and counts.
+            frames per car (the circuit may lack it, or its lines were dropped);
+            names the states, the counts and the dropped frames.
     """
     world = VectorWorld(config.cars, replace(config.world, student_exposure_ms=config.exposure_ms), seed=seed)
     drive = ExpertDrive(world, config.drive)
     step = drive.reset()
     counts = np.zeros(NUM_STATES, dtype=np.int64)
+    reasons = [r for r in DROP_REASONS if r != "in_training" or training_rows is not None]
+    dropped = {reason: np.zeros(NUM_STATES, dtype=np.int64) for reason in reasons}
+    training_rows = training_rows or set()
+    rows: set[bytes] = set()
     kept: list[dict[str, np.ndarray]] = []
     for t in range(config.max_steps):
         if t % config.stride == 0:
             f = step.frame
             label = f.truth if config.label == "truth" else step.expert_state
-            take = np.zeros(config.cars, dtype=bool)
-            for car in range(config.cars):  # in car order, so the quota cut is deterministic
-                if counts[label[car]] < quota:
-                    counts[label[car]] += 1
-                    take[car] = True
+            wanted = np.flatnonzero(counts[label] < quota)  # only these can be kept: judge only their rows
+            lines = f.student[wanted]
+            if config.published_lut:
+                lines = apply_published_lut(lines)
+            stored = stored_rows(lines)
+            faults = degenerate_rows(stored)
+            take = np.zeros(wanted.size, dtype=bool)
+            for k, car in enumerate(wanted):  # in car order, so the quota cut is deterministic
+                state = label[car]
+                if counts[state] >= quota:
+                    continue
+                row = stored[k].tobytes()
+                reason = faults[k] or ("repeat" if row in rows else "in_training" if row in training_rows else None)
+                if reason is not None:
+                    dropped[reason][state] += 1
+                    continue
+                rows.add(row)
+                counts[state] += 1
+                take[k] = True
             if np.any(take):
-                idx = np.flatnonzero(take)
-                kept.append({"line": f.student[idx], "state": label[idx], "car": idx,
+                idx = wanted[take]
+                kept.append({"line": lines[take], "state": label[idx], "car": idx,
                              "step": np.full(idx.size, t), "time_s": np.full(idx.size, f.time_s),
                              "exposure_ms": f.student_exposure_ms[idx],
                              "expert_exposure_ms": f.expert_exposure_ms[idx],
@@ -165,17 +275,18 @@ def collect(config: GenerateConfig, split: str, seed: int, quota: int, progress=
         step = drive.step()
     if not np.all(counts >= quota):
         short = ", ".join(f"{STATES[i]} {counts[i]}/{quota}" for i in range(NUM_STATES) if counts[i] < quota)
+        lost = ", ".join(f"{int(n.sum())} {reason}" for reason, n in dropped.items() if n.sum())
         raise SimError(f"{split}: after {config.max_steps} frames per car some states are short of their quota "
-                       f"({short}); does the circuit {config.world.circuit!r} contain them? raise max_steps or "
-                       f"cars")
+                       f"({short}; frames dropped: {lost or 'none'}); does the circuit {config.world.circuit!r} "
+                       f"contain them, and does the exposure {config.exposure_ms} ms leave their lines "
+                       f"any contrast? raise max_steps or cars")
     cols = {k: np.concatenate([b[k] for b in kept]) for k in kept[0]}
     # file order: by state, then car, then time: each car's visit is one continuous run
     order = np.lexsort((cols["step"], cols["car"], cols["state"]))
     cols = {k: v[order] for k, v in cols.items()}
     lines = cols.pop("line")
-    if config.published_lut:
-        lines = apply_published_lut(lines)
-    return GeneratedSplit(lines=lines, states=cols["state"].astype(np.int64), columns=cols)
+    return GeneratedSplit(lines=lines, states=cols["state"].astype(np.int64), columns=cols, rows=rows,
+                          dropped=dropped)
 
 
 def generate(config: GenerateConfig, out: str | Path, progress=None) -> dict:
@@ -200,7 +311,9 @@ def _generate_into(config: GenerateConfig, name: str, folder: Path, progress) ->
     for split_name, ss in zip(_SPLITS, seeds):
         if quotas[split_name] == 0:
             continue
-        g = collect(config, split_name, int(ss.generate_state(1)[0]), quotas[split_name], progress)
+        training = generated.get("training")
+        g = collect(config, split_name, int(ss.generate_state(1)[0]), quotas[split_name], progress,
+                    training_rows=training.rows if training is not None else None)
         generated[split_name] = g
         frames = np.zeros(len(g.states), dtype=np.int64)
         for state in range(NUM_STATES):  # file numbers count up within each state folder
@@ -212,7 +325,10 @@ def _generate_into(config: GenerateConfig, name: str, folder: Path, progress) ->
                "counts": {n: s.counts() for n, s in splits.items()},
                "expert_agreement": {n: float(np.mean(generated[n].columns["truth"] == generated[n].columns["expert"]))
                                     for n in splits},
-               "files": int(sum(len(s) for s in splits.values()))}
+               "files": int(sum(len(s) for s in splits.values())),
+               "dropped": {"why": {reason: text for reason, text in DROP_REASONS.items()
+                                   if any(reason in generated[n].dropped for n in splits)},
+                           **{n: generated[n].dropped_json() for n in splits}}}
     paths = write_dataset(Dataset(name=name, splits=splits), folder, keep_names=False)
     rows = io.StringIO()
     writer = csv.writer(rows, lineterminator="\n")
