@@ -63,6 +63,16 @@ def test_a_saturating_set_holds_no_repeated_row_no_test_row_from_training_and_fu
     assert set(meta["dropped"]["why"]) == {"black", "flat", "repeat", "in_training"}
 
 
+def test_a_set_with_dropped_frames_is_byte_identical_for_the_same_seed(tmp_path):
+    def digest(root):
+        return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+    first = generate(SATURATING, tmp_path / "a" / "Dset-2.0")
+    generate(SATURATING, tmp_path / "b" / "Dset-2.0")
+    assert sum(first["dropped"]["training"]["flat"].values()) > 0  # the drops happened, and happened alike
+    assert digest(tmp_path / "a" / "Dset-2.0") == digest(tmp_path / "b" / "Dset-2.0")
+
+
 def test_repeats_are_judged_on_the_stored_rows_even_with_the_contrast_rule_off(tmp_path, monkeypatch):
     # keep saturated lines: only repeats are dropped (raising=False: on code without the rules, the audit judges)
     monkeypatch.setattr(record, "FLAT_SPAN_DN", -1, raising=False)
@@ -113,7 +123,7 @@ def test_the_generator_drops_exactly_the_frames_it_counts_and_fills_every_quota(
     x_rounded[40] += 1  # one pixel 1 DN up: a different raw line the JPEG rounds to the same stored row
     assert not np.array_equal(x, x_rounded) and np.array_equal(_stored(x), _stored(x_rounded))
     saturated = np.full(143, 200, np.uint8)  # raw 200: 255 after the table
-    black = (2 + np.arange(143) % 7).astype(np.uint8)  # 2-8 DN: too much span to be flat, but no light
+    black = (2 + np.arange(143) // 8 % 2 * 11).astype(np.uint8)  # 2 and 13 DN: too much span to be flat, no light
 
     def training(t):  # Crossing (car 0): saturated, x, x again after the JPEG, then a new line
         lines = np.stack([_contrasty(k, t) for k in range(NUM_STATES)])
@@ -162,3 +172,16 @@ def test_cli_generate_says_what_it_dropped(tmp_path):
     dropped = json.loads((out / "generate.json").read_text())["dropped"]
     n = sum(dropped["training"]["flat"].values())
     assert n > 0 and f"training 0 black, {n} flat, 0 repeat" in result.output
+
+
+@pytest.mark.slow
+def test_the_demos_simulated_sets_audit_with_no_repeated_row_and_no_test_row_from_training(tmp_path):
+    """Issue 19: the demo's audit of its simulated Dset-2.0 showed 757 repeated rows and 174 leaked test rows."""
+    from tinydrive.loop.imitation import ImitationLoop
+
+    sets = ImitationLoop(tmp_path / "loop", progress=False)._sets()  # the sets `tinydrive demo` generates
+    report = audit(sorted(set(sets.values())))
+    for d in report.datasets:
+        assert [x["rows"] for x in d.duplicates_within] == [0, 0], (d.name, d.duplicates_within)
+        assert [x["rows"] for x in d.duplicates_across] == [0], (d.name, d.duplicates_across)
+    assert report.across_datasets == [] and report.ok

@@ -14,7 +14,7 @@ dropped, without counting towards its state's quota, when that row is
 
 * ``black`` or ``flat`` (degenerate, :func:`degenerate_rows`): no light (its
   brightest pixel at most :data:`BLACK_MAX_DN` DN) or no contrast (its pixels
-  span at most :data:`FLAT_SPAN_DN` DN: saturated); it carries no state;
+  span at most :data:`FLAT_SPAN_DN` DN, within the noise: saturated); it carries no state;
 * ``repeat``: byte-identical to a row already in the split;
 * ``in_training`` (test split): byte-identical to a row of the training split.
 
@@ -136,22 +136,24 @@ def check_circuit_states(config: GenerateConfig) -> None:
 
 
 # A frame is degenerate when its stored line carries no state: no contrast, or no light. The two ends of
-# the sensor's range differ: at 255 the clip removes even the noise, so a saturated line is flat; black
-# sits on the 2 DN offset with about 1 DN of noise, so a black line keeps a few DN of span but no bright
-# pixel. Both thresholds were chosen on simulated lines driven like a training split (64 cars, stride 4,
-# seed 100, stored through the lookup table and JPEG), never on published data:
+# the sensor's range differ: at 255 the clip removes the noise, so a saturated line is flat; black sits on
+# the 2 DN offset with about 1 DN of noise, so a black line keeps a few DN of span but no bright pixel.
+# Both thresholds were chosen on simulated lines (the default world, seed 100, 64 cars driven by the expert,
+# every 4th frame, stored through the lookup table and JPEG), never on published data:
 #
-# * FLAT_SPAN_DN: 48,000 lines per exposure. At 2.0 ms 1,132 Crossing lines are exactly 255 (every pixel
-#   clipped) and 181 more span 1-5 DN (every pixel >= 250: clipped but for a few border pixels the JPEG
-#   smooths to within a few DN of 255); from 6 DN on the counts run on evenly into lines whose vignetted
-#   borders show. At 1.0 ms, where nothing clips, no line spans less than 13 DN, and at 1.0, 1.5 and 2.0 ms
-#   no line of a state other than Crossing less than 56 DN. 5 DN takes the clipped lines, keeps every line
-#   that shows some of the scene.
-# * BLACK_MAX_DN: 12,800 lines per exposure. At 0.01-0.03 ms (white gives 1-3 DN of signal) the brightest
-#   pixel of a line is 4-12 DN, offset and noise only; at 0.2 ms, where the white track shows at ~20 DN
-#   against its ~2 DN edge lines, it is 16-39 DN. 15 DN lies between.
-#: A stored line whose pixels span at most this many DN (max - min) is flat: saturated (or black at 0).
-FLAT_SPAN_DN = 5
+# * FLAT_SPAN_DN. Noise alone spreads a uniform surface over a median 5-9.5 DN (white-target lines minus
+#   each car's mean line, 0.1-1.3 ms). Of 48,000 training-like lines at 2.0 ms, 1,132 (Crossing) are
+#   exactly 255, every pixel clipped, and 320 more span 1-10 DN: clipped but for a few pixels a few DN
+#   under 255, which the JPEG turns into a handful of rows that recur byte-identical across sessions and
+#   sets (the repeats seen at 6-9 DN had 4-6 such pixels). At 1.0 ms, where nothing clips, no line spans
+#   less than 13 DN; at 1.0, 1.5 and 2.0 ms (48,000 lines each) one line of a state other than Crossing
+#   spans less than 41 DN (a RightTurn at 2.0 ms, 12 DN: a faint floor patch at the border). 10 DN takes
+#   what is within the noise of a clipped line and keeps every line that shows something of the scene.
+# * BLACK_MAX_DN. Of 12,800 lines at 0.01-0.03 ms (white gives 1-3 DN of signal) the brightest pixel is
+#   4-12 DN, offset and noise only; at 0.2 ms, where the white track shows at ~20 DN against its ~2 DN
+#   edge lines, it is 16-39 DN. 15 DN lies between.
+#: A stored line whose pixels span at most this many DN (max - min) is flat: saturated, or within the noise.
+FLAT_SPAN_DN = 10
 #: A stored line whose brightest pixel is at most this many DN is black: the sensor's offset and noise.
 BLACK_MAX_DN = 15
 #: The columns that decide: the pixels the lookup table does not hold at 255 (column 0 is no pixel).
@@ -160,7 +162,8 @@ JUDGED_COLUMNS = np.array([c for c in range(LINE_WIDTH) if c not in LUT_CONSTANT
 DROP_REASONS = {
     "black": f"the stored line's brightest pixel is at most {BLACK_MAX_DN} DN: no light, only the sensor's "
              "offset and noise",
-    "flat": f"the stored line's pixels span at most {FLAT_SPAN_DN} DN: saturated (clipped at 255), no contrast",
+    "flat": f"the stored line's pixels span at most {FLAT_SPAN_DN} DN, within the sensor's noise: saturated "
+            "(clipped at 255) or otherwise without contrast",
     "repeat": "the stored line is byte-identical to one already in the split",
     "in_training": "the stored line (test split) is byte-identical to one in the training split",
 }
