@@ -139,7 +139,11 @@ CASES = {
         ("tflite", tensor("layers.4.bias", lambda b: np.full_like(b, INT32_MAX)),
          "layer 4 (dense): bias[0] 2147483647, expected a bias that keeps the int32 accumulator in range"),
     "act_min above act_max": ("tflite", header(2, act_min=100, act_max=-100),
-                              "layer 2 (conv): act_min 100, expected at most act_max (-100)"),
+                              "layer 2 (conv): act_min 100, expected "),
+    "a clamp that is not the layer's ReLU (the .tflite would clamp at the zero point, the engine at 0)":
+        ("tflite", header(0, act_min=0), ("layer 0 (conv): act_min 0, expected ", " (relu true, out_zero ")),
+    "an act_max below 127 (the .tflite and ONNX would not clamp there)":
+        ("tflite", header(2, act_max=0), "layer 2 (conv): act_max 0, expected 127"),
     "a zero point that is not the previous layer's":
         ("tflite", lambda t, s: s["layers"][4].update(in_zero=(s["layers"][3]["out_zero"] + 129) % 256 - 128),
          ("layer 4 (dense): in_zero ", ", expected ", " (layer 3's output zero point)")),

@@ -43,7 +43,8 @@ import sys
 sys.path.insert(0, sys.argv[2])
 from tinydrive.loop.imitation import ImitationLoop
 from test_loop_resume import CONFIG, SCHEDULE
-ImitationLoop(sys.argv[1], CONFIG, SCHEDULE, resume=sys.argv[3] == "resume", progress=False).run()
+ImitationLoop(sys.argv[1], CONFIG, SCHEDULE, resume=sys.argv[3] == "resume", progress=False,
+              on_stage=lambda text: print(text, flush=True)).run()
 """
 HERE = os.path.dirname(__file__)
 
@@ -98,8 +99,17 @@ def _epochs_done(run_json: Path) -> int:
 
 def _start(out: Path) -> subprocess.Popen:
     mode = "resume" if (out / "loop.json").is_file() else "new"
-    return subprocess.Popen([sys.executable, "-c", DRIVER, str(out), HERE, mode], stdout=subprocess.DEVNULL,
+    return subprocess.Popen([sys.executable, "-c", DRIVER, str(out), HERE, mode], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
+
+
+def _said(proc: subprocess.Popen) -> list[str]:
+    """The lines the loop prints as it goes (its stages), collected by a thread as they come."""
+    import threading
+
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
+    return lines
 
 
 @pytest.fixture(scope="module")
@@ -131,21 +141,19 @@ def test_a_loop_killed_at_many_points_resumes_to_the_uninterrupted_samples_weigh
     plans.append(("training a", lambda: _epochs_done(point["a"] / "vnn1" / "run.json") >= 10, 0.0))
     for k in sorted(rng.integers(TARGETS["a"] + 100, TARGETS["b"], 3)):
         plans.append((f"collecting b: {k} samples committed", lambda k=k: _count(out) >= k, 0.0))
-    plans.append(("driving b's session again, nothing new committed", None, None))
+    # at once when a resumed run starts collecting b: it is loading its student and driving b's session again
+    plans.append(("driving b's session again, nothing new committed",
+                  lambda lines: any(line.startswith("b: collecting to") for line in list(lines)), 0.0))
     plans.append(("training b", lambda: _epochs_done(point["b"] / "vnn1" / "run.json") >= 10, 0.0))
     plans.append(("quantizing and evaluating b", lambda: (point["b"] / "vnn1-int8" / "quant.json").is_file(), 0.0))
     killed_at: list[tuple[str, int]] = []
-    first_commit_s = None  # how long the last resume took to commit its first new batch
     for what, condition, wait_s in plans:
-        if condition is None:  # before the first new batch: while the session is driven again
-            assert first_commit_s is not None
-            condition, wait_s = (lambda: True), rng.uniform(0.7, 0.95) * first_commit_s
-        before, started = _count(out), time.perf_counter()
+        before = _count(out)
         proc = _start(out)
+        lines = _said(proc)
+        holds = (lambda c=condition: c(lines)) if what.startswith("driving") else condition
         deadline = time.time() + 600
-        while proc.poll() is None and not condition() and time.time() < deadline:
-            if first_commit_s is None and before and _count(out) > before:
-                first_commit_s = time.perf_counter() - started
+        while proc.poll() is None and not holds() and time.time() < deadline:
             time.sleep(0.002)
         if proc.poll() is None:
             time.sleep(wait_s)
@@ -156,12 +164,14 @@ def test_a_loop_killed_at_many_points_resumes_to_the_uninterrupted_samples_weigh
             killed_at.append((what, len(rows)))
             # what is committed is the uninterrupted run's beginning, every column of every row
             assert rows == expected[:len(rows)], what
+            if what.startswith("driving"):
+                assert len(rows) == before, "the kill came after the resumed session's first new batch"
         else:
             assert proc.returncode == 0, proc.stderr.read()
     proc = _start(out)
     assert proc.wait(timeout=900) == 0, proc.stderr.read()
     print("killed at (what, samples committed):", killed_at)
-    assert len(killed_at) >= len(plans) - 2, killed_at
+    assert [what for what, _ in killed_at] == [what for what, _, _ in plans], killed_at  # every kill landed
     assert any(TARGETS["a"] + 100 <= n < TARGETS["b"] for _, n in killed_at), killed_at  # hundreds, mid-session
     assert _rows(out) == expected
     got, want = _tensors(out), _tensors(reference)
@@ -188,17 +198,24 @@ def test_a_damaged_collection_position_or_samples_without_one_are_refused_naming
                                        r"\(expected counts of 0 or more\)"):
         with SampleStore(out / "samples.sqlite") as store:
             store.position("b")
-    # a run of an older tinydrive, killed while collecting b: its samples, no position
-    db.execute("DELETE FROM collection WHERE phase = 'b'")
+    # a run of an older tinydrive (no positions), killed after b's collection, while b trained: it resumes
+    db.execute("DELETE FROM collection")
     db.commit()
-    db.close()
     manifest = json.loads((out / "loop.json").read_text())
     manifest["points"][-1]["status"] = "running"
     (out / "loop.json").write_text(json.dumps(manifest))
-    with pytest.raises(RunError, match=r"samples\.sqlite: 280 samples of point 'b' but no record of where their "
+    ImitationLoop(out, CONFIG, SCHEDULE, resume=True, progress=False).run()
+    assert _rows(out) == _rows(reference) and read_manifest(out)["points"][-1]["status"] == "complete"
+    # the same, killed while collecting b: it cannot continue exactly, and says so
+    db.execute("DELETE FROM samples WHERE id > ?", (TARGETS["b"] - 10,))
+    db.commit()
+    db.close()
+    manifest["points"][-1]["status"] = "running"
+    (out / "loop.json").write_text(json.dumps(manifest))
+    with pytest.raises(RunError, match=r"samples\.sqlite: 270 samples of point 'b' but no record of where their "
                                        r"collection stopped"):
         ImitationLoop(out, CONFIG, SCHEDULE, resume=True, progress=False).run()
-    assert len(_rows(out)) == len(_rows(reference))  # nothing stored was touched
+    assert len(_rows(out)) == TARGETS["b"] - 10  # nothing stored was touched
 
 
 def test_a_deleted_sample_store_is_refused_on_resume_and_by_export_naming_it(reference, tmp_path, capsys):
@@ -237,8 +254,11 @@ def test_exporting_a_loop_killed_in_its_first_collection_writes_every_committed_
     assert len(exported.split("training")) == committed
 
 
-def test_a_rule_that_keeps_nothing_stops_after_its_first_session_with_its_rate(reference, tmp_path):
+def test_a_rule_that_keeps_nothing_stops_after_its_first_session_with_its_rate(reference, tmp_path, capsys,
+                                                                               monkeypatch):
     import shutil
+
+    import tinydrive.loop.rules as rules
 
     out = tmp_path / "run"
     shutil.copytree(reference, out, ignore=shutil.ignore_patterns("01-a", "02-b", "samples.sqlite*"))
@@ -247,28 +267,54 @@ def test_a_rule_that_keeps_nothing_stops_after_its_first_session_with_its_rate(r
     manifest["config"]["rule"] = "low-confidence"
     (out / "loop.json").write_text(json.dumps(manifest))
     SampleStore(out / "samples.sqlite").close()
-    never = replace(CONFIG, rule="low-confidence")
     # a margin of at most -1 int8 steps never holds: this rule keeps nothing, whatever the student
-    import tinydrive.loop.rules as rules
-
     original = rules.RULES["low-confidence"]
-    rules.RULES["low-confidence"] = lambda: original(margin_steps=-1)
-    try:
-        start = time.perf_counter()
-        with pytest.raises(CollectionError, match=r"point 'a': the rule 'low-confidence' kept 0 of [\d,]+ frames "
-                                                  r"visited in 1 session\(s\) \(rate 0\.000 %\): at this rate the "
-                                                  r"280 samples wanted are never reached, and the bound is 28,000 "
-                                                  r"\(max_visits_per_sample = 100"):
-            ImitationLoop(out, never, SCHEDULE, resume=True, progress=False).run()
-        assert time.perf_counter() - start < 120
-    finally:
-        rules.RULES["low-confidence"] = original
+    monkeypatch.setitem(rules.RULES, "low-confidence", lambda: original(margin_steps=-1))
+    start = time.perf_counter()
+    with pytest.raises(CollectionError, match=r"point 'a': the rule 'low-confidence' kept 0 of [\d,]+ frames "
+                                              r"visited in 1 session\(s\) \(rate 0\.000 %\): at this rate the "
+                                              r"280 samples wanted are never reached, and the bound is 28,000 "
+                                              r"\(max_visits_per_sample = 100"):
+        ImitationLoop(out, replace(CONFIG, rule="low-confidence"), SCHEDULE, resume=True, progress=False).run()
+    assert time.perf_counter() - start < 120
     with SampleStore(out / "samples.sqlite") as store:
         position = store.position("a")
     assert position == CollectPosition(session=1, frame=-1, visited=position.visited, off_track=position.off_track)
     assert position.visited + position.off_track == CONFIG.cars * 1500 // CONFIG.stride  # one session, no more
     manifest = read_manifest(out)
     assert manifest["points"][1]["status"] == "stopped" and "are never reached" in manifest["points"][1]["stopped"]
+    # a larger bound is taken on --resume (it changes when a collection stops, never what it keeps); at a rate of 0
+    # the collection stops again at once, without driving another session
+    code, _, err = run_cli(capsys, "loop", "--resume", out, "--max-visits-per-sample", "1000", "-q")
+    assert code == 1 and "the bound is 280,000 (max_visits_per_sample = 1000 frames per sample" in err, err
+    assert read_manifest(out)["config"]["max_visits_per_sample"] == 1000
+    with SampleStore(out / "samples.sqlite") as store:
+        assert store.position("a") == position
+
+
+def test_a_collection_resumed_mid_session_is_judged_only_where_an_uninterrupted_one_is(reference, tmp_path):
+    """Its rate is judged before a session, never from the middle of one (where a kill left it)."""
+    import shutil
+
+    out = tmp_path / "run"
+    shutil.copytree(reference, out, ignore=shutil.ignore_patterns("01-a", "02-b"))
+    expected = [r for r in _rows(reference) if r[1] == "a"]
+    cut = expected[len(expected) // 2]
+    db = sqlite3.connect(out / "samples.sqlite")
+    db.execute("DELETE FROM samples WHERE id > ?", (cut[0],))
+    db.execute("DELETE FROM collection")
+    # killed in a's first session; a visited count far past the bound: judged now, it would stop
+    db.execute("INSERT INTO collection VALUES ('a', ?)", (json.dumps(
+        {"session": 0, "frame": cut[4], "visited": 10**7, "off_track": 0, "student_frames": 0}),))
+    db.commit()
+    db.close()
+    manifest = json.loads((out / "loop.json").read_text())
+    manifest["points"] = manifest["points"][:1] + [{**manifest["points"][1], "status": "running"}]
+    for key in ("accuracy", "discovery_rate", "label_accuracy", "training_rows"):
+        manifest["points"][1].pop(key, None)
+    (out / "loop.json").write_text(json.dumps(manifest))
+    ImitationLoop(out, CONFIG, SCHEDULE, resume=True, progress=False).run()
+    assert [r for r in _rows(out) if r[1] == "a"] == expected  # the session went on to a's target
 
 
 def test_the_demos_rules_stage_reports_a_rule_that_cannot_reach_its_target_and_finishes(reference, tmp_path,
@@ -302,5 +348,5 @@ def test_the_demos_rules_stage_reports_a_rule_that_cannot_reach_its_target_and_f
     table = next(block for block in _rules_blocks(out, read_manifest(out / "loop")) if block[0] == "table")
     rows = {row[0]: row for row in table[2]}
     assert table[1] == ["rule", "a", "b", "rate", "labels"]
-    assert rows["low-confidence"][1:3] == ["stopped", "–"] and rows["low-confidence"][3] == "0.0 %"
+    assert rows["low-confidence"][1:] == ["stopped", "–", "0.0 % / –", "– / –"]
     assert all("%" in cell for cell in rows["every"][1:3])

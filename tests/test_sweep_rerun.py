@@ -100,6 +100,21 @@ def test_a_rerun_with_other_epochs_augmentation_or_test_sets_is_refused_naming_e
         assert _stored(out) == before  # neither sweep.json nor a run was touched
 
 
+def test_a_task_stores_the_epochs_it_trains_so_a_later_default_is_another_configuration(sets, tmp_path):
+    """Without --epochs a task records the fast schedule's number: a tinydrive with another default sees it."""
+    import dataclasses
+
+    from tinydrive.train.schedule import preset
+
+    out = tmp_path / "sweep"
+    run_sweep(_tasks(sets, epochs=None), _Recording(), out)
+    stored = json.loads((out / "sweep.json").read_text())["results"]
+    assert {r["task"]["epochs"] for r in stored.values()} == {preset("fast").epochs}
+    later = [dataclasses.replace(t, epochs=preset("fast").epochs + 1) for t in _tasks(sets, epochs=None)]
+    with pytest.raises(RunError, match=f"stored epochs {preset('fast').epochs}, now {preset('fast').epochs + 1}"):
+        run_sweep(later, _Recording(), out)
+
+
 def test_the_same_configuration_is_skipped_whatever_the_test_sets_order_or_the_default_epochs_spelled_out(
         sets, tmp_path):
     from tinydrive.train.schedule import preset

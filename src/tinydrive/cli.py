@@ -24,7 +24,7 @@ from tinydrive.errors import ConfigError, TinydriveError, printable
 from tinydrive.loop.generate import LABELS
 from tinydrive.loop.drive import DRIVERS
 from tinydrive.loop.replay import REPLAY_BASES
-from tinydrive.loop.rules import RULES
+from tinydrive.loop.rules import MAX_VISITS_PER_SAMPLE, RULES
 from tinydrive.targets.firmware import BACKENDS as TARGET_BACKENDS
 from tinydrive.nets.models import MODEL_NAMES
 from tinydrive.quant.model import SCHEMES
@@ -562,9 +562,11 @@ def loop_run(
                                       "collection (decays as its powers)."),
     rehearsal: int = typer.Option(0, "--rehearsal", help="Keep a class-balanced buffer of N simulated Dset-2.0/1.5 "
                                   "training samples in every retraining after a collection (0: none)."),
-    max_visits_per_sample: int = typer.Option(100, "--max-visits-per-sample", help="A collection stops (before its "
-                                              "next session) once its rate so far says it needs more frames visited "
-                                              "than this per sample it wants."),
+    max_visits_per_sample: Optional[int] = typer.Option(None, "--max-visits-per-sample", help="A collection stops "
+                                                        "(before its next session) once its rate so far says it "
+                                                        "needs more frames visited than this per sample it wants "
+                                                        f"(default {MAX_VISITS_PER_SAMPLE}; "
+                                                        "with --resume: raise it to continue a stopped collection)."),
     schedule: Optional[Path] = typer.Option(None, "--schedule", help="A loop schedule (.yaml/.json) replacing the "
                                             "default scenario."),
     data: Optional[list[Path]] = typer.Option(None, "--data", "-d", help="Published sets whose test splits are "
@@ -575,6 +577,8 @@ def loop_run(
     """Run the closed imitation loop (the paper's Fig. 3A) into a run directory."""
     if ctx.invoked_subcommand is not None:
         return
+    from dataclasses import replace
+
     from tinydrive.loop.imitation import ImitationLoop, LoopConfig, read_manifest
     from tinydrive.loop.schedule import LoopSchedule, load_schedule, schedule_from_json
     from tinydrive.storage import check_output_path
@@ -585,13 +589,16 @@ def loop_run(
     if resume is not None:
         manifest = read_manifest(folder)
         config = LoopConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in manifest["config"].items()})
+        if max_visits_per_sample is not None:
+            config = replace(config, max_visits_per_sample=max_visits_per_sample)
         plan = schedule_from_json(manifest["schedule"], str(folder / "loop.json"))
         paths = [Path(p) for p in manifest.get("data", [])]
     else:
         config = LoopConfig(models=_parse_models(models), deployed=deploy.value, seeds=_parse_seeds(seeds),
                             augment=not no_augment, epochs=epochs, cars=cars, rule=rule.value, driver=driver.value,
                             dagger_beta=dagger_beta, rehearsal=rehearsal, seed=seed,
-                            max_visits_per_sample=max_visits_per_sample)
+                            **({} if max_visits_per_sample is None else
+                               {"max_visits_per_sample": max_visits_per_sample}))
         plan = load_schedule(schedule) if schedule else LoopSchedule()
         paths = list(data or [])
     start = time.perf_counter()
@@ -697,7 +704,7 @@ def loop_export(
         raise ConfigError(f"--phase {phase!r}: expected one of the run's points ({', '.join(names)})")
     upto = names if phase is None else names[:names.index(phase) + 1]
     require_new_output(out)
-    with SampleStore(Path(run_dir) / SAMPLES, create=False) as store:
+    with SampleStore(Path(run_dir) / SAMPLES, readonly=True) as store:
         store.check()
         counts = store.counts()
         dataset = store.dataset(upto, name=out.name)

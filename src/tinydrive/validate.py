@@ -14,6 +14,7 @@ deeper than :data:`MAX_NESTING`, and YAML whose aliases would expand it past
 from __future__ import annotations
 
 import json
+import math
 import re
 from typing import Any
 
@@ -41,6 +42,18 @@ def check_seed(value: Any, name: str = "seed", error: type[TinydriveError] = Con
     return int(value)
 
 
+def finite_number(value: Any, low: float | None = None, high: float | None = None) -> bool:
+    """Whether ``value`` is a finite int or float (not a bool) within ``[low, high]`` (each bound optional)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        if not math.isfinite(value):
+            return False
+    except OverflowError:  # an int too large for a float
+        return False
+    return (low is None or value >= low) and (high is None or value <= high)
+
+
 #: What tinydrive writes and reads is nested a few levels (a loop.json's accuracy tables: 7). Python's parsers
 #: recurse once per level and fail near 1,000 (a RecursionError), so a deeper document is refused before.
 MAX_NESTING = 64
@@ -51,26 +64,33 @@ MAX_NESTING = 64
 #: (1 MB, MAX_CIRCUIT_FILE_BYTES) holds without aliases (``[0,0,...]``: two bytes a value).
 MAX_YAML_VALUES = 1_000_000
 
-_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"', re.S)
-_NOT_BRACKET = re.compile(r"[^\[\]{}]+")
-
-
 class _Refused(Exception):
     """A YAML document refused by a bound (its message says which, and where)."""
 
 
 def json_nesting(text: str | bytes) -> int:
-    """Return how deep the arrays and objects of JSON ``text`` nest (0 for a bare value), without parsing it."""
+    """Return how deep the arrays and objects of JSON ``text`` nest (0 for a bare value), without parsing it.
+
+    One linear pass (numpy over the bytes): a bracket counts unless it lies inside a string, a string
+    running from an unescaped quote to the next (a quote is escaped by an odd run of backslashes).
+    """
     import numpy as np
 
-    if isinstance(text, bytes):
-        text = text.decode("utf-8", "replace")
-    brackets = _NOT_BRACKET.sub("", _JSON_STRING.sub("", text))
-    if not brackets:
+    data = np.frombuffer(text.encode("utf-8", "surrogatepass") if isinstance(text, str) else bytes(text), np.uint8)
+    if data.size == 0:
         return 0
-    codes = np.frombuffer(brackets.encode("ascii"), np.uint8)
-    steps = np.where((codes == ord("[")) | (codes == ord("{")), 1, -1).astype(np.int32)
-    return int(np.cumsum(steps).max())
+    index = np.arange(data.size)
+    backslash = data == ord("\\")
+    # the last position at or before i that is not a backslash: i - that = the run of backslashes ending at i
+    last_other = np.maximum.accumulate(np.where(backslash, -1, index))
+    run_before = np.zeros(data.size, np.int64)
+    run_before[1:] = index[:-1] - last_other[:-1]
+    quote = (data == ord('"')) & (run_before % 2 == 0)
+    inside = (np.cumsum(quote) - quote) % 2 == 1  # after an odd number of quotes: within a string
+    opening = ((data == ord("[")) | (data == ord("{"))) & ~inside
+    closing = ((data == ord("]")) | (data == ord("}"))) & ~inside
+    steps = opening.astype(np.int32) - closing.astype(np.int32)
+    return max(0, int(np.cumsum(steps).max()))
 
 
 def parse_json(text: str | bytes, where: str, error: type[TinydriveError]) -> Any:
@@ -235,9 +255,7 @@ class Fields:
     def number(self, key: str, low: float | None = None, high: float | None = None, default: Any = _MISSING) -> float:
         """Return a finite number field within ``[low, high]``."""
         value = self.get(key, default)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value \
-                or value in (float("inf"), float("-inf")) or (low is not None and value < low) \
-                or (high is not None and value > high):
+        if not finite_number(value, low, high):
             raise self.fail(key, value, "a finite number" + _bounds(low, high))
         return float(value)
 

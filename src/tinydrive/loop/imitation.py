@@ -58,7 +58,7 @@ from tinydrive.deploy.host import int8_predictor
 from tinydrive.errors import CollectionError, ConfigError, RunError, TinydriveError, printable
 from tinydrive.loop.drive import DRIVERS, ExpertDrive, FleetDrive
 from tinydrive.loop.generate import GenerateConfig, generate
-from tinydrive.loop.rules import keep_rule, int8_margin
+from tinydrive.loop.rules import MAX_VISITS_PER_SAMPLE, keep_rule, int8_margin
 from tinydrive.loop.schedule import POINT_KINDS, LoopSchedule, Point, schedule_from_json
 from tinydrive.loop.store import CollectPosition, SampleBatch, SampleStore
 from tinydrive.nets.models import MODEL_NAMES, architecture
@@ -70,7 +70,7 @@ from tinydrive.sim.world import VectorWorld
 from tinydrive.storage import claim_folder, read_format_json, write_json
 from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, load_run
 from tinydrive.train.evaluate import seed_summary
-from tinydrive.validate import Fields, check_int, check_seed
+from tinydrive.validate import Fields, check_int, check_seed, finite_number
 
 log = logging.getLogger("tinydrive")
 
@@ -79,6 +79,8 @@ LOOP_JSON = "loop.json"
 SAMPLES = "samples.sqlite"
 #: Fleet steps between new sessions during a collection (fresh cars, light and sensors).
 SESSION_STEPS = 1500
+#: The LoopConfig fields that bound a collection (when it gives up), which ``--resume`` may change.
+STOP_BOUNDS = ("max_collect_steps", "max_visits_per_sample")
 #: A collection may always look at this many frames before its rate is judged (one session of 16 cars,
 #: stride 4, so that a small fleet's first session is never cut short).
 MIN_VISITS_BOUND = 6000
@@ -111,8 +113,9 @@ class LoopConfig:
         seed: every session's seed derives from it.
         max_collect_steps: fleet steps a collection may take before it gives up.
         max_visits_per_sample: the frames a collection may look at per sample it wants; it gives
-            up (before its next session) once its rate so far says it needs more. The rules' rates
-            in docs/loop.md are 10-99 %, that is 1-10 frames per sample: 100 allows a rate of 1 %.
+            up (before its next session) once its rate so far says it needs more
+            (:data:`tinydrive.loop.rules.MAX_VISITS_PER_SAMPLE`). ``--resume`` may change it and
+            ``max_collect_steps``: they decide when a collection stops, not what it keeps.
     """
 
     models: tuple[str, ...] = MODEL_NAMES
@@ -130,7 +133,7 @@ class LoopConfig:
     test_per_class: int = 300
     seed: int = 0
     max_collect_steps: int = 200_000
-    max_visits_per_sample: int = 100
+    max_visits_per_sample: int = MAX_VISITS_PER_SAMPLE
 
     def __post_init__(self) -> None:
         for name in self.models:
@@ -208,6 +211,9 @@ class ImitationLoop:
             stored = manifest.get("config")
             if isinstance(stored, dict):
                 manifest["config"] = {**{k: defaults[k] for k in defaults if k not in stored}, **stored}
+                # the bounds on a collection decide only when it gives up, never which samples it keeps: a
+                # resume may raise them (a stopped collection then goes on where it stood)
+                manifest["config"].update({k: mine["config"][k] for k in STOP_BOUNDS})
             differences = [key for key in mine if manifest.get(key) != mine[key]]
             if differences:
                 detail = "; ".join(self._difference(key, manifest.get(key), mine[key]) for key in differences)
@@ -340,6 +346,8 @@ class ImitationLoop:
         record["driver"], record["beta"] = cfg.driver, beta
         mine = store.count([point.name])
         position = store.position(point.name)
+        if position is None and mine and store.count() >= target:
+            return  # collected to the end by an older tinydrive (no position kept): nothing left to do
         if position is None:
             if mine:
                 raise RunError(f"{printable(str(store.path))}: {mine} samples of point {point.name!r} but no "
@@ -361,8 +369,9 @@ class ImitationLoop:
             update = bar or (lambda *args: None)
             update(point.name, stored, target)
             while stored < target:
-                self._check_rate(point, position, stored - (target - wanted), wanted, bound)
-                if position.session * SESSION_STEPS >= cfg.max_collect_steps:
+                if position.frame < 0:  # judged where an uninterrupted run judges it: before a session
+                    self._check_rate(point, position, stored - (target - wanted), wanted, bound)
+                if position.frame < 0 and position.session * SESSION_STEPS >= cfg.max_collect_steps:
                     raise CollectionError(f"point {point.name!r}: {stored} of {target} samples after "
                                           f"{position.session * SESSION_STEPS} fleet steps, the bound "
                                           f"(max_collect_steps = {cfg.max_collect_steps})")
@@ -435,7 +444,8 @@ class ImitationLoop:
             f"visited in {position.sessions} session(s) (rate {100 * rate:.3f} %): at this rate the {wanted:,} "
             f"samples wanted {at_rate}, and the bound is {bound:,} (max_visits_per_sample = "
             f"{self.config.max_visits_per_sample} frames per sample wanted); the deployed student and this rule do "
-            "not find enough frames here: another rule, or a longer training, would")
+            "not find enough frames here: another rule or a longer training would, or a larger bound "
+            "(`tinydrive loop --resume RUN --max-visits-per-sample N` continues from here)")
 
     # -- the whole loop ----------------------------------------------------
 
@@ -664,9 +674,9 @@ def _check_point(point: Fields, config: LoopConfig) -> str:
     for key in ("visited", "kept", "training_rows", "collect_sessions", "student_frames", "off_track", "rehearsal"):
         if key in point.data:
             point.integer(key, 0)
-    for key in ("discovery_rate", "label_accuracy", "beta"):
-        if point.data.get(key) is not None:
-            point.number(key, 0.0, 1.0)
+    for key, high in (("discovery_rate", None), ("label_accuracy", 1.0), ("beta", 1.0)):
+        if point.data.get(key) is not None:  # discovery_rate: above 1 in runs resumed by tinydrive before issue 19
+            point.number(key, 0.0, high)
     if "driver" in point.data:
         point.text("driver")
     if status == "complete" or "accuracy" in point.data:
@@ -680,13 +690,9 @@ def _check_point(point: Fields, config: LoopConfig) -> str:
                     summary.number("mean", 0.0, 1.0)
                     summary.number("std", 0.0, 1.0)
                     per_seed = summary.items("per_seed")
-                    if not per_seed or not all(_fraction(v) for v in per_seed):
+                    if not per_seed or not all(finite_number(v, 0.0, 1.0) for v in per_seed):
                         raise summary.fail("per_seed", per_seed, "a non-empty list of accuracies from 0 to 1")
     return name
-
-
-def _fraction(value: Any) -> bool:
-    return not isinstance(value, bool) and isinstance(value, (int, float)) and 0.0 <= value <= 1.0
 
 
 def report(manifest: dict[str, Any]) -> dict[str, Any]:

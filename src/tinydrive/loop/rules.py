@@ -72,6 +72,11 @@ class RandomFrames:
         return rng.random(len(student)) < self.fraction
 
 
+#: Frames a collection may look at per sample it wants before its rule's rate counts as too low to reach the
+#: target (``LoopConfig.max_visits_per_sample``). The rules' rates in docs/loop.md are 10-99 %, 1-10 frames
+#: per sample: 100 allows a rate of 1 %.
+MAX_VISITS_PER_SAMPLE = 100
+
 #: The rules by name (``tinydrive loop --rule``).
 RULES = {"disagreement": Disagreement, "every": EveryFrame, "low-confidence": LowConfidence,
          "random": RandomFrames}

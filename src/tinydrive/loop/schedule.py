@@ -24,7 +24,6 @@ retrained from scratch on everything so far, phase after phase.
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -35,7 +34,7 @@ from tinydrive.sim.camera import SceneRanges
 from tinydrive.sim.track import circuit_by_name
 from tinydrive.sim.world import WorldConfig
 from tinydrive.storage import read_document
-from tinydrive.validate import Fields, check_int
+from tinydrive.validate import Fields, check_int, finite_number
 
 #: The kinds of point a schedule may hold.
 POINT_KINDS = ("initial", "dset-all", "collect")
@@ -252,7 +251,7 @@ def _environment(data: Any, where: str) -> Environment:
             if not 1 <= len(value) <= 4096:  # PATH_MAX
                 raise checked.fail(key, value, "a built-in circuit name or a circuit file (1 to 4,096 characters)")
         elif key in _SPANS:
-            if not isinstance(value, list) or len(value) != 2 or not all(_finite(v) for v in value):
+            if not isinstance(value, list) or len(value) != 2 or not all(finite_number(v) for v in value):
                 raise checked.fail(key, value, "[low, high], two finite numbers")
             value = (float(value[0]), float(value[1]))
         else:
@@ -266,10 +265,6 @@ def _environment(data: Any, where: str) -> Environment:
     except ConfigError as exc:
         raise ConfigError(f"{where}: {exc}") from None
     return environment
-
-
-def _finite(value: Any) -> bool:
-    return not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
 
 
 def schedule_from_json(data: Any, where: str = "schedule") -> LoopSchedule:

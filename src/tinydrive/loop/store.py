@@ -173,28 +173,34 @@ class Samples:
 
 
 class SampleStore:
-    """The loop's samples in one SQLite file (created if absent and ``create`` is True).
+    """The loop's samples in one SQLite file (created if absent and ``create`` is True; ``readonly``: opened
+    for reading only, never written).
 
     Raises:
         RunError: the file is missing (``create=False``), is not a sample store, is damaged, or
             cannot be opened.
     """
 
-    def __init__(self, path: str | Path, create: bool = True):
+    def __init__(self, path: str | Path, create: bool = True, readonly: bool = False):
         self.path = Path(path)
         where = printable(str(self.path))
-        if not create and not self.path.is_file():
+        if (readonly or not create) and not self.path.is_file():
             raise RunError(f"{where}: missing; the run's sample store is gone (every collected sample is in it), "
                            "so nothing can be resumed or exported from it: restore the file, or start a new run")
         try:
-            self._db = sqlite3.connect(self.path, isolation_level=None, timeout=30.0)
-            self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute("PRAGMA synchronous=FULL")
-            self._db.executescript(_SCHEMA)
-            row = self._db.execute("SELECT value FROM meta WHERE key = 'format'").fetchone()
-            if row is None:
-                self._db.execute("INSERT INTO meta VALUES ('format', ?)", (STORE_FORMAT,))
-            elif row[0] != STORE_FORMAT:
+            if readonly:  # read, never written (loop export; a copy on read-only media)
+                self._db = sqlite3.connect(f"{self.path.resolve().as_uri()}?mode=ro", uri=True,
+                                           isolation_level=None, timeout=30.0)
+                row = self._db.execute("SELECT value FROM meta WHERE key = 'format'").fetchone()
+            else:
+                self._db = sqlite3.connect(self.path, isolation_level=None, timeout=30.0)
+                self._db.execute("PRAGMA journal_mode=WAL")
+                self._db.execute("PRAGMA synchronous=FULL")
+                self._db.executescript(_SCHEMA)
+                row = self._db.execute("SELECT value FROM meta WHERE key = 'format'").fetchone()
+                if row is None:
+                    self._db.execute("INSERT INTO meta VALUES ('format', ?)", (STORE_FORMAT,))
+            if row is not None and row[0] != STORE_FORMAT:
                 raise RunError(f"{where}: format {row[0]!r}, expected {STORE_FORMAT!r}")
         except sqlite3.DatabaseError as exc:
             raise RunError(f"{where}: not a readable sample store ({exc})") from None
@@ -280,7 +286,10 @@ class SampleStore:
         Raises:
             RunError: the stored position is not one (named).
         """
-        row = self._db.execute("SELECT position FROM collection WHERE phase = ?", (phase,)).fetchone()
+        try:
+            row = self._db.execute("SELECT position FROM collection WHERE phase = ?", (phase,)).fetchone()
+        except sqlite3.OperationalError:  # read-only, a store of an older tinydrive (no collection table)
+            return None
         if row is None:
             return None
         return CollectPosition.from_json(row[0], f"{printable(str(self.path))}: collection of phase {phase!r}")

@@ -24,7 +24,7 @@ from tinydrive.nets.models import MODEL_NAMES, Conv, Dense, LayerShape, Pool, la
 from tinydrive.quant.arith import INT32_MAX, Q31_MIN, SHIFT_RANGE
 from tinydrive.states import LINE_WIDTH, STATES
 from tinydrive.storage import read_safetensors, save_safetensors
-from tinydrive.validate import MAX_SEED, Fields, parse_json
+from tinydrive.validate import MAX_SEED, Fields, finite_number, parse_json
 
 QUANT_FORMAT = "tinydrive-int8/1"
 SCHEMES = ("pow2", "tflite")
@@ -241,7 +241,8 @@ def check_model(model: QuantModel, where: str) -> None:
       and ``multiplier`` one per output channel; a pool layer has no tensors;
     * each layer's input zero point and scale are the previous output's (the input's for layer 0), a
       pool keeps them, pow2 zero points are 0; every scale is finite and > 0, ``weight_scale`` has one
-      value per output channel (tflite) or one (pow2); ``act_min <= act_max``;
+      value per output channel (tflite) or one (pow2); ``act_min`` the fused ReLU's
+      clamp (the zero point) or -128, ``act_max`` 127;
     * the requantization stays exact: ``shift`` within :data:`tinydrive.quant.arith.SHIFT_RANGE`, a
       tflite multiplier 0 or a Q31 in [2^30, 2^31) (pow2: 0), and the largest accumulator the bias and
       weights allow (times ``2^shift`` for a tflite left shift) fits int32.
@@ -277,8 +278,14 @@ def check_model(model: QuantModel, where: str) -> None:
             raise fail("out_scale", layer.out_scale, "a finite number > 0")
         if not tflite and layer.out_zero != 0:
             raise fail("out_zero", layer.out_zero, "0 (the pow2 scheme has no zero points)")
-        if layer.act_min > layer.act_max:
-            raise fail("act_min", layer.act_min, f"at most act_max ({layer.act_max})")
+        # The clamp is the fused ReLU or none: the .tflite and ONNX exporters write it from ``relu``, the
+        # engine, the C and the firmware from act_min / act_max, so the two must say the same.
+        act_min = max(-128, layer.out_zero) if layer.relu else -128
+        if layer.act_min != act_min:
+            raise fail("act_min", layer.act_min, f"{act_min} (relu {str(layer.relu).lower()}, out_zero "
+                                                 f"{layer.out_zero})")
+        if layer.act_max != 127:
+            raise fail("act_max", layer.act_max, "127 (int8; a fused ReLU clamps only below)")
         if layer.kind == "pool":
             _check_pool(layer, fail)
         else:
@@ -288,7 +295,7 @@ def check_model(model: QuantModel, where: str) -> None:
 
 def _positive(value: Any) -> bool:
     """Whether ``value`` is a finite number > 0 (a scale)."""
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+    return finite_number(value) and value > 0
 
 
 def _describe(arch: LayerShape) -> str:

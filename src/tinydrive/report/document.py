@@ -152,6 +152,8 @@ def _rules_blocks(out: Path, manifest: dict[str, Any]) -> list[Block]:
                 notes.append(f"{rule}: {p.get('stopped', 'stopped')}")
             else:
                 cells.append("–")
+                rates.append("–")
+                labels.append("–")
         rows.append([rule, *cells, " / ".join(rates), " / ".join(labels)])
     blocks: list[Block] = [
         ("h2", "Keep rules"),

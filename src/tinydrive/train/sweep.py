@@ -105,7 +105,9 @@ def make_tasks(data: str | Path, models: tuple[str, ...], seeds: tuple[int, ...]
 
     for model in models:
         architecture(model)
-    preset("fast", epochs=epochs)  # a bad --epochs is refused here, not on every node
+    # a bad --epochs is refused here, not on every node; the effective number is stored in every task, so that a
+    # later tinydrive with another default is seen as another configuration, not taken for this one
+    epochs = preset("fast", epochs=epochs).epochs
     if not points:
         raise ConfigError("points: expected at least one training set")
     names = sorted({n for p in points for n in p} | set(test_sets))
