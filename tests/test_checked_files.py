@@ -303,3 +303,35 @@ def test_a_safetensors_header_larger_than_the_bound_is_refused_by_its_size(tmp_p
     save_file({"w": np.zeros(3, np.float32)}, str(small), metadata={"note": "fits"})
     tensors, metadata = read_safetensors(small, ModelError)
     assert metadata == {"note": "fits"} and tensors["w"].shape == (3,)
+
+
+@pytest.mark.parametrize("text, depth", [
+    ('{"a": [1, {"b": "x[{"}]}', 3),       # brackets inside strings do not count
+    ('"[[["', 0),
+    ('[["a\\\\"], "\\"["]', 2),           # an escaped backslash ends its string; an escaped quote does not
+    ('{"k": "\\\\\\"[[["}', 1),
+    ("", 0), ("5", 0), ("{}", 1),
+    ("[" * 1000 + "]" * 1000, 1000),
+])
+def test_json_nesting_counts_the_brackets_outside_strings(text, depth):
+    from tinydrive.validate import json_nesting
+
+    assert json_nesting(text) == depth
+    if depth <= 64 and text:
+        import json
+
+        json.loads(text)  # each case is valid JSON of that depth
+
+
+def test_a_megabyte_of_unterminated_strings_is_measured_in_one_pass(tmp_path):
+    """The depth check itself must not be the CPU burn: '"\\"' repeated (every quote opens a string that never
+    ends) took an hour per megabyte with a regular expression; one linear pass takes milliseconds."""
+    from tinydrive.storage import read_safetensors
+
+    header = b'"\\"' * 340_000  # 1,020,000 bytes, under the 1 MB header bound
+    path = tmp_path / "quotes.safetensors"
+    path.write_bytes(len(header).to_bytes(8, "little") + header)
+    start = time.perf_counter()
+    with pytest.raises(ModelError, match="not valid JSON"):
+        read_safetensors(path, ModelError)
+    assert time.perf_counter() - start < 5
