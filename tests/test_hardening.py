@@ -829,3 +829,24 @@ def test_run_files_get_the_users_umask(runs, tmp_path, umask):
     assert len(files) > 20
     wrong = {str(p): oct(stat.S_IMODE(p.stat().st_mode)) for p in files if stat.S_IMODE(p.stat().st_mode) != expected}
     assert not wrong, (oct(expected), wrong)
+
+
+def test_ctrl_c_says_interrupted_in_one_line_exits_130_and_leaves_nothing_at_out(tmp_path):
+    """SIGINT (Ctrl-C) mid-command: typer turned it into a silent exit 130; the user is told, and the staged output
+    is gone (a rerun starts clean)."""
+    import signal
+
+    out = tmp_path / "set"
+    partial = tmp_path / f".{out.name}.partial"
+    proc = subprocess.Popen([sys.executable, "-m", "tinydrive.cli", "sim", "generate", "--per-class", "2000",
+                             "--out", str(out), "-q"], stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.time() + 120
+    while proc.poll() is None and not partial.exists() and time.time() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.5)
+    assert proc.poll() is None, "the command ended before it could be interrupted"
+    proc.send_signal(signal.SIGINT)
+    err = proc.communicate(timeout=60)[1]
+    assert proc.returncode == 130 and err.strip().splitlines()[-1] == "interrupted", err
+    assert "Traceback" not in err and not out.exists()

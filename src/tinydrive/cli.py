@@ -1150,6 +1150,8 @@ def main() -> None:
         _err(f"internal error ({type(exc).__name__}: {printable(first)}); rerun with --debug for the traceback "
              "and report it")
         sys.exit(EXIT_INTERNAL)
+    if code == 130:  # typer turns Ctrl-C (SIGINT) into an exit code of 130, silently
+        _err("interrupted")
     if isinstance(code, int) and code:
         sys.exit(code)
 
