@@ -290,6 +290,10 @@ def test_a_rule_that_keeps_nothing_stops_after_its_first_session_with_its_rate(r
     assert read_manifest(out)["config"]["max_visits_per_sample"] == 1000
     with SampleStore(out / "samples.sqlite") as store:
         assert store.position("a") == position
+    code, _, err = run_cli(capsys, "loop", "report", out)  # the report says which point stopped, and why
+    assert code == 0, err
+    assert "Point a stopped collecting: point 'a': the rule 'low-confidence' kept 0 of" in \
+        (out / "report.md").read_text()
 
 
 def test_a_collection_resumed_mid_session_is_judged_only_where_an_uninterrupted_one_is(reference, tmp_path):
