@@ -64,6 +64,7 @@ MAX_NESTING = 64
 #: (1 MB, MAX_CIRCUIT_FILE_BYTES) holds without aliases (``[0,0,...]``: two bytes a value).
 MAX_YAML_VALUES = 1_000_000
 
+
 class _Refused(Exception):
     """A YAML document refused by a bound (its message says which, and where)."""
 

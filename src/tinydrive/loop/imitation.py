@@ -347,6 +347,7 @@ class ImitationLoop:
         mine = store.count([point.name])
         position = store.position(point.name)
         if position is None and mine and store.count() >= target:
+            record["kept"] = mine
             return  # collected to the end by an older tinydrive (no position kept): nothing left to do
         if position is None:
             if mine:
@@ -355,7 +356,8 @@ class ImitationLoop:
                                "be resumed exactly: start a new run")
             position = CollectPosition()
         stored = store.count()  # counted once, then kept here: no query per fleet step
-        wanted = max(0, target - (stored - mine))  # this point's share of the target
+        earlier = stored - mine  # the samples of the points before this one
+        wanted = max(0, target - earlier)  # this point's share of the target
         bound = max(cfg.max_visits_per_sample * wanted, MIN_VISITS_BOUND)
 
         def publish() -> None:
@@ -370,11 +372,11 @@ class ImitationLoop:
             update(point.name, stored, target)
             while stored < target:
                 if position.frame < 0:  # judged where an uninterrupted run judges it: before a session
-                    self._check_rate(point, position, stored - (target - wanted), wanted, bound)
-                if position.frame < 0 and position.session * SESSION_STEPS >= cfg.max_collect_steps:
-                    raise CollectionError(f"point {point.name!r}: {stored} of {target} samples after "
-                                          f"{position.session * SESSION_STEPS} fleet steps, the bound "
-                                          f"(max_collect_steps = {cfg.max_collect_steps})")
+                    self._check_rate(point, position, stored - earlier, wanted, bound)
+                    if position.session * SESSION_STEPS >= cfg.max_collect_steps:
+                        raise CollectionError(f"point {point.name!r}: {stored} of {target} samples after "
+                                              f"{position.session * SESSION_STEPS} fleet steps, the bound "
+                                              f"(max_collect_steps = {cfg.max_collect_steps})")
                 session = position.session
                 seed = int(cfg.seed * 1_000_003 + index * 10_007 + session)
                 world = VectorWorld(cfg.cars, world_config, seed=seed)
@@ -513,7 +515,6 @@ class ImitationLoop:
                 record.pop("stopped", None)
                 record["status"] = "running"
                 seconds["collect"] = seconds.get("collect", 0.0) + time.perf_counter() - start
-                record["kept"] = store.count([point.name])
                 mine = store.read([point.name])
                 # how often the expert's label (what the student learns) is the map's truth
                 record["label_accuracy"] = (float((mine.expert_state == mine.truth).mean())
