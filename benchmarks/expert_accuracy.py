@@ -25,7 +25,7 @@ import numpy as np
 from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset
 from tinydrive.expert.evaluate import published_accuracy
-from tinydrive.loop.stream import fixed_exposure, stream_accuracy
+from tinydrive.car.stream import fixed_exposure, stream_accuracy
 from tinydrive.sim.camera import SceneRanges
 from tinydrive.sim.world import WorldConfig
 from tinydrive.states import STATES

@@ -1,7 +1,7 @@
 """The measurements behind docs/loop.md's driver and test-drive explanations.
 
 1. The student car's line follower: the CVA's centre finder on Cam-VNN (1 ms) with the fixed digital gain
-   of :class:`tinydrive.loop.drive.FleetDrive`, against the expert's own centre on Cam-CVA, both against
+   of :class:`tinydrive.car.drive.FleetDrive`, against the expert's own centre on Cam-CVA, both against
    the map's true centre: 16 cars x 2,000 frames, expert driving, initial and deployment environments.
 2. Where the expert's centre lies while it drives the initial session (what the 40 px safety override was
    chosen from): percentiles of |centre - image centre|, 32 cars x 4,000 frames.
@@ -17,7 +17,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from tinydrive.loop.drive import ExpertDrive, FleetDrive
+from tinydrive.car.drive import ExpertDrive, FleetDrive
 from tinydrive.loop.schedule import LoopSchedule
 from tinydrive.sim.world import VectorWorld
 

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from tinydrive.data import LoadConfig, combine, load_dataset
-from tinydrive.loop.generate import GenerateConfig, generate
+from tinydrive.car.generate import GenerateConfig, generate
 from tinydrive.loop.schedule import DEPLOYMENT, HEAVY_LIGHT, INITIAL_SESSION, Environment, LoopSchedule
 from tinydrive.quant import QuantConfig, quantize
 from tinydrive.train import AugmentConfig, TrainConfig, train

@@ -26,7 +26,7 @@ import numpy as np
 
 from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset
-from tinydrive.loop.generate import GenerateConfig, generate
+from tinydrive.car.generate import GenerateConfig, generate
 from tinydrive.report.realism import compare, realism_figure
 from tinydrive.states import STATES
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset, load_datasets
-from tinydrive.loop.generate import GenerateConfig, generate
+from tinydrive.car.generate import GenerateConfig, generate
 from tinydrive.train import TrainConfig, load_run, train
 from tinydrive.train.evaluate import evaluate_run
 

@@ -23,7 +23,7 @@ import time
 from tinydrive.loop.replay import REPLAY_TEST_SETS, REPLAY_TRAIN_SETS
 from tinydrive.nets import MODEL_NAMES
 from tinydrive.paths import data_dir
-from tinydrive.train.sweep import LocalExecutor, RayExecutor, make_tasks, run_sweep
+from tinydrive.jobs.sweep import LocalExecutor, RayExecutor, make_tasks, run_sweep
 
 
 def makespan(times: list[float], nodes: int) -> float:

@@ -86,7 +86,7 @@ def test_every_schedule_field_is_checked_for_type_finiteness_and_bounds(tmp_path
 
 def test_the_schedule_bounds_are_what_the_product_runs(tmp_path):
     """The largest initial set is `sim generate --per-class`'s, the largest target ten initial sets: both accepted."""
-    from tinydrive.loop.generate import MAX_PER_CLASS
+    from tinydrive.car.generate import MAX_PER_CLASS
     from tinydrive.loop.schedule import MAX_COLLECT_TARGET
 
     path = tmp_path / "edge.json"

@@ -11,7 +11,7 @@ import pytest
 
 from test_hardening import run_cli, runs, toy  # noqa: F401 (runs, toy: fixtures)
 from tinydrive.errors import RunError
-from tinydrive.loop.generate import SIM_SETS, GenerateConfig, sim_sets_key
+from tinydrive.car.generate import SIM_SETS, GenerateConfig, sim_sets_key
 from tinydrive.quant.store import QUANT_JSON, load_quantized
 from tinydrive.train import TrainConfig
 
@@ -104,9 +104,9 @@ def test_every_option_of_every_command_has_a_help_text():
 
 
 def test_without_the_published_data_train_says_so_and_trains_on_simulated_sets(tmp_path, monkeypatch, capsys):
-    """The default-data choice lives in the library (loop.generate.default_training_sets); the CLI calls it."""
-    import tinydrive.loop.generate as generation
-    from tinydrive.loop.generate import generate
+    """The default-data choice lives in the library (car.generate.default_training_sets); the CLI calls it."""
+    import tinydrive.car.generate as generation
+    from tinydrive.car.generate import generate
 
     small = tmp_path / "sim" / "Dset-1.0"
     generate(GenerateConfig(exposure_ms=1.0, per_class=12, test_per_class=4, cars=8, seed=1), small)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from gymnasium.utils.env_checker import check_env
 
-from tinydrive.loop.env import TrackEnv
+from tinydrive.car.env import TrackEnv
 
 
 def test_env_passes_gymnasiums_checker():

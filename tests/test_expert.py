@@ -11,7 +11,7 @@ from tinydrive.errors import SimError
 from tinydrive.expert import CVA, AutoExposure, CVAConfig
 from tinydrive.expert.cva import UNIFORM
 from tinydrive.expert.evaluate import published_accuracy
-from tinydrive.loop.stream import fixed_exposure, stream_accuracy
+from tinydrive.car.stream import fixed_exposure, stream_accuracy
 from tinydrive.sim.camera import SceneRanges
 from tinydrive.sim.world import VectorWorld, WorldConfig
 from tinydrive.states import STATE_INDEX as S

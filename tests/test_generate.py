@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from tinydrive.cli import app
 from tinydrive.data import load_dataset
 from tinydrive.errors import RunError, SimError
-from tinydrive.loop.generate import GenerateConfig, generate
+from tinydrive.car.generate import GenerateConfig, generate
 from tinydrive.states import STATES
 
 SMALL = GenerateConfig(exposure_ms=1.0, per_class=20, test_per_class=8, cars=16, seed=5)
@@ -77,7 +77,7 @@ def test_an_existing_output_is_never_overwritten(tmp_path):
 
 def test_a_circuit_without_some_state_is_refused_before_simulating(tmp_path, monkeypatch):
     import yaml
-    import tinydrive.loop.generate as record
+    import tinydrive.car.generate as record
     from tinydrive.sim.world import WorldConfig
 
     square = {"name": "square", "pieces": [{"type": "straight", "length_m": 1.0},

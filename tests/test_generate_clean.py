@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-import tinydrive.loop.generate as record
+import tinydrive.car.generate as record
 from tinydrive.cli import app
 from tinydrive.data import load_dataset
 from tinydrive.data.audit import audit
@@ -22,7 +22,7 @@ from tinydrive.data.lut import apply_published_lut
 from tinydrive.data.reader import decode_line
 from tinydrive.data.writer import encode_line
 from tinydrive.errors import SimError
-from tinydrive.loop.generate import GenerateConfig, generate
+from tinydrive.car.generate import GenerateConfig, generate
 from tinydrive.states import NUM_STATES, STATES
 
 #: At 2.0 ms the white clips: before the fix this set held 3 training rows and 6 test rows repeating a

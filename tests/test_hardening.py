@@ -183,8 +183,8 @@ def _small_generate(out: Path, seed: int = 3) -> list[str]:
 
 def test_generate_leaves_nothing_at_out_when_it_fails_before_the_end(tmp_path, monkeypatch):
     """Case 3: a failure while writing (here the last file) leaves neither the set nor a partial folder."""
-    import tinydrive.loop.generate as record
-    from tinydrive.loop.generate import GenerateConfig, generate
+    import tinydrive.car.generate as record
+    from tinydrive.car.generate import GenerateConfig, generate
 
     def full_disk(path, data):
         raise StorageError(f"{path}: cannot write (no space left on device)")

@@ -15,7 +15,7 @@ from test_loop import SCHEDULE, SMALL
 from test_loop_store import _batch
 from tinydrive.data.dataset import Dataset, Split
 from tinydrive.errors import ConfigError, RunError
-from tinydrive.loop.drive import FleetDrive
+from tinydrive.car.drive import FleetDrive
 from tinydrive.loop.imitation import ImitationLoop, LoopConfig, read_manifest, rehearsal_buffer
 from tinydrive.loop.store import SampleStore
 from tinydrive.loop.wheel import WheelConfig, read_wheel, wheel_test

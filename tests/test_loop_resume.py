@@ -329,7 +329,7 @@ def test_the_demos_rules_stage_reports_a_rule_that_cannot_reach_its_target_and_f
     import tinydrive.loop.rules as rules
     import tinydrive.loop.schedule as schedule
     from tinydrive.report.document import _rules_blocks
-    from tinydrive.report.job import Demo, DemoConfig
+    from tinydrive.jobs.pipeline import Demo, DemoConfig
 
     out = tmp_path / "demo"
     shutil.copytree(reference, out / "loop")

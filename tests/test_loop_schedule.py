@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from tinydrive.errors import ConfigError
-from tinydrive.loop.drive import ExpertDrive
+from tinydrive.car.drive import ExpertDrive
 from tinydrive.loop.schedule import DEPLOYMENT, LoopSchedule, Point, load_schedule
 from tinydrive.sim.camera import SceneRanges
 from tinydrive.sim.track import circuit_by_name

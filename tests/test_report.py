@@ -92,7 +92,7 @@ def test_chromium_loads_every_figure_of_a_report(tmp_path):
 def test_the_demo_runs_the_whole_flow_resumes_at_once_and_its_report_renders(tmp_path, capsys):
     from test_hardening import run_cli
 
-    from tinydrive.report.job import STAGES, read_demo
+    from tinydrive.jobs.pipeline import STAGES, read_demo
 
     out = tmp_path / "demo"
     start = time.perf_counter()
@@ -144,7 +144,7 @@ def test_reproduce_puts_the_papers_figures_beside_ours_on_the_published_recordin
 
     from test_hardening import run_cli
 
-    from tinydrive.report.job import REPRODUCE_STAGES, read_reproduce
+    from tinydrive.jobs.pipeline import REPRODUCE_STAGES, read_reproduce
 
     out = tmp_path / "reproduce"
     code, _stdout, err = run_cli(capsys, "reproduce", "--data", published, "--out", out, "--models", "vnn2",

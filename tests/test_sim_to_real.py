@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from tinydrive.data import load_dataset, load_datasets
-from tinydrive.loop.generate import default_sim_sets
+from tinydrive.car.generate import default_sim_sets
 from tinydrive.train import TrainConfig, train
 from tinydrive.train.evaluate import evaluate_run
 

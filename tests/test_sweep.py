@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 
 from tinydrive.errors import DatasetError, RunError
-from tinydrive.train.sweep import LocalExecutor, make_tasks, read_sweep, run_sweep, run_task
+from tinydrive.jobs.sweep import LocalExecutor, make_tasks, read_sweep, run_sweep, run_task
 
 
 def _weights(out, manifest) -> dict[str, tuple]:
@@ -58,7 +58,7 @@ def test_a_local_sweep_writes_every_run_resumes_without_rework_and_refuses_forei
 
 
 def test_ray_gives_the_local_executors_results_for_the_same_tasks(published, tmp_path):
-    from tinydrive.train.sweep import RayExecutor
+    from tinydrive.jobs.sweep import RayExecutor
 
     tasks = make_tasks(published, ("vnn1", "vnn2"), (0,), [("Dset-2.0",)], ("Dset-1.0", "Dset-1.5"), epochs=2)
     local = run_sweep(tasks, LocalExecutor(), tmp_path / "local")
@@ -76,7 +76,7 @@ def test_ray_gives_the_local_executors_results_for_the_same_tasks(published, tmp
 def test_a_ray_address_that_does_not_answer_is_one_clear_error(tmp_path, capsys):
     from test_hardening import run_cli
 
-    from tinydrive.train.sweep import RayExecutor
+    from tinydrive.jobs.sweep import RayExecutor
 
     with pytest.raises(RunError, match=r"Ray address '127.0.0.1:1' does not answer"):
         RayExecutor("127.0.0.1:1")

@@ -23,7 +23,7 @@ import pytest
 
 from conftest import make_tree
 from tinydrive.errors import RunError
-from tinydrive.train.sweep import SWEEP_JSON, LocalExecutor, make_tasks, read_sweep, run_sweep
+from tinydrive.jobs.sweep import SWEEP_JSON, LocalExecutor, make_tasks, read_sweep, run_sweep
 
 
 class _Recording(LocalExecutor):

@@ -10,7 +10,7 @@ models and their integer engine), ``deploy`` (C, .tflite, .onnx), ``loop``
 them.
 
 ``import tinydrive`` registers the gymnasium environment
-``tinydrive/Track-v0`` (:class:`tinydrive.loop.env.TrackEnv`), like other
+``tinydrive/Track-v0`` (:class:`tinydrive.car.env.TrackEnv`), like other
 gymnasium plugins; the environment's module loads only when it is made.
 """
 
@@ -24,7 +24,7 @@ except PackageNotFoundError:  # running from a source tree without install
     __version__ = "0.0.0+unknown"
 
 #: The gymnasium environments tinydrive registers: id -> entry point.
-GYM_ENVIRONMENTS = {"tinydrive/Track-v0": "tinydrive.loop.env:TrackEnv"}
+GYM_ENVIRONMENTS = {"tinydrive/Track-v0": "tinydrive.car.env:TrackEnv"}
 
 
 def _register_environments() -> None:

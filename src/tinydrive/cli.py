@@ -21,8 +21,8 @@ import typer
 
 from tinydrive.deploy.export import ExportFormat
 from tinydrive.errors import ConfigError, TinydriveError, printable
-from tinydrive.loop.generate import LABELS
-from tinydrive.loop.drive import DRIVERS
+from tinydrive.car.generate import LABELS
+from tinydrive.car.drive import DRIVERS
 from tinydrive.loop.replay import REPLAY_BASES
 from tinydrive.loop.rules import MAX_VISITS_PER_SAMPLE, RULES
 from tinydrive.targets.firmware import BACKENDS as TARGET_BACKENDS
@@ -270,7 +270,7 @@ def train(
 ) -> None:
     """Train a network from scratch (several seeds at once) and write a run directory."""
     from tinydrive.data import combine
-    from tinydrive.loop.generate import default_training_sets
+    from tinydrive.car.generate import default_training_sets
     from tinydrive.progress import task_progress
     from tinydrive.storage import check_output_path
     from tinydrive.train import AugmentConfig, TrainConfig, load_run, preset
@@ -400,7 +400,7 @@ def sim_generate(
     quiet: bool = _quiet_option(),
 ) -> None:
     """Write a dataset from the world in the published layout, with a manifest."""
-    from tinydrive.loop.generate import GenerateConfig, generate
+    from tinydrive.car.generate import GenerateConfig, generate
     from tinydrive.progress import task_progress
 
     config = GenerateConfig(exposure_ms=exposure_ms, per_class=per_class, test_per_class=test_per_class,
@@ -508,8 +508,8 @@ def expert_stream(
     as_json: bool = _json_option(),
 ) -> None:
     """The expert driving the simulated track: its accuracy against the map, on the stream."""
-    from tinydrive.loop.drive import DriveConfig
-    from tinydrive.loop.stream import fixed_exposure, stream_accuracy
+    from tinydrive.car.drive import DriveConfig
+    from tinydrive.car.stream import fixed_exposure, stream_accuracy
 
     world = _world_config(circuit, light, steady=True)
     drive = DriveConfig()
@@ -740,7 +740,7 @@ def demo_command(
     quiet: bool = _quiet_option(),
 ) -> None:
     """The main job on the built-in track world: sets, the closed loop, int8, C and firmware, the targets, a report."""
-    from tinydrive.report.job import DEMO_JSON, Demo, DemoConfig, estimate_seconds, read_demo
+    from tinydrive.jobs.pipeline import DEMO_JSON, Demo, DemoConfig, estimate_seconds, read_demo
     from tinydrive.storage import check_output_path
 
     folder = check_output_path(out)
@@ -763,7 +763,7 @@ def reproduce_command(
     quiet: bool = _quiet_option(),
 ) -> None:
     """The paper's tables and figures on the published recordings, each beside the paper's, into one report."""
-    from tinydrive.report.job import Reproduce, ReproduceConfig
+    from tinydrive.jobs.pipeline import Reproduce, ReproduceConfig
     from tinydrive.storage import check_output_path
 
     folder = check_output_path(out)
@@ -796,7 +796,7 @@ def sweep_command(
     """Train and evaluate networks x seeds x training sets as pure tasks, locally or on a Ray cluster."""
     from tinydrive.loop.replay import REPLAY_TRAIN_SETS
     from tinydrive.storage import check_output_path
-    from tinydrive.train.sweep import executor_for, make_tasks, run_sweep
+    from tinydrive.jobs.sweep import executor_for, make_tasks, run_sweep
 
     points = [tuple(n.strip() for n in p.split(",") if n.strip()) for p in point] if point else \
         [(n,) for n in REPLAY_TRAIN_SETS]

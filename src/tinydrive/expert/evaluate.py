@@ -1,6 +1,6 @@
 """How well the expert does on published recordings (:class:`ExpertScore`).
 
-(On the simulated stream against the map: :func:`tinydrive.loop.stream.stream_accuracy`.)
+(On the simulated stream against the map: :func:`tinydrive.car.stream.stream_accuracy`.)
 
 * :func:`published_accuracy` feeds a published split to one expert stream per
   state, frames in file-number order (each state was recorded as one

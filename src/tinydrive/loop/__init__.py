@@ -1,13 +1,10 @@
-"""The loop box: the world driven with the expert at the wheel, and what is made of it.
+"""The loop box: the imitation loop of the paper, and its replay on the published recordings.
 
-- :mod:`~tinydrive.loop.drive`: :class:`ExpertDrive`, every car steered by its own CVA (Cam-CVA
-  under the PID auto-exposure, Cam-VNN at its fixed exposure beside it);
-- :mod:`~tinydrive.loop.stream`: the expert scored on that stream against the map;
-- :mod:`~tinydrive.loop.generate`: datasets from the world, in the published layout (``sim generate``);
-- :mod:`~tinydrive.loop.env`: the gymnasium environment ``tinydrive/Track-v0`` (registered by
-  ``import tinydrive``).
+- :mod:`~tinydrive.loop.imitation`: collect with a car (:mod:`tinydrive.car`), keep the frames a rule
+  picks, retrain from scratch, quantize, deploy, drive again, point after point;
+- :mod:`~tinydrive.loop.schedule`: the points and their environments (presets and YAML files);
+- :mod:`~tinydrive.loop.rules`: the keep rules (disagreement, low confidence, ...);
+- :mod:`~tinydrive.loop.store`: the sample store (SQLite) the kept frames go to;
+- :mod:`~tinydrive.loop.wheel`: a point's student at the wheel of the car, recorded in the run;
+- :mod:`~tinydrive.loop.replay`: the loop replayed on the published recordings.
 """
-
-from tinydrive.loop.drive import DriveConfig, DriveStep, ExpertDrive
-
-__all__ = ["DriveConfig", "DriveStep", "ExpertDrive"]

@@ -56,8 +56,8 @@ from tinydrive.data.dataset import Dataset
 from tinydrive.data.lut import apply_published_lut
 from tinydrive.deploy.host import int8_predictor
 from tinydrive.errors import CollectionError, ConfigError, RunError, TinydriveError, printable
-from tinydrive.loop.drive import DRIVERS, ExpertDrive, FleetDrive
-from tinydrive.loop.generate import GenerateConfig, generate
+from tinydrive.car.drive import DRIVERS, ExpertDrive, FleetDrive
+from tinydrive.car.generate import GenerateConfig, generate
 from tinydrive.loop.rules import MAX_VISITS_PER_SAMPLE, keep_rule, int8_margin
 from tinydrive.loop.schedule import POINT_KINDS, LoopSchedule, Point, schedule_from_json
 from tinydrive.loop.store import CollectPosition, SampleBatch, SampleStore
@@ -99,7 +99,7 @@ class LoopConfig:
         cars: fleet size while collecting.
         stride: look at every n-th frame of a car (5 ms frames are nearly identical).
         rule: which frames to keep (:data:`tinydrive.loop.rules.RULES`).
-        driver: who drives the collection (:data:`tinydrive.loop.drive.DRIVERS`): the expert
+        driver: who drives the collection (:data:`tinydrive.car.drive.DRIVERS`): the expert
             (the paper), the deployed student, or DAgger (the expert acts with probability
             ``dagger_beta ** k`` at the k-th collection, the student otherwise).
         dagger_beta: DAgger's beta decay (the first collection's share of expert actions).

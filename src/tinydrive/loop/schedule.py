@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from tinydrive.errors import ConfigError, printable
-from tinydrive.loop.generate import MAX_PER_CLASS
+from tinydrive.car.generate import MAX_PER_CLASS
 from tinydrive.sim.camera import SceneRanges
 from tinydrive.sim.track import circuit_by_name
 from tinydrive.sim.world import WorldConfig

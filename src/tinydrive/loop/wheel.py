@@ -1,38 +1,24 @@
 """The student at the wheel: a loop point's int8 student drives the deployment circuit, lap after lap.
 
 The same fleet (same sessions: light, floor, mounting) is driven twice from
-the same start: once by the expert (:class:`~tinydrive.loop.drive.ExpertDrive`,
-the CVA on Cam-CVA under its auto-exposure) and once by the student
-(:class:`~tinydrive.loop.drive.FleetDrive` with no safety override: its int8
-states on Cam-VNN at 1 ms open and close the speed zones and pick the turn
-when the line is lost; the centre finder runs on its own camera). Each car
-drives until it has completed ``laps`` full laps (the first crossing of the
-finish starts the clock) or the step budget runs out; a car that leaves the
-track is put back at the start of its piece by a marshal
-(:meth:`~tinydrive.sim.world.VectorWorld.place_on_track`), and the clock runs
-on. Reported per driver: excursions off the track (and the light level at
-each), laps completed, lap times, and how often the driver's states were the
-map's truth. ``tinydrive loop wheel RUN`` adds the result to
+the same start, by the expert and by the point's student
+(:mod:`tinydrive.car.testdrive`, which says what is measured). ``tinydrive loop wheel RUN`` adds the result to
 ``RUN/wheel.json`` (one entry per point driven).
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from tinydrive.errors import ConfigError, RunError, printable
-from tinydrive.loop.drive import ExpertDrive, FleetDrive
+from tinydrive.car.testdrive import expert_laps, student_laps
 from tinydrive.loop.imitation import read_manifest
 from tinydrive.loop.schedule import schedule_from_json
 from tinydrive.progress import task_progress
 from tinydrive.deploy.host import int8_predictor
 from tinydrive.quant.store import load_quant_run
-from tinydrive.sim.world import VectorWorld
 from tinydrive.storage import claim_folder, read_format_json, write_json
 from tinydrive.validate import check_int, check_seed
 
@@ -68,60 +54,6 @@ class WheelConfig:
             raise ConfigError(f"max_lap_s = {self.max_lap_s!r}: expected a positive number of seconds")
 
 
-def _drive(drive: ExpertDrive, laps: int, max_steps: int, update=None, label: str = "") -> dict[str, Any]:
-    """Drive until every car has ``laps`` full laps or ``max_steps``; return the figures."""
-    step = drive.reset()
-    n = drive.world.num_cars
-    start_lap = step.frame.lap.copy()
-    crossings: list[list[float]] = [[] for _ in range(n)]
-    last_lap = step.frame.lap.copy()
-    off = np.zeros(n, dtype=np.int64)
-    frames = np.zeros(n, dtype=np.int64)
-    right = np.zeros(n, dtype=np.int64)
-    excursion_light: list[float] = []
-    steps = 0
-    start = time.perf_counter()
-    while steps < max_steps:
-        frame = step.frame
-        done = np.array([len(c) > laps for c in crossings])
-        if done.all():
-            break
-        active = ~done
-        states = step.expert_state if step.student_state is None else step.student_state
-        frames += active
-        right += (states == frame.truth) & active
-        step = drive.step()
-        steps += 1
-        left = step.frame.off_track & active
-        if left.any():  # a marshal puts the car back at the start of its piece; the clock runs on
-            off += left
-            excursion_light.extend(float(v) for v in step.frame.light_dn_per_ms[left])
-            drive.world.place_on_track(left)
-        for car in np.flatnonzero(step.frame.lap > last_lap):
-            crossings[car].append(step.frame.time_s)
-        last_lap = step.frame.lap.copy()
-        if update is not None and steps % 200 == 0:
-            update(label, int(sum(min(max(len(c) - 1, 0), laps) for c in crossings)), laps * n)
-    lap_times = [float(t) for c in crossings for t in np.diff(c[:laps + 1])]
-    full = [min(max(len(c) - 1, 0), laps) for c in crossings]
-    if update is not None:
-        update(label, int(sum(full)), laps * n)
-    return {"cars": n, "laps_per_car": laps, "laps_completed": int(sum(full)),
-            "cars_finished": int(sum(f >= laps for f in full)),
-            "frames": int(frames.sum()), "excursions": int(off.sum()),
-            "excursions_per_lap": float(off.sum() / max(sum(full), 1)),
-            "excursion_light_dn_per_ms": {"median": float(np.median(excursion_light)) if excursion_light else None,
-                                          "max": float(np.max(excursion_light)) if excursion_light else None},
-            "light_dn_per_ms_range": [float(v) for v in drive.world.config.scene.light_dn_per_ms],
-            "state_accuracy": float(right.sum() / max(frames.sum(), 1)),
-            "lap_time_s": {"mean": float(np.mean(lap_times)) if lap_times else None,
-                           "median": float(np.median(lap_times)) if lap_times else None,
-                           "std": float(np.std(lap_times, ddof=1)) if len(lap_times) > 1 else None,
-                           "n": len(lap_times)},
-            "steps": steps, "start_laps": [int(v) for v in start_lap],
-            "seconds": time.perf_counter() - start}
-
-
 def wheel_test(run_dir: str | Path, point: str | None = None, config: WheelConfig | None = None,
                progress: bool = True) -> dict[str, Any]:
     """Drive with the expert and with a point's student (same sessions); return (and add to wheel.json) the result.
@@ -152,18 +84,14 @@ def wheel_test(run_dir: str | Path, point: str | None = None, config: WheelConfi
     if config.environment not in environments:
         raise RunError(f"--environment {config.environment!r}: expected one of {', '.join(environments)}")
     world_config = replace(environments[config.environment].world(), student_exposure_ms=schedule.initial_exposure_ms)
-    dt = world_config.vehicle.dt_s
-    max_steps = int(round(config.max_lap_s * (config.laps + 1) / dt))
     with claim_folder(run_dir), task_progress(progress, "wheel") as update:
         drives = read_wheel(run_dir)
         # the expert's drive depends only on the run's schedule and the test's configuration: driven once
         expert = next((d["expert"] for d in drives.values() if d.get("config") == asdict(config)), None)
         if expert is None:
-            expert = _drive(ExpertDrive(VectorWorld(config.cars, world_config, seed=config.seed)), config.laps,
-                            max_steps, update, "expert")
-        fleet = FleetDrive(VectorWorld(config.cars, world_config, seed=config.seed), int8_predictor(student),
-                           "student", safety_px=None, seed=config.seed)
-        learner = _drive(fleet, config.laps, max_steps, update, f"{deployed} int8 ({record['name']})")
+            expert = expert_laps(world_config, config.cars, config.seed, config.laps, config.max_lap_s, update)
+        learner = student_laps(int8_predictor(student), world_config, config.cars, config.seed, config.laps,
+                               config.max_lap_s, update, f"{deployed} int8 ({record['name']})")
         result = {"point": record["name"], "model": deployed, "seed": seed, "config": asdict(config),
                   "expert": expert, "student": learner}
         where = "" if config.environment == "deployment" else f" @ {config.environment}"

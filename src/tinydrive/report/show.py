@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from tinydrive.errors import StorageError
-from tinydrive.loop.drive import DriveConfig, ExpertDrive
+from tinydrive.car.drive import DriveConfig, ExpertDrive
 from tinydrive.sim.track import BLACK, FLOOR, WHITE
 from tinydrive.sim.world import VectorWorld, WorldConfig
 from tinydrive.states import NUM_STATES, STATES, display_name

@@ -468,7 +468,7 @@ class Reproduce(_Job):
         return {}
 
     def _link(self, state: dict[str, Any]) -> dict[str, Any]:
-        from tinydrive.loop.generate import GenerateConfig, generate
+        from tinydrive.car.generate import GenerateConfig, generate
         from tinydrive.progress import task_progress
 
         for name, exposure, seed in (("Dset-2.0", 2.0, 20), ("Dset-1.0", 1.0, 21)):  # as benchmarks/realism.py

@@ -12,7 +12,7 @@ from dataclasses import replace
 import numpy as np
 
 from tinydrive.expert.evaluate import ExpertScore
-from tinydrive.loop.drive import DriveConfig, ExpertDrive
+from tinydrive.car.drive import DriveConfig, ExpertDrive
 from tinydrive.sim.world import VectorWorld, WorldConfig
 from tinydrive.states import NUM_STATES, confusion_matrix
 from tinydrive.validate import check_int

@@ -15,7 +15,7 @@ import numpy as np
 from gymnasium import spaces
 
 from tinydrive.errors import ConfigError
-from tinydrive.loop.drive import DriveConfig, ExpertDrive
+from tinydrive.car.drive import DriveConfig, ExpertDrive
 from tinydrive.sim.world import VectorWorld, WorldConfig
 from tinydrive.states import LINE_WIDTH, NUM_STATES, STATES
 

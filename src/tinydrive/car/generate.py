@@ -57,7 +57,7 @@ from tinydrive.data.lut import LUT_CONSTANT_COLUMNS, apply_published_lut
 from tinydrive.data.reader import decode_line
 from tinydrive.data.writer import encode_line, write_dataset
 from tinydrive.errors import ConfigError, SimError
-from tinydrive.loop.drive import DriveConfig, ExpertDrive
+from tinydrive.car.drive import DriveConfig, ExpertDrive
 from tinydrive.sim.track import PIECE_STATES, circuit_by_name
 from tinydrive.sim.world import MAX_CARS, VectorWorld, WorldConfig
 from tinydrive.states import LINE_WIDTH, NUM_STATES, STATES
@@ -357,7 +357,7 @@ SIM_SETS = (("Dset-2.0", 2.0, 10), ("Dset-1.5", 1.5, 11), ("Dset-1.0", 1.0, 12))
 
 
 #: The sources whose code decides what a generated set holds (the cache key of the simulated sets).
-GENERATION_SOURCES = ("sim", "expert", "loop/drive.py", "loop/generate.py", "data/lut.py", "data/writer.py",
+GENERATION_SOURCES = ("sim", "expert", "car/drive.py", "car/generate.py", "data/lut.py", "data/writer.py",
                       "data/dataset.py", "states.py")
 
 
