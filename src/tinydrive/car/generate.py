@@ -52,7 +52,7 @@ import numpy as np
 
 from tinydrive import __version__
 from tinydrive.data.dataset import Dataset, Split
-from tinydrive.data.published import DEFAULT_TRAIN_SETS, published_set, published_sets_available
+from tinydrive.data.published import default_train_sets, published_sets_available
 from tinydrive.data.lut import LUT_CONSTANT_COLUMNS, apply_published_lut
 from tinydrive.data.reader import decode_line
 from tinydrive.data.writer import encode_line, write_dataset
@@ -412,7 +412,7 @@ def default_training_sets(sim: bool = False, progress=None) -> list[Path]:
     """
     if not sim:
         if published_sets_available():
-            return [published_set(name) for name in DEFAULT_TRAIN_SETS]
+            return default_train_sets()
         log.warning("the published datasets are not in %s (set TINYDRIVE_DATA): training on simulated "
                     "Dset-2.0/1.5/1.0-like sets from the built-in track world instead", data_dir())
     return default_sim_sets(progress=progress)

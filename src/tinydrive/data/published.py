@@ -33,3 +33,14 @@ def published_sets_available(names: tuple[str, ...] = DEFAULT_TRAIN_SETS, root: 
     """Return whether every set of ``names`` is in ``root`` (default: the data folder)."""
     root = Path(root) if root is not None else data_dir()
     return all((root / f"{n}.tar.gz").exists() or (root / n).exists() for n in names)
+
+
+def default_train_sets(root: str | Path | None = None) -> list[Path]:
+    """The published :data:`DEFAULT_TRAIN_SETS` in ``root`` (default: the data folder), in that order.
+
+    What the expert is scored on, and what training uses, when no dataset is given.
+
+    Raises:
+        DatasetError: a set is not there (as :func:`published_set`).
+    """
+    return [published_set(name, root) for name in DEFAULT_TRAIN_SETS]

@@ -591,3 +591,41 @@ def load_datasets(paths: list[str | Path], config: LoadConfig | None = None, nam
     from tinydrive.data.dataset import combine
 
     return combine([load_dataset(p, config) for p in paths], name=name)
+
+
+def load_each(paths: list[str | Path], config: LoadConfig | None = None) -> list[Dataset]:
+    """Load every dataset of ``paths``, in order, saying on the ``tinydrive`` logger what was let through.
+
+    Every file skipped under ``skip_bad`` and every split lacking states under
+    ``allow_missing_states`` is one warning line naming the path, so nothing is dropped silently.
+
+    Raises:
+        DatasetError: as :func:`load_dataset`, for the first path that fails.
+    """
+    import logging
+
+    log = logging.getLogger("tinydrive")
+    loaded = []
+    for path in paths:
+        dataset = load_dataset(path, config)
+        for problem in dataset.skipped:
+            log.warning("skipped %s", problem)
+        for split, states in dataset.sources[0].get("missing_states", {}).items():
+            log.warning("%s: split %s has no images of %s (allowed by --allow-missing-states)",
+                        printable(str(path)), split, ", ".join(states))
+        loaded.append(dataset)
+    return loaded
+
+
+def load_combined(paths: list[str | Path], config: LoadConfig | None = None) -> Dataset:
+    """Load ``paths`` as :func:`load_each` does and combine them split by split into one dataset.
+
+    One path gives its dataset unchanged; several are named by their names joined with ``+``.
+
+    Raises:
+        DatasetError: as :func:`load_dataset`; ConfigError: ``paths`` is empty.
+    """
+    from tinydrive.data.dataset import combine
+
+    loaded = load_each(paths, config)
+    return combine(loaded, name="+".join(d.name for d in loaded) if len(loaded) > 1 else None)
