@@ -65,7 +65,7 @@ from tinydrive.nets.models import MODEL_NAMES, architecture
 from tinydrive.progress import task_progress
 from tinydrive.states import NUM_STATES
 from tinydrive.quant.quantize import QuantConfig
-from tinydrive.quant.store import load_quant_run, quantize_run
+from tinydrive.quant.store import load_quant_run, pick_seed, quantize_run
 from tinydrive.sim.world import VectorWorld
 from tinydrive.storage import claim_folder, read_format_json, write_json
 from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, load_run
@@ -337,8 +337,7 @@ class ImitationLoop:
             RunError: the store holds samples of this point but no position (an older run).
         """
         cfg, sch = self.config, self.schedule
-        int8 = load_quant_run(deployed_dir).load_models()
-        deployed = int8_predictor(int8[min(int8)])  # the first seed's student; bit for bit the engine's logits
+        deployed = int8_predictor(pick_seed(deployed_dir)[1])  # the first seed's; bit for bit the engine's logits
         rule = keep_rule(cfg.rule)
         world_config = replace(sch.environment_of(point).world(), student_exposure_ms=sch.initial_exposure_ms)
         collection = 1 + sum(p.kind == "collect" for p in sch.points[:index])

@@ -18,7 +18,7 @@ from tinydrive.loop.imitation import read_manifest
 from tinydrive.loop.schedule import schedule_from_json
 from tinydrive.progress import task_progress
 from tinydrive.deploy.host import int8_predictor
-from tinydrive.quant.store import load_quant_run
+from tinydrive.quant.store import pick_seed
 from tinydrive.storage import claim_folder, read_format_json, write_json
 from tinydrive.validate import check_int, check_seed
 
@@ -76,9 +76,7 @@ def wheel_test(run_dir: str | Path, point: str | None = None, config: WheelConfi
     else:
         raise RunError(f"--point {point!r}: expected a finished point of {run_dir} ({', '.join(names)})")
     deployed = manifest["config"]["deployed"]
-    int8 = load_quant_run(run_dir / record["folder"] / f"{deployed}-int8").load_models()
-    seed = min(int8)
-    student = int8[seed]
+    seed, student = pick_seed(run_dir / record["folder"] / f"{deployed}-int8")
     environments = {"deployment": schedule.deployment, "initial": schedule.initial,
                     **{p.name: schedule.environment_of(p) for p in schedule.points if p.kind == "collect"}}
     if config.environment not in environments:

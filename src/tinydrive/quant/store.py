@@ -209,6 +209,23 @@ def load_quantized(path: str | Path) -> dict[int, QuantModel]:
     return load_quant_run(path).load_models()
 
 
+def pick_seed(path: str | Path, seed: int | None = None) -> tuple[int, QuantModel]:
+    """The int8 model of one seed of a quantized run (or ``.safetensors`` file): ``(seed, model)``.
+
+    ``seed`` None picks the run's first (lowest) seed: the one every single-model step
+    (export, firmware, estimates, Fig. 4, the deployed student) uses.
+
+    Raises:
+        ModelError: the run has no seed ``seed`` (the message lists the seeds it has).
+        RunError, ModelError: as :func:`load_quantized`.
+    """
+    models = load_quantized(path)
+    chosen = min(models) if seed is None else seed
+    if chosen not in models:
+        raise ModelError(f"{printable(str(path))}: no seed {chosen}; it has seeds {sorted(models)}")
+    return chosen, models[chosen]
+
+
 def float_model_of(model: QuantModel, where: str | Path) -> LineNet:
     """Return the float network an int8 model was quantized from (its run and seed are recorded in it).
 
