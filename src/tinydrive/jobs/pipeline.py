@@ -270,15 +270,11 @@ class Demo(_Job):
         return students
 
     def _deploy(self, state: dict[str, Any]) -> dict[str, Any]:
-        import numpy as np
-
         from tinydrive.data import load_dataset
         from tinydrive.deploy.c_export import export_c
         from tinydrive.progress import epoch_progress
-        from tinydrive.quant.engine import run as run_engine
-        from tinydrive.targets.firmware import FirmwareConfig, build_firmware
-        from tinydrive.targets.memory import firmware_memory
-        from tinydrive.targets.qemu import run_firmware
+        from tinydrive.targets.agreement import check_firmware
+        from tinydrive.targets.firmware import FirmwareConfig
 
         test = load_dataset(self.out / "loop" / "sets" / "deployment-test").split("test")
         rows = []
@@ -287,15 +283,11 @@ class Demo(_Job):
             for model, q in students.items():
                 folder = self.out / "deploy" / model
                 module = export_c(q, folder / "c")
-                firmware = build_firmware(q, folder / "firmware", FirmwareConfig(backend="tinydrive"))
-                result = run_firmware(firmware, test.lines)
-                memory = firmware_memory(firmware, result.stack_bytes)
-                host = run_engine(q, test.lines)
+                check = check_firmware(q, test, FirmwareConfig(backend="tinydrive"), folder / "firmware")
                 rows.append({"model": model, "scheme": q.scheme, "c_source": str(module.source.relative_to(self.out)),
-                             "firmware": str(firmware.elf.relative_to(self.out)), "n": len(test),
-                             "accuracy": float((result.logits.argmax(axis=1) == test.states).mean()),
-                             "equal_to_host": bool(np.array_equal(result.logits, host)),
-                             "rom_bytes": memory.rom_bytes, "ram_bytes": memory.ram_bytes})
+                             "firmware": str(check.elf.relative_to(self.out)), "n": check.n,
+                             "accuracy": check.accuracy, "equal_to_host": check.equal_to_host,
+                             "rom_bytes": check.memory.rom_bytes, "ram_bytes": check.memory.ram_bytes})
                 bar.advance()
         write_json(self.out / "deploy" / "deploy.json", rows)
         if not all(r["equal_to_host"] for r in rows):

@@ -354,6 +354,18 @@ def estimate_shown(models: list[QuantModel], show: bool, label: str = "estimatin
         return estimate(models, mcus=mcus, backends=backends, progress=bar.advance, **kwargs)
 
 
+def estimate_on(models: list[QuantModel], show: bool, label: str = "estimating", data: str | Path | None = None,
+                cmsis_nn: str | Path | None = None, **kwargs) -> list[dict]:
+    """:func:`estimate_shown` on the lines of :func:`estimate_lines` (``data``'s first test lines, else
+    the published Dset-1.0's, else seeded random lines): what ``targets estimate`` and ``targets pareto`` show.
+
+    Raises:
+        ConfigError: ``data`` is given but not there; else as :func:`estimate`.
+    """
+    lines, _source = estimate_lines(data)
+    return estimate_shown(models, show, label, lines=lines, cmsis_nn=str(cmsis_nn) if cmsis_nn else None, **kwargs)
+
+
 def fused_stages(rows: list[dict]) -> dict[tuple, dict[str, float]]:
     """Per-layer rows summed into the same stages for every backend (a conv with the pool after it, a dense
     layer, and the rest as ``other``): {(model, scheme, mcu, backend): {stage name: core cycles}}."""

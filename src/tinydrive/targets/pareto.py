@@ -12,8 +12,13 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from tinydrive.storage import write_atomic
+
+if TYPE_CHECKING:
+    from tinydrive.data.dataset import Dataset
+    from tinydrive.quant.model import QuantModel
 
 #: The paper's latency target (Sec. IV-C).
 TARGET_MS = 1.0
@@ -38,6 +43,56 @@ def pareto_points(rows: list[dict], accuracies: dict[tuple[str, str], float]) ->
     for point, flag in zip(points, pareto_front(points)):
         point["on_front"] = flag
     return points
+
+
+def pareto_models(runs: list[str | Path], dset: Dataset) -> tuple[list[QuantModel], dict[tuple[str, str], float]]:
+    """The first seed's int8 model of every run, and its accuracy on ``dset``'s test split by (model, scheme).
+
+    A quantized run (or ``.int8.safetensors``) is taken as it is; a float run is quantized here
+    (tflite scheme, ranges from ``dset``'s training split).
+
+    Raises:
+        RunError, ModelError: a run that is neither, or a bad model file; DatasetError: ``dset``
+            lacks a split.
+    """
+    from tinydrive.quant import QuantConfig, quantize
+    from tinydrive.quant.engine import predict
+    from tinydrive.quant.store import is_quantized_run, pick_seed
+    from tinydrive.train import load_run
+
+    models = []
+    for run in runs:
+        if is_quantized_run(run) or str(run).endswith(".safetensors"):
+            models.append(pick_seed(run)[1])
+        else:
+            nets = load_run(run).load_models()
+            models.append(quantize(nets[min(nets)], dset.split("training").lines, QuantConfig(scheme="tflite")))
+    test = dset.split("test")
+    accuracies = {(m.model, m.scheme): float((predict(m, test.lines) == test.states).mean()) for m in models}
+    return models, accuracies
+
+
+def pareto_figure(runs: list[str | Path], out: str | Path, data: str | Path | None = None,
+                  cmsis_nn: str | Path | None = None, progress: bool = True) -> tuple[list[dict], Path, Path]:
+    """Fig. 4 of ``runs`` (see :func:`pareto_models`) on every MCU and backend into ``out``.
+
+    ``data`` is Dset-1.0 (default: the published one): its test split gives the accuracies and its
+    first test lines the measured cycles. Returns the points and the paths of ``pareto.csv`` and
+    ``pareto.png``.
+
+    Raises:
+        DatasetError: ``data`` cannot be read; else as :func:`pareto_models` and
+            :func:`tinydrive.targets.estimate.estimate`.
+    """
+    from tinydrive.data import load_dataset
+    from tinydrive.data.published import published_set
+    from tinydrive.targets.constants import MCUS
+    from tinydrive.targets.estimate import estimate_on
+
+    models, accuracies = pareto_models(runs, load_dataset(data if data is not None else published_set("Dset-1.0")))
+    rows = estimate_on(models, progress, "estimating", data=data, cmsis_nn=cmsis_nn, mcus=MCUS)
+    points = pareto_points(rows, accuracies)
+    return (points, *write_pareto(points, out))
 
 
 def write_pareto(points: list[dict], out: str | Path, title: str = "") -> tuple[Path, Path]:
