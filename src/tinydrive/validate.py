@@ -293,3 +293,18 @@ class Fields:
         if not isinstance(value, list):
             raise self.fail(key, value, "a list")
         return value
+
+
+def refuse_on_resume(given: dict[str, Any], options: dict[str, str], folder: Any, fresh: str) -> None:
+    """Refuse options that a resumed run takes from its own stored configuration.
+
+    ``given`` maps configuration fields to what the command line gave (None: not given),
+    ``options`` the fields to their option names; ``fresh`` says how to start anew instead.
+
+    Raises:
+        ConfigError: naming ``folder`` and every option given, and where to start afresh instead.
+    """
+    conflicting = [options.get(name, name) for name, value in given.items() if value is not None]
+    if conflicting:
+        raise ConfigError(f"--resume continues {printable(str(folder))} with its stored configuration; drop "
+                          f"{', '.join(conflicting)} (or {fresh})")

@@ -457,5 +457,22 @@ def run_sweep(tasks: list[SweepTask], executor, out: str | Path,
     return manifest
 
 
+def sweep(tasks: list[SweepTask], out: str | Path, ray: str | None = None, workers: int = 1,
+          on_result: Callable[[dict[str, Any]], None] | None = None) -> tuple[dict[str, Any], str]:
+    """:func:`run_sweep` on the executor of :func:`executor_for` (shut down after, whatever happens).
+
+    Returns ``sweep.json``'s content and the executor's name.
+
+    Raises:
+        As :func:`executor_for` and :func:`run_sweep`.
+    """
+    executor = executor_for(ray, workers)
+    try:
+        return run_sweep(tasks, executor, out, on_result=on_result), executor.name
+    finally:
+        if hasattr(executor, "shutdown"):
+            executor.shutdown()
+
+
 __all__ = ["Executor", "LocalExecutor", "RayExecutor", "SWEEP_JSON", "SweepTask", "executor_for", "make_tasks",
-           "read_sweep", "run_sweep", "run_task"]
+           "read_sweep", "run_sweep", "run_task", "sweep"]

@@ -1,0 +1,94 @@
+"""The configuration ``tinydrive train`` trains with: a new one from the options, or the one a run stored.
+
+On ``--resume`` the run's ``run.json`` fixes the network, seeds, schedule, augmentation and
+initialisation; an option that would change them is refused by name rather than ignored.
+Only the engine (how, not what, is computed) may be chosen again.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from tinydrive.errors import ConfigError, printable
+from tinydrive.train.augment import AugmentConfig
+from tinydrive.train.run import load_run
+from tinydrive.train.schedule import preset
+from tinydrive.train.trainer import TrainConfig
+from tinydrive.validate import refuse_on_resume
+
+#: The option that sets each field a resumed run takes from its run.json.
+STORED_OPTIONS = {"model": "--model", "seeds": "--seeds", "schedule": "--schedule", "epochs": "--epochs",
+                  "lr": "--lr", "batch_size": "--batch-size", "no_augment": "--no-augment", "init": "--init"}
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    """What the command line asked of a training; None (or False) where it asked nothing."""
+
+    model: str | None = None
+    seeds: tuple[int, ...] | None = None
+    schedule: str | None = None
+    epochs: int | None = None
+    lr: float | None = None
+    batch_size: int | None = None
+    no_augment: bool = False
+    init: str | None = None
+    engine: str = "auto"
+    threads: int = 0
+    allow_missing_states: bool = False
+
+    def new_config(self) -> TrainConfig:
+        """The configuration of a new run: the options over the defaults (vnn4, seeds 0,1,2, fast, revive)."""
+        return TrainConfig(model=self.model or "vnn4", seeds=self.seeds or (0, 1, 2),
+                           schedule=preset(self.schedule or "fast", epochs=self.epochs, lr=self.lr,
+                                           batch_size=self.batch_size),
+                           augment=AugmentConfig(enabled=not self.no_augment), backend=self.engine,
+                           threads=self.threads, init=self.init or "revive",
+                           allow_missing_states=self.allow_missing_states)
+
+
+@dataclass(frozen=True)
+class TrainSetup:
+    """What a training starts from: its configuration and, for a resumed run, its stored data."""
+
+    config: TrainConfig
+    #: The resumed run's data sources (None for a new run: the caller gives the data).
+    stored_data: list[Path] | None = None
+    #: Whether sets lacking states are let through (asked now, or stored in the resumed run).
+    allow_missing_states: bool = False
+
+
+def train_setup(options: TrainOptions, out: str | Path | None = None, resume: bool = False) -> TrainSetup:
+    """The configuration to train into ``out`` with: :meth:`TrainOptions.new_config`, or with ``resume``
+    the one stored in ``out/run.json`` (the engine replaced when one is asked for).
+
+    A ``resume`` into a folder without a run.json starts a new run from the options.
+
+    Raises:
+        ConfigError: ``resume`` without ``out``, or with options the stored run fixes (named).
+        RunError: ``out/run.json`` is unreadable or its configuration invalid (file and field named).
+    """
+    if resume and out is None:
+        raise ConfigError("--resume needs --out RUN")
+    if not (resume and (Path(out) / "run.json").is_file()):
+        return TrainSetup(options.new_config(), None, options.allow_missing_states)
+    given = {name: getattr(options, name) for name in STORED_OPTIONS}
+    refuse_on_resume({**given, "no_augment": options.no_augment or None}, STORED_OPTIONS, out,
+                     "train into a new --out")
+    stored = load_run(out).meta
+    config = TrainConfig.from_json(stored["config"], printable(str(Path(out) / "run.json")))
+    if options.engine != "auto":
+        config.backend = options.engine
+    return TrainSetup(config, [Path(s["path"]) for s in stored["data"]["sources"]],
+                      options.allow_missing_states or config.allow_missing_states)
+
+
+def default_run_dir(model: str) -> Path:
+    """Where a training without ``--out`` goes: ``runs/<model>-<date>-<time>`` (local time, to the second)."""
+    import time
+
+    return Path("runs") / f"{model}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+__all__ = ["STORED_OPTIONS", "TrainOptions", "TrainSetup", "default_run_dir", "train_setup"]
