@@ -12,7 +12,7 @@ counted over all seeds, warm-up excluded:
    stacked parameters, tinydrive's numpy augmentation per seed, in-memory
    uint8 lines (the best PyTorch baseline; 5 warm-up steps excluded);
 2. fused: ``tinydrive train`` as it runs by default (the C kernels);
-3. torch: ``tinydrive train --backend torch`` (the fallback without a C compiler);
+3. torch: ``tinydrive train --engine torch`` (the fallback without a C compiler);
 4. paper: the paper's loop, for reference: a torch DataLoader that opens and
    decodes every JPEG from disk each epoch, batch 128, one seed, SGD lr 0.001
    momentum 0.9, no augmentation (how the authors' published code trains).

@@ -49,7 +49,7 @@ def test_a_bad_schedule_is_refused_by_the_cli_naming_file_and_field_before_any_w
     starts (no set generated, nothing written)."""
     schedule = tmp_path / name
     schedule.write_text(text)
-    code, _, err = run_cli(capsys, "loop", "--out", tmp_path / "run", "--schedule", schedule, "-q")
+    code, _, err = run_cli(capsys, "loop", "--out", tmp_path / "run", "--schedule-file", schedule, "-q")
     one_line_error(code, err, str(schedule), *needles)
     assert not (tmp_path / "run").exists()
 
@@ -125,7 +125,7 @@ def test_a_yaml_alias_bomb_is_refused_before_it_is_built_or_expanded(tmp_path, c
     text = _alias_bomb()
     if reader == "schedule":
         text = text.replace("i: &i", "deployment:\n  light_dn_per_ms: &i")
-        argv = ["loop", "--out", tmp_path / "run", "--schedule", path, "-q"]
+        argv = ["loop", "--out", tmp_path / "run", "--schedule-file", path, "-q"]
     else:
         text = text.replace("i: &i", "pieces: &i")
         argv = ["sim", "check", path]
@@ -179,7 +179,7 @@ def test_a_schedule_file_larger_than_the_bound_is_refused_by_its_size(tmp_path, 
     100 KB); the bound is MAX_SCHEDULE_FILE_BYTES."""
     path = tmp_path / "padded.yaml"
     path.write_text(("# " + "x" * 998 + "\n") * 1024 + "points: [{name: i, kind: initial}]\n")
-    code, _, err = run_cli(capsys, "loop", "--out", tmp_path / "run", "--schedule", path, "-q")
+    code, _, err = run_cli(capsys, "loop", "--out", tmp_path / "run", "--schedule-file", path, "-q")
     one_line_error(code, err, str(path), f"{path.stat().st_size:,} bytes; a schedule is at most")
 
 
@@ -265,7 +265,7 @@ def test_a_loop_json_of_the_wrong_shape_is_one_line_for_every_reader(tmp_path, c
     run.mkdir()
     (run / "loop.json").write_text(content if isinstance(content, str) else json.dumps(content))
     for argv in (["loop", "report", run], ["loop", "report", run, "--json"],
-                 ["loop", "export", run, "--out", tmp_path / "set"], ["loop", "--resume", run, "-q"]):
+                 ["loop", "export", run, "--out", tmp_path / "set"], ["loop", "--out", run, "--resume", "-q"]):
         code, _, err = run_cli(capsys, *argv)
         one_line_error(code, err, str(run / "loop.json"), needle)
     assert sorted(p.name for p in run.iterdir()) == ["loop.json"] and not (tmp_path / "set").exists()

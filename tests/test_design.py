@@ -54,7 +54,7 @@ def test_the_sim_set_cache_key_follows_the_configuration_and_the_simulator_code(
 
 @pytest.mark.parametrize("argv,needle", [
     (["train", "--model", "vnn9"], "'vnn9' is not one of"),
-    (["train", "--backend", "gpu"], "'gpu' is not one of"),
+    (["train", "--engine", "gpu"], "'gpu' is not one of"),
     (["train", "--schedule", "slow"], "'slow' is not one of"),
     (["quantize", "RUN", "--data", "D", "--out", "Q", "--scheme", "int4"], "'int4' is not one of"),
     (["export", "Q", "--out", "O", "--format", "zip"], "'zip' is not one of"),

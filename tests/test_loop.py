@@ -107,7 +107,7 @@ def test_a_loop_into_a_folder_holding_something_else_or_resuming_nothing_is_refu
     (tmp_path / "busy" / "notes.txt").write_text("mine")
     with pytest.raises(RunError, match="busy: is not empty \\(notes.txt\\) and holds no loop run"):
         ImitationLoop(tmp_path / "busy", SMALL, SCHEDULE, progress=False).run()
-    code, _, err = run_cli(capsys, "loop", "--resume", tmp_path / "busy")
+    code, _, err = run_cli(capsys, "loop", "--out", tmp_path / "busy", "--resume")
     assert code == 1 and "no loop.json; not a directory written by `tinydrive loop`" in err
     assert (tmp_path / "busy" / "notes.txt").read_text() == "mine"
 

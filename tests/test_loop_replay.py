@@ -55,11 +55,11 @@ def test_a_second_replay_reuses_the_runs_and_another_configuration_is_refused(re
 
 
 def test_the_cli_replays_and_names_a_folder_without_the_published_sets(replayed, published, tmp_path, capsys):
-    code, out, err = run_cli(capsys, "loop", "replay", "--data", published, "--out", replayed, "--models", "vnn1",
+    code, out, err = run_cli(capsys, "loop", "replay", "--sets", published, "--out", replayed, "--models", "vnn1",
                              "--seeds", "0,1", "--epochs", "1", "--json")
     # the CLI's default sets differ from SMALL's: refused by name, nothing retrained
     assert code == 1 and "holds a replay with another configuration (test_sets, train_sets)" in err
-    code, out, err = run_cli(capsys, "loop", "replay", "--data", tmp_path, "--out", tmp_path / "r")
+    code, out, err = run_cli(capsys, "loop", "replay", "--sets", tmp_path, "--out", tmp_path / "r")
     assert code == 1 and "Dset-2.0 was not found in" in err and not (tmp_path / "r").exists()
     assert json.loads((replayed / "replay.json").read_text())["format"] == "tinydrive-replay/1"
 

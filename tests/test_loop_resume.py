@@ -228,7 +228,7 @@ def test_a_deleted_sample_store_is_refused_on_resume_and_by_export_naming_it(ref
         (out / name).unlink(missing_ok=True)
     with pytest.raises(RunError, match=r"samples\.sqlite: missing; the run's sample store is gone"):
         ImitationLoop(out, CONFIG, SCHEDULE, resume=True, progress=False).run()
-    code, _, err = run_cli(capsys, "loop", "--resume", out)
+    code, _, err = run_cli(capsys, "loop", "--out", out, "--resume")
     assert code == 1 and "samples.sqlite: missing" in err and "Traceback" not in err
     code, _, err = run_cli(capsys, "loop", "export", out, "--out", tmp_path / "set")
     assert code == 1 and "samples.sqlite: missing" in err and err.count("\n") == 1
@@ -285,7 +285,7 @@ def test_a_rule_that_keeps_nothing_stops_after_its_first_session_with_its_rate(r
     assert manifest["points"][1]["status"] == "stopped" and "are never reached" in manifest["points"][1]["stopped"]
     # a larger bound is taken on --resume (it changes when a collection stops, never what it keeps); at a rate of 0
     # the collection stops again at once, without driving another session
-    code, _, err = run_cli(capsys, "loop", "--resume", out, "--max-visits-per-sample", "1000", "-q")
+    code, _, err = run_cli(capsys, "loop", "--out", out, "--resume", "--max-visits-per-sample", "1000", "-q")
     assert code == 1 and "the bound is 280,000 (max_visits_per_sample = 1000 frames per sample" in err, err
     assert read_manifest(out)["config"]["max_visits_per_sample"] == 1000
     with SampleStore(out / "samples.sqlite") as store:

@@ -147,7 +147,7 @@ def test_reproduce_puts_the_papers_figures_beside_ours_on_the_published_recordin
     from tinydrive.jobs.pipeline import REPRODUCE_STAGES, read_reproduce
 
     out = tmp_path / "reproduce"
-    code, _stdout, err = run_cli(capsys, "reproduce", "--data", published, "--out", out, "--models", "vnn2",
+    code, _stdout, err = run_cli(capsys, "reproduce", "--sets", published, "--out", out, "--models", "vnn2",
                                  "--seeds", "0", "-q")
     assert code == 0, err
     state = read_reproduce(out)
@@ -162,8 +162,8 @@ def test_reproduce_puts_the_papers_figures_beside_ours_on_the_published_recordin
         assert heading in md, heading
     images, broken, console = render_in_chromium(out / "report.html", artifacts_dir() / "reproduce-report.png")
     assert images == 2 and broken == 0 and console == []
-    code, _stdout, err = run_cli(capsys, "reproduce", "--data", published, "--out", out, "--models", "vnn2",
+    code, _stdout, err = run_cli(capsys, "reproduce", "--sets", published, "--out", out, "--models", "vnn2",
                                  "--seeds", "0", "-q")
     assert code == 0 and all(f"{s}: done before" in err for s in REPRODUCE_STAGES)
-    code, _stdout, err = run_cli(capsys, "reproduce", "--data", tmp_path / "empty", "--out", tmp_path / "r2", "-q")
+    code, _stdout, err = run_cli(capsys, "reproduce", "--sets", tmp_path / "empty", "--out", tmp_path / "r2", "-q")
     assert code == 1 and "Dset-2.0 was not found in" in err and not (tmp_path / "r2").exists()

@@ -82,5 +82,5 @@ def test_a_ray_address_that_does_not_answer_is_one_clear_error(tmp_path, capsys)
         RayExecutor("127.0.0.1:1")
     with pytest.raises(RunError, match="expected HOST:PORT"):
         RayExecutor("nowhere")
-    code, _out, err = run_cli(capsys, "sweep", "--data", tmp_path, "--out", tmp_path / "s", "--models", "vnn2")
+    code, _out, err = run_cli(capsys, "sweep", "--sets", tmp_path, "--out", tmp_path / "s", "--models", "vnn2")
     assert code == 1 and "was not found in" in err and not (tmp_path / "s").exists()

@@ -2,7 +2,7 @@
 latency and energy for the STM32L476, the NXP K64F and GAP8 (:mod:`tinydrive.targets.estimate`); the paper's
 Fig. 4 and its figures."""
 
-from tinydrive.targets.firmware import BACKENDS, Firmware, FirmwareConfig, build_firmware
+from tinydrive.targets.firmware import KERNEL_BACKENDS, Firmware, FirmwareConfig, build_firmware
 from tinydrive.targets.qemu import run_qemu
 
-__all__ = ["BACKENDS", "Firmware", "FirmwareConfig", "build_firmware", "run_qemu"]
+__all__ = ["KERNEL_BACKENDS", "Firmware", "FirmwareConfig", "build_firmware", "run_qemu"]

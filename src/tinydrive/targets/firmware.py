@@ -34,7 +34,7 @@ from tinydrive.quant.model import QuantModel
 from tinydrive.states import LINE_WIDTH, NUM_STATES
 
 #: The firmware backends (what runs the model's layers).
-BACKENDS = ("reference", "tinydrive", "cmsis-nn")
+KERNEL_BACKENDS = ("reference", "tinydrive", "cmsis-nn")
 #: Optimisation levels a firmware may be built with.
 OPT_LEVELS = ("-O2", "-Os")
 #: Lines read, run and written per semihosting round trip.
@@ -223,7 +223,7 @@ class FirmwareConfig:
     """How the firmware is built.
 
     Attributes:
-        backend: what runs the layers (:data:`BACKENDS`).
+        backend: what runs the layers (:data:`KERNEL_BACKENDS`).
         opt: the compiler's optimisation level (:data:`OPT_LEVELS`).
         cmsis_nn: the CMSIS-NN source folder (None: :func:`tinydrive.targets.cmsis.cmsis_nn_dir`'s default).
     """
@@ -233,8 +233,8 @@ class FirmwareConfig:
     cmsis_nn: str | None = None
 
     def __post_init__(self) -> None:
-        if self.backend not in BACKENDS:
-            raise ConfigError(f"backend {self.backend!r}: expected one of {', '.join(BACKENDS)}")
+        if self.backend not in KERNEL_BACKENDS:
+            raise ConfigError(f"backend {self.backend!r}: expected one of {', '.join(KERNEL_BACKENDS)}")
         if self.opt not in OPT_LEVELS:
             raise ConfigError(f"opt {self.opt!r}: expected one of {', '.join(OPT_LEVELS)}")
 
@@ -324,5 +324,5 @@ def link_firmware(out: str | Path, function: str, model_files: list[str], opt: s
     return Firmware(elf=elf, model=model, scheme=scheme, config=config or FirmwareConfig(opt=opt))
 
 
-__all__ = ["BACKENDS", "CHUNK_LINES", "Firmware", "FirmwareConfig", "OPT_LEVELS", "build_firmware",
+__all__ = ["KERNEL_BACKENDS", "CHUNK_LINES", "Firmware", "FirmwareConfig", "OPT_LEVELS", "build_firmware",
            "cross_compiler", "link_firmware"]

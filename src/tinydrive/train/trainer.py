@@ -59,7 +59,8 @@ from tinydrive.validate import Fields, check_seed, parse_json
 
 log = logging.getLogger("tinydrive")
 
-BACKENDS = ("auto", "fused", "torch")
+#: The training engines a TrainConfig's ``backend`` may name (not the firmware's kernel backends).
+ENGINE_CHOICES = ("auto", "fused", "torch")
 
 
 @dataclass
@@ -98,8 +99,8 @@ class TrainConfig:
             raise ConfigError("seeds: expected at least one seed")
         if len(set(self.seeds)) != len(self.seeds):
             raise ConfigError(f"seeds {list(self.seeds)}: expected distinct seeds")
-        if self.backend not in BACKENDS:
-            raise ConfigError(f"backend {self.backend!r}: expected one of {', '.join(BACKENDS)}")
+        if self.backend not in ENGINE_CHOICES:
+            raise ConfigError(f"backend {self.backend!r}: expected one of {', '.join(ENGINE_CHOICES)}")
         if self.init not in INIT_POLICIES:
             raise ConfigError(f"init {self.init!r}: expected one of {', '.join(INIT_POLICIES)}")
         if self.threads < 0:
@@ -140,7 +141,7 @@ class TrainConfig:
                 seeds=tuple(fields.seeds("seeds")),
                 schedule=Schedule.from_json(fields.mapping("schedule", {}).data),
                 augment=AugmentConfig(**augment),
-                backend=fields.text("backend", BACKENDS, "auto"),
+                backend=fields.text("backend", ENGINE_CHOICES, "auto"),
                 threads=fields.integer("threads", low=0, default=0),
                 init=fields.text("init", INIT_POLICIES, cls.init),
                 allow_missing_states=bool(data.get("allow_missing_states", False)),

@@ -1,0 +1,5 @@
+"""``python -m tinydrive.cli``: the console script."""
+
+from tinydrive.cli import main
+
+main()
