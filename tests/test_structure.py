@@ -14,7 +14,7 @@ PACKAGE = Path(tinydrive.__file__).parent
 CORE = {"errors", "states", "paths", "storage", "validate", "progress", "native"}
 #: The boxes in data-flow order; a box may import the boxes before it (sim and expert are siblings:
 #: the expert classifies lines from any camera, the real one included, so it knows nothing of the world).
-ORDER = ["data", "sim", "expert", "nets", "train", "quant", "deploy", "car", "loop", "targets", "report", "jobs", "cli"]
+ORDER = ["data", "sim", "expert", "nets", "train", "quant", "deploy", "targets", "car", "loop", "report", "jobs", "cli"]
 SIBLINGS = {("expert", "sim")}
 
 
@@ -63,3 +63,32 @@ def test_import_tinydrive_registers_the_gym_environment():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split() == ["(143,)", str(tinydrive.NUM_STATES)]
+
+
+def _box_imports() -> dict[str, set[str]]:
+    """Each box's direct imports of other boxes (the shared core left out)."""
+    found: dict[str, set[str]] = {box: set() for box in ORDER}
+    for path in PACKAGE.rglob("*.py"):
+        parts = path.relative_to(PACKAGE).parts
+        box = parts[0] if len(parts) > 1 else parts[0][:-3]
+        if box in CORE or box == "__init__":
+            continue
+        found[box] |= _imports(path) - CORE - {box}
+    return found
+
+
+def test_the_architecture_page_lists_every_box_in_order_with_exactly_what_it_imports():
+    import re
+
+    page = (PACKAGE.parents[1] / "docs" / "architecture.md").read_text()
+    rows = re.findall(r"^\| `(\w+)` \| [^|]+ \| ([^|]+) \|$", page, re.M)
+    listed = {box: set() if imports.strip() == "-" else {b.strip() for b in imports.split(",")}
+              for box, imports in rows}
+    assert [box for box, _ in rows] == ORDER
+    boxes = ({p.name for p in PACKAGE.iterdir() if p.is_dir() and (p / "__init__.py").is_file()}
+             | {p.stem for p in PACKAGE.glob("*.py")}) - CORE - {"__init__"}
+    assert boxes == set(ORDER), "a sub-package missing from ORDER and docs/architecture.md, or one too many"
+    actual = _box_imports()
+    wrong = {box: {"page": sorted(listed[box]), "code": sorted(actual[box])} for box in ORDER
+             if listed[box] != actual[box]}
+    assert not wrong, wrong

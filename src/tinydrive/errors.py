@@ -91,6 +91,11 @@ class TargetError(TinydriveError):
     install), an unknown board or backend (the known ones listed), a firmware that failed or hung."""
 
 
+class PrerequisiteError(TinydriveError):
+    """A job cannot start: a part one of its stages needs (a compiler, the emulator, data, disk space) is
+    missing. Lists what was found and what is missing, with how to get it; nothing was run."""
+
+
 def printable(text: str) -> str:
     """Return ``text`` safe to print: bytes of a file name that are not UTF-8 (surrogate escapes) as ``\\xNN``."""
     try:

@@ -155,12 +155,26 @@ class _Job:
         write_json(self.out / self.STATE, state)
         return state
 
+    def prerequisites(self):
+        """What every stage of this job needs, checked now (:mod:`tinydrive.jobs.prerequisites`)."""
+        raise NotImplementedError
+
     def run(self) -> dict[str, Any]:
-        """Run every stage not done yet (:attr:`STAGES`); return the run's state (stages with their seconds)."""
+        """Check what every stage needs, then run every stage not done yet (:attr:`STAGES`); return the run's
+        state (stages with their seconds). After each stage the report so far is written (if the job has one).
+
+        Raises:
+            PrerequisiteError: a part a stage needs is missing (before anything is written).
+        """
         from tinydrive.storage import claim_folder
 
+        checks = self.checks = self.prerequisites()
+        self.say(checks.render())
+        checks.require()
         with claim_folder(self.out):
             state = self._state()
+            state["prerequisites"] = checks.to_json()
+            self._report_so_far(state)
             ran = False  # once a stage runs, the stages after it use its output: they run again too
             for stage in self.STAGES:
                 done = state["stages"].get(stage)
@@ -174,24 +188,42 @@ class _Job:
                 state["stages"][stage] = {"status": "complete", "seconds": seconds, **(info or {})}
                 state["environment"] = _environment()
                 write_json(self.out / self.STATE, state)
+                if stage != self.STAGES[-1]:
+                    self._report_so_far(state)
                 self.say(f"{stage}: done in {seconds:.0f} s")
         return state
 
+    def _report_so_far(self, state: dict[str, Any]) -> None:
+        """Write the report of the stages done so far (the page names those still to come); none by default."""
+
+    def _skipped_backends(self) -> tuple[tuple[str, ...] | None, dict[str, Any]]:
+        """The backends the targets stage measures (None: all) and, when CMSIS-NN is missing, what is skipped."""
+        from tinydrive.targets.estimate import CMSIS_NN_BACKENDS, backends_without_cmsis_nn
+
+        checks = getattr(self, "checks", None) or self.prerequisites()
+        if checks.has("CMSIS-NN sources"):
+            return None, {}
+        cmsis = next(r for r in checks.items if r.name == "CMSIS-NN sources")
+        return backends_without_cmsis_nn(), {"skipped": {"backends": list(CMSIS_NN_BACKENDS), "because": cmsis.fix}}
+
     def _write_targets(self, models: list[Any], accuracies: dict[tuple[str, str], float], lines: Any,
-                       cva_ms: float | None, reference_lines: Any = None, title: str = "") -> None:
+                       cva_ms: float | None, reference_lines: Any = None, title: str = "") -> dict[str, Any]:
         """The targets stage's files: every model on every target (``estimate.json``), Fig. 4 from ``accuracies``
-        ((model, scheme) -> accuracy) and ``check-paper.json`` from the paper's reference models."""
+        ((model, scheme) -> accuracy) and ``check-paper.json`` from the paper's reference models; without
+        CMSIS-NN its rows (and X-CUBE-AI's) are skipped, and the returned stage info says so."""
         from tinydrive.targets.estimate import estimate_shown
         from tinydrive.targets.paper import check_paper, reference_models
         from tinydrive.targets.pareto import pareto_points, write_pareto
 
-        rows = estimate_shown(models, self.progress, "estimating", lines=lines, layers=True)
+        backends, info = self._skipped_backends()
+        rows = estimate_shown(models, self.progress, "estimating", lines=lines, layers=True, backends=backends)
         reference = estimate_shown(reference_models(), self.progress, "estimating the reference models",
-                                   lines=reference_lines)
+                                   lines=reference_lines, backends=backends)
         folder = self.out / "targets"
         write_pareto(pareto_points(rows, accuracies), folder, title=title)
         write_json(folder / "estimate.json", rows)
         write_json(folder / "check-paper.json", [r.to_json() for r in check_paper(reference, cva_ms=cva_ms)])
+        return info
 
 
 class Demo(_Job):
@@ -204,6 +236,17 @@ class Demo(_Job):
     def __init__(self, out: str | Path, config: DemoConfig | None = None, progress: bool = True,
                  say: Callable[[str], None] | None = None):
         super().__init__(out, config or DemoConfig(), progress, say)
+
+    def prerequisites(self):
+        """What the demo's stages need: compilers, QEMU, unicorn, CMSIS-NN (optional), disk space."""
+        from tinydrive.jobs.prerequisites import check_demo
+
+        return check_demo(self.out)
+
+    def _report_so_far(self, state: dict[str, Any]) -> None:
+        from tinydrive.report.document import write_demo_report
+
+        write_demo_report(self.out, state, self.config.models)
 
     def _rules(self, state: dict[str, Any]) -> dict[str, Any]:
         from dataclasses import replace
@@ -313,10 +356,9 @@ class Demo(_Job):
         test_lines, _source = estimate_lines(self.out / "loop" / "sets" / "initial")
         accuracies = {(m, q.scheme): last["accuracy"]["sim-1.0"][m]["int8"]["per_seed"][0]
                       for m, q in students.items()}
-        self._write_targets(list(students.values()), accuracies, test_lines, cva_k64f_ms(),
-                            title="Fig. 4 (demo): accuracy on the simulated Dset-1.0 test vs latency, balloon area "
-                                  "= energy")
-        return {}
+        return self._write_targets(list(students.values()), accuracies, test_lines, cva_k64f_ms(),
+                                   title="Fig. 4 (demo): accuracy on the simulated Dset-1.0 test vs latency, balloon "
+                                         "area = energy")
 
     def _report(self, state: dict[str, Any]) -> dict[str, Any]:
         from tinydrive.report.document import write_demo_report
@@ -408,6 +450,12 @@ class Reproduce(_Job):
         names = dict.fromkeys((*TABLE_SETS, *REPLAY_TRAIN_SETS, *REPLAY_TEST_SETS))
         self.paths = {name: published_set(name, config.data) for name in names}
 
+    def prerequisites(self):
+        """What the reproduce stages need: the published sets, compilers, unicorn, CMSIS-NN (optional), disk."""
+        from tinydrive.jobs.prerequisites import check_reproduce
+
+        return check_reproduce(self.out, self.config.data, tuple(self.paths))
+
     def _audit(self, state: dict[str, Any]) -> dict[str, Any]:
         from tinydrive.data.audit import audit
 
@@ -487,8 +535,8 @@ class Reproduce(_Job):
         models = [QuantModel.load(self.out / "int8" / f"{r['model']}-{r['scheme']}.int8.safetensors") for r in quant]
         accuracies = {(r["model"], r["scheme"]): r["dset10_int8_first_seed"] for r in quant}
         lines, _source = estimate_lines(self.paths["Dset-1.0"])
-        self._write_targets(models, accuracies, lines, cva_k64f_ms(self.paths["Dset-1.0"]), reference_lines=lines)
-        return {}
+        return self._write_targets(models, accuracies, lines, cva_k64f_ms(self.paths["Dset-1.0"]),
+                                   reference_lines=lines)
 
     def _report(self, state: dict[str, Any]) -> dict[str, Any]:
         from tinydrive.report.document import write_reproduce_report

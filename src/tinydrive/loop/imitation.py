@@ -70,6 +70,7 @@ from tinydrive.sim.world import VectorWorld
 from tinydrive.storage import claim_folder, read_format_json, write_json
 from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, load_run
 from tinydrive.train.evaluate import seed_summary
+from tinydrive.train.trainer import same_training
 from tinydrive.validate import Fields, check_int, check_seed, finite_number
 
 log = logging.getLogger("tinydrive")
@@ -300,6 +301,8 @@ class ImitationLoop:
             train_config = TrainConfig(model=model, seeds=cfg.seeds, schedule=schedule,
                                        augment=AugmentConfig(enabled=cfg.augment))
             done = (run_dir / "run.json").is_file() and load_run(run_dir).complete
+            if not done and not run_dir.exists() and self._trained_before(run_dir, train_config, dataset):
+                done = True
             run = load_run(run_dir) if done else Trainer(train_config, dataset, run_dir,
                                                           resume=(run_dir / "run.json").is_file(),
                                                           progress=self.progress).fit()
@@ -310,15 +313,32 @@ class ImitationLoop:
             seconds["quantize"] += time.perf_counter() - start
         return seconds
 
+    def _trained_before(self, run_dir: Path, config: TrainConfig, dataset: Dataset) -> bool:
+        """Copy the same training from the loop the sets came from (``sets_from``), if it holds one
+        (:func:`~tinydrive.train.trainer.same_training`); return whether it did. The demo's rule loops so
+        take the points before their first collection from the main loop instead of training them again."""
+        if self.sets_from is None:
+            return False
+        source = self.sets_from / run_dir.relative_to(self.out)
+        if not same_training(source, config, dataset):
+            return False
+        _copy_set(source, run_dir, hard_links=False)
+        self.on_stage(f"{run_dir.parent.name}/{run_dir.name}: the same training as {printable(str(source))}, copied")
+        return True
+
     def _evaluate(self, folder: Path, tests: dict[str, Any]) -> dict[str, Any]:
         accuracy: dict[str, dict[str, Any]] = {name: {} for name in tests}
         for model in self.config.models:
             floats = load_run(folder / model).load_models()
             int8 = load_quant_run(folder / f"{model}-int8").load_models()
+            # the int8 students through their generated C compiled for the host: the engine's logits, bit for
+            # bit (tinydrive.deploy.host), several times faster on these test sets
+            predictors = {"float": [m.predict for m in floats.values()],
+                          "int8": [_predict_states(int8_predictor(m)) for m in int8.values()]}
             for name, split in tests.items():
                 accuracy[name][model] = {
-                    kind: seed_summary([float((m.predict(split.lines) == split.states).mean()) for m in ms.values()])
-                    for kind, ms in (("float", floats), ("int8", int8))}
+                    kind: seed_summary([float((predict(split.lines) == split.states).mean()) for predict in ps])
+                    for kind, ps in predictors.items()}
         return accuracy
 
     def _collect(self, index: int, point: Point, store: SampleStore, target: int, deployed_dir: Path,
@@ -548,9 +568,15 @@ class ImitationLoop:
         return manifest
 
 
-def _copy_set(source: Path, out: Path) -> None:
-    """Copy a generated set (hard links where the filesystem allows) through the staged writer that
-    :func:`generate` uses: killed half-way, what is left is refused by the reader and removed by a rerun."""
+def _predict_states(logits_of: Callable[[np.ndarray], np.ndarray]) -> Callable[[np.ndarray], np.ndarray]:
+    """The states (argmax, the engine's first-maximum rule) of a logits function."""
+    return lambda lines: logits_of(lines).argmax(axis=1)
+
+
+def _copy_set(source: Path, out: Path, hard_links: bool = True) -> None:
+    """Copy a generated set or a run (hard links where the filesystem allows, unless not ``hard_links``) through
+    the staged writer that :func:`generate` uses: killed half-way, what is left is refused by the reader and
+    removed by a rerun."""
     import os
     import shutil
 
@@ -563,7 +589,7 @@ def _copy_set(source: Path, out: Path) -> None:
             shutil.copy2(src, dst)
 
     with staged_directory(out) as staged:
-        shutil.copytree(source, staged, copy_function=link, dirs_exist_ok=True)
+        shutil.copytree(source, staged, copy_function=link if hard_links else shutil.copy2, dirs_exist_ok=True)
 
 
 def rehearsal_buffer(datasets: list[Dataset], size: int, seed: int = 0) -> Dataset:

@@ -205,31 +205,41 @@ def _sim_audit(out: Path) -> dict[str, Any]:
     return audit(folders).to_json()
 
 
-def demo_blocks(out: str | Path, state: dict[str, Any]) -> list[Block]:
-    """The report of a demo run (see the module docstring)."""
-    from tinydrive.loop.imitation import read_manifest
-    from tinydrive.nets.costs import model_cost
+#: The demo's stages, in order, with the report section each one fills (for the page written between stages).
+DEMO_SECTIONS = {"loop": "the simulated sets, the closed loop (Fig. 3A, 3B), float and int8",
+                 "rules": "the keep rules", "deploy": "the students as Cortex-M4 firmware",
+                 "targets": "latency and energy (Fig. 4), the paper's deployment figures", "report": "this page"}
+
+
+def _done(state: dict[str, Any], stage: str) -> bool:
+    return state["stages"].get(stage, {}).get("status") == "complete"
+
+
+def _to_come(state: dict[str, Any]) -> list[Block]:
+    """A line naming the stages still to come (nothing once every stage before the report is done)."""
+    pending = [f"`{name}` ({what})" for name, what in DEMO_SECTIONS.items() if name != "report" and not _done(state, name)]
+    if not pending:
+        return []
+    return [("p", "**This run is not finished**: the page is written again after every stage. Still to come: "
+                  + "; ".join(pending) + ".")]
+
+
+def _prerequisite_blocks(state: dict[str, Any]) -> list[Block]:
+    """The optional parts the run went without (what was skipped, and how to get them)."""
+    items = [r for r in state.get("prerequisites", {}).get("items", []) if not r["required"] and r["found"] is None]
+    return [("p", f"**Skipped: {r['name']}** is not on this machine, so {r['effect']}. To include it: {r['fix']}.")
+            for r in items]
+
+
+def _loop_blocks(out: Path, manifest: dict[str, Any]) -> list[Block]:
+    """The loop stage's sections: the simulated sets, the loop's table and figures, float against int8."""
     from tinydrive.report.loop import write_loop_report
 
-    out = Path(out)
-    manifest = read_manifest(out / "loop")
     write_loop_report(out / "loop", manifest)
     points = [p for p in manifest["points"] if p.get("status") == "complete"]
     models = manifest["config"]["models"]
     seeds = ", ".join(map(str, manifest["config"]["seeds"]))
-    blocks: list[Block] = [
-        ("h1", "tinydrive demo report"),
-        ("p", "The whole flow on the built-in track world: simulated Dset-2.0/1.5/1.0-like sets, the closed "
-              "imitation loop training the networks from scratch at every point, int8 quantization, C and "
-              "Cortex-M4 firmware checked in QEMU, cycles in unicorn, latency and energy on the STM32L476, the "
-              "NXP K64F and GAP8, and the paper's Fig. 4. Nothing here comes from the published recordings "
-              "(`tinydrive reproduce` uses them)."),
-        _stages_table(state),
-        ("h2", "The networks (the paper's Table I)"),
-        ("table", ["network", "parameters", "MACs (conv + FC)", "paper: kparams", "paper: kMACs"],
-         [[m, f"{c.params:,}", f"{c.macs:,}", f"{c.paper_kparams}", f"{c.paper_kmacs}"]
-          for m in models for c in [model_cost(m)]]),
-        ("p", "The paper's Table I counts more operations (pooling, bias, activations); parameters match."),
+    return [
         ("h2", "The simulated sets (audit)"),
         ("p", "What the loop generated (`loop/sets`): rows per split, repeated rows, rows of one split also in "
               "another, bad files."),
@@ -246,15 +256,23 @@ def demo_blocks(out: str | Path, state: dict[str, Any]) -> list[Block]:
            *[_pct(p["accuracy"]["sim-1.0"][m]["int8"]["mean"]) for m in models]] for p in points]),
         ("img", out / "loop" / "fig3a.png", "Fig. 3A: every network's int8 accuracy at every point"),
         ("img", out / "loop" / "fig3b.png", "Fig. 3B: the deployed network on the 1.0 and 2.0 ms tests"),
-        *_rules_blocks(out, manifest),
-        *_demo_link(out),
+    ]
+
+
+def _float_int8_blocks(manifest: dict[str, Any]) -> list[Block]:
+    points = [p for p in manifest["points"] if p.get("status") == "complete"]
+    models = manifest["config"]["models"]
+    return [
         ("h2", "Float and int8 (tflite scheme), last point"),
         ("table", ["network", "deployment float", "deployment int8", "sim-1.0 float", "sim-1.0 int8"],
          [[m, *[_pct(points[-1]["accuracy"][t][m][k]["mean"]) for t in ("deployment", "sim-1.0")
                 for k in ("float", "int8")]] for m in models]),
     ]
+
+
+def _deploy_blocks(out: Path) -> list[Block]:
     deploy = _read(out / "deploy" / "deploy.json")
-    blocks += [
+    return [
         ("h2", "The students as Cortex-M4 firmware"),
         ("p", "The last point's int8 students (first seed): a C99 module each, and firmware with our DSP kernels "
               "booted in QEMU (mps2-an386) on the deployment test set, every logit compared with the host engine's."),
@@ -263,15 +281,53 @@ def demo_blocks(out: str | Path, state: dict[str, Any]) -> list[Block]:
          [[r["model"], r["n"], _pct(r["accuracy"]), "yes" if r["equal_to_host"] else "NO", f"{r['rom_bytes']:,}",
            f"{r['ram_bytes']:,}", f"`{r['c_source']}`"] for r in deploy]),
     ]
-    blocks += _targets_blocks(out, "accuracy on the simulated Dset-1.0 test")
+
+
+def demo_blocks(out: str | Path, state: dict[str, Any], models: tuple[str, ...] | None = None) -> list[Block]:
+    """The report of a demo run (see the module docstring): the sections of the stages done so far, and a line
+    naming those still to come. ``models``: the networks of the run (default: the loop's, once it is done)."""
+    from tinydrive.loop.imitation import read_manifest
+    from tinydrive.nets.costs import model_cost
+
+    out = Path(out)
+    manifest = read_manifest(out / "loop") if _done(state, "loop") else None
+    if manifest is not None:
+        models = tuple(manifest["config"]["models"])
+    blocks: list[Block] = [
+        ("h1", "tinydrive demo report"),
+        ("p", "The whole flow on the built-in track world: simulated Dset-2.0/1.5/1.0-like sets, the closed "
+              "imitation loop training the networks from scratch at every point, int8 quantization, C and "
+              "Cortex-M4 firmware checked in QEMU, cycles in unicorn, latency and energy on the STM32L476, the "
+              "NXP K64F and GAP8, and the paper's Fig. 4. Nothing here comes from the published recordings "
+              "(`tinydrive reproduce` uses them)."),
+        *_to_come(state),
+        *_prerequisite_blocks(state),
+        _stages_table(state),
+        ("h2", "The networks (the paper's Table I)"),
+        ("table", ["network", "parameters", "MACs (conv + FC)", "paper: kparams", "paper: kMACs"],
+         [[m, f"{c.params:,}", f"{c.macs:,}", f"{c.paper_kparams}", f"{c.paper_kmacs}"]
+          for m in models or () for c in [model_cost(m)]]),
+        ("p", "The paper's Table I counts more operations (pooling, bias, activations); parameters match."),
+    ]
+    if manifest is not None:
+        blocks += _loop_blocks(out, manifest)
+        if _done(state, "rules"):
+            blocks += _rules_blocks(out, manifest)
+        blocks += [*_demo_link(out), *_float_int8_blocks(manifest)]
+    if _done(state, "deploy"):
+        blocks += _deploy_blocks(out)
+    if _done(state, "targets"):
+        blocks += _targets_blocks(out, "accuracy on the simulated Dset-1.0 test")
+    if manifest is not None:
+        blocks.append(("p", f"Loop configuration: `{json.dumps(manifest['config'])}`."))
     blocks += _environment_blocks(state)
-    blocks.insert(-2, ("p", f"Loop configuration: `{json.dumps(manifest['config'])}`."))
     return blocks
 
 
-def write_demo_report(out: str | Path, state: dict[str, Any]) -> tuple[Path, Path]:
-    """Write the demo run's ``report.md`` and ``report.html``; return their paths."""
-    return write_report(out, demo_blocks(out, state), "tinydrive demo report")
+def write_demo_report(out: str | Path, state: dict[str, Any],
+                      models: tuple[str, ...] | None = None) -> tuple[Path, Path]:
+    """Write the demo run's ``report.md`` and ``report.html`` (of the stages done so far); return their paths."""
+    return write_report(out, demo_blocks(out, state, models), "tinydrive demo report")
 
 
 #: The paper's figures beside which ``reproduce`` puts ours (Sec. IV, Fig. 3A text: Dset-1.0 after the loop).
@@ -301,8 +357,9 @@ def _targets_blocks(out: Path, accuracy_note: str) -> list[Block]:
               "Calibration figures fitted a constant and are not checks; the last column says why ours differs "
               "where it does."),
         ("table", ["figure", "paper", "ours", "ours / paper", "verdict", "how, and why it differs"],
-         [[r["figure"], f"{r['paper']:.2f} {r['unit']}", f"{r['ours']:.3f} {r['unit']}", f"{r['ratio']:.2f}",
-           "calibration" if r["calibration"] else ("ok" if r["within"] else "outside"), r["how"]] for r in paper]),
+         [[r["figure"], f"{r['paper']:.2f} {r['unit']}", *(["–", "–", "skipped", r["skipped"]] if r.get("skipped") else
+           [f"{r['ours']:.3f} {r['unit']}", f"{r['ratio']:.2f}",
+            "calibration" if r["calibration"] else ("ok" if r["within"] else "outside"), r["how"]])] for r in paper]),
     ]
 
 

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tinydrive.errors import ConfigError, TargetError
+from tinydrive.errors import ConfigError, TargetError, TinydriveError
 from tinydrive.nets.models import Conv, Pool, layer_shapes
 from tinydrive.quant.model import QuantModel
 from tinydrive.states import LINE_WIDTH
@@ -161,24 +161,69 @@ def board_latency_s(count: CycleCount, mcu: str) -> float:
     return (count.cycles + count.wait_cycles(int(value(f"{mcu}.flash_wait_states")))) / value(f"{mcu}.clock_hz")
 
 
+#: VNN2's CMSIS-NN latencies on the two Cortex-M4 boards that calibrate their powers, as last measured here
+#: (``python benchmarks/calibration.py --write``; a test checks them against a live measurement): the
+#: calibration uses them when CMSIS-NN is not on this machine, so that energies stay comparable without it.
+STORED_CALIBRATION = Path(__file__).with_name("calibration.json")
+CALIBRATION_FORMAT = "tinydrive-power-calibration/1"
+
+
+def calibration_latencies(cmsis_nn: str | None = None) -> dict[str, float]:
+    """Measure VNN2's CMSIS-NN latency (s) on the K64F and the STM32L476: what :func:`calibrate` fits to.
+
+    Raises:
+        TargetError: the toolchain or CMSIS-NN is missing, or the measurement failed.
+    """
+    lines, _ = estimate_lines(n=ESTIMATE_LINES)
+    vnn2 = measure(reference_model("vnn2"), "cmsis-nn", lines, cmsis_nn=cmsis_nn)
+    return {"k64f": board_latency_s(vnn2.count, "k64f"), "stm32l476": board_latency_s(vnn2.count, "stm32l476")}
+
+
+def stored_calibration_latencies() -> dict[str, float]:
+    """The latencies of :func:`calibration_latencies` as stored with the package (:data:`STORED_CALIBRATION`).
+
+    Raises:
+        TargetError: the file is missing or malformed (named).
+    """
+    from tinydrive.storage import read_format_json
+
+    try:
+        data = read_format_json(STORED_CALIBRATION, CALIBRATION_FORMAT, "tinydrive's stored power calibration")
+        return {mcu: float(data["vnn2_cmsis_nn_latency_s"][mcu]) for mcu in ("k64f", "stm32l476")}
+    except (TinydriveError, KeyError, TypeError, ValueError) as exc:
+        raise TargetError(f"{STORED_CALIBRATION}: not a stored power calibration ({exc})") from exc
+
+
 def calibrate(cmsis_nn: str | None = None) -> dict[str, Constant]:
     """The calibrated powers (W) of GAP8, the K64F and the STM32L476, each fitted to one paper figure.
 
     GAP8: VNN4's 18.9 uJ over its modelled latency. K64F: 54.3 uJ for VNN2
     (18.9 uJ is 65.2 % less) over VNN2's measured CMSIS-NN latency. STM32L476:
     18.9 uJ for VNN2 (the paper: the same energy as VNN4 on GAP8) over VNN2's
-    measured CMSIS-NN latency. Measured once per process.
+    measured CMSIS-NN latency. Measured once per process; without CMSIS-NN
+    (none given and none found), the latencies stored with the package
+    (:func:`stored_calibration_latencies`), and the constants' sources say so.
 
     Raises:
-        TargetError: the toolchain or CMSIS-NN is missing (the calibration measures CMSIS-NN).
+        TargetError: the toolchain is missing, or ``cmsis_nn`` was given and is not CMSIS-NN.
     """
+    from tinydrive.targets.cmsis import cmsis_nn_dir
+
     if _CALIBRATION:
         return dict(_CALIBRATION)
-    lines, _ = estimate_lines(n=ESTIMATE_LINES)
-    vnn2 = measure(reference_model("vnn2"), "cmsis-nn", lines, cmsis_nn=cmsis_nn)
+    try:
+        cmsis_nn_dir(cmsis_nn)
+        found = True
+    except TargetError:
+        if cmsis_nn is not None:
+            raise
+        found = False
+    if found:
+        latency, how = calibration_latencies(cmsis_nn), "measured"
+    else:
+        latency, how = stored_calibration_latencies(), "stored (CMSIS-NN not found here)"
     t_gap = gap8_cycles("vnn4") / value("gap8.cluster_clock_hz")
-    t_k64f = board_latency_s(vnn2.count, "k64f")
-    t_stm = board_latency_s(vnn2.count, "stm32l476")
+    t_k64f, t_stm = latency["k64f"], latency["stm32l476"]
     e_k64f = PAPER_VNN4_GAP8_UJ / (1 - PAPER_VNN4_GAP8_LESS_THAN_VNN2_K64F)
     current = value("stm32l476.run_current_per_mhz") * value("stm32l476.clock_hz") / 1e6
     stm_power = PAPER_VNN4_GAP8_UJ * 1e-6 / t_stm
@@ -187,9 +232,9 @@ def calibrate(cmsis_nn: str | None = None) -> dict[str, Constant]:
                                  f"VNN4 on GAP8 18.9 uJ (paper) over its modelled {1e3 * t_gap:.3f} ms"),
         "k64f.power_w": Constant("k64f.power_w", e_k64f * 1e-6 / t_k64f, "W", "calibrated",
                                  f"VNN2 on the K64F {e_k64f:.1f} uJ (paper: VNN4 on GAP8 uses 65.2 % less) over its "
-                                 f"measured CMSIS-NN {1e3 * t_k64f:.3f} ms; no K64F run current was found"),
+                                 f"{how} CMSIS-NN {1e3 * t_k64f:.3f} ms; no K64F run current was found"),
         "stm32l476.power_w": Constant("stm32l476.power_w", stm_power, "W", "calibrated",
-                                      f"VNN2 on the STM32L476 18.9 uJ (paper: as VNN4 on GAP8) over its measured "
+                                      f"VNN2 on the STM32L476 18.9 uJ (paper: as VNN4 on GAP8) over its {how} "
                                       f"CMSIS-NN {1e3 * t_stm:.3f} ms; at the datasheet's {1e3 * current:.0f} mA "
                                       f"that is a {stm_power / current:.2f} V supply"),
     })
@@ -237,6 +282,15 @@ def _layer_rows(base: dict, stages: list[tuple[str, list[int], float, float]], m
                     "layers": layers, "kind": kinds, "core_cycles": round(core), "wait_cycles": round(wait),
                     "macs": macs, "macs_per_cycle": macs / core if core else 0.0})
     return out
+
+
+#: The backends whose rows need CMSIS-NN's sources (X-CUBE-AI is modelled from CMSIS-NN's measurement).
+CMSIS_NN_BACKENDS = ("cmsis-nn", "x-cube-ai")
+
+
+def backends_without_cmsis_nn(mcus: tuple[str, ...] = MCUS) -> tuple[str, ...]:
+    """Every backend of ``mcus`` but those that need CMSIS-NN (:data:`CMSIS_NN_BACKENDS`), in table order."""
+    return tuple(dict.fromkeys(b for mcu in mcus for b in MCU_BACKENDS[mcu] if b not in CMSIS_NN_BACKENDS))
 
 
 def wanted_pairs(model: QuantModel, mcus: tuple[str, ...] = MCUS,

@@ -12,10 +12,11 @@ do not count as checks.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 from tinydrive.nets import MODEL_NAMES
-from tinydrive.targets.estimate import estimate, reference_model
+from tinydrive.targets.estimate import CMSIS_NN_BACKENDS, estimate, reference_model
 
 #: A modelled or measured figure is "within" when ours / paper lies in [1 - TOLERANCE, 1 + TOLERANCE].
 TOLERANCE = 0.25
@@ -34,6 +35,7 @@ class PaperRow:
     measured: bool  # ours comes from emulated firmware (else from a model)
     how: str
     bound: str = "value"  # "value": ours within the tolerance of paper; "upper": ours <= paper
+    skipped: str = ""  # why there is no figure of ours (its rows were not measured: CMSIS-NN missing)
 
     @property
     def ratio(self) -> float:
@@ -43,12 +45,16 @@ class PaperRow:
     @property
     def within(self) -> bool:
         """Whether ours is within :data:`TOLERANCE` of the paper's figure (an upper bound: at most it)."""
+        if self.skipped:
+            return False
         if self.bound == "upper":
             return self.ours <= self.paper
         return abs(self.ratio - 1) <= TOLERANCE
 
     def to_json(self) -> dict:
-        """The row with its ratio and verdict."""
+        """The row with its ratio and verdict (ours and the ratio None when the row is skipped)."""
+        if self.skipped:
+            return {**asdict(self), "ours": None, "ratio": None, "within": False}
         return {**asdict(self), "ratio": self.ratio, "within": self.within}
 
 
@@ -62,7 +68,8 @@ def check_paper(rows: list[dict] | None = None, cva_ms: float | None = None, pro
     """Compare our figures with the paper's (see the module docstring).
 
     ``rows``: estimate rows of the five networks (default: measured now on :func:`reference_models`);
-    ``cva_ms``: the CVA's measured processing time on the K64F (a row when given).
+    ``cva_ms``: the CVA's measured processing time on the K64F (a row when given). A figure that needs
+    CMSIS-NN's or X-CUBE-AI's rows when ``rows`` has none (CMSIS-NN was not found) is a row marked ``skipped``.
     """
     if rows is None:
         rows = estimate(reference_models(), progress=progress)
@@ -71,12 +78,18 @@ def check_paper(rows: list[dict] | None = None, cva_ms: float | None = None, pro
         for row in rows:
             if (row["model"], row["mcu"], row["backend"]) == (model, mcu, backend) and "stage" not in row:
                 return float(row[key])
+        if backend in CMSIS_NN_BACKENDS:
+            return math.nan  # not measured here: the row says it is skipped
         raise KeyError((model, mcu, backend))
+
+    def largest(values) -> float:
+        values = list(values)
+        return math.nan if any(math.isnan(v) for v in values) else max(values)
 
     gap = {m: get(m, "gap8", "pulp-nn", "latency_ms") for m in VNNS}
     k64f = {m: get(m, "k64f", "cmsis-nn", "latency_ms") for m in VNNS}
     gap_e = {m: get(m, "gap8", "pulp-nn", "energy_uj") for m in VNNS}
-    reduction = max(k64f[m] / gap[m] for m in VNNS)
+    reduction = largest(k64f[m] / gap[m] for m in VNNS)
     out = [
         PaperRow("LeNet5 on NXP K64F (CMSIS-NN)", 5.4, get("lenet5", "k64f", "cmsis-nn", "latency_ms"), "ms", False,
                  True, "measured: CMSIS-NN firmware in unicorn, K64F flash wait states, 120 MHz"),
@@ -107,7 +120,7 @@ def check_paper(rows: list[dict] | None = None, cva_ms: float | None = None, pro
                  "the paper's own figures disagree here: -13.5 % of about 1.5 ms is 1.3 ms, above the 1 ms that "
                  "'all VNNs on GAP8' meet"),
         PaperRow("X-CUBE-AI vs CMSIS-NN on STM32L476 (up to 27.8 % slower)", 27.8,
-                 100 * max(get(m, "stm32l476", "x-cube-ai", "latency_ms") /
+                 100 * largest(get(m, "stm32l476", "x-cube-ai", "latency_ms") /
                            get(m, "stm32l476", "cmsis-nn", "latency_ms") - 1 for m in MODEL_NAMES), "%", True, False,
                  "calibrates x-cube-ai.slowdown_vs_cmsis_nn"),
     ]
@@ -115,6 +128,9 @@ def check_paper(rows: list[dict] | None = None, cva_ms: float | None = None, pro
         out.insert(1, PaperRow("CVA on NXP K64F (about 2 ms)", 2.0, cva_ms, "ms", False, True,
                                "measured: the CVA's C port's processing in unicorn, K64F flash wait states, 120 MHz; if the paper's "
                                "'about 2 ms' is the CVA's whole frame period, add its 2.0 ms exposure"))
+    for row in out:
+        if math.isnan(row.ours):
+            row.skipped = "needs the CMSIS-NN rows, not measured here: CMSIS-NN was not found"
     return out
 
 

@@ -543,3 +543,30 @@ def train(config: TrainConfig, dataset: Dataset, out: str | Path, resume: bool =
         ConfigError, ModelError: for invalid configuration.
     """
     return Trainer(config, dataset, out, resume=resume, progress=progress, callbacks=callbacks).fit()
+
+
+def same_training(run_dir: str | Path, config: TrainConfig, dataset: Dataset) -> bool:
+    """Whether ``run_dir`` holds a complete run of ``config`` on ``dataset``'s training split, the data compared by
+    content (each source's name, SHA-256 and rows; the rows and states trained on), not by where it was read.
+
+    Training is deterministic in its configuration and data (the fused engine's sums do not depend on the
+    threads' split of a batch), so such a run's weights are the ones training again would give: a job that
+    would repeat a training may copy that run instead. Anything unreadable is simply not the same training.
+    """
+    from tinydrive.train.run import load_run
+
+    run_dir = Path(run_dir)
+    if not (run_dir / RUN_JSON).is_file():
+        return False
+    try:
+        run = load_run(run_dir)
+    except TinydriveError:
+        return False
+    if not run.complete or run.meta.get("config") != json.loads(json.dumps(config.to_json())):
+        return False
+
+    def content(record: dict[str, Any]) -> list[Any]:
+        return [record.get("rows"), record.get("states"),
+                *[(s.get("name"), s.get("sha256"), s.get("rows")) for s in record.get("sources", [])]]
+
+    return content(run.meta.get("data", {})) == content(_data_record(dataset, dataset.split("training")))
