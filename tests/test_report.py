@@ -89,12 +89,21 @@ def test_chromium_loads_every_figure_of_a_report(tmp_path):
 
 @pytest.mark.slow
 @needs_chromium
-def test_the_demo_runs_the_whole_flow_resumes_at_once_and_its_report_renders(tmp_path, capsys):
+def test_the_demo_runs_the_whole_flow_resumes_at_once_and_its_report_renders(tmp_path, capsys, monkeypatch):
     from test_hardening import run_cli
 
-    from tinydrive.jobs.pipeline import STAGES, read_demo
+    from tinydrive.jobs.pipeline import STAGES, Demo, read_demo
 
     out = tmp_path / "demo"
+    # the page as a user finds it while the demo runs: written after the loop, before the rules stage starts
+    seen: dict[str, str] = {}
+    rules = Demo._rules
+
+    def watched(self, state):
+        seen["md"] = (out / "report.md").read_text()
+        return rules(self, state)
+
+    monkeypatch.setattr(Demo, "_rules", watched)
     start = time.perf_counter()
     code, stdout, err = run_cli(capsys, "demo", "--out", out, "-q")
     first = time.perf_counter() - start
@@ -105,6 +114,9 @@ def test_the_demo_runs_the_whole_flow_resumes_at_once_and_its_report_renders(tmp
     for stage in STAGES:  # one line per finished stage with its time
         assert re.search(rf"^{stage}: done in \d+ s$", err, re.M), err
     assert first < 600, f"the demo took {first:.0f} s"
+    early = seen["md"]
+    assert "The closed loop (Fig. 3A, 3B)" in early and "Still to come" in early
+    assert all(f"`{s}`" in early for s in ("rules", "deploy", "targets")) and "The students as Cortex-M4 firmware" not in early
     import json
 
     deploy = json.loads((out / "deploy" / "deploy.json").read_text())
