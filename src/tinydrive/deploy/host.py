@@ -33,17 +33,8 @@ log = logging.getLogger("tinydrive")
 
 _FLAGS = ["-O3", "-std=c99", "-shared", "-fPIC"]
 
-_WRAPPER = """#include <stdint.h>
-#include "{prefix}.h"
-
-/* every line of a batch through the generated module, in order */
-int td_run_batch(const uint8_t *lines, int n, int8_t *logits)
-{{
-    int i;
-    for (i = 0; i < n; ++i) {prefix}_run(lines + (long)i * {width}, logits + (long)i * {states});
-    return n;
-}}
-"""
+#: The batch wrapper (C in the package); the Python passes it the module's entry point and sizes as -D flags.
+WRAPPER = Path(__file__).resolve().with_name("c") / "td_batch.c"
 
 
 class HostModel:
@@ -55,12 +46,10 @@ class HostModel:
 
     def __init__(self, model: QuantModel):
         self.model = model
-        prefix = f"tinydrive_{model.model}"
         with tempfile.TemporaryDirectory(prefix="tinydrive-host-") as tmp:
             module = export_c(model, tmp)
-            wrapper = Path(tmp) / "td_batch.c"
-            wrapper.write_text(_WRAPPER.format(prefix=prefix, width=LINE_WIDTH, states=NUM_STATES))
-            path = compile_library([module.source, wrapper], _FLAGS, "int8-models", "int8 models")
+            sizes = [f"-DTD_RUN={module.function}", f"-DTD_LINE={LINE_WIDTH}", f"-DTD_STATES={NUM_STATES}"]
+            path = compile_library([module.source, WRAPPER], [*_FLAGS, *sizes], "int8-models", "int8 models")
         self._lib = load_library(path)
         self._run = self._lib.td_run_batch
         self._run.argtypes = [ctypes.POINTER(ctypes.c_uint8), ctypes.c_int, ctypes.POINTER(ctypes.c_int8)]
