@@ -1,9 +1,10 @@
 """The CVA's per-line processing as C99, in the same firmware and cycle count as the networks.
 
-``export_cva_c(cva, out_dir)`` writes a C port of :class:`tinydrive.expert.cva.CVA`
-(one stream): the flat field measured on the host (:meth:`CVA.calibrate`) is a
+``export_cva_c(cva, out_dir)`` writes the C port of :class:`tinydrive.expert.cva.CVA`
+(one stream; ``targets/c/tinydrive_cva.c`` in the package) and its generated
+header: the flat field measured on the host (:meth:`CVA.calibrate`) is a
 const table, every threshold of its :class:`CVAConfig` a literal (float32 ones
-as exact hexadecimal floats), and the arithmetic follows the Python's types:
+as exact hexadecimal floats). The arithmetic follows the Python's types:
 float32 where numpy computes in float32 (flat field, smoothing, edges,
 levels, the running sum of levels), double where it computes in float64
 (the mean levels, the centre). The entry point has the networks' API::
@@ -29,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tinydrive.deploy.csource import copy_c_sources
 from tinydrive.errors import ConfigError, DatasetError, TargetError
 from tinydrive.expert.cva import CROSSING, END, FINISH, LEFT, LOST, RIGHT, START, STRAIGHT, UNCLEAR, UNIFORM, CVA
 from tinydrive.states import LINE_WIDTH, NUM_STATES
@@ -49,245 +51,76 @@ def _f64(x: float) -> str:
     return float(x).hex()
 
 
+#: The C port (in the package's ``targets/c``) and the header :func:`cva_header` generates for it.
+C_DIR = Path(__file__).resolve().with_name("c")
+CVA_SOURCE, CVA_HEADER = "tinydrive_cva.c", "tinydrive_cva_config.h"
+
+
+def cva_header(cva: CVA) -> str:
+    """The generated ``tinydrive_cva_config.h`` of the (calibrated) one-stream expert ``cva``: its flat field,
+    every threshold of its :class:`CVAConfig` as a literal (float32 ones as exact hexadecimal floats), the state
+    indices and the sizes, each with where it comes from."""
+    from tinydrive.data.lut import LUT_OFFSET, LUT_SPLIT
+
+    c = cva.config
+    width = c.last_px - c.first_px + 1
+    gain = np.asarray(cva.gain[0], dtype=np.float32)
+    gain_rows = ",\n    ".join(", ".join(_f32(g) for g in gain[i:i + 8]) for i in range(0, width, 8))
+    defines = [
+        ("W", width, "pixels the expert reads (CVAConfig.first_px..last_px)"),
+        ("FIRST", c.first_px, "the first of them (CVAConfig.first_px)"),
+        ("PUBLISHED", 1 if c.input == "published" else 0, "1: lines through the published lookup table, "
+                                                          "inverted first (CVAConfig.input)"),
+        ("VOTE", c.vote_frames, "length of the majority vote (CVAConfig.vote_frames)"),
+        ("TD_LINE", LINE_WIDTH, "pixels per line (tinydrive.states.LINE_WIDTH)"),
+        ("TD_STATES", NUM_STATES, "outputs per line (tinydrive.states.NUM_STATES)"),
+        ("TD_K95", int(round(0.95 * (width - 1))), "the white level is the P95 of the line: np.partition's k"),
+        ("TD_LUT_SPLIT", _f32(LUT_SPLIT), "published values from here on were shifted (tinydrive.data.lut)"),
+        ("TD_LUT_OFFSET", _f32(LUT_OFFSET), "by this much (tinydrive.data.lut)"),
+        ("TD_EDGE_THRESHOLD_DN", _f32(c.edge_threshold_dn), "CVAConfig.edge_threshold_dn"),
+        ("TD_DARK_LEVEL", _f32(c.dark_level), "CVAConfig.dark_level"),
+        ("TD_WHITE_LEVEL", _f32(c.white_level), "CVAConfig.white_level"),
+        ("TD_BOUNDARY_WHITE_LEVEL", _f32(c.boundary_white_level), "CVAConfig.boundary_white_level"),
+        ("TD_BOUNDARY_WINDOW_PX", c.boundary_window_px, "CVAConfig.boundary_window_px"),
+        ("TD_THIN_LINE_PX", c.thin_line_px, "CVAConfig.thin_line_px"),
+        ("TD_THIN_LINE_CONTRAST", _f64(c.thin_line_contrast), "CVAConfig.thin_line_contrast (double)"),
+        ("TD_WHITE_MARGIN_PX", c.white_margin_px, "CVAConfig.white_margin_px"),
+        ("TD_NARROW_MIN_PX", c.narrow_px[0], "CVAConfig.narrow_px[0]"),
+        ("TD_NARROW_MAX_PX", c.narrow_px[1], "CVAConfig.narrow_px[1]"),
+        ("TD_WIDE_MIN_PX", c.wide_px[0], "CVAConfig.wide_px[0]"),
+        ("TD_WIDE_MAX_PX", c.wide_px[1], "CVAConfig.wide_px[1]"),
+        ("TD_TURN_OFFSET_PX", _f64(c.turn_offset_px), "CVAConfig.turn_offset_px (double)"),
+        ("TD_CROSSING_MEMORY_FRAMES", c.crossing_memory_frames, "CVAConfig.crossing_memory_frames"),
+        ("TD_CROSSING_MAX_FRAMES", c.crossing_max_frames, "CVAConfig.crossing_max_frames"),
+        ("TD_LATCH_RELEASE_FRAMES", c.latch_release_frames, "CVAConfig.latch_release_frames"),
+        ("TD_END_OFFSET_PX", _f64(c.end_offset_px), "CVAConfig.end_offset_px (double)"),
+        ("TD_END_CLEAN_WHITE", _f64(c.end_clean_white), "CVAConfig.end_clean_white (double)"),
+        ("TD_MIN_WHITE_DN", _f32(c.min_white_dn), "CVAConfig.min_white_dn"),
+        ("TD_HISTORY_INIT", "{" + ", ".join(["S_LOST"] * c.vote_frames) + "}", "the empty history (CVA.reset)"),
+    ]
+    states = ", ".join(f"S_{name} = {index}" for name, index in [
+        ("CROSSING", CROSSING), ("END", END), ("FINISH", FINISH), ("LEFT", LEFT), ("RIGHT", RIGHT),
+        ("START", START), ("STRAIGHT", STRAIGHT), ("LOST", LOST), ("UNIFORM", UNIFORM), ("UNCLEAR", UNCLEAR)])
+    lines = "\n".join(f"#define {name} {value} /* {why} */" for name, value, why in defines)
+    return (f"/* {CVA_HEADER}: the expert's constants for {CVA_SOURCE}, generated by tinydrive "
+            "(tinydrive/targets/cva_c.py). */\n"
+            f"{lines}\n\n/* the expert's states (tinydrive.expert.cva) */\nenum {{ {states} }};\n\n"
+            f"/* the flat field measured on the host (CVA.calibrate); included once, by {CVA_SOURCE} */\n"
+            f"static const float td_gain[{width}] = {{\n    {gain_rows}\n}};\n")
+
+
 def export_cva_c(cva: CVA, out_dir: str | Path) -> tuple[Path, str]:
-    """Write the C port of the (calibrated) one-stream expert ``cva`` into ``out_dir``; return source and entry.
+    """Write the C port of the (calibrated) one-stream expert ``cva`` into ``out_dir`` (the port, copied from the
+    package, and its generated header :func:`cva_header`); return source and entry.
 
     Raises:
         ConfigError: an expert of more than one stream (the firmware runs one car's).
     """
     if cva.streams != 1:
         raise ConfigError(f"a CVA of {cva.streams} streams: the firmware runs one stream")
-    c = cva.config
-    width = c.last_px - c.first_px + 1
-    k95 = int(round(0.95 * (width - 1)))
-    published = 1 if c.input == "published" else 0
-    from tinydrive.data.lut import LUT_OFFSET, LUT_SPLIT
-
-    gain = np.asarray(cva.gain[0], dtype=np.float32)
-    gain_table = "static const float td_gain[%d] = {\n    %s\n};\n" % (
-        width, ",\n    ".join(", ".join(_f32(g) for g in gain[i:i + 8]) for i in range(0, width, 8)))
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    source = out_dir / "tinydrive_cva.c"
-    source.write_text(f"""/* tinydrive_cva.c: the computer-vision expert (tinydrive/expert/cva.py), one stream, generated by tinydrive.
-   float where numpy computes in float32, double where it computes in float64. */
-#include <stdint.h>
-
-#ifndef TD_MARK
-#define TD_MARK(name)
-#endif
-
-#define W {width}
-#define FIRST {c.first_px}
-#define PUBLISHED {published}
-#define VOTE {c.vote_frames}
-enum {{ S_CROSSING = {CROSSING}, S_END = {END}, S_FINISH = {FINISH}, S_LEFT = {LEFT}, S_RIGHT = {RIGHT},
-       S_START = {START}, S_STRAIGHT = {STRAIGHT}, S_LOST = {LOST}, S_UNIFORM = {UNIFORM}, S_UNCLEAR = {UNCLEAR} }};
-
-{gain_table}
-/* the stream's history (CVA.reset) */
-static int td_history[VOTE] = {{{", ".join(["S_LOST"] * c.vote_frames)}}};
-static int td_output = S_LOST, td_latched = S_LOST, td_latch_missing = 0, td_since_straight = 0,
-           td_crossing_frames = 0;
-
-static int td_clip(int v) {{ return v < 0 ? 0 : (v > W ? W : v); }}
-
-/* k-th smallest of a[0..n) (a is reordered): np.partition(s, k)[k] */
-static float td_select(float *a, int n, int k)
-{{
-    int lo = 0, hi = n - 1;
-    while (lo < hi) {{
-        const float pivot = a[(lo + hi) / 2];
-        int i = lo, j = hi;
-        while (i <= j) {{
-            while (a[i] < pivot) ++i;
-            while (a[j] > pivot) --j;
-            if (i <= j) {{ const float t = a[i]; a[i] = a[j]; a[j] = t; ++i; --j; }}
-        }}
-        if (k <= j) hi = j; else if (k >= i) lo = i; else return a[k];
-    }}
-    return a[k];
-}}
-
-/* mean of level over [lo, hi) from the float32 running sum, in double; 0 with *ok = 0 when empty (NaN) */
-static double td_mean(const float *cum, int lo, int hi, int *ok)
-{{
-    lo = td_clip(lo); hi = td_clip(hi);
-    *ok = hi > lo;
-    return hi > lo ? ((double)cum[hi] - (double)cum[lo]) / (double)(hi - lo) : 0.0;
-}}
-
-static int td_marking(int s) {{ return s == S_START || s == S_END || s == S_FINISH; }}
-static int td_track(int s) {{ return s == S_STRAIGHT || s == S_LEFT || s == S_RIGHT; }}
-
-int tinydrive_cva_run(const uint8_t line[{LINE_WIDTH}], int8_t out[{NUM_STATES}])
-{{
-    float x[W], s[W], level[W], d[W], sorted[W], level_cum[W + 1];
-    int rise[W], fall[W], white[W], track_white[W], dark[W];
-    int dark_cum[W + 1], white_cum[W + 1], fall_cum[W + 1], rise_cum[W + 1];
-    int i, k, narrow = 0, wide = 0, stripe_lo = W, stripe_hi = -1, has_rise = 0, has_fall = 0;
-    int left_rise = W, right_fall = -1, decision, prev, crossing_ok, counts[{NUM_STATES}], best, voted, o, stripes;
-    int holding, new_marking, upgrade, centre2 = -32768, left_ok, right_ok, both, last = -1, last_rise = 0;
-    float white_dn;
-    double centre = 0.0;
-    int centre_known = 0;
-    TD_MARK("in");
-    /* 1. flat field and 1-2-1 smoothing (float32) */
-    for (i = 0; i < W; ++i) {{
-        float v = (float)line[FIRST + i];
-#if PUBLISHED
-        if (!(v < {_f32(LUT_SPLIT)})) v = v - {_f32(LUT_OFFSET)};
-#endif
-        x[i] = v / td_gain[i];
-    }}
-    s[0] = x[0]; s[W - 1] = x[W - 1];
-    for (i = 1; i < W - 1; ++i) s[i] = ({_f32(0.25)} * x[i - 1] + {_f32(0.5)} * x[i]) + {_f32(0.25)} * x[i + 1];
-    for (i = 0; i < W; ++i) sorted[i] = s[i];
-    white_dn = td_select(sorted, W, {k95});
-    {{
-        const float norm = white_dn > {_f32(1.0)} ? white_dn : {_f32(1.0)};
-        for (i = 0; i < W; ++i) level[i] = s[i] / norm;
-    }}
-    /* 2. edges */
-    d[0] = 0.0f; d[W - 1] = 0.0f;
-    for (i = 1; i < W - 1; ++i) d[i] = s[i + 1] - s[i - 1];
-    for (i = 0; i < W; ++i) {{
-        int up = d[i] > {_f32(c.edge_threshold_dn)} && (i == 0 || d[i] > d[i - 1]);
-        int down = d[i] < -{_f32(c.edge_threshold_dn)} && (i == 0 || d[i] < d[i - 1]);
-        for (k = -2; k <= 2; ++k) {{
-            if (k == 0 || i + k < 0 || i + k >= W) continue;
-            if (up && !(d[i] >= d[i + k])) up = 0;
-            if (down && !(d[i] <= d[i + k])) down = 0;
-        }}
-        rise[i] = up; fall[i] = down;
-        has_rise |= up; has_fall |= down;
-        white[i] = level[i] > {_f32(c.white_level)};
-        track_white[i] = level[i] > {_f32(c.boundary_white_level)};
-        dark[i] = level[i] < {_f32(c.dark_level)};
-    }}
-    dark_cum[0] = white_cum[0] = fall_cum[0] = rise_cum[0] = 0;
-    level_cum[0] = 0.0f;
-    for (i = 0; i < W; ++i) {{
-        dark_cum[i + 1] = dark_cum[i] + dark[i];
-        white_cum[i + 1] = white_cum[i] + track_white[i];
-        fall_cum[i + 1] = fall_cum[i] + fall[i];
-        rise_cum[i + 1] = rise_cum[i] + rise[i];
-        level_cum[i + 1] = level_cum[i] + level[i];
-    }}
-    /* 3. marking stripes: consecutive fall -> rise with dark inside and white just outside */
-    for (i = 0; i < W; ++i) {{
-        if (!rise[i] && !fall[i]) continue;
-        if (last >= 0 && !last_rise && rise[i]) {{
-            const int a = last, b = i, w = b - a;
-            int wl = 0, wr = 0;
-            for (k = 1; k <= {c.white_margin_px}; ++k) {{
-                if (a - k >= 0 && white[a - k]) wl = 1;
-                if (b + k < W && white[b + k]) wr = 1;
-            }}
-            if (wl && wr && dark_cum[b + 1] - dark_cum[a] > 0) {{
-                const int is_narrow = w >= {c.narrow_px[0]} && w <= {c.narrow_px[1]};
-                const int is_wide = w >= {c.wide_px[0]} && w <= {c.wide_px[1]};
-                narrow += is_narrow; wide += is_wide;
-                if (is_narrow || is_wide) {{
-                    if (a < stripe_lo) stripe_lo = a;
-                    if (b > stripe_hi) stripe_hi = b;
-                }}
-            }}
-        }}
-        last = i; last_rise = rise[i];
-    }}
-    /* 4. track boundaries */
-    for (i = 0; i < W; ++i) {{
-        int ok_m, ok_n;
-        if (rise[i]) {{
-            const int lo = td_clip(i - 2 - {c.boundary_window_px}), hi = td_clip(i - 1), lo_d = td_clip(i - 6);
-            int ok = white_cum[hi] - white_cum[lo] == 0 && dark_cum[hi + 1] - dark_cum[lo_d] > 0;
-            if (!ok && fall_cum[i] - fall_cum[td_clip(i - {c.thin_line_px})] > 0) {{
-                const double inner = td_mean(level_cum, i + 2, i + 10, &ok_m);
-                const double outer = td_mean(level_cum, i - {c.thin_line_px} - 9, i - {c.thin_line_px} - 1, &ok_n);
-                ok = ok_m && ok_n && inner > outer + {_f64(c.thin_line_contrast)};
-            }}
-            if (ok && i < left_rise) left_rise = i;
-        }}
-        if (fall[i]) {{
-            const int lo = td_clip(i + 2), hi = td_clip(i + 3 + {c.boundary_window_px}), hi_d = td_clip(i + 6);
-            int ok = white_cum[hi] - white_cum[lo] == 0 && dark_cum[hi_d] - dark_cum[i] > 0;
-            if (!ok && rise_cum[td_clip(i + {c.thin_line_px} + 1)] - rise_cum[i + 1] > 0) {{
-                const double inner = td_mean(level_cum, i - 9, i - 1, &ok_m);
-                const double outer = td_mean(level_cum, i + {c.thin_line_px} + 2, i + {c.thin_line_px} + 10, &ok_n);
-                ok = ok_m && ok_n && inner > outer + {_f64(c.thin_line_contrast)};
-            }}
-            if (ok && i > right_fall) right_fall = i;
-        }}
-    }}
-    left_ok = left_rise < W; right_ok = right_fall >= 0; both = left_ok && right_ok;
-    decision = S_LOST;
-    if (both) decision = S_STRAIGHT;
-    if (!left_ok && right_ok) decision = S_LEFT;
-    if (left_ok && !right_ok) decision = S_RIGHT;
-    if (!has_rise && !has_fall && !(white_dn < {_f32(c.min_white_dn)})) decision = S_UNIFORM;
-    if (narrow >= 1 && narrow <= 2 && wide == 0) decision = S_UNCLEAR;
-    if (wide >= 1 && narrow <= 1) decision = S_FINISH;
-    if (narrow == 3) decision = S_END;
-    if (narrow == 3 && both) {{
-        const double offset = (double)(stripe_lo + stripe_hi) / 2.0 - (double)(left_rise + right_fall) / 2.0;
-        if ((offset < 0 ? -offset : offset) > {_f64(c.end_offset_px)}) decision = S_UNCLEAR;
-    }}
-    if (narrow == 3 && both && stripe_hi >= 0) {{
-        const int lo_l = td_clip(left_rise), hi_l = td_clip(stripe_lo);
-        const int lo_r = td_clip(stripe_hi + 1), hi_r = td_clip(right_fall + 1);
-        const double clean_l = (double)(white_cum[hi_l] - white_cum[lo_l]) / (double)(hi_l - lo_l > 1 ? hi_l - lo_l : 1);
-        const double clean_r = (double)(white_cum[hi_r] - white_cum[lo_r]) / (double)(hi_r - lo_r > 1 ? hi_r - lo_r : 1);
-        if ((clean_l > clean_r ? clean_l : clean_r) < {_f64(c.end_clean_white)}) decision = S_START;
-    }}
-    if (narrow >= 4) decision = S_START;
-    if (white_dn < {_f32(c.min_white_dn)}) decision = S_LOST;
-    /* the track centre (output pixels) */
-    if (both) {{ centre = (double)(left_rise + right_fall) / 2.0 + FIRST; centre_known = 1; }}
-    if (!left_ok && right_ok) {{ centre = (double)right_fall - {_f64(c.turn_offset_px)} + FIRST; centre_known = 1; }}
-    if (left_ok && !right_ok) {{ centre = (double)left_rise + {_f64(c.turn_offset_px)} + FIRST; centre_known = 1; }}
-    if (td_marking(decision) && !both && stripe_hi >= 0) {{
-        centre = (double)(stripe_lo + stripe_hi) / 2.0 + FIRST; centre_known = 1;
-    }}
-    if (centre_known) centre2 = (int)(2.0 * centre + (centre >= 0 ? 0.5 : -0.5));
-    /* 5. temporal context (CVA.update) */
-    prev = td_output;
-    td_since_straight = prev == S_STRAIGHT ? 0 : td_since_straight + 1;
-    td_crossing_frames = prev == S_CROSSING ? td_crossing_frames + 1 : 0;
-    crossing_ok = (td_since_straight <= {c.crossing_memory_frames} || prev == S_CROSSING || prev == S_LOST)
-                  && td_crossing_frames < {c.crossing_max_frames};
-    o = decision;
-    if (o == S_UNIFORM) o = crossing_ok ? S_CROSSING : S_LOST;
-    if (o == S_UNCLEAR) o = S_LOST;
-    for (k = 0; k < VOTE - 1; ++k) td_history[k] = td_history[k + 1];
-    td_history[VOTE - 1] = o;
-    for (k = 0; k < {NUM_STATES}; ++k) counts[k] = 0;
-    for (k = 0; k < VOTE; ++k) if (td_history[k] >= 0) counts[td_history[k]] += VOTE + 1 + k;
-    best = 0;
-    for (k = 1; k < {NUM_STATES}; ++k) if (counts[k] > counts[best]) best = k;
-    voted = counts[best] > 0 ? best : S_LOST;
-    if (td_track(o) && td_track(prev)) voted = o;
-    o = voted == S_LOST ? prev : voted;
-    if (o == S_CROSSING && td_crossing_frames >= {c.crossing_max_frames}) o = S_LOST;
-    stripes = td_latched == S_FINISH ? wide >= 1 : (td_latched == S_START ? narrow >= 3 : narrow >= 2);
-    td_latch_missing = stripes ? 0 : td_latch_missing + 1;
-    holding = td_marking(td_latched) && td_latch_missing < {c.latch_release_frames};
-    new_marking = td_marking(o);
-    upgrade = holding && td_latched == S_END && decision == S_START;
-    if (upgrade) o = S_START;
-    new_marking = new_marking || upgrade;
-    if (holding && !new_marking) o = td_latched;
-    td_latched = new_marking ? o : (holding ? td_latched : S_LOST);
-    if (new_marking) td_latch_missing = 0;
-    td_output = o;
-    TD_MARK("out");
-    out[0] = (int8_t)(o == S_LOST ? S_STRAIGHT : o);
-    out[1] = (int8_t)(centre2 & 0xFF);
-    out[2] = (int8_t)((centre2 >> 8) & 0xFF);
-    for (k = 3; k < {NUM_STATES}; ++k) out[k] = 0;
-    return out[0];
-}}
-""")
+    (source,) = copy_c_sources(C_DIR, [CVA_SOURCE], out_dir)
+    (out_dir / CVA_HEADER).write_text(cva_header(cva))
     return source, "tinydrive_cva_run"
 
 
