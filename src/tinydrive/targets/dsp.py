@@ -31,6 +31,13 @@ Every stage of the generated ``run`` function is preceded by a marker
 (``TD_MARK("L<i>")``, the index of its first layer) that the cycle counter
 (:mod:`tinydrive.targets.cycles`) uses to attribute cycles to layers; outside
 the firmware build the markers compile to nothing.
+
+The C is in the package's ``targets/c``: ``td_dsp.h`` (helpers, requantization,
+buffers), the stage templates ``td_dsp_dot.h``, ``td_dsp_conv.h`` and
+``td_dsp_dense.h`` (included once per stage after the generated ``#define``
+lines of its parameters) and the entry point ``td_dsp_run.h``; they are copied
+beside the generated ``tinydrive_<model>_dsp.c``, which holds the tables, each
+stage's parameters and its dot kernel's unrolled instructions.
 """
 
 from __future__ import annotations
@@ -39,7 +46,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tinydrive.deploy.c_export import c_array
+from tinydrive.deploy.c_export import c_array, c_macro
+from tinydrive.deploy.csource import copy_c_sources
 from tinydrive.errors import ModelError
 from tinydrive.quant.model import QLayer, QuantModel
 from tinydrive.states import LINE_WIDTH, NUM_STATES
@@ -51,63 +59,15 @@ _LINE_COPY = LINE_WIDTH + 9
 #: Accumulators must stay below this (so that the cheaper rounding identities cannot overflow).
 ACC_BOUND = 1 << 30
 
-_PRELUDE = r"""#include <stdint.h>
-#include <arm_acle.h>
+#: The backend's fixed C (in the package's ``targets/c``): helpers and buffers, the two stage templates, the entry
+#: point; copied beside each generated module.
+C_DIR = Path(__file__).resolve().with_name("c")
+DSP_SOURCES = ["td_dsp.h", "td_dsp_dot.h", "td_dsp_conv.h", "td_dsp_dense.h", "td_dsp_run.h"]
 
-#ifndef TD_MARK
-#define TD_MARK(name)
-#endif
 
-/* one unaligned-safe 32-bit load (two int16 values): GCC emits a single LDR on the Cortex-M4 */
-static inline uint32_t td_ld(const int16_t *p)
-{
-    uint32_t v;
-    __builtin_memcpy(&v, p, 4);
-    return v;
-}
-
-static inline int32_t td_clamp(int32_t v, int32_t lo, int32_t hi)
-{
-    if (lo == -128 && hi == 127) return __ssat(v, 8); /* the constant bounds fold: one SSAT */
-    if (hi == 127) { v = __ssat(v, 8); return v < lo ? lo : v; }
-    return v < lo ? lo : (v > hi ? hi : v);
-}
-"""
-
-_REQUANT_TFLITE = r"""
-/* TFLM MultiplyByQuantizedMultiplier for a positive multiplier and |acc| < 2^30 (see tinydrive/targets/dsp.py) */
-static inline int32_t td_rq(int32_t acc, int32_t m, int32_t left, int32_t right)
-{
-    int32_t x = (int32_t)((uint32_t)acc << left);
-    x = (int32_t)(((int64_t)x * m + (1 << 30)) >> 31);
-    if (right > 0) x = (x + (1 << (right - 1)) + (x >> 31)) >> right;
-    return x;
-}
-
-/* the same when the layer never shifts left and always right (right >= 1) */
-static inline int32_t td_rq_right(int32_t acc, int32_t m, int32_t right)
-{
-    const int32_t x = (int32_t)(((int64_t)acc * m + (1 << 30)) >> 31);
-    return (x + (1 << (right - 1)) + (x >> 31)) >> right;
-}
-"""
-
-_REQUANT_POW2 = r"""
-/* power-of-two requantization: (acc + 2^(s-1)) >> s, or a saturated left shift (|acc| < 2^30) */
-static inline int32_t td_rq(int32_t acc, int32_t shift)
-{
-    int64_t v;
-    if (shift > 0) return (acc + (1 << (shift - 1))) >> shift;
-    v = (int64_t)acc * ((int64_t)1 << (-shift));
-    return v > INT32_MAX ? INT32_MAX : (v < INT32_MIN ? INT32_MIN : (int32_t)v);
-}
-
-/* the same when every shift of the layer is a right shift (shift >= 1) */
-static inline int32_t td_rq_right(int32_t acc, int32_t shift)
-{
-    return (acc + (1 << (shift - 1))) >> shift;
-}
-"""
+def _defines(pairs: list[tuple[str, object]]) -> str:
+    """``#define`` lines of a stage template's parameters."""
+    return "".join(f"#define {name} {value}\n" for name, value in pairs)
 
 
 def _pad(n: int, to: int) -> int:
@@ -177,7 +137,7 @@ def _requant_tables(model: QuantModel, name: str, layer: QLayer, padded: int) ->
 
 
 def _dot_kernel(name: str, n: int, step: int, pass_elems: int) -> str:
-    """A naked Thumb-2 function: for each pass, 4 output channels x 2 positions, the ``n``-long dot products.
+    """The generated instructions (``TD_DOT_ASM``) of a naked Thumb-2 function (``c/td_dsp_dot.h``): for each pass, 4 output channels x 2 positions, the ``n``-long dot products.
 
     ``td_dot_<name>(x, w, acc, x_end)``: positions at ``x`` and ``x + step`` (int16 elements), the block's
     weights at ``w`` as [pair][channel][2], eight int32 sums per pass stored to ``acc`` (position-major),
@@ -203,15 +163,7 @@ def _dot_kernel(name: str, n: int, step: int, pass_elems: int) -> str:
                 mac(8, "r11", "r12"), mac(5, "r10", "lr"), mac(9, "r11", "lr")]
     asm += ["ldr r10, [sp]", "stm r10!, {r2-r9}", "str r10, [sp]", f"add r0, r0, #{2 * pass_elems}",
             "ldr r10, [sp, #4]", "cmp r0, r10", "bne 1b", "add sp, sp, #8", "pop {r4-r11, pc}"]
-    text = "\n".join(f'        "{line}\\n"' for line in asm)
-    return f"""__attribute__((naked, noinline)) static void td_dot_{name}(const int16_t *x, const int16_t *w, int32_t *acc,
-                                                             const int16_t *x_end)
-{{
-    __asm__ volatile(
-{text}
-    );
-}}
-"""
+    return c_macro("TD_DOT_ASM", [f'"{line}\\n"' for line in asm]) + '#include "td_dsp_dot.h"\n'
 
 
 def _conv_stage(model: QuantModel, i: int, conv: QLayer, pool: QLayer | None, src: str, dst: str,
@@ -254,32 +206,16 @@ def _conv_stage(model: QuantModel, i: int, conv: QLayer, pool: QLayer | None, sr
     passes = _pad(needed, 2) // 2
     x_start = f"{src}_a" if in_ch == 1 else src
     pass_elems = 2 * stride * in_ch
-    body = f"""
-/* layer {i}: conv {in_ch}->{out_ch}, k {k}, stride {stride}, {in_len}->{out_len}{
-    f"; fused max pool {pk}/{ps} -> {pooled}" if pool is not None else ""} ({needed} positions computed) */
-{_dot_kernel(name, n, step, pass_elems)}
-static void td_stage{i}({store} *y)
-{{
-    int ob, j, q, r;
-    for (ob = 0; ob < {ocp // BLOCK}; ++ob) {{
-        td_dot_{name}({x_start}, {name}_W + ob * {n * BLOCK}, td_acc, {x_start} + {passes * pass_elems});
-"""
-    body += f"""        for (q = 0; q < {min(BLOCK, out_ch)}; ++q) {{
-            const int c = ob * {BLOCK} + q;
-            const int32_t *acc = td_acc + q;
-            {store} *out = y + c;
-            {_channel_constants(model, name, conv)}
-            if (c >= {out_ch}) break;
-            for (j = 0; j < {pooled}; ++j, acc += {BLOCK * ps}, out += {out_ch}) {{
-                int32_t best = acc[0];
-#pragma GCC unroll 8
-                for (r = 1; r < {pk}; ++r) if (acc[{BLOCK} * r] > best) best = acc[{BLOCK} * r];
-                *out = ({store})td_clamp({conv.out_zero} + {rq}, {conv.act_min}, {conv.act_max});
-            }}
-        }}
-    }}
-}}
-"""
+    pool_note = f"; fused max pool {pk}/{ps} -> {pooled}" if pool is not None else ""
+    body = (f"\n/* layer {i}: conv {in_ch}->{out_ch}, k {k}, stride {stride}, {in_len}->{out_len}{pool_note} "
+            f"({needed} positions computed) */\n#define TD_DOT td_dot_{name}\n"
+            f"{_dot_kernel(name, n, step, pass_elems)}\n" + _defines([
+                ("TD_STAGE", f"td_stage{i}"), ("TD_W", f"{name}_W"), ("TD_FIELD", n),
+                ("TD_STORE", store), ("TD_BLOCKS", ocp // BLOCK), ("TD_OUT_CH", out_ch), ("TD_X", x_start),
+                ("TD_X_END", passes * pass_elems), ("TD_POOLED", pooled), ("TD_POOL_KERNEL", pk),
+                ("TD_POOL_STRIDE", ps), ("TD_CONSTANTS", _channel_constants(model, name, conv)),
+                ("TD_REQUANT", rq), ("TD_OUT_ZERO", conv.out_zero), ("TD_ACT_MIN", conv.act_min),
+                ("TD_ACT_MAX", conv.act_max)]) + '#include "td_dsp_conv.h"\n')
     # elements of the source buffer the last pass reads (its second position may be past the needed ones)
     reads = (_pad(needed, 2) - 1) * stride * in_ch + n if in_ch > 1 else 0
     return tables, body, _pad(needed, 2) * BLOCK, reads
@@ -302,33 +238,10 @@ def _dense_stage(model: QuantModel, i: int, layer: QLayer, src: str, last: bool)
               *_requant_tables(model, name, layer, ocp)]
     store = "int8_t" if last else "int16_t"
     rq = _requant_expr(model, layer, name, f"a[q] + {name}_B[c]", "c")
-    body = f"""
-/* layer {i}: dense {n_in}->{n_out} */
-static void td_stage{i}({store} *y)
-{{
-    int ob, q;
-    for (ob = 0; ob < {ocp // BLOCK}; ++ob) {{
-        const int16_t *w = {name}_W + ob * {n * BLOCK};
-        int32_t a[4] = {{0, 0, 0, 0}}, a0 = 0, a1 = 0, a2 = 0, a3 = 0;
-        int p;
-#pragma GCC unroll 8
-        for (p = 0; p < {n // 2}; ++p) {{
-            const uint32_t c0 = td_ld({src} + 2 * p);
-            const int16_t *wp = w + {2 * BLOCK} * p;
-            a0 = __smlad(c0, td_ld(wp), a0);
-            a1 = __smlad(c0, td_ld(wp + 2), a1);
-            a2 = __smlad(c0, td_ld(wp + 4), a2);
-            a3 = __smlad(c0, td_ld(wp + 6), a3);
-        }}
-        a[0] = a0; a[1] = a1; a[2] = a2; a[3] = a3;
-        for (q = 0; q < {BLOCK}; ++q) {{
-            const int c = ob * {BLOCK} + q;
-            if (c >= {n_out}) break;
-            y[c] = ({store})td_clamp({layer.out_zero} + {rq}, {layer.act_min}, {layer.act_max});
-        }}
-    }}
-}}
-"""
+    body = f"\n/* layer {i}: dense {n_in}->{n_out} */\n" + _defines([
+        ("TD_STAGE", f"td_stage{i}"), ("TD_W", f"{name}_W"), ("TD_FIELD", n), ("TD_X", src), ("TD_STORE", store),
+        ("TD_BLOCKS", ocp // BLOCK), ("TD_OUT_CH", n_out), ("TD_REQUANT", rq), ("TD_OUT_ZERO", layer.out_zero),
+        ("TD_ACT_MIN", layer.act_min), ("TD_ACT_MAX", layer.act_max)]) + '#include "td_dsp_dense.h"\n'
     return tables, body
 
 
@@ -378,35 +291,22 @@ def export_dsp_c(model: QuantModel, out_dir: str | Path) -> tuple[Path, str]:
         stages.append(body)
         largest = max(largest, _pad(size, 2) + 8)
         target = "logits" if last else dst
-        calls.append(f'    TD_MARK("L{i}");\n    td_stage{i}({target});')
+        calls += [f'TD_MARK("L{i}");', f"td_stage{i}({target});"]
         if not last:
             src, buf = dst, 1 - buf
         i += step
     first = layers[0]
     shifted = first.weight.shape[1] == 1 and first.stride % 2 == 1
     source = out_dir / f"{prefix}_dsp.c"
+    copy_c_sources(C_DIR, DSP_SOURCES, out_dir)
     source.write_text(f"""/* {prefix}_dsp.c: {model.model} int8 ({model.scheme} scheme) with Cortex-M4 DSP kernels, generated by
    tinydrive (tinydrive/targets/dsp.py). The arithmetic is the reference engine's, bit for bit. */
-{_PRELUDE}{_REQUANT_TFLITE if model.scheme == "tflite" else _REQUANT_POW2}
-/* the line as int16 (q = x - 128), and shifted by one pixel so that odd positions' pairs are word-aligned */
-static int16_t td_x_a[{2 * _LINE_COPY}] __attribute__((aligned(4)));
-static int16_t td_buf0[{largest}] __attribute__((aligned(4)));
-static int16_t td_buf1[{largest}] __attribute__((aligned(4)));
-static int32_t td_acc[{acc_words}];
-
-{"".join(tables)}{"".join(stages)}
-int {prefix}_run(const uint8_t line[{LINE_WIDTH}], int8_t logits[{NUM_STATES}])
-{{
-    int i, best = 0;
-    TD_MARK("in");
-    for (i = 0; i < {LINE_WIDTH}; ++i) td_x_a[i] = (int16_t)((int32_t)line[i] - 128);
-{f"    for (i = 0; i < {LINE_WIDTH - 1}; ++i) td_x_a[{_LINE_COPY} + i] = td_x_a[i + 1];" if shifted else ""}
-{chr(10).join(calls)}
-    TD_MARK("out");
-    for (i = 1; i < {NUM_STATES}; ++i) if (logits[i] > logits[best]) best = i;
-    return best;
-}}
-""")
+""" + _defines([("TD_TFLITE", 1 if model.scheme == "tflite" else 0), ("TD_BLOCK", BLOCK),
+                ("TD_LINE_COPY", _LINE_COPY), ("TD_BUF_ELEMS", largest), ("TD_ACC_WORDS", acc_words)])
+                      + '#include "td_dsp.h"\n\n' + "".join(tables) + "".join(stages) + "\n"
+                      + _defines([("TD_RUN", f"{prefix}_run"), ("TD_LINE", LINE_WIDTH), ("TD_STATES", NUM_STATES),
+                                  ("TD_SHIFTED", 1 if shifted else 0)])
+                      + c_macro("TD_STAGES", calls) + '#include "td_dsp_run.h"\n')
     return source, f"{prefix}_run"
 
 
