@@ -118,6 +118,11 @@ def c_macro(name: str, statements: list[str]) -> str:
     return f"#define {name} \\\n{body}\n"
 
 
+def c_defines(pairs: list[tuple[str, object]]) -> str:
+    """``#define NAME value`` lines, in order (the generated parameters of a C template)."""
+    return "".join(f"#define {name} {value}\n" for name, value in pairs)
+
+
 def _header(model: QuantModel, prefix: str, arena: int, flash: int) -> str:
     """The generated module's header: sizes, the state order and the entry point's declaration."""
     guard = f"TINYDRIVE_{model.model.upper()}_H"

@@ -16,7 +16,10 @@ and calls, per layer, ``arm_convolve_wrapper_s8`` (the 1-D convolution as a
 per-channel; ``arm_fully_connected_s8`` is the per-tensor variant).
 CMSIS-NN's tensors are channels-last (NHWC), the engine's channel-major, so
 the convolution weights are stored as [out][k][in] and the dense layer's
-columns are permuted to the channels-last flattening.
+columns are permuted to the channels-last flattening. The glue is C in the
+package (``targets/c/td_cmsis.h``: one macro per layer kind; ``td_cmsis_run.h``:
+the entry point); the generated module holds the tables, the sizes and the
+sequence of layer macros.
 """
 
 from __future__ import annotations
@@ -30,7 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tinydrive.deploy.c_export import c_array
+from tinydrive.deploy.c_export import c_array, c_defines, c_macro
+from tinydrive.deploy.csource import copy_c_sources
 from tinydrive.errors import TargetError
 from tinydrive.paths import cache_dir, cmsis_nn_candidates
 from tinydrive.quant.model import QuantModel
@@ -39,6 +43,9 @@ from tinydrive.storage import private_directory
 
 #: Scratch bytes the firmware gives CMSIS-NN's convolutions (checked against what they ask for at run time).
 SCRATCH_BYTES = 16384
+#: The glue's fixed C (in the package's ``targets/c``), copied beside each generated module.
+C_DIR = Path(__file__).resolve().with_name("c")
+CMSIS_SOURCES = ["td_cmsis.h", "td_cmsis_run.h"]
 
 
 def cmsis_nn_dir(override: str | Path | None = None) -> Path:
@@ -112,8 +119,49 @@ def cmsis_nn_library(cc: str, cpu_flags: list[str], opt: str, cmsis_nn: Path) ->
     return library
 
 
+def _layer_code(model: QuantModel) -> tuple[list[str], list[str], int]:
+    """The const tables of every layer, its call of a ``c/td_cmsis.h`` layer macro (after its marker), and the
+    activation buffers' size.
+
+    Raises:
+        TargetError: a layer kind with no CMSIS-NN kernel here.
+    """
+    tables, calls = [], []
+    largest = LINE_WIDTH
+    for i, layer in enumerate(model.layers):
+        largest = max(largest, int(np.prod(layer.out_shape)))
+        src, dst = ("td_a", "td_b") if i % 2 == 0 else ("td_b", "td_a")
+        calls.append(f'TD_MARK("L{i}");')
+        params = f"L{i}_W, L{i}_B, L{i}_M, L{i}_S, {-layer.in_zero}, {layer.out_zero}"
+        if layer.kind == "conv":
+            out_ch, in_ch, k = layer.weight.shape
+            tables.append(c_array("int8_t", f"L{i}_W", np.transpose(layer.weight, (0, 2, 1))))  # [out][k][in]
+            tables += [c_array("int32_t", f"L{i}_B", layer.bias), c_array("int32_t", f"L{i}_M", layer.multiplier),
+                       c_array("int32_t", f"L{i}_S", layer.shift)]
+            calls.append(f"TD_CMSIS_CONV({src}, {dst}, {params}, {layer.stride}, {layer.act_min}, {layer.act_max}, "
+                         f"{layer.in_shape[1]}, {in_ch}, {out_ch}, {k}, {layer.out_shape[1]});")
+        elif layer.kind == "pool":
+            ch, in_len = layer.in_shape
+            calls.append(f"TD_CMSIS_POOL({src}, {dst}, {layer.stride}, {layer.kernel}, {in_len}, {ch}, "
+                         f"{layer.out_shape[1]});")
+        elif layer.kind == "dense":
+            n_out, n_in = layer.weight.shape
+            weight = layer.weight
+            if len(layer.in_shape) == 2:  # after a conv/pool: (C, L) channel-major -> channels-last columns
+                ch, length = layer.in_shape
+                weight = weight.reshape(n_out, ch, length).transpose(0, 2, 1).reshape(n_out, n_in)
+            tables += [c_array("int8_t", f"L{i}_W", weight), c_array("int32_t", f"L{i}_B", layer.bias),
+                       c_array("int32_t", f"L{i}_M", layer.multiplier), c_array("int32_t", f"L{i}_S", layer.shift)]
+            calls.append(f"TD_CMSIS_DENSE({src}, {dst}, {params}, {layer.act_min}, {layer.act_max}, {n_in}, "
+                         f"{n_out});")
+        else:
+            raise TargetError(f"{model.model}: layer {i} kind {layer.kind!r} has no CMSIS-NN kernel here")
+    return tables, calls, largest
+
+
 def export_cmsis_c(model: QuantModel, out_dir: str | Path) -> tuple[Path, str]:
-    """Write the CMSIS-NN module of ``model`` into ``out_dir``; return its source path and entry point.
+    """Write the CMSIS-NN module of ``model`` into ``out_dir`` (the generated ``tinydrive_<model>_cmsis.c`` and the
+    glue it includes, ``c/td_cmsis.h`` and ``c/td_cmsis_run.h``); return its source path and entry point.
 
     Raises:
         TargetError: the model is not of the ``tflite`` scheme (CMSIS-NN's int8 kernels follow the
@@ -124,90 +172,18 @@ def export_cmsis_c(model: QuantModel, out_dir: str | Path) -> tuple[Path, str]:
                           f"the TFLite int8 specification); this one is {model.scheme!r}: quantize with "
                           "--scheme tflite, or use --backend reference")
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     prefix = f"tinydrive_{model.model}"
-    tables, calls = [], []
-    largest = LINE_WIDTH
-    for i, layer in enumerate(model.layers):
-        largest = max(largest, int(np.prod(layer.out_shape)))
-        src, dst = ("td_a", "td_b") if i % 2 == 0 else ("td_b", "td_a")
-        calls.append(f'    TD_MARK("L{i}");')
-        if layer.kind == "conv":
-            out_ch, in_ch, k = layer.weight.shape
-            in_len = layer.in_shape[1]
-            out_len = layer.out_shape[1]
-            tables.append(c_array("int8_t", f"L{i}_W", np.transpose(layer.weight, (0, 2, 1))))  # [out][k][in]
-            tables += [c_array("int32_t", f"L{i}_B", layer.bias), c_array("int32_t", f"L{i}_M", layer.multiplier),
-                       c_array("int32_t", f"L{i}_S", layer.shift)]
-            calls.append(f"""    {{
-        const cmsis_nn_conv_params cp = {{.input_offset = {-layer.in_zero}, .output_offset = {layer.out_zero},
-            .stride = {{.w = {layer.stride}, .h = 1}}, .padding = {{.w = 0, .h = 0}}, .dilation = {{.w = 1, .h = 1}},
-            .activation = {{.min = {layer.act_min}, .max = {layer.act_max}}}}};
-        const cmsis_nn_per_channel_quant_params qp = {{(int32_t *)L{i}_M, (int32_t *)L{i}_S}};
-        const cmsis_nn_dims in = {{1, 1, {in_len}, {in_ch}}}, f = {{{out_ch}, 1, {k}, {in_ch}}};
-        const cmsis_nn_dims b = {{1, 1, 1, {out_ch}}}, o = {{1, 1, {out_len}, {out_ch}}};
-        if (arm_convolve_wrapper_s8_get_buffer_size(&cp, &in, &f, &o) > TD_SCRATCH) return -1;
-        if (arm_convolve_wrapper_s8(&ctx, &cp, &qp, &in, {src}, &f, L{i}_W, &b, L{i}_B, &o, {dst}) != ARM_CMSIS_NN_SUCCESS)
-            return -1;
-    }}""")
-        elif layer.kind == "pool":
-            ch, in_len = layer.in_shape
-            out_len = layer.out_shape[1]
-            calls.append(f"""    {{
-        const cmsis_nn_pool_params pp = {{.stride = {{.w = {layer.stride}, .h = 1}}, .padding = {{.w = 0, .h = 0}},
-            .activation = {{.min = -128, .max = 127}}}};
-        const cmsis_nn_dims in = {{1, 1, {in_len}, {ch}}}, f = {{1, 1, {layer.kernel}, 1}}, o = {{1, 1, {out_len}, {ch}}};
-        if (arm_max_pool_s8(&ctx, &pp, &in, {src}, &f, &o, {dst}) != ARM_CMSIS_NN_SUCCESS) return -1;
-    }}""")
-        elif layer.kind == "dense":
-            n_out, n_in = layer.weight.shape
-            weight = layer.weight
-            if len(layer.in_shape) == 2:  # after a conv/pool: (C, L) channel-major -> channels-last columns
-                ch, length = layer.in_shape
-                weight = weight.reshape(n_out, ch, length).transpose(0, 2, 1).reshape(n_out, n_in)
-            tables += [c_array("int8_t", f"L{i}_W", weight), c_array("int32_t", f"L{i}_B", layer.bias),
-                       c_array("int32_t", f"L{i}_M", layer.multiplier), c_array("int32_t", f"L{i}_S", layer.shift)]
-            calls.append(f"""    {{
-        const cmsis_nn_fc_params fp = {{.input_offset = {-layer.in_zero}, .filter_offset = 0,
-            .output_offset = {layer.out_zero}, .activation = {{.min = {layer.act_min}, .max = {layer.act_max}}}}};
-        const cmsis_nn_per_channel_quant_params qp = {{(int32_t *)L{i}_M, (int32_t *)L{i}_S}};
-        const cmsis_nn_dims in = {{1, 1, 1, {n_in}}}, f = {{{n_in}, 1, 1, {n_out}}};
-        const cmsis_nn_dims b = {{1, 1, 1, {n_out}}}, o = {{1, 1, 1, {n_out}}};
-        if (arm_fully_connected_per_channel_s8(&ctx, &fp, &qp, &in, {src}, &f, L{i}_W, &b, L{i}_B, &o, {dst})
-            != ARM_CMSIS_NN_SUCCESS) return -1;
-    }}""")
-        else:
-            raise TargetError(f"{model.model}: layer {i} kind {layer.kind!r} has no CMSIS-NN kernel here")
+    tables, calls, largest = _layer_code(model)
+    copy_c_sources(C_DIR, CMSIS_SOURCES, out_dir)
     last = "td_b" if len(model.layers) % 2 == 1 else "td_a"
     source = out_dir / f"{prefix}_cmsis.c"
-    source.write_text(f"""/* {prefix}_cmsis.c: {model.model} int8 (tflite scheme) through CMSIS-NN, generated by tinydrive. */
-#include <stdint.h>
-#include "arm_nnfunctions.h"
-
-#define TD_SCRATCH {SCRATCH_BYTES}
-#ifndef TD_MARK
-#define TD_MARK(name)
-#endif
-
-{"".join(tables)}
-static int8_t td_a[{largest}], td_b[{largest}];
-static int16_t td_scratch[TD_SCRATCH / 2];
-
-int {prefix}_run(const uint8_t line[{LINE_WIDTH}], int8_t logits[{NUM_STATES}])
-{{
-    cmsis_nn_context ctx = {{td_scratch, TD_SCRATCH}};
-    int i, best = 0;
-    TD_MARK("in");
-    for (i = 0; i < {LINE_WIDTH}; ++i) td_a[i] = (int8_t)((int32_t)line[i] - 128);
-{chr(10).join(calls)}
-    TD_MARK("out");
-    for (i = 0; i < {NUM_STATES}; ++i) {{
-        logits[i] = {last}[i];
-        if (logits[i] > logits[best]) best = i;
-    }}
-    return best;
-}}
-""")
+    source.write_text(
+        f"/* {prefix}_cmsis.c: {model.model} int8 (tflite scheme) through CMSIS-NN, generated by tinydrive. */\n"
+        + c_defines([("TD_SCRATCH", SCRATCH_BYTES), ("TD_ACT_ELEMS", largest)]) + '#include "td_cmsis.h"\n\n'
+        + "".join(tables) + "\n"
+        + c_defines([("TD_RUN", f"{prefix}_run"), ("TD_LINE", LINE_WIDTH), ("TD_STATES", NUM_STATES),
+                    ("TD_LAST", last)])
+        + c_macro("TD_LAYERS", calls) + '#include "td_cmsis_run.h"\n')
     return source, f"{prefix}_run"
 
 
