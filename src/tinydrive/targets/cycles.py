@@ -175,6 +175,17 @@ class CycleCount:
         return float(wait_states * (self.fetch_misses.get(stage, 0.0) + self.data_misses.get(stage, 0.0)))
 
 
+@dataclass
+class _Image:
+    """A firmware's ELF as the emulator needs it: the loadable segments, the code memory, the layer markers."""
+
+    path: Path
+    segments: list[tuple[int, bytes]]
+    code: bytearray  # the code memory as loaded (CODE_SIZE bytes)
+    code_end: int  # one past the last loaded byte in the code memory
+    markers: dict[int, str]  # marker address -> the stage it starts
+
+
 def _elf_image(path: Path):
     try:
         from elftools.elf.elffile import ELFFile
@@ -195,6 +206,25 @@ def _elf_image(path: Path):
     except (OSError, ValueError, Exception) as exc:
         raise TargetError(f"{path}: not a readable ELF ({exc})") from None
     return segments, symbols
+
+
+def _load_image(path: Path) -> _Image:
+    """Read the firmware's ELF and find its layer markers (``td_mark_<stage>_<n>``).
+
+    Raises:
+        TargetError: not a readable ELF, or one without the markers of a tinydrive firmware.
+    """
+    segments, symbols = _elf_image(path)
+    markers = {address & ~1: name[len("td_mark_"):].rsplit("_", 1)[0] for name, address in symbols.items()
+               if name.startswith("td_mark_")}
+    if "in" not in markers.values() or "harness" not in markers.values():
+        raise TargetError(f"{path}: no layer markers (td_mark_in, td_mark_harness): not a tinydrive firmware")
+    code = bytearray(CODE_SIZE)
+    for address, data in segments:
+        if CODE_BASE <= address < CODE_BASE + CODE_SIZE:
+            code[address:address + len(data)] = data
+    code_end = max(address + len(data) for address, data in segments if address < CODE_BASE + CODE_SIZE)
+    return _Image(path=path, segments=segments, code=code, code_end=code_end, markers=markers)
 
 
 def price_block(md, code: bytes, address: int, markers: dict[int, str] | None = None):
@@ -266,6 +296,220 @@ def price_block(md, code: bytes, address: int, markers: dict[int, str] | None = 
     return segments_, counts, n, last
 
 
+def _emulation_modules():
+    """capstone, unicorn and unicorn's ARM constants.
+
+    Raises:
+        TargetError: one is not installed.
+    """
+    try:
+        import capstone
+        import unicorn
+        from unicorn import arm_const
+    except ImportError as exc:  # pragma: no cover - declared dependencies
+        raise TargetError(f"{exc.name} is not installed: pip install unicorn capstone") from None
+    return capstone, unicorn, arm_const
+
+
+def _emulator(image: _Image):
+    """A unicorn Cortex-M4 with the board's memory map and the image loaded, and a Thumb disassembler for pricing."""
+    capstone, unicorn, A = _emulation_modules()
+    uc = unicorn.Uc(unicorn.UC_ARCH_ARM, unicorn.UC_MODE_THUMB | unicorn.UC_MODE_MCLASS)
+    uc.ctl_set_cpu_model(A.UC_CPU_ARM_CORTEX_M4)
+    uc.mem_map(CODE_BASE, CODE_SIZE)
+    uc.mem_map(RAM_BASE, RAM_SIZE)
+    uc.mem_map(SCS_BASE, SCS_SIZE)  # the System Control Space: the FPU enable (CPACR) of the startup code
+    for address, data in image.segments:
+        uc.mem_write(address, data)
+    md = capstone.Cs(capstone.CS_ARCH_ARM, capstone.CS_MODE_THUMB | capstone.CS_MODE_MCLASS)
+    md.detail = True
+    return uc, md
+
+
+class _Run:
+    """What both hooks share: the stage being run, and how the run ended (None while it runs)."""
+
+    def __init__(self) -> None:
+        self.stage = "harness"
+        self.status: int | str | None = None
+
+
+class _Accounting:
+    """The block and memory-read hooks: every executed basic block priced (decoded once, then cached) and
+    attributed to its stage; instruction fetches and code-memory data reads through the flash caches."""
+
+    def __init__(self, image: _Image, md, run: _Run, cache_lines: int, cache_line_bytes: int,
+                 data_cache_lines: int, budget: int, profile: dict[int, int] | None):
+        self.image, self.md, self.run, self.budget, self.profile = image, md, run, budget, profile
+        self.line_bytes = cache_line_bytes
+        self.icache = FlashCache(cache_lines, cache_line_bytes)
+        self.dcache = FlashCache(data_cache_lines, cache_line_bytes)
+        self.blocks: dict[tuple[int, int], _Block] = {}
+        self.stages: dict[str, float] = {}
+        self.fetch: dict[str, float] = {}
+        self.data_miss: dict[str, float] = {}
+        self.classes: dict[tuple[str, str], float] = {}
+        self.instructions = 0
+        self.prev_end, self.prev_branch = -1, False
+
+    def decode(self, address: int, size: int) -> _Block:
+        """Price the block at ``address`` and note the flash lines it spans."""
+        code = bytes(self.image.code[address:address + size])
+        segments_, counts, n, last = price_block(self.md, code, address, self.image.markers)
+        if last is None:
+            raise TargetError(f"{self.image.path}: undecodable code at 0x{address:x}")
+        conditional = _base(last.mnemonic) in ("b", "cbz", "cbnz") and (
+            last.mnemonic.split(".")[0] != "b" or _base(last.mnemonic) in ("cbz", "cbnz"))
+        first_line, last_line = address // self.line_bytes, (address + size - 1) // self.line_bytes
+        return _Block(size=size, instructions=n, segments=segments_, classes=counts, ends_in_branch=conditional,
+                      lines=tuple(range(first_line, last_line + 1)))
+
+    def on_block(self, uc_, address, size, _user):
+        """unicorn's block hook: add the block's cycles, misses and classes; stop past the budget."""
+        block = self.blocks.get((address, size))
+        if block is None:
+            block = self.blocks[(address, size)] = self.decode(address, size)
+        stage = self.run.stage
+        if self.prev_branch and address != self.prev_end:
+            self.stages[stage] = self.stages.get(stage, 0) + BRANCH_REFILL  # the conditional branch before was taken
+        misses = sum(1 for line in block.lines if self.icache.access_line(line))
+        if misses:
+            self.fetch[stage] = self.fetch.get(stage, 0) + misses
+        for switch, cost in block.segments:
+            if switch is not None:
+                stage = switch
+            if cost:
+                self.stages[stage] = self.stages.get(stage, 0) + cost
+        if self.profile is not None:
+            self.profile[address] = self.profile.get(address, 0) + sum(cost for _s, cost in block.segments)
+        for klass, count in block.classes.items():
+            self.classes[(stage, klass)] = self.classes.get((stage, klass), 0) + count
+        self.run.stage, self.prev_end, self.prev_branch = stage, address + size, block.ends_in_branch
+        self.instructions += block.instructions
+        if self.instructions > self.budget:
+            self.run.status = "budget"
+            uc_.emu_stop()
+
+    def on_read(self, _uc, _access, address, _size, _value, _user):
+        """unicorn's memory-read hook on the code memory: a data read through the flash data cache."""
+        if self.dcache.access_line(address // self.line_bytes):
+            self.data_miss[self.run.stage] = self.data_miss.get(self.run.stage, 0) + 1
+
+
+class _Semihosting:
+    """The harness's files served through ARM semihosting (``BKPT 0xAB``): ``lines.bin`` to read, ``logits.bin``
+    and ``stack.bin`` to write; the extended exit ends the run with its status, any other exception as a fault."""
+
+    def __init__(self, lines: np.ndarray, run: _Run, arm_const):
+        self.run, self.A = run, arm_const
+        self.files = {1: ("lines.bin", bytearray(lines.tobytes()), 0), 2: ("logits.bin", bytearray(), 0),
+                      3: ("stack.bin", bytearray(), 0)}
+        self.opened: dict[int, list] = {}
+
+    def written(self, handle: int) -> bytes:
+        """What the firmware wrote to file ``handle`` (2: the logits, 3: the stack high-water mark)."""
+        return bytes(self.files[handle][1])
+
+    def on_interrupt(self, uc_, intno, _user):
+        """unicorn's interrupt hook: serve one semihosting call and step over its BKPT."""
+        A = self.A
+        pc = uc_.reg_read(A.UC_ARM_REG_PC)
+        if intno != _EXCP_BKPT or bytes(uc_.mem_read(pc, 2)) != b"\xab\xbe":
+            self.run.status = f"fault (exception {intno} at 0x{pc:x})"
+            uc_.emu_stop()
+            return
+        op, arg = uc_.reg_read(A.UC_ARM_REG_R0), uc_.reg_read(A.UC_ARM_REG_R1)
+        words = [int.from_bytes(uc_.mem_read(arg + 4 * k, 4), "little")
+                 for k in range(2 if op == _SYS_EXIT_EXTENDED else 1 if op == _SYS_CLOSE else 3)]
+        if op == _SYS_EXIT_EXTENDED:
+            self.run.status = words[1]
+            uc_.emu_stop()
+            return
+        result = self._call(uc_, op, words)
+        uc_.reg_write(A.UC_ARM_REG_R0, result & 0xFFFFFFFF)
+        uc_.reg_write(A.UC_ARM_REG_PC, (pc + 2) | 1)
+
+    def _call(self, uc_, op: int, words: list[int]) -> int:
+        """One file operation (open, read, write, close); its result in r0, -1 for what is not served."""
+        result = -1
+        if op == _SYS_OPEN:
+            name = bytes(uc_.mem_read(words[0], words[2])).decode("ascii", "replace")
+            for handle, (fname, _buf, _pos) in self.files.items():
+                if fname == name:
+                    self.opened[handle] = [self.files[handle][1], 0]
+                    result = handle
+        elif op == _SYS_READ and words[0] in self.opened:
+            buf, pos = self.opened[words[0]]
+            chunk = bytes(buf[pos:pos + words[2]])
+            uc_.mem_write(words[1], chunk)
+            self.opened[words[0]][1] = pos + len(chunk)
+            result = words[2] - len(chunk)
+        elif op == _SYS_WRITE and words[0] in self.opened:
+            self.opened[words[0]][0].extend(bytes(uc_.mem_read(words[1], words[2])))
+            result = 0
+        elif op == _SYS_CLOSE:
+            result = 0
+        return result
+
+
+def _emulate(uc, image: _Image, accounting: _Accounting, host: _Semihosting) -> None:
+    """Hook the accounting and the semihosting in and boot the image from its vector table until it stops.
+
+    Raises:
+        TargetError: unicorn gave up (a fault it cannot deliver as an exception).
+    """
+    unicorn, A = _emulation_modules()[1:]
+    uc.hook_add(unicorn.UC_HOOK_BLOCK, accounting.on_block)
+    uc.hook_add(unicorn.UC_HOOK_MEM_READ, accounting.on_read, begin=CODE_BASE, end=image.code_end)
+    uc.hook_add(unicorn.UC_HOOK_INTR, host.on_interrupt)
+    sp = int.from_bytes(image.code[0:4], "little")
+    reset = int.from_bytes(image.code[4:8], "little")
+    uc.reg_write(A.UC_ARM_REG_SP, sp)
+    try:
+        uc.emu_start(reset | 1, 0xFFFFFFFF)
+    except unicorn.UcError as exc:
+        pc = uc.reg_read(A.UC_ARM_REG_PC)
+        raise TargetError(f"{image.path}: the firmware faulted in unicorn at 0x{pc:x} ({exc})") from None
+
+
+def _outputs(elf: Path, run: _Run, host: _Semihosting, lines: int, budget: int) -> tuple[np.ndarray, int]:
+    """The logits ``(lines, 7)`` and the stack high-water mark the firmware wrote, once it ended well.
+
+    Raises:
+        TargetError: it ran out of budget, ended with an error status, or wrote the wrong number of bytes.
+    """
+    if run.status == "budget":
+        raise TargetError(f"{elf}: the firmware did not finish within {budget:,} instructions in unicorn "
+                          f"({lines} lines); stopped")
+    if run.status != 0:
+        raise TargetError(f"{elf}: the firmware ended with status {run.status} in unicorn")
+    logits = np.frombuffer(host.written(2), dtype=np.int8)
+    if logits.size != lines * NUM_STATES:
+        raise TargetError(f"{elf}: wrote {logits.size} logits for {lines} lines in unicorn, expected "
+                          f"{lines * NUM_STATES}")
+    stack = host.written(3)
+    if len(stack) != 4:
+        raise TargetError(f"{elf}: did not report its stack high-water mark (stack.bin) in unicorn")
+    return logits.reshape(lines, NUM_STATES).copy(), int.from_bytes(stack, "little")
+
+
+def _per_inference(accounting: _Accounting, n: int, logits: np.ndarray, stack_bytes: int) -> CycleCount:
+    """The counts of ``n`` lines as the mean per inference, the harness's own work left out."""
+    per_class: dict[str, float] = {}
+    instructions = 0.0
+    for (stage, klass), count in accounting.classes.items():
+        if stage != "harness":
+            per_class[klass] = per_class.get(klass, 0) + count / n
+            instructions += count / n
+
+    def mean(counts: dict[str, float]) -> dict[str, float]:
+        return {k: v / n for k, v in counts.items() if k != "harness"}
+
+    return CycleCount(lines=n, stages=mean(accounting.stages), fetch_misses=mean(accounting.fetch),
+                      data_misses=mean(accounting.data_miss), classes=per_class, instructions=instructions,
+                      stack_bytes=stack_bytes, logits=logits)
+
+
 def count_cycles(firmware: Firmware, lines: np.ndarray, cache_lines: int | None = None,
                  cache_line_bytes: int | None = None, data_cache_lines: int | None = None,
                  max_instructions: int | None = None,
@@ -281,12 +525,7 @@ def count_cycles(firmware: Firmware, lines: np.ndarray, cache_lines: int | None 
         TargetError: unicorn or capstone missing, the firmware faulted, exited with an error, wrote a
             different number of logits, or did not finish within the instruction budget (named).
     """
-    try:
-        import capstone
-        import unicorn
-        from unicorn import arm_const as A
-    except ImportError as exc:  # pragma: no cover - declared dependencies
-        raise TargetError(f"{exc.name} is not installed: pip install unicorn capstone") from None
+    _emulation_modules()
     from tinydrive.targets.constants import value
 
     cache_lines = int(value("stm32l476.icache_lines")) if cache_lines is None else cache_lines
@@ -295,153 +534,15 @@ def count_cycles(firmware: Firmware, lines: np.ndarray, cache_lines: int | None 
     lines = np.ascontiguousarray(lines, dtype=np.uint8)
     if lines.ndim != 2 or lines.shape[1] != LINE_WIDTH or len(lines) == 0:
         raise TargetError(f"lines of shape {lines.shape}: expected (N, {LINE_WIDTH}) with N >= 1")
-    elf = Path(firmware.elf)
-    segments, symbols = _elf_image(elf)
-    markers = {address & ~1: name[len("td_mark_"):].rsplit("_", 1)[0] for name, address in symbols.items()
-               if name.startswith("td_mark_")}
-    if "in" not in markers.values() or "harness" not in markers.values():
-        raise TargetError(f"{elf}: no layer markers (td_mark_in, td_mark_harness): not a tinydrive firmware")
-    code = bytearray(CODE_SIZE)
-    for address, data in segments:
-        if CODE_BASE <= address < CODE_BASE + CODE_SIZE:
-            code[address:address + len(data)] = data
-    code_end = max(address + len(data) for address, data in segments if address < CODE_BASE + CODE_SIZE)
-
-    uc = unicorn.Uc(unicorn.UC_ARCH_ARM, unicorn.UC_MODE_THUMB | unicorn.UC_MODE_MCLASS)
-    uc.ctl_set_cpu_model(A.UC_CPU_ARM_CORTEX_M4)
-    uc.mem_map(CODE_BASE, CODE_SIZE)
-    uc.mem_map(RAM_BASE, RAM_SIZE)
-    uc.mem_map(SCS_BASE, SCS_SIZE)  # the System Control Space: the FPU enable (CPACR) of the startup code
-    for address, data in segments:
-        uc.mem_write(address, data)
-    md = capstone.Cs(capstone.CS_ARCH_ARM, capstone.CS_MODE_THUMB | capstone.CS_MODE_MCLASS)
-    md.detail = True
-
+    image = _load_image(Path(firmware.elf))
+    uc, md = _emulator(image)
     budget = max_instructions if max_instructions is not None else INSTRUCTIONS_PER_LINE * len(lines)
-    blocks: dict[tuple[int, int], _Block] = {}
-    state = {"stage": "harness", "prev_end": -1, "prev_branch": False, "instructions": 0, "status": None}
-    stages: dict[str, float] = {}
-    fetch: dict[str, float] = {}
-    data_miss: dict[str, float] = {}
-    classes: dict[str, float] = {}
-    icache = FlashCache(cache_lines, cache_line_bytes)
-    dcache = FlashCache(data_cache_lines, cache_line_bytes)
-
-    def decode(address: int, size: int) -> _Block:
-        segments_, counts, n, last = price_block(md, bytes(code[address:address + size]), address, markers)
-        if last is None:
-            raise TargetError(f"{elf}: undecodable code at 0x{address:x}")
-        conditional = _base(last.mnemonic) in ("b", "cbz", "cbnz") and (
-            last.mnemonic.split(".")[0] != "b" or _base(last.mnemonic) in ("cbz", "cbnz"))
-        first_line, last_line = address // cache_line_bytes, (address + size - 1) // cache_line_bytes
-        return _Block(size=size, instructions=n, segments=segments_, classes=counts, ends_in_branch=conditional,
-                      lines=tuple(range(first_line, last_line + 1)))
-
-    def on_block(uc_, address, size, _user):
-        block = blocks.get((address, size))
-        if block is None:
-            block = blocks[(address, size)] = decode(address, size)
-        stage = state["stage"]
-        if state["prev_branch"] and address != state["prev_end"]:
-            stages[stage] = stages.get(stage, 0) + BRANCH_REFILL  # the conditional branch before was taken
-        misses = sum(1 for line in block.lines if icache.access_line(line))
-        if misses:
-            fetch[stage] = fetch.get(stage, 0) + misses
-        for switch, cost in block.segments:
-            if switch is not None:
-                stage = switch
-            if cost:
-                stages[stage] = stages.get(stage, 0) + cost
-        if profile is not None:
-            profile[address] = profile.get(address, 0) + sum(cost for _s, cost in block.segments)
-        for klass, count in block.classes.items():
-            classes_key = (stage, klass)
-            classes[classes_key] = classes.get(classes_key, 0) + count
-        state.update(stage=stage, prev_end=address + size, prev_branch=block.ends_in_branch)
-        state["instructions"] += block.instructions
-        if state["instructions"] > budget:
-            state["status"] = "budget"
-            uc_.emu_stop()
-
-    def on_read(_uc, _access, address, _size, _value, _user):
-        if dcache.access_line(address // cache_line_bytes):
-            data_miss[state["stage"]] = data_miss.get(state["stage"], 0) + 1
-
-    files = {1: ("lines.bin", bytearray(lines.tobytes()), 0), 2: ("logits.bin", bytearray(), 0),
-             3: ("stack.bin", bytearray(), 0)}
-    opened: dict[int, list] = {}
-
-    def on_interrupt(uc_, intno, _user):
-        pc = uc_.reg_read(A.UC_ARM_REG_PC)
-        if intno != _EXCP_BKPT or bytes(uc_.mem_read(pc, 2)) != b"\xab\xbe":
-            state["status"] = f"fault (exception {intno} at 0x{pc:x})"
-            uc_.emu_stop()
-            return
-        op, arg = uc_.reg_read(A.UC_ARM_REG_R0), uc_.reg_read(A.UC_ARM_REG_R1)
-        words = [int.from_bytes(uc_.mem_read(arg + 4 * k, 4), "little")
-                 for k in range(2 if op == _SYS_EXIT_EXTENDED else 1 if op == _SYS_CLOSE else 3)]
-        result = -1
-        if op == _SYS_OPEN:
-            name = bytes(uc_.mem_read(words[0], words[2])).decode("ascii", "replace")
-            for handle, (fname, _buf, _pos) in files.items():
-                if fname == name:
-                    opened[handle] = [files[handle][1], 0]
-                    result = handle
-        elif op == _SYS_READ and words[0] in opened:
-            buf, pos = opened[words[0]]
-            chunk = bytes(buf[pos:pos + words[2]])
-            uc_.mem_write(words[1], chunk)
-            opened[words[0]][1] = pos + len(chunk)
-            result = words[2] - len(chunk)
-        elif op == _SYS_WRITE and words[0] in opened:
-            opened[words[0]][0].extend(bytes(uc_.mem_read(words[1], words[2])))
-            result = 0
-        elif op == _SYS_CLOSE:
-            result = 0
-        elif op == _SYS_EXIT_EXTENDED:
-            state["status"] = words[1]
-            uc_.emu_stop()
-            return
-        uc_.reg_write(A.UC_ARM_REG_R0, result & 0xFFFFFFFF)
-        uc_.reg_write(A.UC_ARM_REG_PC, (pc + 2) | 1)
-
-    uc.hook_add(unicorn.UC_HOOK_BLOCK, on_block)
-    uc.hook_add(unicorn.UC_HOOK_MEM_READ, on_read, begin=CODE_BASE, end=code_end)
-    uc.hook_add(unicorn.UC_HOOK_INTR, on_interrupt)
-    sp = int.from_bytes(code[0:4], "little")
-    reset = int.from_bytes(code[4:8], "little")
-    uc.reg_write(A.UC_ARM_REG_SP, sp)
-    try:
-        uc.emu_start(reset | 1, 0xFFFFFFFF)
-    except unicorn.UcError as exc:
-        pc = uc.reg_read(A.UC_ARM_REG_PC)
-        raise TargetError(f"{elf}: the firmware faulted in unicorn at 0x{pc:x} ({exc})") from None
-    status = state["status"]
-    if status == "budget":
-        raise TargetError(f"{elf}: the firmware did not finish within {budget:,} instructions in unicorn "
-                          f"({len(lines)} lines); stopped")
-    if status != 0:
-        raise TargetError(f"{elf}: the firmware ended with status {status} in unicorn")
-    logits = np.frombuffer(bytes(files[2][1]), dtype=np.int8)
-    if logits.size != len(lines) * NUM_STATES:
-        raise TargetError(f"{elf}: wrote {logits.size} logits for {len(lines)} lines in unicorn, expected "
-                          f"{len(lines) * NUM_STATES}")
-    stack = bytes(files[3][1])
-    if len(stack) != 4:
-        raise TargetError(f"{elf}: did not report its stack high-water mark (stack.bin) in unicorn")
-    n = len(lines)
-    inference = {k: v / n for k, v in stages.items() if k != "harness"}
-    per_class: dict[str, float] = {}
-    instructions = 0.0
-    for (stage, klass), count in classes.items():
-        if stage != "harness":
-            per_class[klass] = per_class.get(klass, 0) + count / n
-            instructions += count / n
-    return CycleCount(lines=n, stages=inference,
-                      fetch_misses={k: v / n for k, v in fetch.items() if k != "harness"},
-                      data_misses={k: v / n for k, v in data_miss.items() if k != "harness"},
-                      classes=per_class, instructions=instructions, stack_bytes=int.from_bytes(stack, "little"),
-                      logits=logits.reshape(n, NUM_STATES).copy())
+    run = _Run()
+    accounting = _Accounting(image, md, run, cache_lines, cache_line_bytes, data_cache_lines, budget, profile)
+    host = _Semihosting(lines, run, _emulation_modules()[2])
+    _emulate(uc, image, accounting, host)
+    logits, stack_bytes = _outputs(image.path, run, host, len(lines), budget)
+    return _per_inference(accounting, len(lines), logits, stack_bytes)
 
 
 __all__ = ["ADDRESS_DEPENDENCY_STALL", "BRANCH_REFILL", "CycleCount", "FlashCache", "count_cycles",
