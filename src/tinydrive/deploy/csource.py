@@ -21,6 +21,7 @@ from pathlib import Path
 
 from tinydrive.errors import TargetError
 
+
 def _shipped(folder: Path, name: str) -> Path:
     path = folder / name
     if not path.is_file():

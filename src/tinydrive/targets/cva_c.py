@@ -32,7 +32,19 @@ import numpy as np
 
 from tinydrive.deploy.csource import copy_c_sources
 from tinydrive.errors import ConfigError, DatasetError, TargetError
-from tinydrive.expert.cva import CROSSING, END, FINISH, LEFT, LOST, RIGHT, START, STRAIGHT, UNCLEAR, UNIFORM, CVA
+from tinydrive.expert.cva import (
+    CROSSING,
+    CVA,
+    END,
+    FINISH,
+    LEFT,
+    LOST,
+    RIGHT,
+    START,
+    STRAIGHT,
+    UNCLEAR,
+    UNIFORM,
+)
 from tinydrive.states import LINE_WIDTH, NUM_STATES
 
 #: Acquisition (exposure) times of the paper's system: the CVA's camera 2.0 ms, the VNNs' 1.0 ms (Sec. III).
@@ -69,12 +81,12 @@ def cva_header(cva: CVA) -> str:
     defines = [
         ("W", width, "pixels the expert reads (CVAConfig.first_px..last_px)"),
         ("FIRST", c.first_px, "the first of them (CVAConfig.first_px)"),
-        ("PUBLISHED", 1 if c.input == "published" else 0, "1: lines through the published lookup table, "
-                                                          "inverted first (CVAConfig.input)"),
+        ("PUBLISHED", 1 if c.input == "published" else 0,
+         "1: lines through the published lookup table, inverted first (CVAConfig.input)"),
         ("VOTE", c.vote_frames, "length of the majority vote (CVAConfig.vote_frames)"),
         ("TD_LINE", LINE_WIDTH, "pixels per line (tinydrive.states.LINE_WIDTH)"),
         ("TD_STATES", NUM_STATES, "outputs per line (tinydrive.states.NUM_STATES)"),
-        ("TD_K95", int(round(0.95 * (width - 1))), "the white level is the P95 of the line: np.partition's k"),
+        ("TD_K95", round(0.95 * (width - 1)), "the white level is the P95 of the line: np.partition's k"),
         ("TD_LUT_SPLIT", _f32(LUT_SPLIT), "published values from here on were shifted (tinydrive.data.lut)"),
         ("TD_LUT_OFFSET", _f32(LUT_OFFSET), "by this much (tinydrive.data.lut)"),
         ("TD_EDGE_THRESHOLD_DN", _f32(c.edge_threshold_dn), "CVAConfig.edge_threshold_dn"),
