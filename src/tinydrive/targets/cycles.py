@@ -227,6 +227,46 @@ def _load_image(path: Path) -> _Image:
     return _Image(path=path, segments=segments, code=code, code_end=code_end, markers=markers)
 
 
+def _cost(capstone, insn, name: str, klass: str, prev_load: bool, prev_written: set) -> int:
+    """The cycles of one instruction by the timing table, given whether the one before was a load and which
+    registers it wrote (taken conditional branches are the caller's)."""
+    if klass == "fpu":
+        op = name.split(".")[0]
+        cost = (CYCLES_FP_MAC if op in _FP_MACS else CYCLES_FP_DIVIDE if op in _FP_DIVIDES else
+                CYCLES_FP_LOAD if op in _FP_LOADS else
+                CYCLES_MULTIPLE_BASE + max(1, sum(1 for o in insn.operands
+                                                  if o.type == capstone.arm.ARM_OP_REG) -
+                                           (0 if op in ("vpush", "vpop") else 1))
+                if op in _FP_MULTIPLE else CYCLES_ALU)
+    elif name in _LOADS:
+        cost = CYCLES_LOAD_PIPELINED if prev_load else CYCLES_LOAD
+    elif name in ("ldrd", "strd"):
+        cost = CYCLES_DOUBLE
+    elif name in _MULTIPLE:
+        regs = sum(1 for op in insn.operands if op.type == capstone.arm.ARM_OP_REG)
+        cost = CYCLES_MULTIPLE_BASE + max(regs - (0 if name in ("push", "pop") else 1), 1)
+        if name in ("pop", "ldm", "ldmia", "ldmfd") and "pc" in insn.op_str:
+            cost += BRANCH_REFILL
+    elif name in _STORES:
+        cost = CYCLES_STORE
+    elif name in _DIVIDES:
+        cost = CYCLES_DIVIDE
+    elif name in ("b", "bl", "blx") and not insn.mnemonic.split(".")[0][1:] in _CONDITIONS:
+        cost = CYCLES_ALU + (BRANCH_REFILL if name in ("bl", "blx") or insn.mnemonic.split(".")[0] == "b"
+                             else 0)
+    elif name in ("tbb", "tbh"):
+        cost = CYCLES_LOAD + BRANCH_REFILL
+    else:
+        cost = CYCLES_ALU
+    if klass in ("load", "store", "multiple"):
+        mem = [op for op in insn.operands if op.type == capstone.arm.ARM_OP_MEM]
+        if mem and (mem[0].mem.base in prev_written or mem[0].mem.index in prev_written):
+            cost += ADDRESS_DEPENDENCY_STALL
+    if name == "bx" or (name == "mov" and insn.op_str.startswith("pc")):
+        cost += BRANCH_REFILL
+    return cost
+
+
 def price_block(md, code: bytes, address: int, markers: dict[int, str] | None = None):
     """Price the instructions of ``code`` (Thumb-2 at ``address``) with the timing table, executed in order and
     without branch refills of taken conditional branches (the caller adds those when the next block is not the
@@ -249,40 +289,7 @@ def price_block(md, code: bytes, address: int, markers: dict[int, str] | None = 
         name = _base(insn.mnemonic)
         klass = instruction_class(insn.mnemonic)
         counts[klass] = counts.get(klass, 0) + 1
-        if klass == "fpu":
-            op = name.split(".")[0]
-            cost = (CYCLES_FP_MAC if op in _FP_MACS else CYCLES_FP_DIVIDE if op in _FP_DIVIDES else
-                    CYCLES_FP_LOAD if op in _FP_LOADS else
-                    CYCLES_MULTIPLE_BASE + max(1, sum(1 for o in insn.operands
-                                                      if o.type == capstone.arm.ARM_OP_REG) -
-                                               (0 if op in ("vpush", "vpop") else 1))
-                    if op in _FP_MULTIPLE else CYCLES_ALU)
-        elif name in _LOADS:
-            cost = CYCLES_LOAD_PIPELINED if prev_load else CYCLES_LOAD
-        elif name in ("ldrd", "strd"):
-            cost = CYCLES_DOUBLE
-        elif name in _MULTIPLE:
-            regs = sum(1 for op in insn.operands if op.type == capstone.arm.ARM_OP_REG)
-            cost = CYCLES_MULTIPLE_BASE + max(regs - (0 if name in ("push", "pop") else 1), 1)
-            if name in ("pop", "ldm", "ldmia", "ldmfd") and "pc" in insn.op_str:
-                cost += BRANCH_REFILL
-        elif name in _STORES:
-            cost = CYCLES_STORE
-        elif name in _DIVIDES:
-            cost = CYCLES_DIVIDE
-        elif name in ("b", "bl", "blx") and not insn.mnemonic.split(".")[0][1:] in _CONDITIONS:
-            cost = CYCLES_ALU + (BRANCH_REFILL if name in ("bl", "blx") or insn.mnemonic.split(".")[0] == "b"
-                                 else 0)
-        elif name in ("tbb", "tbh"):
-            cost = CYCLES_LOAD + BRANCH_REFILL
-        else:
-            cost = CYCLES_ALU
-        if klass in ("load", "store", "multiple"):
-            mem = [op for op in insn.operands if op.type == capstone.arm.ARM_OP_MEM]
-            if mem and (mem[0].mem.base in prev_written or mem[0].mem.index in prev_written):
-                cost += ADDRESS_DEPENDENCY_STALL
-        if name == "bx" or (name == "mov" and insn.op_str.startswith("pc")):
-            cost += BRANCH_REFILL
+        cost = _cost(capstone, insn, name, klass, prev_load, prev_written)
         stage, c = segments_[-1]
         segments_[-1] = (stage, c + cost)
         prev_load = name in _LOADS
