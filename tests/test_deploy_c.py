@@ -70,3 +70,30 @@ def test_generated_c_equals_the_engine_on_the_whole_dset10_test_set(name, scheme
     rows = [line.split() for line in listing.splitlines()]
     read_only = [int(row[1], 16) for row in rows if len(row) == 4 and row[2] in ("r", "R")]
     assert module.flash_bytes == sum(read_only) > 0
+
+
+def test_every_c_source_the_generators_use_ships_in_the_wheel():
+    """The C kept as C (deploy/c, targets/c) is all matched by pyproject's package-data, so an installed
+    tinydrive finds what the generators paste and copy."""
+    import fnmatch
+    import tomllib
+    from pathlib import Path
+
+    import tinydrive
+    from tinydrive.deploy.c_export import C_DIR, KERNELS_FILE
+    from tinydrive.targets.cmsis import CMSIS_SOURCES
+    from tinydrive.targets.cva_c import CVA_SOURCE
+    from tinydrive.targets.dsp import DSP_SOURCES
+    from tinydrive.targets.firmware import FIRMWARE_SOURCES
+
+    root = Path(tinydrive.__file__).parent
+    patterns = tomllib.loads((root.parents[1] / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "package-data"]["tinydrive"]
+    used = [C_DIR / KERNELS_FILE, C_DIR / "td_batch.c"] + [
+        root / "targets" / "c" / name for name in [*FIRMWARE_SOURCES, *DSP_SOURCES, *CMSIS_SOURCES, CVA_SOURCE]]
+    shipped = sorted((root / "deploy" / "c").iterdir()) + sorted((root / "targets" / "c").iterdir())
+    assert all(path.is_file() for path in used), [str(p) for p in used if not p.is_file()]
+    assert set(used) == set(shipped)  # no C file left behind unused
+    for path in shipped:
+        relative = str(path.relative_to(root))
+        assert any(fnmatch.fnmatch(relative, pattern) for pattern in patterns), relative
