@@ -16,6 +16,7 @@ from test_loop_store import _batch
 from tinydrive.data.dataset import Dataset, Split
 from tinydrive.errors import ConfigError, RunError
 from tinydrive.car.drive import FleetDrive
+from tinydrive.car.drivers import DaggerDriver, StudentDriver
 from tinydrive.loop.imitation import ImitationLoop, LoopConfig, read_manifest, rehearsal_buffer
 from tinydrive.loop.store import SampleStore
 from tinydrive.loop.wheel import WheelConfig, read_wheel, wheel_test
@@ -41,19 +42,19 @@ def dagger(tmp_path_factory):
 
 def test_the_students_states_drive_the_speed_zones():
     world = VectorWorld(4, seed=3)
-    drive = FleetDrive(world, _always("StartSpeedLimit"), "student")
+    drive = FleetDrive(world, _always("StartSpeedLimit"), StudentDriver())
     drive.reset()
     step = drive.step()
     assert not step.expert_drives.any()
     assert world.limited.all()  # the student saw StartSpeedLimit everywhere: every car is in a speed zone
-    drive = FleetDrive(world, _always("EndSpeedLimit"), "student")
+    drive = FleetDrive(world, _always("EndSpeedLimit"), StudentDriver())
     drive.reset()
     drive.step()
     assert not world.limited.any()
 
 
 def test_dagger_hands_the_wheel_to_the_expert_at_its_share_and_the_safety_override_near_the_edge():
-    drive = FleetDrive(VectorWorld(16, seed=1), _always("Straight"), "dagger", beta=0.5, seed=2)
+    drive = FleetDrive(VectorWorld(16, seed=1), _always("Straight"), DaggerDriver(0.5), seed=2)
     step = drive.reset()
     shares = []
     for _ in range(40):
@@ -61,14 +62,16 @@ def test_dagger_hands_the_wheel_to_the_expert_at_its_share_and_the_safety_overri
         step = drive.step()
     assert 0.4 < np.mean(shares) < 0.6
     # a safety margin of a fraction of a pixel: whenever the expert sees the centre off the middle, it drives
-    drive = FleetDrive(VectorWorld(8, seed=1), _always("Straight"), "student", safety_px=0.01)
+    drive = FleetDrive(VectorWorld(8, seed=1), _always("Straight"), StudentDriver(), safety_px=0.01)
     step = drive.reset()
     for _ in range(20):
         seen = np.isfinite(step.expert_centre_px) & (np.abs(step.expert_centre_px - 71.5) > 0.01)
         assert np.array_equal(step.expert_drives, seen)
         step = drive.step()
     with pytest.raises(ConfigError, match="beta = 1.5: expected a probability"):
-        FleetDrive(VectorWorld(1, seed=1), _always("Straight"), "dagger", beta=1.5)
+        DaggerDriver(1.5)
+    with pytest.raises(ConfigError, match="dagger_beta = 1.5: expected a probability"):
+        LoopConfig(driver="expert", dagger_beta=1.5)
     with pytest.raises(ConfigError, match="driver 'robot': expected one of expert, student, dagger"):
         LoopConfig(driver="robot")
 

@@ -13,7 +13,7 @@ student. One :class:`ExpertDrive` steps every car of a
     step.frame.student, step.expert_state, step.frame.truth
 
 :class:`FleetDrive` puts a student at the wheel instead, or mixes the two
-(DAgger): the student's int8 states open and close the speed-limit zones and
+(DAgger), as its driver (:mod:`tinydrive.car.drivers`) says: the student's int8 states open and close the speed-limit zones and
 choose the turn when the line is lost, and the car keeps to the track by the
 CVA's centre finder run on the student's own camera (Cam-VNN at 1 ms, with a
 fixed digital gain set from its white calibration: the VNN outputs only the
@@ -29,6 +29,7 @@ import numpy as np
 
 from typing import Callable
 
+from tinydrive.car.drivers import DRIVERS, Driver, StudentDriver  # noqa: F401 (DRIVERS: the CLI's choices)
 from tinydrive.data.lut import apply_published_lut
 from tinydrive.errors import ConfigError
 from tinydrive.expert.cva import CVA, CVAConfig
@@ -36,8 +37,6 @@ from tinydrive.expert.exposure import AutoExposure, ExposureConfig
 from tinydrive.sim.world import Frame, VectorWorld
 from tinydrive.states import STATES
 
-#: Who drives a collection: the expert (the paper), the student, or a DAgger mix of the two.
-DRIVERS = ("expert", "student", "dagger")
 _LEFT, _RIGHT = STATES.index("LeftTurn"), STATES.index("RightTurn")
 
 
@@ -145,25 +144,27 @@ class FleetDrive(ExpertDrive):
     Args:
         student: int8 logits ``(N, 7)`` of Cam-VNN lines after the published
             contrast table (for example ``lambda x: tinydrive.quant.engine.run(model, x)``).
-        driver: ``"student"`` or ``"dagger"`` (``"expert"`` is :class:`ExpertDrive`).
-        beta: DAgger's share: each car's action comes from the expert with this probability per frame.
+        driver: who drives each car frame by frame (:mod:`tinydrive.car.drivers`; the expert
+            alone is :class:`ExpertDrive`, see :func:`drive_for`).
+        collection: the run's collection this drive belongs to (1 for the first): it sets DAgger's share.
         safety_px: hand the car to the expert while the expert sees the track centre further than
             this from the image centre; None never does (the student alone, for example at a test).
-        seed: the DAgger draws' generator.
+        seed: the generator of the driver's draws.
+
+    Raises:
+        ConfigError: ``collection`` below 1 or ``safety_px`` not positive.
     """
 
-    def __init__(self, world: VectorWorld, student: Callable[[np.ndarray], np.ndarray], driver: str = "student",
-                 beta: float = 0.0, safety_px: float | None = None, seed: int = 0,
-                 config: DriveConfig | None = None):
-        if driver not in ("student", "dagger"):
-            raise ConfigError(f"driver = {driver!r}: expected 'student' or 'dagger' (the expert alone is ExpertDrive)")
-        if not 0.0 <= beta <= 1.0:
-            raise ConfigError(f"beta = {beta!r}: expected a probability from 0 to 1")
+    def __init__(self, world: VectorWorld, student: Callable[[np.ndarray], np.ndarray],
+                 driver: Driver = StudentDriver(), collection: int = 1, safety_px: float | None = None,
+                 seed: int = 0, config: DriveConfig | None = None):
+        if isinstance(collection, bool) or not isinstance(collection, int) or collection < 1:
+            raise ConfigError(f"collection = {collection!r}: expected an integer from 1 (the first collection)")
         if safety_px is not None and not safety_px > 0:
             raise ConfigError(f"safety_px = {safety_px!r}: expected a positive number of pixels, or None")
         self.student = student
-        self.driver = driver
-        self.beta = float(beta) if driver == "dagger" else 0.0
+        self.driver, self.collection = driver, collection
+        self.beta = driver.beta_at(collection)
         self.safety_px = safety_px
         self.rng = np.random.default_rng(seed)
         self.follower = CVA(world.num_cars, (config or DriveConfig()).cva)
@@ -194,7 +195,7 @@ class FleetDrive(ExpertDrive):
         cam_centre = self.world.config.camera.centre_px
         centre = np.where(lost & (student_state == _LEFT), cam_centre - TURN_AIM_PX, centre)
         centre = np.where(lost & (student_state == _RIGHT), cam_centre + TURN_AIM_PX, centre)
-        expert_drives = self.rng.random(self.world.num_cars) < self.beta
+        expert_drives = self.driver.expert_cars(self.rng, self.world.num_cars, self.collection)
         if self.safety_px is not None:
             with np.errstate(invalid="ignore"):
                 expert_drives |= np.abs(step.expert_centre_px - cam_centre) > self.safety_px
@@ -211,3 +212,12 @@ class FleetDrive(ExpertDrive):
                                 states=np.where(expert, state, student_state), expert_exposure_ms=self._next_exposure)
         self.step_count += 1
         return self._analyse(frame)
+
+
+def drive_for(driver: Driver, world: VectorWorld, student: Callable[[np.ndarray], np.ndarray], collection: int = 1,
+              safety_px: float | None = None, seed: int = 0, config: DriveConfig | None = None) -> ExpertDrive:
+    """Return the drive ``driver`` needs: :class:`ExpertDrive` when the student never drives (it is then
+    asked by the caller, after the frame), a :class:`FleetDrive` (``student`` asked while driving) otherwise."""
+    if not driver.needs_student:
+        return ExpertDrive(world, config)
+    return FleetDrive(world, student, driver, collection=collection, safety_px=safety_px, seed=seed, config=config)

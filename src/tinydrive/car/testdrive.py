@@ -22,6 +22,7 @@ from typing import Any, Callable
 import numpy as np
 
 from tinydrive.car.drive import ExpertDrive, FleetDrive
+from tinydrive.car.drivers import StudentDriver
 from tinydrive.sim.world import VectorWorld, WorldConfig
 
 #: ``on_progress(label, laps_done, laps_wanted)``.
@@ -98,7 +99,7 @@ def expert_laps(world: WorldConfig, cars: int, seed: int, laps: int, max_lap_s: 
 def student_laps(student: Callable[[np.ndarray], np.ndarray], world: WorldConfig, cars: int, seed: int, laps: int,
                  max_lap_s: float, on_progress: LapProgress | None = None, label: str = "student") -> dict[str, Any]:
     """The student (int8 logits of Cam-VNN lines, no safety override) drives the same sessions as :func:`expert_laps`."""
-    drive = FleetDrive(VectorWorld(cars, world, seed=seed), student, "student", safety_px=None, seed=seed)
+    drive = FleetDrive(VectorWorld(cars, world, seed=seed), student, StudentDriver(), safety_px=None, seed=seed)
     return drive_laps(drive, laps, max_steps_for(world, laps, max_lap_s), on_progress, label)
 
 

@@ -56,7 +56,8 @@ from tinydrive.data.dataset import Dataset
 from tinydrive.data.lut import apply_published_lut
 from tinydrive.deploy.host import int8_predictor
 from tinydrive.errors import CollectionError, ConfigError, RunError, TinydriveError, printable
-from tinydrive.car.drive import DRIVERS, ExpertDrive, FleetDrive
+from tinydrive.car.drive import drive_for
+from tinydrive.car.drivers import Driver, check_probability, driver, who_drove
 from tinydrive.car.generate import GenerateConfig, generate
 from tinydrive.loop.rules import MAX_VISITS_PER_SAMPLE, keep_rule, int8_margin
 from tinydrive.loop.schedule import POINT_KINDS, LoopSchedule, Point, schedule_from_json
@@ -99,9 +100,10 @@ class LoopConfig:
         cars: fleet size while collecting.
         stride: look at every n-th frame of a car (5 ms frames are nearly identical).
         rule: which frames to keep (:data:`tinydrive.loop.rules.RULES`).
-        driver: who drives the collection (:data:`tinydrive.car.drive.DRIVERS`): the expert
+        driver: who drives the collection (:data:`tinydrive.car.drivers.DRIVERS`): the expert
             (the paper), the deployed student, or DAgger (the expert acts with probability
-            ``dagger_beta ** k`` at the k-th collection, the student otherwise).
+            ``dagger_beta ** k`` at the k-th collection, the student otherwise); resolved once
+            into :attr:`driver_policy`.
         dagger_beta: DAgger's beta decay (the first collection's share of expert actions).
         safety_px: when the student or DAgger drives, the expert takes the wheel while it sees
             the track centre further than this from the image centre (40 px: above the
@@ -153,15 +155,18 @@ class LoopConfig:
         if self.epochs is not None:
             check_int(self.epochs, "epochs", 1, 100_000)
         keep_rule(self.rule)
-        if self.driver not in DRIVERS:
-            raise ConfigError(f"driver {self.driver!r}: expected one of {', '.join(DRIVERS)}")
-        if not 0.0 <= self.dagger_beta <= 1.0:
-            raise ConfigError(f"dagger_beta = {self.dagger_beta!r}: expected a probability from 0 to 1")
+        check_probability(self.dagger_beta, "dagger_beta")  # whoever drives: loop.json keeps it
+        object.__setattr__(self, "_driver_policy", driver(self.driver, beta=self.dagger_beta))
         if not self.safety_px > 0:
             raise ConfigError(f"safety_px = {self.safety_px!r}: expected a positive number of pixels")
         check_int(self.rehearsal, "rehearsal", 0, 1_000_000)
         check_int(self.max_collect_steps, "max_collect_steps", 1, 100_000_000)
         check_int(self.max_visits_per_sample, "max_visits_per_sample", 1, 1_000_000)
+
+    @property
+    def driver_policy(self) -> Driver:
+        """The driver object that ``driver`` and ``dagger_beta`` name (:mod:`tinydrive.car.drivers`)."""
+        return self._driver_policy
 
     def to_json(self) -> dict[str, Any]:
         """Return the configuration as JSON-ready data."""
@@ -342,8 +347,8 @@ class ImitationLoop:
         rule = keep_rule(cfg.rule)
         world_config = replace(sch.environment_of(point).world(), student_exposure_ms=sch.initial_exposure_ms)
         collection = 1 + sum(p.kind == "collect" for p in sch.points[:index])
-        beta = cfg.dagger_beta ** collection if cfg.driver == "dagger" else (1.0 if cfg.driver == "expert" else 0.0)
-        record["driver"], record["beta"] = cfg.driver, beta
+        policy = cfg.driver_policy
+        record["driver"], record["beta"] = policy.name, policy.beta_at(collection)
         mine = store.count([point.name])
         position = store.position(point.name)
         if position is None and mine and store.count() >= target:
@@ -362,7 +367,7 @@ class ImitationLoop:
 
         def publish() -> None:
             record["visited"], record["off_track"] = position.visited, position.off_track
-            if cfg.driver != "expert":
+            if policy.needs_student:
                 record["student_frames"] = position.student_frames
             record["collect_sessions"] = position.sessions
             record["kept"] = store.count([point.name])
@@ -380,11 +385,7 @@ class ImitationLoop:
                 session = position.session
                 seed = int(cfg.seed * 1_000_003 + index * 10_007 + session)
                 world = VectorWorld(cfg.cars, world_config, seed=seed)
-                if cfg.driver == "expert":
-                    drive = ExpertDrive(world)
-                else:
-                    drive = FleetDrive(world, deployed, cfg.driver, beta=beta,
-                                       safety_px=cfg.safety_px, seed=seed)
+                drive = drive_for(policy, world, deployed, collection, safety_px=cfg.safety_px, seed=seed)
                 step = drive.reset()
                 looked = position.frame  # a resumed session: the frames up to here are counted and stored
                 for t in range(SESSION_STEPS):
@@ -398,10 +399,8 @@ class ImitationLoop:
                         else:  # the student was asked while driving
                             lines, logits = step.student_lines, step.student_logits
                         student = logits.argmax(axis=1)
-                        if step.expert_drives is None:
-                            driver = np.full(cfg.cars, "expert")
-                        else:
-                            driver = np.where(step.expert_drives, "expert", "student")
+                        driver_names = who_drove(step.expert_drives, cfg.cars)
+                        if step.expert_drives is not None:
                             position.student_frames += int((~step.expert_drives).sum())
                         position.off_track += int(frame.off_track.sum())
                         margin = int8_margin(logits)
@@ -415,7 +414,7 @@ class ImitationLoop:
                             stored += store.add(point.name, seed, SampleBatch(
                                 lines=lines, expert_state=step.expert_state, student_state=student, truth=frame.truth,
                                 confidence=margin.astype(np.float64),
-                                driver=driver, car=np.arange(cfg.cars),
+                                driver=driver_names, car=np.arange(cfg.cars),
                                 step=np.full(cfg.cars, t), exposure_ms=frame.student_exposure_ms,
                                 expert_exposure_ms=frame.expert_exposure_ms,
                                 light_dn_per_ms=frame.light_dn_per_ms).select(chosen), position)
