@@ -56,10 +56,10 @@ from tinydrive.data.dataset import Dataset
 from tinydrive.data.lut import apply_published_lut
 from tinydrive.deploy.host import int8_predictor
 from tinydrive.errors import CollectionError, ConfigError, RunError, TinydriveError, printable
-from tinydrive.car.drive import drive_for
+from tinydrive.car.drive import DriveStep, drive_for
 from tinydrive.car.drivers import Driver, check_probability, driver, who_drove
 from tinydrive.car.generate import GenerateConfig, generate
-from tinydrive.loop.rules import MAX_VISITS_PER_SAMPLE, keep_rule, int8_margin
+from tinydrive.loop.rules import MAX_VISITS_PER_SAMPLE, KeepRule, keep_rule, int8_margin
 from tinydrive.loop.schedule import POINT_KINDS, LoopSchedule, Point, schedule_from_json
 from tinydrive.loop.store import CollectPosition, SampleBatch, SampleStore
 from tinydrive.nets.models import MODEL_NAMES, architecture
@@ -67,7 +67,7 @@ from tinydrive.progress import task_progress
 from tinydrive.states import NUM_STATES
 from tinydrive.quant.quantize import QuantConfig
 from tinydrive.quant.store import load_quant_run, quantize_run
-from tinydrive.sim.world import VectorWorld
+from tinydrive.sim.world import VectorWorld, WorldConfig
 from tinydrive.storage import claim_folder, read_format_json, write_json
 from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, load_run
 from tinydrive.train.evaluate import seed_summary
@@ -171,6 +171,27 @@ class LoopConfig:
     def to_json(self) -> dict[str, Any]:
         """Return the configuration as JSON-ready data."""
         return json.loads(json.dumps(asdict(self)))
+
+
+@dataclass
+class _Collection:
+    """One collection between its steps: what it is given, and where it stands (``stored``: the store's count)."""
+
+    index: int  # the point's index in the schedule
+    point: Point
+    store: SampleStore
+    target: int  # the store's count at which the collection ends
+    deployed: Callable[[np.ndarray], np.ndarray]  # the deployed student's int8 logits
+    rule: KeepRule
+    world_config: WorldConfig
+    number: int  # the run's k-th collection (1 for the first): DAgger's share
+    policy: Driver
+    position: CollectPosition
+    stored: int
+    earlier: int  # the samples of the points before this one
+    wanted: int  # this point's share of the target
+    bound: int  # the frames it may visit (max_visits_per_sample per wanted sample)
+    update: Callable[..., None] = lambda *args: None  # the progress bar
 
 
 def _slug(index: int, point: Point) -> str:
@@ -341,91 +362,129 @@ class ImitationLoop:
                 ``max_visits_per_sample`` frames per wanted sample, or ``max_collect_steps``.
             RunError: the store holds samples of this point but no position (an older run).
         """
+        collection = self._start_collection(index, point, store, target, deployed_dir, record)
+        if collection is None:
+            return
+        with task_progress(self.progress, "collecting") as bar:
+            collection.update = bar or collection.update
+            collection.update(point.name, collection.stored, target)
+            while collection.stored < target:
+                self._drive_session(collection)
+                self._publish(collection, record)
+                self._save(manifest)
+        self._publish(collection, record)
+
+    def _start_collection(self, index: int, point: Point, store: SampleStore, target: int, deployed_dir: Path,
+                          record: dict[str, Any]) -> _Collection | None:
+        """Return the collection of ``point`` where the store says it stands; None if an older tinydrive finished it.
+
+        Raises:
+            RunError: the store holds samples of this point but no position (an older run).
+        """
         cfg, sch = self.config, self.schedule
         int8 = load_quant_run(deployed_dir).load_models()
         deployed = int8_predictor(int8[min(int8)])  # the first seed's student; bit for bit the engine's logits
         rule = keep_rule(cfg.rule)
         world_config = replace(sch.environment_of(point).world(), student_exposure_ms=sch.initial_exposure_ms)
-        collection = 1 + sum(p.kind == "collect" for p in sch.points[:index])
+        number = 1 + sum(p.kind == "collect" for p in sch.points[:index])
         policy = cfg.driver_policy
-        record["driver"], record["beta"] = policy.name, policy.beta_at(collection)
+        record["driver"], record["beta"] = policy.name, policy.beta_at(number)
         mine = store.count([point.name])
         position = store.position(point.name)
         if position is None and mine and store.count() >= target:
             record["kept"] = mine
-            return  # collected to the end by an older tinydrive (no position kept): nothing left to do
+            return None  # collected to the end by an older tinydrive (no position kept): nothing left to do
         if position is None:
             if mine:
                 raise RunError(f"{printable(str(store.path))}: {mine} samples of point {point.name!r} but no "
                                "record of where their collection stopped (a run of an older tinydrive); it cannot "
                                "be resumed exactly: start a new run")
             position = CollectPosition()
-        stored = store.count()  # counted once, then kept here: no query per fleet step
+        stored = store.count()  # counted once, then kept in the collection: no query per fleet step
         earlier = stored - mine  # the samples of the points before this one
         wanted = max(0, target - earlier)  # this point's share of the target
-        bound = max(cfg.max_visits_per_sample * wanted, MIN_VISITS_BOUND)
+        return _Collection(index=index, point=point, store=store, target=target, deployed=deployed, rule=rule,
+                           world_config=world_config, number=number, policy=policy, position=position,
+                           stored=stored, earlier=earlier, wanted=wanted,
+                           bound=max(cfg.max_visits_per_sample * wanted, MIN_VISITS_BOUND))
 
-        def publish() -> None:
-            record["visited"], record["off_track"] = position.visited, position.off_track
-            if policy.needs_student:
-                record["student_frames"] = position.student_frames
-            record["collect_sessions"] = position.sessions
-            record["kept"] = store.count([point.name])
+    def _publish(self, collection: _Collection, record: dict[str, Any]) -> None:
+        """Copy where the collection stands into its point's record (the manifest is saved by the caller)."""
+        position = collection.position
+        record["visited"], record["off_track"] = position.visited, position.off_track
+        if collection.policy.needs_student:
+            record["student_frames"] = position.student_frames
+        record["collect_sessions"] = position.sessions
+        record["kept"] = collection.store.count([collection.point.name])
 
-        with task_progress(self.progress, "collecting") as bar:
-            update = bar or (lambda *args: None)
-            update(point.name, stored, target)
-            while stored < target:
-                if position.frame < 0:  # judged where an uninterrupted run judges it: before a session
-                    self._check_rate(point, position, stored - earlier, wanted, bound)
-                    if position.session * SESSION_STEPS >= cfg.max_collect_steps:
-                        raise CollectionError(f"point {point.name!r}: {stored} of {target} samples after "
-                                              f"{position.session * SESSION_STEPS} fleet steps, the bound "
-                                              f"(max_collect_steps = {cfg.max_collect_steps})")
-                session = position.session
-                seed = int(cfg.seed * 1_000_003 + index * 10_007 + session)
-                world = VectorWorld(cfg.cars, world_config, seed=seed)
-                drive = drive_for(policy, world, deployed, collection, safety_px=cfg.safety_px, seed=seed)
-                step = drive.reset()
-                looked = position.frame  # a resumed session: the frames up to here are counted and stored
-                for t in range(SESSION_STEPS):
-                    if stored >= target:
-                        break
-                    if t % cfg.stride == 0 and t > looked:
-                        frame = step.frame
-                        if step.student_logits is None:  # the expert drives: the student is asked here
-                            lines = apply_published_lut(frame.student)
-                            logits = deployed(lines)
-                        else:  # the student was asked while driving
-                            lines, logits = step.student_lines, step.student_logits
-                        student = logits.argmax(axis=1)
-                        driver_names = who_drove(step.expert_drives, cfg.cars)
-                        if step.expert_drives is not None:
-                            position.student_frames += int((~step.expert_drives).sum())
-                        position.off_track += int(frame.off_track.sum())
-                        margin = int8_margin(logits)
-                        # one generator per frame: a resumed session draws what an uninterrupted one drew
-                        rng = np.random.default_rng([cfg.seed, index, session, t])
-                        keep = rule(student, step.expert_state, margin, rng) & ~frame.off_track
-                        position.visited += int((~frame.off_track).sum())
-                        position.frame = t
-                        chosen = np.flatnonzero(keep)[:max(0, target - stored)]
-                        if chosen.size:
-                            stored += store.add(point.name, seed, SampleBatch(
-                                lines=lines, expert_state=step.expert_state, student_state=student, truth=frame.truth,
-                                confidence=margin.astype(np.float64),
-                                driver=driver_names, car=np.arange(cfg.cars),
-                                step=np.full(cfg.cars, t), exposure_ms=frame.student_exposure_ms,
-                                expert_exposure_ms=frame.expert_exposure_ms,
-                                light_dn_per_ms=frame.light_dn_per_ms).select(chosen), position)
-                            update(point.name, stored, target)
-                    step = drive.step()
-                if stored < target:  # the session ran to its end: the next one starts afresh
-                    position.session, position.frame = session + 1, -1
-                    store.save_position(point.name, position)
-                publish()
-                self._save(manifest)
-        publish()
+    def _drive_session(self, collection: _Collection) -> None:
+        """Drive the session the collection stands at, from its start, and look at its frames not looked at yet.
+
+        Raises:
+            CollectionError: judged before a fresh session, the collection cannot reach its target in bound.
+        """
+        cfg, position = self.config, collection.position
+        if position.frame < 0:  # judged where an uninterrupted run judges it: before a session
+            self._check_bounds(collection)
+        session = position.session
+        seed = int(cfg.seed * 1_000_003 + collection.index * 10_007 + session)
+        world = VectorWorld(cfg.cars, collection.world_config, seed=seed)
+        drive = drive_for(collection.policy, world, collection.deployed, collection.number,
+                          safety_px=cfg.safety_px, seed=seed)
+        step = drive.reset()
+        looked = position.frame  # a resumed session: the frames up to here are counted and stored
+        for t in range(SESSION_STEPS):
+            if collection.stored >= collection.target:
+                break
+            if t % cfg.stride == 0 and t > looked:
+                self._look(collection, step, session, seed, t)
+            step = drive.step()
+        if collection.stored < collection.target:  # the session ran to its end: the next one starts afresh
+            position.session, position.frame = session + 1, -1
+            collection.store.save_position(collection.point.name, position)
+
+    def _look(self, collection: _Collection, step: DriveStep, session: int, seed: int, t: int) -> None:
+        """Look at frame ``t`` of the session: count it, and store the frames the rule keeps (up to the target)."""
+        cfg, position, frame = self.config, collection.position, step.frame
+        if step.student_logits is None:  # the expert drives: the student is asked here
+            lines = apply_published_lut(frame.student)
+            logits = collection.deployed(lines)
+        else:  # the student was asked while driving
+            lines, logits = step.student_lines, step.student_logits
+        student = logits.argmax(axis=1)
+        driver_names = who_drove(step.expert_drives, cfg.cars)
+        if step.expert_drives is not None:
+            position.student_frames += int((~step.expert_drives).sum())
+        position.off_track += int(frame.off_track.sum())
+        margin = int8_margin(logits)
+        # one generator per frame: a resumed session draws what an uninterrupted one drew
+        rng = np.random.default_rng([cfg.seed, collection.index, session, t])
+        keep = collection.rule(student, step.expert_state, margin, rng) & ~frame.off_track
+        position.visited += int((~frame.off_track).sum())
+        position.frame = t
+        chosen = np.flatnonzero(keep)[:max(0, collection.target - collection.stored)]
+        if not chosen.size:
+            return
+        batch = SampleBatch(lines=lines, expert_state=step.expert_state, student_state=student, truth=frame.truth,
+                            confidence=margin.astype(np.float64), driver=driver_names, car=np.arange(cfg.cars),
+                            step=np.full(cfg.cars, t), exposure_ms=frame.student_exposure_ms,
+                            expert_exposure_ms=frame.expert_exposure_ms, light_dn_per_ms=frame.light_dn_per_ms)
+        collection.stored += collection.store.add(collection.point.name, seed, batch.select(chosen), position)
+        collection.update(collection.point.name, collection.stored, collection.target)
+
+    def _check_bounds(self, collection: _Collection) -> None:
+        """Give up, before another session, on a collection past ``max_collect_steps`` or whose rate cannot reach it.
+
+        Raises:
+            CollectionError: naming the point and the bound.
+        """
+        cfg, point, position = self.config, collection.point, collection.position
+        self._check_rate(point, position, collection.stored - collection.earlier, collection.wanted,
+                         collection.bound)
+        if position.session * SESSION_STEPS >= cfg.max_collect_steps:
+            raise CollectionError(f"point {point.name!r}: {collection.stored} of {collection.target} samples after "
+                                  f"{position.session * SESSION_STEPS} fleet steps, the bound "
+                                  f"(max_collect_steps = {cfg.max_collect_steps})")
 
     def _check_rate(self, point: Point, position: CollectPosition, kept: int, wanted: int, bound: int) -> None:
         """Give up, before another session, on a collection whose rate so far cannot reach its target in bound.
