@@ -174,6 +174,17 @@ class LoopConfig:
 
 
 @dataclass
+class _Run:
+    """What every point of a run reads: the manifest and sample store, the generated sets and tests, the initial set."""
+
+    manifest: dict[str, Any]
+    store: SampleStore
+    sets: dict[str, Path]
+    tests: dict[str, Any]
+    initial: Dataset
+
+
+@dataclass
 class _Collection:
     """One collection between its steps: what it is given, and where it stands (``stored``: the store's count)."""
 
@@ -518,93 +529,121 @@ class ImitationLoop:
             made = bool(manifest.get("samples_created")) or any(p.get("kind") == "collect"
                                                                   for p in manifest["points"])
             with SampleStore(self.out / SAMPLES, create=not made) as store:
-                store.check()
-                if not manifest.get("samples_created"):
-                    manifest["samples_created"] = True
-                    self._save(manifest)
+                self._check_store(manifest, store)
                 return self._run(manifest, store)
+
+    def _check_store(self, manifest: dict[str, Any], store: SampleStore) -> None:
+        """Check the run's sample store, and record in the manifest that it was made.
+
+        Raises:
+            RunError: the store is damaged (the file named).
+        """
+        store.check()
+        if not manifest.get("samples_created"):
+            manifest["samples_created"] = True
+            self._save(manifest)
 
     def _run(self, manifest: dict[str, Any], store: SampleStore) -> dict[str, Any]:
         """Every point of the schedule not complete yet, with the run's store open."""
         sets = self._sets()
         tests = self._tests(sets)
-        manifest["expert"] = {
-            "deployment": json.loads((sets["deployment-test"] / "generate.json").read_text())
-            ["expert_agreement"]["test"],
-            "sim-1.0": json.loads((sets["sim-1.0"] / "generate.json").read_text())["expert_agreement"]["test"],
-            "sim-2.0": json.loads((sets["sim-2.0"] / "generate.json").read_text())["expert_agreement"]["test"]}
+        manifest["expert"] = {name: json.loads((sets[folder] / "generate.json").read_text())["expert_agreement"]["test"]
+                              for name, folder in (("deployment", "deployment-test"), ("sim-1.0", "sim-1.0"),
+                                                   ("sim-2.0", "sim-2.0"))}
         self._save(manifest)
-        initial = load_dataset(sets["initial"], LoadConfig(cache=False))
-        initial_rows = len(initial.split("training"))
+        run = _Run(manifest, store, sets, tests, load_dataset(sets["initial"], LoadConfig(cache=False)))
         by_name = {p["name"]: p for p in manifest["points"]}
-        previous: Path | None = None
+        previous: Path | None = None  # the last point's deployed int8 models
         for index, point in enumerate(self.schedule.points):
             folder = self.out / "points" / _slug(index, point)
-            record = by_name.get(point.name)
-            if record is None:
-                record = {"name": point.name, "kind": point.kind, "folder": str(folder.relative_to(self.out)),
-                          "status": "running", "seconds": {}, "visited": 0, "kept": 0}
-                manifest["points"].append(record)
-                by_name[point.name] = record
-                self._save(manifest)  # the point is known from its start (loop export reads it)
-            if record["status"] == "complete":
-                previous = folder / f"{self.config.deployed}-int8"
-                continue
-            seconds = record["seconds"]
-            if point.kind == "initial":
-                dataset = initial
-            elif point.kind == "dset-all":
-                dataset = combine([load_dataset(sets[k], LoadConfig(cache=False))
-                                   for k in ("sim-2.0", "sim-1.5", "sim-1.0")], "sim-Dset-All")
-            else:
-                if previous is None:
-                    raise RunError(f"point {point.name!r}: no earlier point trained a student to deploy")
-                target = round(point.target * initial_rows)
-                self.on_stage(f"{point.name}: collecting to {target} samples "
-                              f"({store.count()} so far; rule {self.config.rule})")
-                start = time.perf_counter()
-                try:
-                    self._collect(index, point, store, target, previous, record, manifest)
-                except CollectionError as exc:  # recorded, so that reports can say which point stopped and why
-                    record["status"], record["stopped"] = "stopped", str(exc)
-                    seconds["collect"] = seconds.get("collect", 0.0) + time.perf_counter() - start
-                    self._save(manifest)
-                    raise
-                record.pop("stopped", None)
-                record["status"] = "running"
-                seconds["collect"] = seconds.get("collect", 0.0) + time.perf_counter() - start
-                mine = store.read([point.name])
-                # how often the expert's label (what the student learns) is the map's truth
-                record["label_accuracy"] = (float((mine.expert_state == mine.truth).mean())
-                                            if len(mine) else None)
-                collected = store.dataset(name="loop-samples")
-                parts = [initial, collected]
-                if self.config.rehearsal:
-                    parts.append(rehearsal_buffer([load_dataset(sets[k], LoadConfig(cache=False))
-                                                   for k in ("sim-2.0", "sim-1.5")],
-                                                  self.config.rehearsal, self.config.seed))
-                    record["rehearsal"] = self.config.rehearsal
-                dataset = combine(parts, f"initial+{point.name}")
-            record["training_rows"] = len(dataset.split("training"))
-            self._save(manifest)
-            self.on_stage(f"{point.name}: training {', '.join(self.config.models)} x "
-                          f"{len(self.config.seeds)} seeds on {record['training_rows']} lines")
-            seconds.update(self._train(dataset, folder))
-            start = time.perf_counter()
-            record["accuracy"] = self._evaluate(folder, tests)
-            seconds["evaluate"] = time.perf_counter() - start
-            record["discovery_rate"] = record["kept"] / record["visited"] if record.get("visited") else None
-            record["status"] = "complete"
-            self._save(manifest)
-            deployed = record["accuracy"]["deployment"][self.config.deployed]["int8"]
-            self.on_stage(f"{point.name}: done in {sum(seconds.values()):.0f} s ("
-                          + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items())
-                          + f"); {self.config.deployed} int8 on the deployment test "
-                          f"{100 * deployed['mean']:.1f} +- {100 * deployed['std']:.1f} % (expert "
-                          f"{100 * manifest['expert']['deployment']:.1f} %)")
+            record = self._point_record(manifest, by_name, point, folder)
+            if record["status"] != "complete":
+                dataset = self._training_set(run, index, point, record, previous)
+                self._train_point(run, point, record, dataset, folder)
             previous = folder / f"{self.config.deployed}-int8"
         return manifest
 
+    def _point_record(self, manifest: dict[str, Any], by_name: dict[str, dict[str, Any]], point: Point,
+                      folder: Path) -> dict[str, Any]:
+        """Return the point's record in the manifest, added (and saved) if the point had not started."""
+        record = by_name.get(point.name)
+        if record is None:
+            record = {"name": point.name, "kind": point.kind, "folder": str(folder.relative_to(self.out)),
+                      "status": "running", "seconds": {}, "visited": 0, "kept": 0}
+            manifest["points"].append(record)
+            by_name[point.name] = record
+            self._save(manifest)  # the point is known from its start (loop export reads it)
+        return record
+
+    def _training_set(self, run: _Run, index: int, point: Point, record: dict[str, Any],
+                      previous: Path | None) -> Dataset:
+        """Return what the point trains on; a collection point collects its samples first.
+
+        Raises:
+            RunError: a collection point with no earlier point's student to deploy.
+            CollectionError: the collection stopped (recorded in the point's record).
+        """
+        if point.kind == "initial":
+            return run.initial
+        if point.kind == "dset-all":
+            return combine([load_dataset(run.sets[k], LoadConfig(cache=False))
+                            for k in ("sim-2.0", "sim-1.5", "sim-1.0")], "sim-Dset-All")
+        if previous is None:
+            raise RunError(f"point {point.name!r}: no earlier point trained a student to deploy")
+        self._collect_point(run, index, point, record, previous)
+        parts = [run.initial, run.store.dataset(name="loop-samples")]
+        if self.config.rehearsal:
+            parts.append(rehearsal_buffer([load_dataset(run.sets[k], LoadConfig(cache=False))
+                                           for k in ("sim-2.0", "sim-1.5")],
+                                          self.config.rehearsal, self.config.seed))
+            record["rehearsal"] = self.config.rehearsal
+        return combine(parts, f"initial+{point.name}")
+
+    def _collect_point(self, run: _Run, index: int, point: Point, record: dict[str, Any], previous: Path) -> None:
+        """Collect the point's samples with ``previous``'s student deployed, timed, and record their label accuracy.
+
+        Raises:
+            CollectionError: the collection stopped (the point recorded as stopped, and why).
+        """
+        seconds, store = record["seconds"], run.store
+        target = round(point.target * len(run.initial.split("training")))
+        self.on_stage(f"{point.name}: collecting to {target} samples "
+                      f"({store.count()} so far; rule {self.config.rule})")
+        start = time.perf_counter()
+        try:
+            self._collect(index, point, store, target, previous, record, run.manifest)
+        except CollectionError as exc:  # recorded, so that reports can say which point stopped and why
+            record["status"], record["stopped"] = "stopped", str(exc)
+            seconds["collect"] = seconds.get("collect", 0.0) + time.perf_counter() - start
+            self._save(run.manifest)
+            raise
+        record.pop("stopped", None)
+        record["status"] = "running"
+        seconds["collect"] = seconds.get("collect", 0.0) + time.perf_counter() - start
+        mine = store.read([point.name])
+        # how often the expert's label (what the student learns) is the map's truth
+        record["label_accuracy"] = float((mine.expert_state == mine.truth).mean()) if len(mine) else None
+
+    def _train_point(self, run: _Run, point: Point, record: dict[str, Any], dataset: Dataset, folder: Path) -> None:
+        """Train, quantize and evaluate the point's students on ``dataset``; the point is then complete."""
+        cfg, seconds = self.config, record["seconds"]
+        record["training_rows"] = len(dataset.split("training"))
+        self._save(run.manifest)
+        self.on_stage(f"{point.name}: training {', '.join(cfg.models)} x "
+                      f"{len(cfg.seeds)} seeds on {record['training_rows']} lines")
+        seconds.update(self._train(dataset, folder))
+        start = time.perf_counter()
+        record["accuracy"] = self._evaluate(folder, run.tests)
+        seconds["evaluate"] = time.perf_counter() - start
+        record["discovery_rate"] = record["kept"] / record["visited"] if record.get("visited") else None
+        record["status"] = "complete"
+        self._save(run.manifest)
+        deployed = record["accuracy"]["deployment"][cfg.deployed]["int8"]
+        self.on_stage(f"{point.name}: done in {sum(seconds.values()):.0f} s ("
+                      + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items())
+                      + f"); {cfg.deployed} int8 on the deployment test "
+                      f"{100 * deployed['mean']:.1f} +- {100 * deployed['std']:.1f} % (expert "
+                      f"{100 * run.manifest['expert']['deployment']:.1f} %)")
 
 def _copy_set(source: Path, out: Path) -> None:
     """Copy a generated set (hard links where the filesystem allows) through the staged writer that
