@@ -13,7 +13,9 @@ student. One :class:`ExpertDrive` steps every car of a
     step.frame.student, step.expert_state, step.frame.truth
 
 :class:`FleetDrive` puts a student at the wheel instead, or mixes the two
-(DAgger), as its driver (:mod:`tinydrive.car.drivers`) says: the student's int8 states open and close the speed-limit zones and
+(DAgger), car by car and frame by frame as its driver says
+(:mod:`tinydrive.car.drivers`; :func:`drive_for` picks the drive a driver
+needs): the student's int8 states open and close the speed-limit zones and
 choose the turn when the line is lost, and the car keeps to the track by the
 CVA's centre finder run on the student's own camera (Cam-VNN at 1 ms, with a
 fixed digital gain set from its white calibration: the VNN outputs only the
@@ -144,8 +146,9 @@ class FleetDrive(ExpertDrive):
     Args:
         student: int8 logits ``(N, 7)`` of Cam-VNN lines after the published
             contrast table (for example ``lambda x: tinydrive.quant.engine.run(model, x)``).
-        driver: who drives each car frame by frame (:mod:`tinydrive.car.drivers`; the expert
-            alone is :class:`ExpertDrive`, see :func:`drive_for`).
+        driver: who drives each car frame by frame (:mod:`tinydrive.car.drivers`; None: the
+            student, :class:`~tinydrive.car.drivers.StudentDriver`; the expert alone is
+            :class:`ExpertDrive`, see :func:`drive_for`).
         collection: the run's collection this drive belongs to (1 for the first): it sets DAgger's share.
         safety_px: hand the car to the expert while the expert sees the track centre further than
             this from the image centre; None never does (the student alone, for example at a test).
@@ -156,15 +159,15 @@ class FleetDrive(ExpertDrive):
     """
 
     def __init__(self, world: VectorWorld, student: Callable[[np.ndarray], np.ndarray],
-                 driver: Driver = StudentDriver(), collection: int = 1, safety_px: float | None = None,
+                 driver: Driver | None = None, collection: int = 1, safety_px: float | None = None,
                  seed: int = 0, config: DriveConfig | None = None):
         if isinstance(collection, bool) or not isinstance(collection, int) or collection < 1:
             raise ConfigError(f"collection = {collection!r}: expected an integer from 1 (the first collection)")
         if safety_px is not None and not safety_px > 0:
             raise ConfigError(f"safety_px = {safety_px!r}: expected a positive number of pixels, or None")
         self.student = student
-        self.driver, self.collection = driver, collection
-        self.beta = driver.beta_at(collection)
+        self.driver, self.collection = driver or StudentDriver(), collection
+        self.beta = self.driver.beta_at(collection)
         self.safety_px = safety_px
         self.rng = np.random.default_rng(seed)
         self.follower = CVA(world.num_cars, (config or DriveConfig()).cva)
