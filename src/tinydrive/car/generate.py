@@ -357,8 +357,8 @@ SIM_SETS = (("Dset-2.0", 2.0, 10), ("Dset-1.5", 1.5, 11), ("Dset-1.0", 1.0, 12))
 
 
 #: The sources whose code decides what a generated set holds (the cache key of the simulated sets).
-GENERATION_SOURCES = ("sim", "expert", "car/drive.py", "car/generate.py", "data/lut.py", "data/writer.py",
-                      "data/dataset.py", "states.py")
+GENERATION_SOURCES = ("sim", "expert", "car/drive.py", "car/drivers.py", "car/generate.py", "data/lut.py",
+                      "data/writer.py", "data/dataset.py", "states.py")
 
 
 def sim_sets_key(configs: list[GenerateConfig], package: Path | None = None) -> str:
