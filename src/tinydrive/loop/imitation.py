@@ -56,9 +56,10 @@ from tinydrive.data.dataset import Dataset
 from tinydrive.data.lut import apply_published_lut
 from tinydrive.deploy.host import int8_predictor
 from tinydrive.errors import CollectionError, ConfigError, RunError, TinydriveError, printable
-from tinydrive.car.drive import DRIVERS, ExpertDrive, FleetDrive
+from tinydrive.car.drive import DriveStep, drive_for
+from tinydrive.car.drivers import Driver, check_probability, driver, who_drove
 from tinydrive.car.generate import GenerateConfig, generate
-from tinydrive.loop.rules import MAX_VISITS_PER_SAMPLE, keep_rule, int8_margin
+from tinydrive.loop.rules import MAX_VISITS_PER_SAMPLE, KeepRule, keep_rule, int8_margin
 from tinydrive.loop.schedule import POINT_KINDS, LoopSchedule, Point, schedule_from_json
 from tinydrive.loop.store import CollectPosition, SampleBatch, SampleStore
 from tinydrive.nets.models import MODEL_NAMES, architecture
@@ -66,7 +67,7 @@ from tinydrive.progress import task_progress
 from tinydrive.states import NUM_STATES
 from tinydrive.quant.quantize import QuantConfig
 from tinydrive.quant.store import load_quant_run, quantize_run
-from tinydrive.sim.world import VectorWorld
+from tinydrive.sim.world import VectorWorld, WorldConfig
 from tinydrive.storage import claim_folder, read_format_json, write_json
 from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, load_run
 from tinydrive.train.evaluate import seed_summary
@@ -100,9 +101,10 @@ class LoopConfig:
         cars: fleet size while collecting.
         stride: look at every n-th frame of a car (5 ms frames are nearly identical).
         rule: which frames to keep (:data:`tinydrive.loop.rules.RULES`).
-        driver: who drives the collection (:data:`tinydrive.car.drive.DRIVERS`): the expert
+        driver: who drives the collection (:data:`tinydrive.car.drivers.DRIVERS`): the expert
             (the paper), the deployed student, or DAgger (the expert acts with probability
-            ``dagger_beta ** k`` at the k-th collection, the student otherwise).
+            ``dagger_beta ** k`` at the k-th collection, the student otherwise); resolved once
+            into :attr:`driver_policy`.
         dagger_beta: DAgger's beta decay (the first collection's share of expert actions).
         safety_px: when the student or DAgger drives, the expert takes the wheel while it sees
             the track centre further than this from the image centre (40 px: above the
@@ -154,19 +156,54 @@ class LoopConfig:
         if self.epochs is not None:
             check_int(self.epochs, "epochs", 1, 100_000)
         keep_rule(self.rule)
-        if self.driver not in DRIVERS:
-            raise ConfigError(f"driver {self.driver!r}: expected one of {', '.join(DRIVERS)}")
-        if not 0.0 <= self.dagger_beta <= 1.0:
-            raise ConfigError(f"dagger_beta = {self.dagger_beta!r}: expected a probability from 0 to 1")
+        check_probability(self.dagger_beta, "dagger_beta")  # whoever drives: loop.json keeps it
+        object.__setattr__(self, "_driver_policy", driver(self.driver, beta=self.dagger_beta))
         if not self.safety_px > 0:
             raise ConfigError(f"safety_px = {self.safety_px!r}: expected a positive number of pixels")
         check_int(self.rehearsal, "rehearsal", 0, 1_000_000)
         check_int(self.max_collect_steps, "max_collect_steps", 1, 100_000_000)
         check_int(self.max_visits_per_sample, "max_visits_per_sample", 1, 1_000_000)
 
+    @property
+    def driver_policy(self) -> Driver:
+        """The driver object that ``driver`` and ``dagger_beta`` name (:mod:`tinydrive.car.drivers`)."""
+        return self._driver_policy
+
     def to_json(self) -> dict[str, Any]:
         """Return the configuration as JSON-ready data."""
         return json.loads(json.dumps(asdict(self)))
+
+
+@dataclass
+class _Run:
+    """What every point of a run reads: the manifest and sample store, the generated sets and tests, the initial set."""
+
+    manifest: dict[str, Any]
+    store: SampleStore
+    sets: dict[str, Path]
+    tests: dict[str, Any]
+    initial: Dataset
+
+
+@dataclass
+class _Collection:
+    """One collection between its steps: what it is given, and where it stands (``stored``: the store's count)."""
+
+    index: int  # the point's index in the schedule
+    point: Point
+    store: SampleStore
+    target: int  # the store's count at which the collection ends
+    deployed: Callable[[np.ndarray], np.ndarray]  # the deployed student's int8 logits
+    rule: KeepRule
+    world_config: WorldConfig
+    number: int  # the run's k-th collection (1 for the first): DAgger's share
+    policy: Driver
+    position: CollectPosition
+    stored: int
+    earlier: int  # the samples of the points before this one
+    wanted: int  # this point's share of the target
+    bound: int  # the frames it may visit (max_visits_per_sample per wanted sample)
+    update: Callable[..., None] = lambda *args: None  # the progress bar
 
 
 def _slug(index: int, point: Point) -> str:
@@ -356,97 +393,129 @@ class ImitationLoop:
                 ``max_visits_per_sample`` frames per wanted sample, or ``max_collect_steps``.
             RunError: the store holds samples of this point but no position (an older run).
         """
+        collection = self._start_collection(index, point, store, target, deployed_dir, record)
+        if collection is None:
+            return
+        with task_progress(self.progress, "collecting") as bar:
+            collection.update = bar or collection.update
+            collection.update(point.name, collection.stored, target)
+            while collection.stored < target:
+                self._drive_session(collection)
+                self._publish(collection, record)
+                self._save(manifest)
+        self._publish(collection, record)
+
+    def _start_collection(self, index: int, point: Point, store: SampleStore, target: int, deployed_dir: Path,
+                          record: dict[str, Any]) -> _Collection | None:
+        """Return the collection of ``point`` where the store says it stands; None if an older tinydrive finished it.
+
+        Raises:
+            RunError: the store holds samples of this point but no position (an older run).
+        """
         cfg, sch = self.config, self.schedule
         int8 = load_quant_run(deployed_dir).load_models()
         deployed = int8_predictor(int8[min(int8)])  # the first seed's student; bit for bit the engine's logits
         rule = keep_rule(cfg.rule)
         world_config = replace(sch.environment_of(point).world(), student_exposure_ms=sch.initial_exposure_ms)
-        collection = 1 + sum(p.kind == "collect" for p in sch.points[:index])
-        beta = cfg.dagger_beta ** collection if cfg.driver == "dagger" else (1.0 if cfg.driver == "expert" else 0.0)
-        record["driver"], record["beta"] = cfg.driver, beta
+        number = 1 + sum(p.kind == "collect" for p in sch.points[:index])
+        policy = cfg.driver_policy
+        record["driver"], record["beta"] = policy.name, policy.beta_at(number)
         mine = store.count([point.name])
         position = store.position(point.name)
         if position is None and mine and store.count() >= target:
             record["kept"] = mine
-            return  # collected to the end by an older tinydrive (no position kept): nothing left to do
+            return None  # collected to the end by an older tinydrive (no position kept): nothing left to do
         if position is None:
             if mine:
                 raise RunError(f"{printable(str(store.path))}: {mine} samples of point {point.name!r} but no "
                                "record of where their collection stopped (a run of an older tinydrive); it cannot "
                                "be resumed exactly: start a new run")
             position = CollectPosition()
-        stored = store.count()  # counted once, then kept here: no query per fleet step
+        stored = store.count()  # counted once, then kept in the collection: no query per fleet step
         earlier = stored - mine  # the samples of the points before this one
         wanted = max(0, target - earlier)  # this point's share of the target
-        bound = max(cfg.max_visits_per_sample * wanted, MIN_VISITS_BOUND)
+        return _Collection(index=index, point=point, store=store, target=target, deployed=deployed, rule=rule,
+                           world_config=world_config, number=number, policy=policy, position=position,
+                           stored=stored, earlier=earlier, wanted=wanted,
+                           bound=max(cfg.max_visits_per_sample * wanted, MIN_VISITS_BOUND))
 
-        def publish() -> None:
-            record["visited"], record["off_track"] = position.visited, position.off_track
-            if cfg.driver != "expert":
-                record["student_frames"] = position.student_frames
-            record["collect_sessions"] = position.sessions
-            record["kept"] = store.count([point.name])
+    def _publish(self, collection: _Collection, record: dict[str, Any]) -> None:
+        """Copy where the collection stands into its point's record (the manifest is saved by the caller)."""
+        position = collection.position
+        record["visited"], record["off_track"] = position.visited, position.off_track
+        if collection.policy.needs_student:
+            record["student_frames"] = position.student_frames
+        record["collect_sessions"] = position.sessions
+        record["kept"] = collection.store.count([collection.point.name])
 
-        with task_progress(self.progress, "collecting") as bar:
-            update = bar or (lambda *args: None)
-            update(point.name, stored, target)
-            while stored < target:
-                if position.frame < 0:  # judged where an uninterrupted run judges it: before a session
-                    self._check_rate(point, position, stored - earlier, wanted, bound)
-                    if position.session * SESSION_STEPS >= cfg.max_collect_steps:
-                        raise CollectionError(f"point {point.name!r}: {stored} of {target} samples after "
-                                              f"{position.session * SESSION_STEPS} fleet steps, the bound "
-                                              f"(max_collect_steps = {cfg.max_collect_steps})")
-                session = position.session
-                seed = int(cfg.seed * 1_000_003 + index * 10_007 + session)
-                world = VectorWorld(cfg.cars, world_config, seed=seed)
-                if cfg.driver == "expert":
-                    drive = ExpertDrive(world)
-                else:
-                    drive = FleetDrive(world, deployed, cfg.driver, beta=beta,
-                                       safety_px=cfg.safety_px, seed=seed)
-                step = drive.reset()
-                looked = position.frame  # a resumed session: the frames up to here are counted and stored
-                for t in range(SESSION_STEPS):
-                    if stored >= target:
-                        break
-                    if t % cfg.stride == 0 and t > looked:
-                        frame = step.frame
-                        if step.student_logits is None:  # the expert drives: the student is asked here
-                            lines = apply_published_lut(frame.student)
-                            logits = deployed(lines)
-                        else:  # the student was asked while driving
-                            lines, logits = step.student_lines, step.student_logits
-                        student = logits.argmax(axis=1)
-                        if step.expert_drives is None:
-                            driver = np.full(cfg.cars, "expert")
-                        else:
-                            driver = np.where(step.expert_drives, "expert", "student")
-                            position.student_frames += int((~step.expert_drives).sum())
-                        position.off_track += int(frame.off_track.sum())
-                        margin = int8_margin(logits)
-                        # one generator per frame: a resumed session draws what an uninterrupted one drew
-                        rng = np.random.default_rng([cfg.seed, index, session, t])
-                        keep = rule(student, step.expert_state, margin, rng) & ~frame.off_track
-                        position.visited += int((~frame.off_track).sum())
-                        position.frame = t
-                        chosen = np.flatnonzero(keep)[:max(0, target - stored)]
-                        if chosen.size:
-                            stored += store.add(point.name, seed, SampleBatch(
-                                lines=lines, expert_state=step.expert_state, student_state=student, truth=frame.truth,
-                                confidence=margin.astype(np.float64),
-                                driver=driver, car=np.arange(cfg.cars),
-                                step=np.full(cfg.cars, t), exposure_ms=frame.student_exposure_ms,
-                                expert_exposure_ms=frame.expert_exposure_ms,
-                                light_dn_per_ms=frame.light_dn_per_ms).select(chosen), position)
-                            update(point.name, stored, target)
-                    step = drive.step()
-                if stored < target:  # the session ran to its end: the next one starts afresh
-                    position.session, position.frame = session + 1, -1
-                    store.save_position(point.name, position)
-                publish()
-                self._save(manifest)
-        publish()
+    def _drive_session(self, collection: _Collection) -> None:
+        """Drive the session the collection stands at, from its start, and look at its frames not looked at yet.
+
+        Raises:
+            CollectionError: judged before a fresh session, the collection cannot reach its target in bound.
+        """
+        cfg, position = self.config, collection.position
+        if position.frame < 0:  # judged where an uninterrupted run judges it: before a session
+            self._check_bounds(collection)
+        session = position.session
+        seed = int(cfg.seed * 1_000_003 + collection.index * 10_007 + session)
+        world = VectorWorld(cfg.cars, collection.world_config, seed=seed)
+        drive = drive_for(collection.policy, world, collection.deployed, collection.number,
+                          safety_px=cfg.safety_px, seed=seed)
+        step = drive.reset()
+        looked = position.frame  # a resumed session: the frames up to here are counted and stored
+        for t in range(SESSION_STEPS):
+            if collection.stored >= collection.target:
+                break
+            if t % cfg.stride == 0 and t > looked:
+                self._look(collection, step, session, seed, t)
+            step = drive.step()
+        if collection.stored < collection.target:  # the session ran to its end: the next one starts afresh
+            position.session, position.frame = session + 1, -1
+            collection.store.save_position(collection.point.name, position)
+
+    def _look(self, collection: _Collection, step: DriveStep, session: int, seed: int, t: int) -> None:
+        """Look at frame ``t`` of the session: count it, and store the frames the rule keeps (up to the target)."""
+        cfg, position, frame = self.config, collection.position, step.frame
+        if step.student_logits is None:  # the expert drives: the student is asked here
+            lines = apply_published_lut(frame.student)
+            logits = collection.deployed(lines)
+        else:  # the student was asked while driving
+            lines, logits = step.student_lines, step.student_logits
+        student = logits.argmax(axis=1)
+        driver_names = who_drove(step.expert_drives, cfg.cars)
+        if step.expert_drives is not None:
+            position.student_frames += int((~step.expert_drives).sum())
+        position.off_track += int(frame.off_track.sum())
+        margin = int8_margin(logits)
+        # one generator per frame: a resumed session draws what an uninterrupted one drew
+        rng = np.random.default_rng([cfg.seed, collection.index, session, t])
+        keep = collection.rule(student, step.expert_state, margin, rng) & ~frame.off_track
+        position.visited += int((~frame.off_track).sum())
+        position.frame = t
+        chosen = np.flatnonzero(keep)[:max(0, collection.target - collection.stored)]
+        if not chosen.size:
+            return
+        batch = SampleBatch(lines=lines, expert_state=step.expert_state, student_state=student, truth=frame.truth,
+                            confidence=margin.astype(np.float64), driver=driver_names, car=np.arange(cfg.cars),
+                            step=np.full(cfg.cars, t), exposure_ms=frame.student_exposure_ms,
+                            expert_exposure_ms=frame.expert_exposure_ms, light_dn_per_ms=frame.light_dn_per_ms)
+        collection.stored += collection.store.add(collection.point.name, seed, batch.select(chosen), position)
+        collection.update(collection.point.name, collection.stored, collection.target)
+
+    def _check_bounds(self, collection: _Collection) -> None:
+        """Give up, before another session, on a collection past ``max_collect_steps`` or whose rate cannot reach it.
+
+        Raises:
+            CollectionError: naming the point and the bound.
+        """
+        cfg, point, position = self.config, collection.point, collection.position
+        self._check_rate(point, position, collection.stored - collection.earlier, collection.wanted,
+                         collection.bound)
+        if position.session * SESSION_STEPS >= cfg.max_collect_steps:
+            raise CollectionError(f"point {point.name!r}: {collection.stored} of {collection.target} samples after "
+                                  f"{position.session * SESSION_STEPS} fleet steps, the bound "
+                                  f"(max_collect_steps = {cfg.max_collect_steps})")
 
     def _check_rate(self, point: Point, position: CollectPosition, kept: int, wanted: int, bound: int) -> None:
         """Give up, before another session, on a collection whose rate so far cannot reach its target in bound.
@@ -480,93 +549,121 @@ class ImitationLoop:
             made = bool(manifest.get("samples_created")) or any(p.get("kind") == "collect"
                                                                   for p in manifest["points"])
             with SampleStore(self.out / SAMPLES, create=not made) as store:
-                store.check()
-                if not manifest.get("samples_created"):
-                    manifest["samples_created"] = True
-                    self._save(manifest)
+                self._check_store(manifest, store)
                 return self._run(manifest, store)
+
+    def _check_store(self, manifest: dict[str, Any], store: SampleStore) -> None:
+        """Check the run's sample store, and record in the manifest that it was made.
+
+        Raises:
+            RunError: the store is damaged (the file named).
+        """
+        store.check()
+        if not manifest.get("samples_created"):
+            manifest["samples_created"] = True
+            self._save(manifest)
 
     def _run(self, manifest: dict[str, Any], store: SampleStore) -> dict[str, Any]:
         """Every point of the schedule not complete yet, with the run's store open."""
         sets = self._sets()
         tests = self._tests(sets)
-        manifest["expert"] = {
-            "deployment": json.loads((sets["deployment-test"] / "generate.json").read_text())
-            ["expert_agreement"]["test"],
-            "sim-1.0": json.loads((sets["sim-1.0"] / "generate.json").read_text())["expert_agreement"]["test"],
-            "sim-2.0": json.loads((sets["sim-2.0"] / "generate.json").read_text())["expert_agreement"]["test"]}
+        manifest["expert"] = {name: json.loads((sets[folder] / "generate.json").read_text())["expert_agreement"]["test"]
+                              for name, folder in (("deployment", "deployment-test"), ("sim-1.0", "sim-1.0"),
+                                                   ("sim-2.0", "sim-2.0"))}
         self._save(manifest)
-        initial = load_dataset(sets["initial"], LoadConfig(cache=False))
-        initial_rows = len(initial.split("training"))
+        run = _Run(manifest, store, sets, tests, load_dataset(sets["initial"], LoadConfig(cache=False)))
         by_name = {p["name"]: p for p in manifest["points"]}
-        previous: Path | None = None
+        previous: Path | None = None  # the last point's deployed int8 models
         for index, point in enumerate(self.schedule.points):
             folder = self.out / "points" / _slug(index, point)
-            record = by_name.get(point.name)
-            if record is None:
-                record = {"name": point.name, "kind": point.kind, "folder": str(folder.relative_to(self.out)),
-                          "status": "running", "seconds": {}, "visited": 0, "kept": 0}
-                manifest["points"].append(record)
-                by_name[point.name] = record
-                self._save(manifest)  # the point is known from its start (loop export reads it)
-            if record["status"] == "complete":
-                previous = folder / f"{self.config.deployed}-int8"
-                continue
-            seconds = record["seconds"]
-            if point.kind == "initial":
-                dataset = initial
-            elif point.kind == "dset-all":
-                dataset = combine([load_dataset(sets[k], LoadConfig(cache=False))
-                                   for k in ("sim-2.0", "sim-1.5", "sim-1.0")], "sim-Dset-All")
-            else:
-                if previous is None:
-                    raise RunError(f"point {point.name!r}: no earlier point trained a student to deploy")
-                target = round(point.target * initial_rows)
-                self.on_stage(f"{point.name}: collecting to {target} samples "
-                              f"({store.count()} so far; rule {self.config.rule})")
-                start = time.perf_counter()
-                try:
-                    self._collect(index, point, store, target, previous, record, manifest)
-                except CollectionError as exc:  # recorded, so that reports can say which point stopped and why
-                    record["status"], record["stopped"] = "stopped", str(exc)
-                    seconds["collect"] = seconds.get("collect", 0.0) + time.perf_counter() - start
-                    self._save(manifest)
-                    raise
-                record.pop("stopped", None)
-                record["status"] = "running"
-                seconds["collect"] = seconds.get("collect", 0.0) + time.perf_counter() - start
-                mine = store.read([point.name])
-                # how often the expert's label (what the student learns) is the map's truth
-                record["label_accuracy"] = (float((mine.expert_state == mine.truth).mean())
-                                            if len(mine) else None)
-                collected = store.dataset(name="loop-samples")
-                parts = [initial, collected]
-                if self.config.rehearsal:
-                    parts.append(rehearsal_buffer([load_dataset(sets[k], LoadConfig(cache=False))
-                                                   for k in ("sim-2.0", "sim-1.5")],
-                                                  self.config.rehearsal, self.config.seed))
-                    record["rehearsal"] = self.config.rehearsal
-                dataset = combine(parts, f"initial+{point.name}")
-            record["training_rows"] = len(dataset.split("training"))
-            self._save(manifest)
-            self.on_stage(f"{point.name}: training {', '.join(self.config.models)} x "
-                          f"{len(self.config.seeds)} seeds on {record['training_rows']} lines")
-            seconds.update(self._train(dataset, folder))
-            start = time.perf_counter()
-            record["accuracy"] = self._evaluate(folder, tests)
-            seconds["evaluate"] = time.perf_counter() - start
-            record["discovery_rate"] = record["kept"] / record["visited"] if record.get("visited") else None
-            record["status"] = "complete"
-            self._save(manifest)
-            deployed = record["accuracy"]["deployment"][self.config.deployed]["int8"]
-            self.on_stage(f"{point.name}: done in {sum(seconds.values()):.0f} s ("
-                          + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items())
-                          + f"); {self.config.deployed} int8 on the deployment test "
-                          f"{100 * deployed['mean']:.1f} +- {100 * deployed['std']:.1f} % (expert "
-                          f"{100 * manifest['expert']['deployment']:.1f} %)")
+            record = self._point_record(manifest, by_name, point, folder)
+            if record["status"] != "complete":
+                dataset = self._training_set(run, index, point, record, previous)
+                self._train_point(run, point, record, dataset, folder)
             previous = folder / f"{self.config.deployed}-int8"
         return manifest
 
+    def _point_record(self, manifest: dict[str, Any], by_name: dict[str, dict[str, Any]], point: Point,
+                      folder: Path) -> dict[str, Any]:
+        """Return the point's record in the manifest, added (and saved) if the point had not started."""
+        record = by_name.get(point.name)
+        if record is None:
+            record = {"name": point.name, "kind": point.kind, "folder": str(folder.relative_to(self.out)),
+                      "status": "running", "seconds": {}, "visited": 0, "kept": 0}
+            manifest["points"].append(record)
+            by_name[point.name] = record
+            self._save(manifest)  # the point is known from its start (loop export reads it)
+        return record
+
+    def _training_set(self, run: _Run, index: int, point: Point, record: dict[str, Any],
+                      previous: Path | None) -> Dataset:
+        """Return what the point trains on; a collection point collects its samples first.
+
+        Raises:
+            RunError: a collection point with no earlier point's student to deploy.
+            CollectionError: the collection stopped (recorded in the point's record).
+        """
+        if point.kind == "initial":
+            return run.initial
+        if point.kind == "dset-all":
+            return combine([load_dataset(run.sets[k], LoadConfig(cache=False))
+                            for k in ("sim-2.0", "sim-1.5", "sim-1.0")], "sim-Dset-All")
+        if previous is None:
+            raise RunError(f"point {point.name!r}: no earlier point trained a student to deploy")
+        self._collect_point(run, index, point, record, previous)
+        parts = [run.initial, run.store.dataset(name="loop-samples")]
+        if self.config.rehearsal:
+            parts.append(rehearsal_buffer([load_dataset(run.sets[k], LoadConfig(cache=False))
+                                           for k in ("sim-2.0", "sim-1.5")],
+                                          self.config.rehearsal, self.config.seed))
+            record["rehearsal"] = self.config.rehearsal
+        return combine(parts, f"initial+{point.name}")
+
+    def _collect_point(self, run: _Run, index: int, point: Point, record: dict[str, Any], previous: Path) -> None:
+        """Collect the point's samples with ``previous``'s student deployed, timed, and record their label accuracy.
+
+        Raises:
+            CollectionError: the collection stopped (the point recorded as stopped, and why).
+        """
+        seconds, store = record["seconds"], run.store
+        target = round(point.target * len(run.initial.split("training")))
+        self.on_stage(f"{point.name}: collecting to {target} samples "
+                      f"({store.count()} so far; rule {self.config.rule})")
+        start = time.perf_counter()
+        try:
+            self._collect(index, point, store, target, previous, record, run.manifest)
+        except CollectionError as exc:  # recorded, so that reports can say which point stopped and why
+            record["status"], record["stopped"] = "stopped", str(exc)
+            seconds["collect"] = seconds.get("collect", 0.0) + time.perf_counter() - start
+            self._save(run.manifest)
+            raise
+        record.pop("stopped", None)
+        record["status"] = "running"
+        seconds["collect"] = seconds.get("collect", 0.0) + time.perf_counter() - start
+        mine = store.read([point.name])
+        # how often the expert's label (what the student learns) is the map's truth
+        record["label_accuracy"] = float((mine.expert_state == mine.truth).mean()) if len(mine) else None
+
+    def _train_point(self, run: _Run, point: Point, record: dict[str, Any], dataset: Dataset, folder: Path) -> None:
+        """Train, quantize and evaluate the point's students on ``dataset``; the point is then complete."""
+        cfg, seconds = self.config, record["seconds"]
+        record["training_rows"] = len(dataset.split("training"))
+        self._save(run.manifest)
+        self.on_stage(f"{point.name}: training {', '.join(cfg.models)} x "
+                      f"{len(cfg.seeds)} seeds on {record['training_rows']} lines")
+        seconds.update(self._train(dataset, folder))
+        start = time.perf_counter()
+        record["accuracy"] = self._evaluate(folder, run.tests)
+        seconds["evaluate"] = time.perf_counter() - start
+        record["discovery_rate"] = record["kept"] / record["visited"] if record.get("visited") else None
+        record["status"] = "complete"
+        self._save(run.manifest)
+        deployed = record["accuracy"]["deployment"][cfg.deployed]["int8"]
+        self.on_stage(f"{point.name}: done in {sum(seconds.values()):.0f} s ("
+                      + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items())
+                      + f"); {cfg.deployed} int8 on the deployment test "
+                      f"{100 * deployed['mean']:.1f} +- {100 * deployed['std']:.1f} % (expert "
+                      f"{100 * run.manifest['expert']['deployment']:.1f} %)")
 
 def _predict_states(logits_of: Callable[[np.ndarray], np.ndarray]) -> Callable[[np.ndarray], np.ndarray]:
     """The states (argmax, the engine's first-maximum rule) of a logits function."""
