@@ -84,4 +84,5 @@ if externally_managed; then
 fi
 
 "$python" -m pip install -e ".[test]"
+echo "tinydrive is installed for $python (the command: $(dirname "$(command -v "$python")")/tinydrive)"
 echo "$python" >&3

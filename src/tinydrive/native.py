@@ -115,3 +115,28 @@ def load_library(path: Path) -> ctypes.CDLL:
 
 
 __all__ = ["compile_library", "compiler", "load_library"]
+
+
+#: Linux prctl option: the signal a process gets when its parent dies (linux/prctl.h: PR_SET_PDEATHSIG 1).
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(parent: int | None = None) -> None:
+    """Make this (worker) process die when its parent does, on Linux; a no-op elsewhere. ``parent``: the pid
+    the parent had, to exit at once if it died before this call.
+
+    A pool's worker killed with its parent leaves only its staged output behind, which the next run removes;
+    one that lived on would finish a set the next run is already generating again.
+    """
+    import signal
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):  # no prctl: the worker outlives a killed parent by one task at most
+        return
+    if parent is not None and os.getppid() != parent:
+        os._exit(1)

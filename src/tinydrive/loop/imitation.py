@@ -42,6 +42,7 @@ its next session and says so (:class:`~tinydrive.errors.CollectionError`).
 from __future__ import annotations
 
 import json
+import os
 import logging
 import time
 from dataclasses import asdict, dataclass, fields as dataclass_fields, replace
@@ -63,7 +64,8 @@ from tinydrive.loop.rules import MAX_VISITS_PER_SAMPLE, KeepRule, keep_rule, int
 from tinydrive.loop.schedule import POINT_KINDS, LoopSchedule, Point, schedule_from_json
 from tinydrive.loop.store import CollectPosition, SampleBatch, SampleStore
 from tinydrive.nets.models import MODEL_NAMES, architecture
-from tinydrive.progress import task_progress
+from tinydrive.native import die_with_parent
+from tinydrive.progress import epoch_progress, task_progress
 from tinydrive.states import NUM_STATES
 from tinydrive.quant.quantize import QuantConfig
 from tinydrive.quant.store import load_quant_run, quantize_run
@@ -279,39 +281,60 @@ class ImitationLoop:
 
     # -- sets --------------------------------------------------------------
 
-    def _generate(self, config: GenerateConfig, out: Path) -> None:
-        if self.sets_from is not None:
-            source = self.sets_from / "sets" / out.name
-            stored = json.loads((source / "generate.json").read_text()) if (source / "generate.json").is_file() \
-                else {}
-            if stored.get("config") == json.loads(json.dumps(asdict(config))):  # as generate() records it
-                _copy_set(source, out)
-                return
-        with task_progress(self.progress, f"generating {out.name}") as update:
-            generate(config, out, progress=update)
+    def _copied(self, config: GenerateConfig, out: Path) -> bool:
+        """Copy the set of the same configuration from ``sets_from``, if it holds one; return whether it did."""
+        if self.sets_from is None:
+            return False
+        source = self.sets_from / "sets" / out.name
+        stored = json.loads((source / "generate.json").read_text()) if (source / "generate.json").is_file() \
+            else {}
+        if stored.get("config") != json.loads(json.dumps(asdict(config))):  # as generate() records it
+            return False
+        _copy_set(source, out)
+        return True
+
+    def _generate_all(self, sets: dict[Path, GenerateConfig]) -> None:
+        """Generate ``sets`` (folder -> configuration), two at a time on a machine of two cores or more: a
+        set's generation runs on one core, and each set depends only on its configuration."""
+        workers = min(len(sets), os.cpu_count() or 1, 2)
+        if workers <= 1:
+            for out, config in sets.items():
+                with task_progress(self.progress, f"generating {out.name}") as update:
+                    generate(config, out, progress=update)
+            return
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with epoch_progress(self.progress, f"generating {len(sets)} sets, {workers} at a time",
+                            total=len(sets)) as bar, \
+                ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                    initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
+            for future in [pool.submit(generate, config, out) for out, config in sets.items()]:
+                future.result()
+                bar.advance()
 
     def _sets(self) -> dict[str, Path]:
         sch, cfg = self.schedule, self.config
         initial_world = sch.initial.world()
-        paths = {"initial": self.out / "sets" / "initial", "deployment-test": self.out / "sets" / "deployment-test"}
-        if not (paths["initial"] / "generate.json").is_file():
-            self.on_stage("generating the initial set")
-            self._generate(GenerateConfig(exposure_ms=sch.initial_exposure_ms, per_class=sch.initial_per_class,
-                                          test_per_class=cfg.test_per_class, seed=cfg.seed + 1,
-                                          world=initial_world), paths["initial"])
-        if not (paths["deployment-test"] / "generate.json").is_file():
-            self.on_stage("generating the deployment test set")
-            self._generate(GenerateConfig(exposure_ms=sch.initial_exposure_ms, per_class=1,
-                                          test_per_class=cfg.test_per_class, seed=cfg.seed + 2,
-                                          world=sch.deployment.world()), paths["deployment-test"])
-        # The paper's Dset-2.0 and Dset-1.5 were recorded in the same lab as Dset-1.0: so are these.
-        for name, exposure, offset in (("sim-2.0", 2.0, 3), ("sim-1.5", 1.5, 4)):
-            paths[name] = self.out / "sets" / name
-            if not (paths[name] / "generate.json").is_file():
-                self.on_stage(f"generating the initial session's {exposure} ms set")
-                self._generate(GenerateConfig(exposure_ms=exposure, per_class=sch.initial_per_class,
-                                              test_per_class=cfg.test_per_class, seed=cfg.seed + offset,
-                                              world=initial_world), paths[name])
+        wanted = {
+            "initial": ("the initial set", GenerateConfig(
+                exposure_ms=sch.initial_exposure_ms, per_class=sch.initial_per_class,
+                test_per_class=cfg.test_per_class, seed=cfg.seed + 1, world=initial_world)),
+            "deployment-test": ("the deployment test set", GenerateConfig(
+                exposure_ms=sch.initial_exposure_ms, per_class=1, test_per_class=cfg.test_per_class,
+                seed=cfg.seed + 2, world=sch.deployment.world())),
+            # The paper's Dset-2.0 and Dset-1.5 were recorded in the same lab as Dset-1.0: so are these.
+            **{name: (f"the initial session's {exposure} ms set", GenerateConfig(
+                exposure_ms=exposure, per_class=sch.initial_per_class, test_per_class=cfg.test_per_class,
+                seed=cfg.seed + offset, world=initial_world))
+               for name, exposure, offset in (("sim-2.0", 2.0, 3), ("sim-1.5", 1.5, 4))},
+        }
+        paths = {name: self.out / "sets" / name for name in wanted}
+        missing = {name: config for name, (what, config) in wanted.items()
+                   if not (paths[name] / "generate.json").is_file() and not self._copied(config, paths[name])}
+        for name in missing:
+            self.on_stage(f"generating {wanted[name][0]}")
+        self._generate_all({paths[name]: config for name, config in missing.items()})
         paths["sim-1.0"] = paths["initial"]
         return paths
 
