@@ -97,8 +97,8 @@ def test_resuming_a_finished_loop_redoes_nothing(finished):
 
 
 def test_resuming_with_another_configuration_is_refused_naming_the_differences(finished):
-    with pytest.raises(RunError, match=r"cannot resume with another configuration: config\.seeds: stored \[0, 1\], "
-                                       r"now \[0, 1, 2\]"):
+    with pytest.raises(RunError, match=r"loop\.json: holds a loop run of another configuration: stored config\.seeds "
+                                       r"\[0, 1\], now \[0, 1, 2\]; "):
         ImitationLoop(finished, replace(SMALL, seeds=(0, 1, 2)), SCHEDULE, resume=True, progress=False).run()
 
 

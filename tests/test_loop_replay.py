@@ -50,7 +50,8 @@ def test_a_second_replay_reuses_the_runs_and_another_configuration_is_refused(re
     assert {p: p.stat().st_mtime_ns for p in replayed.rglob("run.json")} == stamps
     from dataclasses import replace
 
-    with pytest.raises(RunError, match=r"replay\.json: holds a replay with another configuration \(seeds\)"):
+    with pytest.raises(RunError, match=r"replay\.json: holds a replay of another configuration: stored config\.seeds "
+                                       r"\[0, 1\], now \[0\]; "):
         replay(published, replayed, replace(SMALL, seeds=(0,)), progress=False)
 
 
@@ -58,7 +59,8 @@ def test_the_cli_replays_and_names_a_folder_without_the_published_sets(replayed,
     code, out, err = run_cli(capsys, "loop", "replay", "--data", published, "--out", replayed, "--models", "vnn1",
                              "--seeds", "0,1", "--epochs", "1", "--json")
     # the CLI's default sets differ from SMALL's: refused by name, nothing retrained
-    assert code == 1 and "holds a replay with another configuration (test_sets, train_sets)" in err
+    assert code == 1 and "holds a replay of another configuration: stored config.train_sets ['Dset-2.0', " in err
+    assert "; stored config.test_sets ['Dset-2.0', 'Dset-1.0'], now " in err
     code, out, err = run_cli(capsys, "loop", "replay", "--data", tmp_path, "--out", tmp_path / "r")
     assert code == 1 and "Dset-2.0 was not found in" in err and not (tmp_path / "r").exists()
     assert json.loads((replayed / "replay.json").read_text())["format"] == "tinydrive-replay/1"

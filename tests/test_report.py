@@ -132,7 +132,8 @@ def test_the_demo_runs_the_whole_flow_resumes_at_once_and_its_report_renders(tmp
     other.mkdir()
     (other / "notes.txt").write_text("mine")
     code, _stdout, err = run_cli(capsys, "demo", "--out", other, "-q")
-    assert code == 1 and "already holds" in err and sorted(p.name for p in other.iterdir()) == ["notes.txt"]
+    assert code == 1 and "is not empty (notes.txt) and holds no demo run" in err
+    assert sorted(p.name for p in other.iterdir()) == ["notes.txt"]
     code, _stdout, err = run_cli(capsys, "demo", "--out", tmp_path / "none", "--resume", "-q")
     assert code == 1 and "no demo run here" in err
 

@@ -123,9 +123,10 @@ def test_a_stored_run_is_never_overwritten(toy, tmp_path):
     out = tmp_path / "run"
     train(_config("auto", epochs=1), toy, out, progress=False)
     before = (out / "seed-0.safetensors").read_bytes()
-    with pytest.raises(RunError, match="already holds a run .*--resume"):
+    with pytest.raises(RunError, match=r"already holds a training run \(status 'complete'\); pass --resume"):
         train(_config("auto", epochs=1), toy, out, progress=False)
-    with pytest.raises(RunError, match="cannot resume: schedule differs"):
+    with pytest.raises(RunError, match=r"run\.json: holds a training run of another configuration: stored "
+                                       r"schedule\.epochs 1, now 2; "):
         train(_config("auto", epochs=2), toy, out, resume=True, progress=False)
     assert (out / "seed-0.safetensors").read_bytes() == before
     # Resuming a complete run changes nothing.
@@ -134,7 +135,7 @@ def test_a_stored_run_is_never_overwritten(toy, tmp_path):
 
 
 def test_resume_needs_a_run(toy, tmp_path):
-    with pytest.raises(RunError, match="no run to resume"):
+    with pytest.raises(RunError, match=r"none: no training run to resume \(no run\.json\)"):
         Trainer(_config("auto"), toy, tmp_path / "none", resume=True, progress=False)
 
 

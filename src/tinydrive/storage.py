@@ -22,6 +22,12 @@ Cache entries that are loaded without further checks (compiled kernels,
 decoded scans) are written with a sidecar ``NAME.sha256`` holding their size
 and SHA-256 (:func:`write_verified`); :func:`verified` checks both before
 the entry is used, so a truncated or altered entry is rebuilt, never loaded.
+
+A command that continues its run folder (a training, a loop, a replay, a
+sweep, a demo) opens it with :func:`open_run_folder`: a new or empty folder
+is started, a folder of the same kind and configuration resumed, anything
+else refused, naming each differing field (``stored epochs 1, now 2``) or
+what the folder holds.
 """
 
 from __future__ import annotations
@@ -32,9 +38,11 @@ import hashlib
 import json
 import logging
 import os
+import re
 import secrets
 import shutil
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
@@ -356,17 +364,27 @@ def claim_folder(out: str | Path) -> Claim:
     return claim(out / LOCK_NAME, out)
 
 
-def describe_contents(folder: Path) -> str:
-    """Say what an existing output folder holds (a training run, a quantized run, a dataset, files)."""
-    names = {p.name for p in folder.iterdir()}
+def _known_contents(names: set[str]) -> str | None:
+    """What a folder holding ``names`` is, when it is an output tinydrive writes in one go; else None."""
     if "run.json" in names:
         return "a training run (run.json)"
     if "quant.json" in names:
         return "a quantized run (quant.json)"
     if "generate.json" in names or "manifest.csv" in names:
         return "a generated dataset (generate.json)"
-    shown = ", ".join(printable(n) for n in sorted(names)[:3])
-    return f"{len(names)} file(s) or folder(s) ({shown}{', ...' if len(names) > 3 else ''})"
+    return None
+
+
+def _first_names(names: list[str] | set[str]) -> str:
+    """``a, b, c, ...``: the first three of ``names`` (sorted), printable."""
+    names = sorted(names)
+    return ", ".join(printable(n) for n in names[:3]) + (", ..." if len(names) > 3 else "")
+
+
+def describe_contents(folder: Path) -> str:
+    """Say what an existing output folder holds (a training run, a quantized run, a dataset, files)."""
+    names = {p.name for p in folder.iterdir()}
+    return _known_contents(names) or f"{len(names)} file(s) or folder(s) ({_first_names(names)})"
 
 
 def require_new_output(out: str | Path) -> Path:
@@ -382,6 +400,134 @@ def require_new_output(out: str | Path) -> Path:
         raise RunError(f"{printable(str(out))}: already holds {describe_contents(out)}; choose a new --out "
                        "(nothing was written)")
     return out
+
+
+# --------------------------------------------------------------------------
+# run folders: resume the same configuration or refuse
+
+
+@dataclass(frozen=True)
+class RunFolder:
+    """A kind of run folder that a command resumes: the state file it keeps, that file's ``format``, and what
+    the folder is called in messages (``RunFolder("loop.json", "tinydrive-loop/1", "loop run")``)."""
+
+    state: str
+    format: str
+    what: str
+
+
+def _shown(value: Any) -> str:
+    """A configuration value in a message: strings quoted, SHA-256 digests cut to their first 12 digits."""
+    text = repr(value) if isinstance(value, str) else str(value)
+    return re.sub(r"\b([0-9a-f]{12})[0-9a-f]{52}\b", r"\1...", text)
+
+
+#: A field one side of :func:`differences` lacks.
+_ABSENT = object()
+
+
+def differences(stored: dict[str, Any], now: dict[str, Any], was: str = "stored",
+                show: Callable[[Any], str] = _shown) -> list[str]:
+    """Return ``"stored epochs 1, now 2"`` for every field in which two configurations differ.
+
+    Fields of ``now`` come first, in its order, then those only ``stored`` has; a field that is a mapping on
+    both sides is compared field by field (``stored schedule.epochs 1, now 2``); a missing field shows as
+    ``none``. ``was`` names the first side (``"stored"``, ``"first"``).
+    """
+    found: list[str] = []
+
+    def walk(old_fields: dict[str, Any], new_fields: dict[str, Any], prefix: str) -> None:
+        for key in [*new_fields, *(k for k in old_fields if k not in new_fields)]:
+            old, new = old_fields.get(key, _ABSENT), new_fields.get(key, _ABSENT)
+            if isinstance(old, dict) and isinstance(new, dict):
+                walk(old, new, f"{prefix}{key}.")
+            elif old != new:
+                found.append(f"{was} {prefix}{key} {'none' if old is _ABSENT else show(old)}, "
+                             f"now {'none' if new is _ABSENT else show(new)}")
+
+    walk(stored, now, "")
+    return found
+
+
+def open_run_folder(folder: str | Path, kind: RunFolder, configuration: dict[str, Any], *,
+                    resume: bool | None = None, initial: dict[str, Any] | None = None,
+                    read: Callable[[Path], dict[str, Any]] | None = None,
+                    stored: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
+                    leftovers: tuple[str, ...] = (),
+                    error: type[TinydriveError] = RunError) -> tuple[dict[str, Any] | None, bool]:
+    """Resume the run folder ``folder`` of ``kind`` made with ``configuration``, start it when new, or refuse it.
+
+    The one place that decides whether a command may write into a run folder (a training, a loop, a replay,
+    a sweep, a demo). Call it while holding the folder's claim (:func:`claim_folder`):
+
+    - the folder holds the state file ``kind.state``: it is read (``read(folder)``, by default
+      :func:`read_format_json`, which checks ``kind.format``) and resumed when its configuration
+      (``stored(state)``, by default the state's fields named by ``configuration``) equals ``configuration``
+      (compared as JSON: tuples are lists); temporary files an interrupted write left are removed;
+    - the folder is missing or holds only hidden files and ``leftovers`` (files a start killed before its
+      first state leaves, removed here with a warning): a new run; with ``initial`` the state
+      ``{"format", "tinydrive_version", **configuration, **initial}`` is written and returned, without it
+      the caller writes its own (the returned state is then None).
+
+    ``resume``: True requires a stored run, False refuses one (``--resume`` not given), None resumes one when
+    there is one.
+
+    Returns:
+        ``(state, resumed)``.
+
+    Raises:
+        error: the folder holds a run and ``resume`` is False; it holds a run of another configuration (each
+            differing field named: ``stored epochs 1, now 2``); it holds something else (named); or ``resume``
+            is True and it holds no run.
+    """
+    from tinydrive import __version__
+
+    folder = Path(folder)
+    path = folder / kind.state
+    where = printable(str(folder))
+    if path.is_file():
+        if resume is False:
+            try:
+                status = (read(folder) if read else json.loads(path.read_text())).get("status")
+            except (TinydriveError, OSError, ValueError, AttributeError):
+                status = None
+            shown = f" (status {status!r})" if isinstance(status, str) else ""
+            raise error(f"{where}: already holds a {kind.what}{shown}; pass --resume to continue it, or choose "
+                        "another --out")
+        state = read(folder) if read else read_format_json(path, kind.format, f"{where}: no {kind.state}", error)
+        mine = json.loads(json.dumps(configuration))
+        before = stored(state) if stored else {key: state.get(key) for key in mine}
+        changed = differences(before, mine)
+        if changed:
+            raise error(f"{printable(str(path))}: holds a {kind.what} of another configuration: "
+                        f"{'; '.join(changed)}; resume it with its own configuration, or choose another --out")
+        for temp in remove_stale_temps(folder):
+            log.warning("%s: removed a temporary file an interrupted write left behind", printable(str(temp)))
+        return state, True
+    names = {p.name for p in folder.iterdir()} if folder.is_dir() else set()
+    ours = sorted(n for n in names if n in leftovers)
+    others = {n for n in names if not n.startswith(".") and n not in leftovers}
+    if others:
+        known = _known_contents(others)
+        raise error(f"{where}: already holds {known} and no {kind.what}; choose a new --out (nothing was written)"
+                    if known else f"{where}: is not empty ({_first_names(others)}) and holds no {kind.what}; "
+                    "choose a new --out (nothing was written)")
+    if resume:
+        hint = (f": the {kind.what} started there was interrupted before its first record; start it again "
+                "without --resume") if ours else ""
+        raise error(f"{where}: no {kind.what} to resume (no {kind.state}){hint}")
+    if ours:
+        log.warning("%s: the %s started there was interrupted before its first record; starting it over", where,
+                    kind.what)
+        for name in ours:
+            (folder / name).unlink(missing_ok=True)
+    remove_stale_temps(folder)
+    if initial is None:
+        return None, False
+    state = {"format": kind.format, "tinydrive_version": __version__, **json.loads(json.dumps(configuration)),
+             **initial}
+    write_json(path, state)
+    return state, False
 
 
 def partial_sibling(out: Path) -> Path:

@@ -38,7 +38,7 @@ from typing import Any, Callable
 from tinydrive import __version__
 from tinydrive.errors import CollectionError, ConfigError, RunError
 from tinydrive.nets import MODEL_NAMES
-from tinydrive.storage import printable, read_format_json, write_json
+from tinydrive.storage import RunFolder, open_run_folder, printable, read_format_json, write_json
 
 DEMO_JSON = "demo.json"
 DEMO_FORMAT = "tinydrive-demo/1"
@@ -136,23 +136,9 @@ class _Job:
         self.say = say or (lambda text: None)
 
     def _state(self) -> dict[str, Any]:
-        if (self.out / self.STATE).is_file():
-            state = read_format_json(self.out / self.STATE, self.FORMAT, f"a tinydrive {self.WHAT} run")
-            if state.get("config") != self.config.to_json():
-                raise RunError(f"{printable(str(self.out / self.STATE))}: a {self.WHAT} of another configuration "
-                               f"({state.get('config')}); choose another --out")
-            return state
-        if self.out.exists() and (not self.out.is_dir() or any(p for p in self.out.iterdir()
-                                                                 if not p.name.startswith("."))):
-            from tinydrive.storage import describe_contents
-
-            what = describe_contents(self.out) if self.out.is_dir() else "a file"
-            raise RunError(f"{printable(str(self.out))}: already holds {what} and no {self.WHAT} run; choose a new "
-                           "--out (nothing was written)")
-        self.out.mkdir(parents=True, exist_ok=True)
-        state = {"format": self.FORMAT, "tinydrive_version": __version__, "config": self.config.to_json(),
-                 "stages": {}}
-        write_json(self.out / self.STATE, state)
+        kind = RunFolder(self.STATE, self.FORMAT, f"{self.WHAT} run")
+        state, _resumed = open_run_folder(self.out, kind, {"config": self.config.to_json()},
+                                          read=lambda out: _read_job(out, type(self)), initial={"stages": {}})
         return state
 
     def run(self) -> dict[str, Any]:

@@ -43,10 +43,12 @@ from pathlib import Path
 from typing import Any, Callable, Protocol
 
 from tinydrive.errors import ConfigError, DatasetError, RunError
-from tinydrive.storage import printable, read_format_json, write_json
+from tinydrive.storage import RunFolder, differences, printable, read_format_json, write_json
 
 SWEEP_JSON = "sweep.json"
 SWEEP_FORMAT = "tinydrive-sweep/1"
+#: A sweep's folder, as :func:`tinydrive.storage.open_run_folder` opens it.
+SWEEP_RUN = RunFolder(SWEEP_JSON, SWEEP_FORMAT, "sweep")
 #: Seconds a Ray address may take to answer before it counts as not answering.
 RAY_CONNECT_TIMEOUT_S = 30
 
@@ -336,16 +338,14 @@ def _configuration(task: SweepTask) -> dict[str, Any]:
 
 def _differences(stored: SweepTask, task: SweepTask, was: str = "stored") -> list[str]:
     """``"stored epochs 3, now 5"`` for every field of :func:`_configuration` in which the two tasks differ."""
-    before, now = _configuration(stored), _configuration(task)
 
     def shown(value: Any) -> str:
-        if isinstance(value, tuple):
+        if isinstance(value, (tuple, list)):
             return ",".join(value)
         return value[:19] if str(value).startswith("sha256 ") else str(value)  # 12 digits tell archives apart
 
-    fields = list(now) + [f for f in before if f not in now]
-    return [f"{was} {field} {shown(before.get(field, 'none'))}, now {shown(now.get(field, 'none'))}"
-            for field in fields if before.get(field) != now.get(field)]
+    return differences(json.loads(json.dumps(_configuration(stored))), json.loads(json.dumps(_configuration(task))),
+                       was=was, show=shown)
 
 
 def _stored_task(out: Path, name: str, result: Any) -> SweepTask:
@@ -428,18 +428,14 @@ def run_sweep(tasks: list[SweepTask], executor, out: str | Path,
         RunError: ``out`` holds something that is not a sweep of these tasks: another configuration of a task
             done there (the task and every differing field named), or a stored result that cannot be trusted.
     """
-    from tinydrive.storage import claim_folder
+    from tinydrive.storage import claim_folder, open_run_folder
 
     out = Path(out)
     with claim_folder(out):
-        if (out / SWEEP_JSON).is_file():
-            manifest = read_sweep(out)
-        else:
-            others = [p.name for p in out.iterdir() if not p.name.startswith(".")]
-            if others:
-                raise RunError(f"{printable(str(out))}: is not empty ({', '.join(others[:3])}) and holds no sweep; "
-                               "choose a new --out")
-            manifest = {"format": SWEEP_FORMAT, "results": {}}
+        # one configuration per task, not per folder: the tasks' own are compared by _tasks_to_run, before
+        # anything is written (a new sweep's sweep.json comes with its first result)
+        manifest, _resumed = open_run_folder(out, SWEEP_RUN, {}, read=read_sweep)
+        manifest = manifest or {"format": SWEEP_FORMAT, "results": {}}
         todo = _tasks_to_run(tasks, manifest, out)
 
         def keep(result: dict[str, Any]) -> None:

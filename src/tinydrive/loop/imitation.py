@@ -50,7 +50,6 @@ from typing import Any, Callable
 
 import numpy as np
 
-from tinydrive import __version__
 from tinydrive.data import LoadConfig, combine, load_dataset
 from tinydrive.data.dataset import Dataset
 from tinydrive.data.lut import apply_published_lut
@@ -67,7 +66,7 @@ from tinydrive.states import NUM_STATES
 from tinydrive.quant.quantize import QuantConfig
 from tinydrive.quant.store import load_quant_run, quantize_run
 from tinydrive.sim.world import VectorWorld
-from tinydrive.storage import claim_folder, read_format_json, write_json
+from tinydrive.storage import RunFolder, claim_folder, open_run_folder, read_format_json, write_json
 from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, load_run
 from tinydrive.train.evaluate import seed_summary
 from tinydrive.validate import Fields, check_int, check_seed, finite_number
@@ -76,6 +75,8 @@ log = logging.getLogger("tinydrive")
 
 LOOP_FORMAT = "tinydrive-loop/1"
 LOOP_JSON = "loop.json"
+#: A loop's run folder, as :func:`tinydrive.storage.open_run_folder` opens it.
+LOOP_RUN = RunFolder(LOOP_JSON, LOOP_FORMAT, "loop run")
 SAMPLES = "samples.sqlite"
 #: Fleet steps between new sessions during a collection (fresh cars, light and sensors).
 SESSION_STEPS = 1500
@@ -198,43 +199,23 @@ class ImitationLoop:
     # -- the manifest ------------------------------------------------------
 
     def _start_manifest(self) -> dict[str, Any]:
-        manifest_path = self.out / LOOP_JSON
         mine = {"config": self.config.to_json(), "schedule": self.schedule.to_json(),
                 "data": [str(p) for p in self.data]}
-        if manifest_path.is_file():
-            if not self.resume:
-                raise RunError(f"{printable(str(self.out))}: already holds a loop run; pass --resume to continue it, "
-                               "or choose another --out")
-            manifest = read_manifest(self.out)
-            # a field added since the run was started compares as its default
-            defaults = LoopConfig().to_json()
-            stored = manifest.get("config")
-            if isinstance(stored, dict):
-                manifest["config"] = {**{k: defaults[k] for k in defaults if k not in stored}, **stored}
-                # the bounds on a collection decide only when it gives up, never which samples it keeps: a
-                # resume may raise them (a stopped collection then goes on where it stood)
-                manifest["config"].update({k: mine["config"][k] for k in STOP_BOUNDS})
-            differences = [key for key in mine if manifest.get(key) != mine[key]]
-            if differences:
-                detail = "; ".join(self._difference(key, manifest.get(key), mine[key]) for key in differences)
-                raise RunError(f"{printable(str(manifest_path))}: cannot resume with another configuration: {detail}")
-            return manifest
-        others = [p.name for p in self.out.iterdir() if not p.name.startswith(".")] if self.out.is_dir() else []
-        if self.resume:
-            raise RunError(f"{printable(str(self.out))}: no loop run to resume (no {LOOP_JSON})")
-        if others:
-            raise RunError(f"{printable(str(self.out))}: is not empty ({', '.join(others[:3])}) and holds no loop run; "
-                           "choose a new --out")
-        manifest = {"format": LOOP_FORMAT, "tinydrive_version": __version__, **mine, "points": [], "expert": {}}
-        write_json(manifest_path, manifest)
+        manifest, _resumed = open_run_folder(self.out, LOOP_RUN, mine, resume=self.resume, read=self._read_stored,
+                                             initial={"points": [], "expert": {}})
         return manifest
 
-    @staticmethod
-    def _difference(key: str, old: Any, new: Any) -> str:
-        if isinstance(old, dict) and isinstance(new, dict):
-            fields = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
-            return ", ".join(f"{key}.{k}: stored {old.get(k)!r}, now {new.get(k)!r}" for k in fields)
-        return f"{key}: stored {old!r}, now {new!r}"
+    def _read_stored(self, out: Path) -> dict[str, Any]:
+        """The stored manifest, its configuration as this tinydrive compares it: a field added since the run was
+        started is its default, and the bounds on a collection are this run's (they decide only when it gives
+        up, never which samples it keeps: a resume may raise them, and a stopped collection goes on)."""
+        manifest = read_manifest(out)
+        defaults = LoopConfig().to_json()
+        stored = manifest.get("config")
+        if isinstance(stored, dict):
+            manifest["config"] = {**{k: defaults[k] for k in defaults if k not in stored}, **stored}
+            manifest["config"].update({k: self.config.to_json()[k] for k in STOP_BOUNDS})
+        return manifest
 
     def _save(self, manifest: dict[str, Any]) -> None:
         write_json(self.out / LOOP_JSON, manifest)

@@ -34,19 +34,20 @@ from typing import Any, Callable
 
 import numpy as np
 
-from tinydrive import __version__
 from tinydrive.data import load_dataset
 from tinydrive.data.dataset import Dataset, combine, row_hashes
 from tinydrive.data.published import published_set
 from tinydrive.errors import ConfigError, RunError, printable
 from tinydrive.nets.models import MODEL_NAMES, architecture
-from tinydrive.storage import claim_folder, read_format_json, write_json
+from tinydrive.storage import RunFolder, claim_folder, open_run_folder, read_format_json, write_json
 from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, load_run
 from tinydrive.train.evaluate import evaluate_split, seed_summary
 from tinydrive.validate import check_int, check_seed
 
 REPLAY_FORMAT = "tinydrive-replay/1"
 REPLAY_JSON = "replay.json"
+#: A replay's run folder, as :func:`tinydrive.storage.open_run_folder` opens it.
+REPLAY_RUN = RunFolder(REPLAY_JSON, REPLAY_FORMAT, "replay")
 #: The published training sets of the loop, in phase order (the data README).
 REPLAY_TRAIN_SETS = ("Dset-2.0", "Dset-2.0+I1", "Dset-2.0+I2", "Dset-2.0+I3")
 #: The published test splits every run is evaluated on.
@@ -136,20 +137,9 @@ def replay(data: str | Path, out: str | Path, config: ReplayConfig | None = None
     paths = {name: published_set(name, data) for name in needed}
     with claim_folder(out):
         manifest_path = out / REPLAY_JSON
-        mine = {"config": config.to_json(), "data": str(data)}
-        if manifest_path.is_file():
-            manifest = read_replay(out)
-            if manifest["config"] != mine["config"]:
-                changed = sorted(k for k in mine["config"] if manifest["config"].get(k) != mine["config"][k])
-                raise RunError(f"{printable(str(manifest_path))}: holds a replay with another configuration "
-                               f"({', '.join(changed)}); choose another --out")
-        else:
-            others = [p.name for p in out.iterdir() if not p.name.startswith(".")] if out.is_dir() else []
-            if others:
-                raise RunError(f"{printable(str(out))}: is not empty ({', '.join(others[:3])}) and holds no replay; "
-                               "choose a new --out")
-            manifest = {"format": REPLAY_FORMAT, "tinydrive_version": __version__, **mine, "runs": {}, "tests": {}}
-            write_json(manifest_path, manifest)
+        # the folder of the published sets may move: the sets' names and the configuration decide the results
+        manifest, _resumed = open_run_folder(out, REPLAY_RUN, {"config": config.to_json()}, read=read_replay,
+                                             initial={"data": str(data), "runs": {}, "tests": {}})
         tests: dict[str, Dataset] = {name: load_dataset(paths[name]) for name in config.test_sets}
         manifest["tests"] = {name: len(ds.split("test")) for name, ds in tests.items()}
         schedule = Schedule() if config.epochs is None else Schedule(epochs=config.epochs)

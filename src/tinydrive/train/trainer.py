@@ -42,8 +42,8 @@ from tinydrive.train import kernels
 from tinydrive.train.engines import ENGINES
 from tinydrive.train.augment import AugmentConfig, draw_augment
 from tinydrive.train.init import INIT_POLICIES, revive_dead_units
-from tinydrive.storage import (LOCK_NAME, claim_folder, is_temp_name, read_safetensors, remove_stale_temps,
-                               save_safetensors, write_json)
+from tinydrive.storage import (RunFolder, claim_folder, open_run_folder, read_safetensors, save_safetensors,
+                               write_json)
 from tinydrive.train.run import (
     LEGACY_CHECKPOINT,
     RUN_FORMAT,
@@ -60,6 +60,8 @@ from tinydrive.validate import Fields, check_seed, parse_json
 log = logging.getLogger("tinydrive")
 
 BACKENDS = ("auto", "fused", "torch")
+#: A training's run folder (:mod:`tinydrive.train.run`), as :func:`tinydrive.storage.open_run_folder` opens it.
+TRAINING_RUN = RunFolder(RUN_JSON, RUN_FORMAT, "training run")
 
 
 @dataclass
@@ -214,6 +216,14 @@ def _data_record(dataset: Dataset, split: Split) -> dict[str, Any]:
     }
 
 
+def _resume_configuration(config: dict[str, Any], data: dict[str, Any]) -> dict[str, Any]:
+    """What a resumed training must share with the stored one: the configuration's fields that decide the
+    weights (``init`` as its default in runs from before it was recorded) and the data (SHA-256 per source)."""
+    return {**{key: config.get(key) for key in ("model", "seeds", "schedule", "augment")},
+            "init": config.get("init", TrainConfig.init),
+            "data": [source.get("sha256") for source in data.get("sources", [])]}
+
+
 class Trainer:
     """Trains ``config.seeds`` copies of ``config.model`` on a dataset's training split.
 
@@ -268,44 +278,19 @@ class Trainer:
                     pass
             raise
 
-    def _clear_interrupted_start(self, resume: bool) -> None:
-        """Make ``out`` (which holds no run.json) ready for a new run, or refuse it by name.
-
-        A training killed before its first run.json leaves only its own files
-        (the training-row hashes, temporary files): they are removed, and
-        said so. Anything else in the folder is the user's: refused.
-        """
-        names = sorted(p.name for p in self.out.iterdir() if p.name != LOCK_NAME)
-        ours = [n for n in names if n == TRAIN_ROWS or is_temp_name(n)]
-        others = [n for n in names if n not in ours]
-        if others:
-            raise RunError(f"{printable(str(self.out))}: is not empty ({', '.join(map(printable, others[:3]))}"
-                           f"{', ...' if len(others) > 3 else ''}) and holds no run; choose a new --out")
-        if resume:
-            hint = (": the training started there was interrupted before its first record; rerun it without "
-                    "--resume" if ours else "")
-            raise RunError(f"{printable(str(self.out))}: no run to resume (no {RUN_JSON}){hint}")
-        if ours:
-            log.warning("%s: the training started there was interrupted before its first record; starting it "
-                        "over", printable(str(self.out)))
-            for name in ours:
-                (self.out / name).unlink(missing_ok=True)
-
     def close(self) -> None:
         """Release the run directory's claim (:meth:`fit` does it when it ends)."""
         self._claim.release()
 
     def _setup(self, resume: bool) -> None:
         config = self.config
-        run_json = self.out / RUN_JSON
-        if run_json.exists() and not resume:
-            status = load_run(self.out).meta["status"]
-            raise RunError(f"{printable(str(self.out))}: already holds a run (status {status!r}); pass --resume to "
-                           "continue it, or choose another --out")
-        if not run_json.exists():
-            self._clear_interrupted_start(resume)
-            resume = False
-        stored = load_run(self.out) if resume else None
+        # what a run's weights depend on: its engine and threads only change the rounding, so a resume may
+        # change them; a training killed before its first run.json leaves only its training-row hashes
+        meta, resumed = open_run_folder(self.out, TRAINING_RUN, _resume_configuration(config.to_json(), self.data),
+                                        resume=resume, read=lambda folder: load_run(folder).meta,
+                                        stored=lambda meta: _resume_configuration(meta["config"], meta["data"]),
+                                        leftovers=(TRAIN_ROWS,))
+        stored = Run(path=self.out, meta=meta) if resumed else None
         initial = [build(config.model, seed) for seed in config.seeds]
         if config.init == "revive" and not (stored and stored.meta.get("epochs_done", 0) > 0):
             for seed, net in zip(config.seeds, initial):
@@ -317,7 +302,7 @@ class Trainer:
             return
         save_safetensors(self.out / TRAIN_ROWS, {"row_hashes": row_hashes(self.split.lines)},
                          {"rows": str(len(self.split))})
-        write_json(run_json, self._meta("running"))
+        write_json(self.out / RUN_JSON, self._meta("running"))
 
     # -- run directory -------------------------------------------------------
 
@@ -348,18 +333,6 @@ class Trainer:
     def _resume(self, run: Run) -> None:
         stored = run.meta
         where = printable(str(self.out / RUN_JSON))
-        mine = json.loads(json.dumps(self.config.to_json()))  # tuples as JSON lists, like the stored run
-        for key in ("model", "seeds", "schedule", "augment", "init"):
-            if stored["config"].get(key, TrainConfig.init if key == "init" else None) != mine[key]:
-                raise RunError(f"{printable(str(self.out))}: cannot resume: {key} differs from the stored run "
-                               f"({stored['config'].get(key)} vs {mine[key]})")
-        old = [s["sha256"] for s in stored["data"]["sources"]]
-        new = [s["sha256"] for s in self.data["sources"]]
-        if old != new:
-            raise RunError(f"{printable(str(self.out))}: cannot resume: the data differs from the stored run's "
-                           f"({', '.join(s['path'] for s in stored['data']['sources'])})")
-        for temp in remove_stale_temps(self.out):
-            log.warning("%s: removed a temporary file an interrupted write left behind", printable(str(temp)))
         self.revived = stored.get("init_revived_units", self.revived)
         self.history = list(stored["history"])
         if stored["status"] == "complete":
