@@ -22,6 +22,7 @@ from pathlib import Path
 from tinydrive.paths import data_dir
 from tinydrive import __version__
 from tinydrive.data import load_dataset, load_datasets
+from tinydrive.data.published import published_set
 from tinydrive.nets import MODEL_NAMES
 from tinydrive.train import TrainConfig, load_run, train
 from tinydrive.train.evaluate import evaluate_run
@@ -38,8 +39,8 @@ def main() -> int:
     parser.add_argument("--write", default=None, help="write the markdown table to this file")
     args = parser.parse_args()
     root, runs = Path(args.data), Path(args.runs)
-    data = load_datasets([root / f"{name}.tar.gz" for name in SETS])
-    tests = [(name, load_dataset(root / f"{name}.tar.gz")) for name in SETS]
+    data = load_datasets([published_set(name, root) for name in SETS])
+    tests = [(name, load_dataset(published_set(name, root))) for name in SETS]
 
     rows, seconds = [], {}
     for model in MODEL_NAMES:

@@ -24,6 +24,7 @@ import numpy as np
 
 from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset
+from tinydrive.data.published import published_path
 from tinydrive.expert.evaluate import published_accuracy
 from tinydrive.car.stream import fixed_exposure, stream_accuracy
 from tinydrive.sim.camera import SceneRanges
@@ -86,8 +87,8 @@ def main() -> int:
     published = {}
     root = Path(args.data)
     for name in SETS:
-        path = root / f"{name}.tar.gz"
-        if not path.is_file():
+        path = published_path(name, root)
+        if not path.exists():
             print(f"   {name}: not found in {root}")
             continue
         score = published_accuracy(load_dataset(path))

@@ -25,6 +25,7 @@ import numpy as np
 
 from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset
+from tinydrive.data.published import published_set
 from tinydrive.deploy.c_export import export_c
 from tinydrive.deploy.tflite_export import run_litert, run_tflm, tflite_bytes
 from tinydrive.quant import QuantConfig, quantize
@@ -73,7 +74,7 @@ def main() -> int:
     parser.add_argument("--runs", default="runs/table")
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
-    d10 = load_dataset(Path(args.data) / "Dset-1.0.tar.gz")
+    d10 = load_dataset(published_set("Dset-1.0", args.data))
     test = d10.split("test").lines
     print(f"int8 (tflite scheme) inferences per second on the {len(test)} Dset-1.0 test lines, median of "
           f"{args.repeats}:")

@@ -31,6 +31,7 @@ import torch
 
 from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset
+from tinydrive.data.published import published_set
 from tinydrive.deploy.onnx_export import onnx_bytes, onnxruntime_logits, torch_logits
 from tinydrive.nets import MODEL_NAMES
 from tinydrive.nets.models import lines_to_input
@@ -74,7 +75,7 @@ def main() -> int:
     args = parser.parse_args()
     warnings.simplefilter("ignore", DeprecationWarning)  # the TorchScript ONNX exporter announces its removal
     warnings.filterwarnings("ignore", message="TF32 acceleration", category=UserWarning)  # oneDNN flag toggle
-    d10 = load_dataset(Path(args.data) / "Dset-1.0.tar.gz")
+    d10 = load_dataset(published_set("Dset-1.0", args.data))
     lines = d10.split("test").lines
     columns = ["ort-torch", "torch-b1", "torch-native", "ort-f64", "torch-f64", "ulp", "max abs logit"]
     print(f"float32 logits on the {len(lines)} Dset-1.0 test lines, max abs differences "

@@ -23,6 +23,7 @@ import numpy as np
 
 from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset, load_datasets
+from tinydrive.data.published import published_set
 from tinydrive.deploy.c_export import arena_plan
 from tinydrive.nets import MODEL_NAMES
 from tinydrive.quant import QuantConfig, quantize
@@ -39,9 +40,9 @@ def main() -> int:
     parser.add_argument("--write", default=None)
     args = parser.parse_args()
     root, runs = Path(args.data), Path(args.runs)
-    data = load_datasets([root / f"{n}.tar.gz" for n in SETS])
+    data = load_datasets([published_set(n, root) for n in SETS])
     calib = data.split("training")
-    tests = {n: load_dataset(root / f"{n}.tar.gz").split("test") for n in SETS}
+    tests = {n: load_dataset(published_set(n, root)).split("test") for n in SETS}
     rows, worst = [], 0.0
     start = time.perf_counter()
     for model in MODEL_NAMES:

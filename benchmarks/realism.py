@@ -26,6 +26,7 @@ import numpy as np
 
 from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset
+from tinydrive.data.published import published_set
 from tinydrive.car.generate import GenerateConfig, generate
 from tinydrive.report.realism import compare, realism_figure
 from tinydrive.states import STATES
@@ -45,7 +46,7 @@ def main() -> int:
         out = sim_root / name
         if not (out / "generate.json").is_file():
             generate(GenerateConfig(exposure_ms=exposure, seed=seed), out)
-        published[name] = load_dataset(root / f"{name}.tar.gz")
+        published[name] = load_dataset(published_set(name, root))
         simulated[name] = load_dataset(out)
         p, s = published[name].split("training"), simulated[name].split("training")
         table[name] = compare(s.lines, s.states, p.lines, p.states)

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset, load_datasets
+from tinydrive.data.published import published_set
 from tinydrive.car.generate import GenerateConfig, generate
 from tinydrive.train import TrainConfig, load_run, train
 from tinydrive.train.evaluate import evaluate_run
@@ -49,7 +50,7 @@ def main() -> int:
     else:
         run = train(TrainConfig(model=args.model, seeds=seeds), load_datasets(paths, name="sim"), run_dir,
                     resume=(run_dir / "run.json").is_file(), progress=False)
-    tests = [(name, load_dataset(root / f"{name}.tar.gz")) for name, _, _ in SETS]
+    tests = [(name, load_dataset(published_set(name, root))) for name, _, _ in SETS]
     report = evaluate_run(run, tests)
     print(f"{args.model} trained on simulated Dset-2.0/1.5/1.0-like sets only (seeds {list(seeds)}; "
           f"generation {generated:.0f} s), published test sets:")

@@ -50,6 +50,7 @@ from PIL import Image
 
 from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset, load_datasets
+from tinydrive.data.published import published_set
 from tinydrive.nets import build, lines_to_input
 from tinydrive.states import STATE_INDEX
 from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, apply_augment, draw_augment
@@ -230,9 +231,9 @@ def main() -> int:
             with tarfile.open(root / f"{name}.tar.gz") as tf:
                 tf.extractall(tmp, filter="data")
         files = sorted(Path(tmp).glob("Dset-*/training/*/*.jpeg"))
-        data = load_datasets([root / f"{name}.tar.gz" for name in SETS])
+        data = load_datasets([published_set(name, root) for name in SETS])
         train = data.split("training")
-        test = load_dataset(root / "Dset-1.0.tar.gz").split("test")
+        test = load_dataset(published_set("Dset-1.0", root)).split("test")
         print(f"training lines: {len(files)} JPEG files on disk, {len(train)} rows in memory")
 
         aug = "on" if args.augment else "off"

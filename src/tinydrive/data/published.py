@@ -11,25 +11,35 @@ from tinydrive.paths import data_dir
 DEFAULT_TRAIN_SETS = ("Dset-2.0", "Dset-1.5", "Dset-1.0")
 
 
+def published_path(name: str, root: str | Path | None = None) -> Path:
+    """Return where a published set is: its archive (``NAME.tar.gz``) or folder (``NAME/``) in ``root``
+    (default: the data folder, ``$TINYDRIVE_DATA``), whichever exists, else the archive's path (which does not).
+
+    The one place that spells a published set's path; :func:`published_set` is the same with an error.
+    """
+    root = Path(root) if root is not None else data_dir()
+    for candidate in (root / f"{name}.tar.gz", root / name):
+        if candidate.exists():
+            return candidate
+    return root / f"{name}.tar.gz"
+
+
 def published_set(name: str, root: str | Path | None = None) -> Path:
     """Return the archive (``NAME.tar.gz``) or folder (``NAME/``) of a published set in ``root`` (default: the data folder).
 
     Raises:
         DatasetError: neither is there (the message says where it looked and how to point elsewhere).
     """
-    given = root is not None
-    root = Path(root) if given else data_dir()
-    for candidate in (root / f"{name}.tar.gz", root / name):
-        if candidate.exists():
-            return candidate
-    if given:
+    path = published_path(name, root)
+    if path.exists():
+        return path
+    if root is not None:
         raise DatasetError(f"{name} was not found in {root} (looked for {name}.tar.gz and {name}/): expected the "
                            "folder holding the published datasets")
-    raise DatasetError(f"no --data given and {name} was not found in {root} (looked for {name}.tar.gz and "
+    raise DatasetError(f"no --data given and {name} was not found in {data_dir()} (looked for {name}.tar.gz and "
                        f"{name}/); set TINYDRIVE_DATA to the folder holding the published datasets, or pass --data")
 
 
 def published_sets_available(names: tuple[str, ...] = DEFAULT_TRAIN_SETS, root: str | Path | None = None) -> bool:
     """Return whether every set of ``names`` is in ``root`` (default: the data folder)."""
-    root = Path(root) if root is not None else data_dir()
-    return all((root / f"{n}.tar.gz").exists() or (root / n).exists() for n in names)
+    return all(published_path(n, root).exists() for n in names)

@@ -314,10 +314,10 @@ def _dset10_streams(data: str | Path | None = None):
     """The published Dset-1.0 test split as the expert sees it: the calibrated CVA and one stream per state."""
     from tinydrive.data import load_dataset
     from tinydrive.expert.cva import CVAConfig
-    from tinydrive.paths import data_dir
+    from tinydrive.data.published import published_path
     from tinydrive.states import STATE_INDEX
 
-    dataset = load_dataset(Path(data) if data is not None else data_dir() / "Dset-1.0.tar.gz")
+    dataset = load_dataset(Path(data) if data is not None else published_path("Dset-1.0"))
     calib = dataset.split("training")
     cva = CVA(1, CVAConfig(input="published"))
     cva.calibrate(calib.lines[calib.states == STATE_INDEX["Crossing"]])

@@ -59,9 +59,9 @@ def estimate_lines(data: str | Path | None = None, n: int = ESTIMATE_LINES) -> t
     """The lines a measurement runs: the first ``n`` of the Dset-1.0 test split (``data`` or the published
     copy), else ``n`` seeded random lines; and where they came from."""
     from tinydrive.data import load_dataset
-    from tinydrive.paths import data_dir
+    from tinydrive.data.published import published_path
 
-    path = Path(data) if data is not None else data_dir() / "Dset-1.0.tar.gz"
+    path = Path(data) if data is not None else published_path("Dset-1.0")
     if path.exists():
         return load_dataset(path).split("test").lines[:n], str(path)
     if data is not None:
