@@ -42,6 +42,24 @@ def check_seed(value: Any, name: str = "seed", error: type[TinydriveError] = Con
     return int(value)
 
 
+def check_seeds(values: Any, name: str = "seeds", error: type[TinydriveError] = ConfigError) -> tuple[int, ...]:
+    """Return ``values`` as a tuple of seeds: at least one, each :func:`check_seed`, no two alike.
+
+    Raises:
+        error: naming ``name``, the value and what was expected.
+    """
+    try:
+        seeds = tuple(values)
+    except TypeError:
+        raise error(f"{name} = {printable(repr(values))}: expected a list of seeds") from None
+    if not seeds:
+        raise error(f"{name}: expected at least one seed")
+    seeds = tuple(check_seed(s, name, error) for s in seeds)
+    if len(set(seeds)) != len(seeds):
+        raise error(f"{name} {list(seeds)}: expected distinct seeds")
+    return seeds
+
+
 def finite_number(value: Any, low: float | None = None, high: float | None = None) -> bool:
     """Whether ``value`` is a finite int or float (not a bool) within ``[low, high]`` (each bound optional)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -268,13 +286,14 @@ class Fields:
         return value
 
     def seeds(self, key: str) -> list[int]:
-        """Return a non-empty list of distinct seeds."""
+        """Return a non-empty list of distinct seeds (:func:`check_seeds`)."""
         value = self.get(key)
-        if not isinstance(value, list) or not value or any(
-                isinstance(s, bool) or not isinstance(s, int) or not 0 <= s <= MAX_SEED for s in value) \
-                or len(set(value)) != len(value):
-            raise self.fail(key, value, f"a non-empty list of distinct integer seeds from 0 to {MAX_SEED}")
-        return list(value)
+        try:
+            if not isinstance(value, list):
+                raise ConfigError("not a list")
+            return list(check_seeds(value, key))
+        except ConfigError:
+            raise self.fail(key, value, f"a non-empty list of distinct integer seeds from 0 to {MAX_SEED}") from None
 
     def classes(self, key: str, default: Any = _MISSING) -> list[str]:
         """Return the class list, which must be the seven states in tinydrive's order."""

@@ -39,6 +39,7 @@ from tinydrive import __version__
 from tinydrive.errors import CollectionError, ConfigError, RunError
 from tinydrive.nets import MODEL_NAMES
 from tinydrive.storage import RunFolder, open_run_folder, printable, read_format_json, write_json
+from tinydrive.validate import check_seeds
 
 DEMO_JSON = "demo.json"
 DEMO_FORMAT = "tinydrive-demo/1"
@@ -357,8 +358,9 @@ class ReproduceConfig:
 
         for model in self.models:
             architecture(model)
-        if not self.models or not self.seeds:
-            raise ConfigError("reproduce: expected at least one network and one seed")
+        if not self.models:
+            raise ConfigError("reproduce: expected at least one network")
+        check_seeds(self.seeds)
 
     def to_json(self) -> dict[str, Any]:
         """The configuration as JSON-ready data."""

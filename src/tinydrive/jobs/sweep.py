@@ -104,9 +104,11 @@ def make_tasks(data: str | Path, models: tuple[str, ...], seeds: tuple[int, ...]
     from tinydrive.data.published import published_set
     from tinydrive.nets.models import architecture
     from tinydrive.train.schedule import preset
+    from tinydrive.validate import check_seeds
 
     for model in models:
         architecture(model)
+    seeds = check_seeds(seeds)  # refused here, not on every node
     # a bad --epochs is refused here, not on every node; the effective number is stored in every task, so that a
     # later tinydrive with another default is seen as another configuration, not taken for this one
     epochs = preset("fast", epochs=epochs).epochs

@@ -69,7 +69,7 @@ from tinydrive.sim.world import VectorWorld
 from tinydrive.storage import RunFolder, claim_folder, open_run_folder, read_format_json, write_json
 from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, load_run
 from tinydrive.train.evaluate import seed_summary
-from tinydrive.validate import Fields, check_int, check_seed, finite_number
+from tinydrive.validate import Fields, check_int, check_seed, check_seeds, finite_number
 
 log = logging.getLogger("tinydrive")
 
@@ -143,10 +143,7 @@ class LoopConfig:
         if self.deployed not in self.models:
             raise ConfigError(f"deployed model {self.deployed!r}: expected one of the models trained "
                               f"({', '.join(self.models)})")
-        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
-            raise ConfigError(f"seeds {list(self.seeds)}: expected distinct seeds, at least one")
-        for s in self.seeds:
-            check_seed(s, "seeds")
+        check_seeds(self.seeds)
         check_seed(self.seed, "seed")
         check_int(self.cars, "cars", 1, 4096)
         check_int(self.stride, "stride", 1, 1000)

@@ -42,7 +42,7 @@ from tinydrive.nets.models import MODEL_NAMES, architecture
 from tinydrive.storage import RunFolder, claim_folder, open_run_folder, read_format_json, write_json
 from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, load_run
 from tinydrive.train.evaluate import evaluate_split, seed_summary
-from tinydrive.validate import check_int, check_seed
+from tinydrive.validate import check_int, check_seeds
 
 REPLAY_FORMAT = "tinydrive-replay/1"
 REPLAY_JSON = "replay.json"
@@ -87,10 +87,7 @@ class ReplayConfig:
             architecture(name)
         if not self.models:
             raise ConfigError("models: expected at least one network")
-        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
-            raise ConfigError(f"seeds {list(self.seeds)}: expected distinct seeds, at least one")
-        for s in self.seeds:
-            check_seed(s, "seeds")
+        check_seeds(self.seeds)
         if self.epochs is not None:
             check_int(self.epochs, "epochs", 1, 100_000)
         if not self.train_sets or not self.test_sets:

@@ -55,7 +55,7 @@ from tinydrive.train.run import (
     weights_name,
 )
 from tinydrive.train.schedule import Schedule
-from tinydrive.validate import Fields, check_seed, parse_json
+from tinydrive.validate import Fields, check_seeds, parse_json
 
 log = logging.getLogger("tinydrive")
 
@@ -95,11 +95,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         architecture(self.model)  # raises ModelError for an unknown name
         self.model = self.model.strip().lower()
-        self.seeds = tuple(check_seed(s, "seeds") for s in self.seeds)
-        if not self.seeds:
-            raise ConfigError("seeds: expected at least one seed")
-        if len(set(self.seeds)) != len(self.seeds):
-            raise ConfigError(f"seeds {list(self.seeds)}: expected distinct seeds")
+        self.seeds = check_seeds(self.seeds)
         if self.backend not in BACKENDS:
             raise ConfigError(f"backend {self.backend!r}: expected one of {', '.join(BACKENDS)}")
         if self.init not in INIT_POLICIES:
