@@ -86,3 +86,14 @@ def confusion_matrix(states: np.ndarray, predicted: np.ndarray) -> np.ndarray:
     predicted = np.asarray(predicted, dtype=np.int64).ravel()
     return np.bincount(states * NUM_STATES + predicted, minlength=NUM_STATES * NUM_STATES).reshape(
         NUM_STATES, NUM_STATES)
+
+
+def recall(confusion: np.ndarray) -> dict[str, float | None]:
+    """Return per true state the fraction of its rows predicted as it (recall), None for a state without rows.
+
+    ``confusion`` is a :func:`confusion_matrix` (row = true state); the one per-state recall of tinydrive (the
+    student's per seed and the expert's).
+    """
+    confusion = np.asarray(confusion)
+    rows = confusion.sum(axis=1)
+    return {state: (float(confusion[i, i] / rows[i]) if rows[i] else None) for i, state in enumerate(STATES)}

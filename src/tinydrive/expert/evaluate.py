@@ -17,7 +17,7 @@ import numpy as np
 from tinydrive.data.dataset import Dataset
 from tinydrive.errors import DatasetError
 from tinydrive.expert.cva import CVA, CVAConfig
-from tinydrive.states import NUM_STATES, STATE_INDEX, STATES, confusion_matrix
+from tinydrive.states import NUM_STATES, STATE_INDEX, STATES, confusion_matrix, recall
 
 @dataclass
 class ExpertScore:
@@ -38,8 +38,7 @@ class ExpertScore:
 
     def per_state(self) -> dict[str, float | None]:
         """Recall per true state (None where a state has no frames)."""
-        rows = self.confusion.sum(axis=1)
-        return {STATES[i]: (float(self.confusion[i, i] / rows[i]) if rows[i] else None) for i in range(NUM_STATES)}
+        return recall(self.confusion)
 
     def to_json(self) -> dict:
         """Accuracy, frames, per-state recall and the confusion matrix."""

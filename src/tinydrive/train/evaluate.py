@@ -17,7 +17,7 @@ import numpy as np
 
 from tinydrive.data.dataset import Dataset, Split, row_hashes
 from tinydrive.errors import RunError
-from tinydrive.states import STATES, confusion_matrix
+from tinydrive.states import STATES, confusion_matrix, recall
 
 
 def mean_std(values: list[float]) -> tuple[float, float]:
@@ -75,11 +75,12 @@ class SetResult:
     def per_state(self) -> dict[str, dict[str, Any]]:
         """Return per state: rows, and mean / std / per-seed accuracy (recall)."""
         out = {}
+        per_seed = [recall(c) for c in self.confusion]
         for i, state in enumerate(STATES):
             n = int(self.confusion[0][i].sum())
             if n == 0:
                 continue
-            accs = [float(c[i, i] / n) for c in self.confusion]
+            accs = [r[state] for r in per_seed]
             mean, std = mean_std(accs)
             out[state] = {"n": n, "accuracy_mean": mean, "accuracy_std": std, "accuracy_per_seed": accs}
         return out
