@@ -63,3 +63,52 @@ def test_import_tinydrive_registers_the_gym_environment():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split() == ["(143,)", str(tinydrive.NUM_STATES)]
+
+
+def _module_imports(path: Path, modules: set[str]) -> set[str]:
+    """The package's modules that ``path`` imports anywhere (also inside functions), except for type checkers
+    (``if TYPE_CHECKING:``, which never runs); ``from package import module`` names the module."""
+    found: set[str] = set()
+
+    def visit(node: ast.AST) -> None:
+        if isinstance(node, ast.If) and getattr(node.test, "id", getattr(node.test, "attr", None)) == "TYPE_CHECKING":
+            for child in node.orelse:
+                visit(child)
+            return
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("tinydrive"):
+            submodules = {f"{node.module}.{alias.name}" for alias in node.names} & modules
+            found.update(submodules)
+            if len(submodules) < len(node.names):
+                found.add(node.module)
+        elif isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names if alias.name.startswith("tinydrive"))
+        for child in ast.iter_child_nodes(node):
+            visit(child)
+
+    visit(ast.parse(path.read_text()))
+    return found & modules
+
+
+def test_no_module_imports_a_module_that_imports_it_back():
+    """Module-level cycles, of any length (quant.engine <-> quant.model was one): every import runs one way."""
+    paths = {}
+    for path in PACKAGE.rglob("*.py"):
+        parts = ("tinydrive", *path.relative_to(PACKAGE).with_suffix("").parts)
+        paths[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    graph = {name: _module_imports(path, set(paths)) - {name} for name, path in paths.items()}
+    cycles, done = [], set()
+
+    def walk(name: str, chain: list[str]) -> None:
+        if name in chain:
+            cycles.append(" -> ".join(chain[chain.index(name):] + [name]))
+            return
+        if name in done:
+            return
+        for used in sorted(graph[name]):
+            walk(used, chain + [name])
+        done.add(name)
+
+    for name in sorted(graph):
+        walk(name, [])
+    assert "tinydrive.quant.engine" in graph["tinydrive.quant.model"] and graph["tinydrive.quant.engine"]
+    assert not cycles, cycles

@@ -9,13 +9,17 @@ bit. Notation: a real value r is represented by an integer q as
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from tinydrive.errors import ModelError
 from tinydrive.quant.arith import multiply_by_quantized_multiplier, rounding_shift
-from tinydrive.quant.model import QLayer, QuantModel
 from tinydrive.states import LINE_WIDTH, NUM_STATES
+
+if TYPE_CHECKING:  # for the annotations only: the model calls the engine (QuantModel.predict), never back
+    from tinydrive.quant.model import QLayer, QuantModel
 
 
 def quantize_input(lines: np.ndarray) -> np.ndarray:

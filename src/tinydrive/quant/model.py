@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from tinydrive.errors import ModelError, printable
 from tinydrive.nets.models import MODEL_NAMES, Conv, Dense, LayerShape, Pool, layer_shapes
+from tinydrive.quant import engine
 from tinydrive.quant.arith import INT32_MAX, Q31_MIN, SHIFT_RANGE
 from tinydrive.states import LINE_WIDTH, STATES
 from tinydrive.storage import read_safetensors, save_safetensors
@@ -103,9 +104,7 @@ class QuantModel:
 
     def predict(self, lines) -> "np.ndarray":
         """State index per uint8 line, by the integer reference engine."""
-        from tinydrive.quant.engine import predict
-
-        return predict(self, lines)
+        return engine.predict(self, lines)
 
     def weight_bytes(self) -> int:
         """Bytes of int8 weights, int32 biases and int32 requantization tables."""
