@@ -111,7 +111,7 @@ def test_without_the_published_data_train_says_so_and_trains_on_simulated_sets(t
     small = tmp_path / "sim" / "Dset-1.0"
     generate(GenerateConfig(exposure_ms=1.0, per_class=12, test_per_class=4, cars=8, seed=1), small)
     asked = []
-    monkeypatch.setattr(generation, "default_sim_sets", lambda progress=None: asked.append(1) or [small])
+    monkeypatch.setattr(generation, "default_sim_sets", lambda on_progress=None: asked.append(1) or [small])
     monkeypatch.setenv("TINYDRIVE_DATA", str(tmp_path / "nothing-here"))
     code, out, err = run_cli(capsys, "train", "--model", "vnn1", "--seeds", "0", "--epochs", "1", "--quiet",
                              "--out", tmp_path / "run")

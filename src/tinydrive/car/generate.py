@@ -47,6 +47,7 @@ import json
 import logging
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -64,6 +65,9 @@ from tinydrive.states import LINE_WIDTH, NUM_STATES, STATES
 from tinydrive.storage import require_new_output, staged_directory, write_atomic, write_json
 from tinydrive.paths import data_dir
 from tinydrive.validate import check_int, check_seed
+
+if TYPE_CHECKING:
+    from tinydrive.progress import ProgressCallback
 
 log = logging.getLogger("tinydrive")
 
@@ -218,8 +222,8 @@ class GeneratedSplit:
                 for reason, counts in self.dropped.items()}
 
 
-def collect(config: GenerateConfig, split: str, seed: int, quota: int, progress=None,
-            training_rows: set[bytes] | None = None) -> GeneratedSplit:
+def collect(config: GenerateConfig, split: str, seed: int, quota: int,
+            on_progress: ProgressCallback | None = None, training_rows: set[bytes] | None = None) -> GeneratedSplit:
     """Drive one fleet until every state has ``quota`` kept frames; return them in file order.
 
     A frame whose stored row is degenerate, repeats a kept row, or is one of
@@ -271,8 +275,8 @@ def collect(config: GenerateConfig, split: str, seed: int, quota: int, progress=
                              "expert_exposure_ms": f.expert_exposure_ms[idx],
                              "light_dn_per_ms": f.light_dn_per_ms[idx], "truth": f.truth[idx],
                              "expert": step.expert_state[idx]})
-            if progress is not None:
-                progress(split, int(counts.sum()), quota * NUM_STATES)
+            if on_progress is not None:
+                on_progress(split, int(counts.sum()), quota * NUM_STATES)
             if np.all(counts >= quota):
                 break
         step = drive.step()
@@ -292,8 +296,11 @@ def collect(config: GenerateConfig, split: str, seed: int, quota: int, progress=
                           dropped=dropped)
 
 
-def generate(config: GenerateConfig, out: str | Path, progress=None) -> dict:
+def generate(config: GenerateConfig, out: str | Path, on_progress: ProgressCallback | None = None, *,
+             progress: ProgressCallback | None = None) -> dict:
     """Write a dataset from the world into ``out`` (see the module docstring); return its summary.
+
+    ``on_progress(split, kept, wanted)`` is called as frames are kept (``progress`` is its former name).
 
     Raises:
         RunError: ``out`` already holds something (nothing is overwritten).
@@ -304,10 +311,10 @@ def generate(config: GenerateConfig, out: str | Path, progress=None) -> dict:
     out = require_new_output(out)
     check_circuit_states(config)
     with staged_directory(out) as partial:  # claimed from here on: a second writer of ``out`` fails at once
-        return _generate_into(config, out.name, partial, progress)
+        return _generate_into(config, out.name, partial, on_progress or progress)
 
 
-def _generate_into(config: GenerateConfig, name: str, folder: Path, progress) -> dict:
+def _generate_into(config: GenerateConfig, name: str, folder: Path, on_progress: ProgressCallback | None) -> dict:
     seeds = np.random.SeedSequence(config.seed).spawn(len(_SPLITS))
     quotas = {"training": config.per_class, "test": config.test_per_class}
     splits, generated = {}, {}
@@ -315,7 +322,7 @@ def _generate_into(config: GenerateConfig, name: str, folder: Path, progress) ->
         if quotas[split_name] == 0:
             continue
         training = generated.get("training")
-        g = collect(config, split_name, int(ss.generate_state(1)[0]), quotas[split_name], progress,
+        g = collect(config, split_name, int(ss.generate_state(1)[0]), quotas[split_name], on_progress,
                     training_rows=training.rows if training is not None else None)
         generated[split_name] = g
         frames = np.zeros(len(g.states), dtype=np.int64)
@@ -381,7 +388,7 @@ def sim_sets_key(configs: list[GenerateConfig], package: Path | None = None) -> 
     return digest.hexdigest()[:16]
 
 
-def default_sim_sets(root: str | Path | None = None, progress=None) -> list[Path]:
+def default_sim_sets(root: str | Path | None = None, on_progress: ProgressCallback | None = None) -> list[Path]:
     """Simulated Dset-2.0/1.5/1.0-like sets with the default configuration, generated once and cached.
 
     They live under ``root`` (default ``$TINYDRIVE_CACHE/sim-sets/<key>``,
@@ -398,13 +405,16 @@ def default_sim_sets(root: str | Path | None = None, progress=None) -> list[Path
     for (name, _, _), config in zip(SIM_SETS, configs):
         final = base / name
         if not (final / "generate.json").is_file():
-            generate(config, final, progress=progress)
+            generate(config, final, on_progress=on_progress)
         paths.append(final)
     return paths
 
 
-def default_training_sets(sim: bool = False, progress=None) -> list[Path]:
+def default_training_sets(sim: bool = False, on_progress: ProgressCallback | None = None, *,
+                          progress: ProgressCallback | None = None) -> list[Path]:
     """Return the training sets ``tinydrive train`` uses without ``--data``.
+
+    ``on_progress`` follows the generation of simulated sets (``progress`` is its former name).
 
     The published Dset-2.0, Dset-1.5 and Dset-1.0 from :func:`tinydrive.paths.data_dir`
     when they are all there and ``sim`` is False; else the simulated
@@ -415,4 +425,4 @@ def default_training_sets(sim: bool = False, progress=None) -> list[Path]:
             return [published_set(name) for name in DEFAULT_TRAIN_SETS]
         log.warning("the published datasets are not in %s (set TINYDRIVE_DATA): training on simulated "
                     "Dset-2.0/1.5/1.0-like sets from the built-in track world instead", data_dir())
-    return default_sim_sets(progress=progress)
+    return default_sim_sets(on_progress=on_progress or progress)

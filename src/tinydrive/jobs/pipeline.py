@@ -463,7 +463,7 @@ class Reproduce(_Job):
             folder = self.out / "link" / name
             if not (folder / "generate.json").is_file():
                 with task_progress(self.progress, f"generating the simulated {name}") as update:
-                    generate(GenerateConfig(exposure_ms=exposure, seed=seed), folder, progress=update)
+                    generate(GenerateConfig(exposure_ms=exposure, seed=seed), folder, on_progress=update)
         return {}
 
     def _targets(self, state: dict[str, Any]) -> dict[str, Any]:

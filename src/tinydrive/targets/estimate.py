@@ -20,6 +20,7 @@ import math
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -259,7 +260,7 @@ def measured_backends(model: QuantModel, mcus: tuple[str, ...] = MCUS,
 
 def estimate(models: list[QuantModel], mcus: tuple[str, ...] = MCUS, backends: tuple[str, ...] | None = None,
              lines: np.ndarray | None = None, layers: bool = False, cmsis_nn: str | None = None,
-             progress=None, require_fit: bool = False) -> list[dict]:
+             on_progress: Callable[[], None] | None = None, require_fit: bool = False) -> list[dict]:
     """One row per model, MCU and backend (see the module docstring); with ``layers``, per-stage rows too
     (``"stage"`` set). ``backends`` None: every backend of each MCU that the model's scheme allows
     (CMSIS-NN and X-CUBE-AI need the ``tflite`` scheme). ``require_fit``: a measured firmware that does not
@@ -293,8 +294,8 @@ def estimate(models: list[QuantModel], mcus: tuple[str, ...] = MCUS, backends: t
         measured: dict[str, Measurement] = {}
         for backend in needed:
             measured[backend] = measure(model, backend, lines, cmsis_nn=cmsis_nn)
-            if progress is not None:
-                progress()
+            if on_progress is not None:
+                on_progress()
         for mcu, backend in sorted(wanted, key=lambda mb: (MCUS.index(mb[0]), MCU_BACKENDS[mb[0]].index(mb[1]))):
             if mcu == "gap8":
                 cores = 1 if backend == "pulp-nn-1core" else 8
@@ -351,7 +352,7 @@ def estimate_shown(models: list[QuantModel], show: bool, label: str = "estimatin
 
     total = sum(len(measured_backends(m, mcus, backends)) for m in models)
     with epoch_progress(show, label, total=total) as bar:
-        return estimate(models, mcus=mcus, backends=backends, progress=bar.advance, **kwargs)
+        return estimate(models, mcus=mcus, backends=backends, on_progress=bar.advance, **kwargs)
 
 
 def fused_stages(rows: list[dict]) -> dict[tuple, dict[str, float]]:

@@ -13,6 +13,7 @@ do not count as checks.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import Callable
 
 from tinydrive.nets import MODEL_NAMES
 from tinydrive.targets.estimate import estimate, reference_model
@@ -58,14 +59,15 @@ def reference_models() -> list:
     return [reference_model(name) for name in MODEL_NAMES]
 
 
-def check_paper(rows: list[dict] | None = None, cva_ms: float | None = None, progress=None) -> list[PaperRow]:
+def check_paper(rows: list[dict] | None = None, cva_ms: float | None = None,
+                on_progress: Callable[[], None] | None = None) -> list[PaperRow]:
     """Compare our figures with the paper's (see the module docstring).
 
     ``rows``: estimate rows of the five networks (default: measured now on :func:`reference_models`);
     ``cva_ms``: the CVA's measured processing time on the K64F (a row when given).
     """
     if rows is None:
-        rows = estimate(reference_models(), progress=progress)
+        rows = estimate(reference_models(), on_progress=on_progress)
 
     def get(model: str, mcu: str, backend: str, key: str) -> float:
         for row in rows:
