@@ -441,19 +441,3 @@ def _majority(history: np.ndarray) -> np.ndarray:
     best = counts.argmax(axis=1)
     return np.where(counts.max(axis=1) > 0, best, LOST)
 
-
-def classify_sequence(lines: np.ndarray, config: CVAConfig | None = None,
-                      calibration: np.ndarray | None = None) -> np.ndarray:
-    """Run one expert stream over a recording (frames in time order): the state of every frame.
-
-    ``lines``: ``(frames, 143)``; ``calibration``: optional white lines for
-    the flat field (see :meth:`CVA.calibrate`).
-    """
-    cva = CVA(1, config)
-    if calibration is not None:
-        cva.calibrate(calibration)
-    lines = np.asarray(lines)
-    out = np.empty(len(lines), dtype=np.int64)
-    for i, line in enumerate(lines):
-        out[i] = cva.update(line[None, :])[0][0]
-    return out

@@ -20,8 +20,6 @@ seed the summed loss and the number of correct predictions.
 
 from __future__ import annotations
 
-from typing import Protocol
-
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -40,32 +38,6 @@ EngineState = list[tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]]
 
 #: Lines per forward call when computing logits for evaluation (bounded memory).
 EVAL_CHUNK = 8192
-
-
-class Pending(Protocol):
-    """A training step that may still be running."""
-
-    def result(self) -> tuple[list[float], list[int]]:
-        """Wait; return per seed the summed loss and the number of correct predictions."""
-
-
-class Engine(Protocol):
-    """What the trainer needs of an engine."""
-
-    def start(self, batches: list[SeedBatch], lr: float, dropout_seeds: list[int]) -> Pending:
-        """Start one SGD step of every seed (``batches[s]`` and ``dropout_seeds[s]`` are seed s's)."""
-
-    def modules(self) -> list[LineNet]:
-        """Return each seed's network with the current weights (eval mode)."""
-
-    def logits(self, lines: np.ndarray) -> list[np.ndarray]:
-        """Return each seed's ``(N, NUM_STATES)`` logits of uint8 lines (no dropout)."""
-
-    def state(self) -> EngineState:
-        """Return each seed's weights and momentum (for checkpoints)."""
-
-    def load_state(self, state: EngineState) -> None:
-        """Restore what :meth:`state` returned."""
 
 
 def dropout_masks(seed: int, samples: int, layer_index: int, features: int, dropout: float) -> np.ndarray:
