@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -50,6 +52,30 @@ def test_the_sim_set_cache_key_follows_the_configuration_and_the_simulator_code(
     camera_key = sim_sets_key(configs, package)
     unrelated.write_text(unrelated.read_text() + "\n# not part of generation\n")
     assert sim_sets_key(configs, package) == camera_key
+
+
+def test_the_generation_sources_are_the_modules_the_generator_imports_and_a_new_import_joins_the_key(tmp_path):
+    import tinydrive
+    from tinydrive.car.generate import generation_sources
+
+    code = ("import sys, tinydrive.car.generate\n"
+            "print(' '.join(sorted(m for m in sys.modules if m.startswith('tinydrive'))))")
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    sources = generation_sources()
+    modules = {".".join(("tinydrive", *f.with_suffix("").parts)).removesuffix(".__init__") for f in sources
+               if f.suffix == ".py"}
+    assert modules == set(loaded)  # exactly what importing the generator loads
+    assert Path("sim/circuits/deployment.yaml") in sources and Path("quant/engine.py") not in sources
+    configs = [GenerateConfig(exposure_ms=e, seed=s) for _, e, s in SIM_SETS]
+    package = tmp_path / "tinydrive"
+    shutil.copytree(Path(tinydrive.__file__).parent, package, ignore=shutil.ignore_patterns("__pycache__", "*.so"))
+    key = sim_sets_key(configs, package)
+    (package / "sim" / "noise.py").write_text("GAIN = 1.0\n")  # a new module: in the key once the world imports it
+    assert sim_sets_key(configs, package) == key
+    world = package / "sim" / "world.py"
+    world.write_text(world.read_text().replace("\nimport numpy as np\n", "\nimport numpy as np\n\nfrom tinydrive.sim "
+                                               "import noise\n", 1))
+    assert Path("sim/noise.py") in generation_sources(package) and sim_sets_key(configs, package) != key
 
 
 @pytest.mark.parametrize("argv,needle", [

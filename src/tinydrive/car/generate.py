@@ -40,6 +40,7 @@ The same configuration and seed give byte-identical files.
 
 from __future__ import annotations
 
+import ast
 import csv
 import hashlib
 import io
@@ -363,28 +364,88 @@ def _generate_into(config: GenerateConfig, name: str, folder: Path, on_progress:
 SIM_SETS = (("Dset-2.0", 2.0, 10), ("Dset-1.5", 1.5, 11), ("Dset-1.0", 1.0, 12))
 
 
-#: The sources whose code decides what a generated set holds (the cache key of the simulated sets).
-GENERATION_SOURCES = ("sim", "expert", "car/drive.py", "car/generate.py", "data/lut.py", "data/writer.py",
-                      "data/dataset.py", "states.py")
+#: The module whose import closure decides what a generated set holds (:func:`generation_sources`).
+GENERATOR = "tinydrive.car.generate"
+
+
+def _imported_modules(path: Path, package: Path) -> set[str]:
+    """The tinydrive modules the file ``path`` imports anywhere (also inside functions), except for type
+    checkers (``if TYPE_CHECKING:`` never runs); ``from package import module`` names the module."""
+    found: set[str] = set()
+
+    def visit(node: ast.AST) -> None:
+        if isinstance(node, ast.If) and getattr(node.test, "id", getattr(node.test, "attr", None)) == "TYPE_CHECKING":
+            for child in node.orelse:
+                visit(child)
+            return
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "tinydrive":
+            names = {f"{node.module}.{alias.name}" for alias in node.names}
+            submodules = {name for name in names if _module_file(name, package)}
+            found.update(submodules)
+            if len(submodules) < len(node.names):
+                found.add(node.module)
+        elif isinstance(node, ast.Import):
+            found.update(a.name for a in node.names if a.name.split(".")[0] == "tinydrive")
+        for child in ast.iter_child_nodes(node):
+            visit(child)
+
+    visit(ast.parse(path.read_bytes()))
+    return found
+
+
+def _module_file(module: str, package: Path) -> Path | None:
+    """The file of a tinydrive module in the source folder ``package`` (None when it is not one)."""
+    rel = Path(*module.split(".")[1:])
+    for candidate in (package / rel / "__init__.py", package / f"{rel}.py" if rel.parts else None):
+        if candidate is not None and candidate.is_file():
+            return candidate
+    return None
+
+
+def generation_sources(package: Path | None = None) -> list[Path]:
+    """Return the files whose content decides what a generated set holds, relative to ``package``.
+
+    Derived, never typed: every module of the import closure of :data:`GENERATOR` (the modules it imports,
+    theirs, and so on, with the packages they live in), and the data files (``.yaml``, ``.json``) in those
+    modules' folders and their data sub-folders (the circuits). A module the generator starts to import
+    joins the key by itself. ``package``: the tinydrive source folder (default: this installation's).
+    """
+    package = Path(package) if package is not None else Path(__file__).resolve().parents[1]
+    seen: set[str] = set()
+    todo = [GENERATOR]
+    while todo:
+        module = todo.pop()
+        parts = module.split(".")
+        for depth in range(1, len(parts) + 1):  # importing a.b.c runs a and a.b first
+            name = ".".join(parts[:depth])
+            file = _module_file(name, package)
+            if file is not None and name not in seen:
+                seen.add(name)
+                todo.extend(_imported_modules(file, package))
+    files = {_module_file(name, package) for name in seen}
+    for folder in {file.parent for file in files}:
+        for data in folder.rglob("*"):
+            inside = data.relative_to(folder).parts[:-1]
+            if data.suffix in (".yaml", ".json") and data.is_file() and not any(
+                    (folder.joinpath(*inside[:i + 1]) / "__init__.py").is_file() for i in range(len(inside))):
+                files.add(data)  # a data folder's file, not another package's
+    return sorted(file.relative_to(package) for file in files)
 
 
 def sim_sets_key(configs: list[GenerateConfig], package: Path | None = None) -> str:
     """Return the cache key of simulated sets: a hash of their configurations and of the generating code.
 
     Any change to the world, the cameras, the expert or the writer (a new
-    camera model, another circuit file) gives a new key, so a cached set is
-    never one an older simulator made. ``package``: the tinydrive source
+    camera model, another circuit file, a module the generator starts to
+    import) gives a new key, so a cached set is never one an older simulator
+    made (:func:`generation_sources`). ``package``: the tinydrive source
     folder to hash (default: this installation's).
     """
     package = Path(package) if package is not None else Path(__file__).resolve().parents[1]
     digest = hashlib.sha256()
     digest.update(json.dumps([asdict(c) for c in configs], sort_keys=True, default=str).encode())
-    for entry in GENERATION_SOURCES:
-        target = package / entry
-        files = sorted(p for p in target.rglob("*") if p.is_file() and p.suffix in (".py", ".yaml", ".json")) \
-            if target.is_dir() else [target]
-        for file in files:
-            digest.update(file.relative_to(package).as_posix().encode() + b"\0" + file.read_bytes() + b"\0")
+    for file in generation_sources(package):
+        digest.update(file.as_posix().encode() + b"\0" + (package / file).read_bytes() + b"\0")
     return digest.hexdigest()[:16]
 
 
