@@ -1,13 +1,26 @@
 """tinydrive: tiny CNNs that drive a line-scan mini-vehicle robustly.
 
-Boxes of the data flow, one sub-package each (upstream first): ``data``
-(published recordings, sample store I/O), ``sim`` (the track world and its
-two cameras), ``expert`` (the CVA and its auto-exposure), ``nets`` (the VNN
-family and LeNet5), ``train`` (training and evaluation), ``quant`` (int8
-models and their integer engine), ``deploy`` (C, .tflite, .onnx), ``loop``
-(the expert at the wheel, dataset generation, the gymnasium environment),
-``report`` (figures). The CLI (``tinydrive``) only parses arguments and calls
-them.
+Boxes of the data flow, one sub-package each (upstream first):
+
+- ``data``: the published recordings' layout, reading and writing datasets;
+- ``sim``: the track world and its two cameras;
+- ``expert``: the CVA and its auto-exposure;
+- ``nets``: the VNN family and LeNet5;
+- ``train``: training from scratch and evaluation;
+- ``quant``: int8 models and their integer reference engine;
+- ``deploy``: C, .tflite and .onnx exports, and the generated C compiled for this machine;
+- ``car``: the cars driving the world (``drive``, the drivers, ``stream``, ``generate``
+  datasets from sessions, ``env`` the gymnasium environment, ``testdrive``);
+- ``loop``: the imitation loop (``imitation``, ``schedule``, ``rules``, ``store``, ``wheel``)
+  and its ``replay`` on the published recordings;
+- ``targets``: the microcontrollers (Cortex-M4 firmware on an emulated board, cycles, latency,
+  energy, memory; the paper's Fig. 4);
+- ``report``: documents and figures rendered from results;
+- ``jobs``: the pipelines (``demo``, ``reproduce``, ``sweep``);
+- ``cli``: the ``tinydrive`` command, which only parses arguments, calls one of them and prints.
+
+Shared helpers every box may use: ``errors``, ``states``, ``paths``, ``storage``,
+``validate``, ``progress``, ``native``.
 
 ``import tinydrive`` registers the gymnasium environment
 ``tinydrive/Track-v0`` (:class:`tinydrive.car.env.TrackEnv`), like other

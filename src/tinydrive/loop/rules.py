@@ -1,6 +1,6 @@
-"""Who drives and which frames the loop keeps: small swappable policy objects.
+"""Which frames the loop keeps: small swappable keep rules, and the bound on how long a collection looks.
 
-A keep rule sees one step of the fleet (the deployed student's states and
+(Who drives the collection is the car's business: :mod:`tinydrive.car.drive`.) A keep rule sees one step of the fleet (the deployed student's states and
 int8 logit margins, the expert's states) and returns which cars' frames to
 keep; all randomness comes from the generator it is given.
 
