@@ -98,7 +98,8 @@ def test_resume_true_needs_a_run_and_resume_false_refuses_one_naming_its_status(
     assert open_run_folder(folder, KIND, CONFIG, resume=True, initial={})[1]
 
 
-def test_what_a_killed_start_left_is_removed_and_said_so_or_named_when_resuming(tmp_path, caplog):
+def test_what_a_killed_start_left_is_removed_and_said_so_or_named_when_resuming(tmp_path, caplog, monkeypatch):
+    monkeypatch.setattr(logging.getLogger("tinydrive"), "propagate", True)  # the CLI's tests may have set it up
     folder = tmp_path / "run"
     folder.mkdir()
     (folder / "rows.bin").write_bytes(b"\0")
