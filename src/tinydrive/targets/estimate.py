@@ -20,6 +20,7 @@ import math
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -59,9 +60,9 @@ def estimate_lines(data: str | Path | None = None, n: int = ESTIMATE_LINES) -> t
     """The lines a measurement runs: the first ``n`` of the Dset-1.0 test split (``data`` or the published
     copy), else ``n`` seeded random lines; and where they came from."""
     from tinydrive.data import load_dataset
-    from tinydrive.paths import data_dir
+    from tinydrive.data.published import published_path
 
-    path = Path(data) if data is not None else data_dir() / "Dset-1.0.tar.gz"
+    path = Path(data) if data is not None else published_path("Dset-1.0")
     if path.exists():
         return load_dataset(path).split("test").lines[:n], str(path)
     if data is not None:
@@ -313,7 +314,7 @@ def measured_backends(model: QuantModel, mcus: tuple[str, ...] = MCUS,
 
 def estimate(models: list[QuantModel], mcus: tuple[str, ...] = MCUS, backends: tuple[str, ...] | None = None,
              lines: np.ndarray | None = None, layers: bool = False, cmsis_nn: str | None = None,
-             progress=None, require_fit: bool = False) -> list[dict]:
+             on_progress: Callable[[], None] | None = None, require_fit: bool = False) -> list[dict]:
     """One row per model, MCU and backend (see the module docstring); with ``layers``, per-stage rows too
     (``"stage"`` set). ``backends`` None: every backend of each MCU that the model's scheme allows
     (CMSIS-NN and X-CUBE-AI need the ``tflite`` scheme). ``require_fit``: a measured firmware that does not
@@ -347,8 +348,8 @@ def estimate(models: list[QuantModel], mcus: tuple[str, ...] = MCUS, backends: t
         measured: dict[str, Measurement] = {}
         for backend in needed:
             measured[backend] = measure(model, backend, lines, cmsis_nn=cmsis_nn)
-            if progress is not None:
-                progress()
+            if on_progress is not None:
+                on_progress()
         for mcu, backend in sorted(wanted, key=lambda mb: (MCUS.index(mb[0]), MCU_BACKENDS[mb[0]].index(mb[1]))):
             if mcu == "gap8":
                 cores = 1 if backend == "pulp-nn-1core" else 8
@@ -405,7 +406,7 @@ def estimate_shown(models: list[QuantModel], show: bool, label: str = "estimatin
 
     total = sum(len(measured_backends(m, mcus, backends)) for m in models)
     with epoch_progress(show, label, total=total) as bar:
-        return estimate(models, mcus=mcus, backends=backends, progress=bar.advance, **kwargs)
+        return estimate(models, mcus=mcus, backends=backends, on_progress=bar.advance, **kwargs)
 
 
 def fused_stages(rows: list[dict]) -> dict[tuple, dict[str, float]]:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import Callable
 
 from tinydrive.nets import MODEL_NAMES
 from tinydrive.targets.estimate import CMSIS_NN_BACKENDS, estimate, reference_model
@@ -64,7 +65,8 @@ def reference_models() -> list:
     return [reference_model(name) for name in MODEL_NAMES]
 
 
-def check_paper(rows: list[dict] | None = None, cva_ms: float | None = None, progress=None) -> list[PaperRow]:
+def check_paper(rows: list[dict] | None = None, cva_ms: float | None = None,
+                on_progress: Callable[[], None] | None = None) -> list[PaperRow]:
     """Compare our figures with the paper's (see the module docstring).
 
     ``rows``: estimate rows of the five networks (default: measured now on :func:`reference_models`);
@@ -72,7 +74,7 @@ def check_paper(rows: list[dict] | None = None, cva_ms: float | None = None, pro
     CMSIS-NN's or X-CUBE-AI's rows when ``rows`` has none (CMSIS-NN was not found) is a row marked ``skipped``.
     """
     if rows is None:
-        rows = estimate(reference_models(), progress=progress)
+        rows = estimate(reference_models(), on_progress=on_progress)
 
     def get(model: str, mcu: str, backend: str, key: str) -> float:
         for row in rows:
