@@ -27,6 +27,8 @@ def demo_command(
     full: bool = typer.Option(False, "--full", help="The paper's protocol: all five networks, seeds 0, 1, 2."),
     schedule: SchedulePreset = typer.Option("fast", "--schedule", help="fast (default) or paper (1000 epochs)."),
     epochs: Optional[int] = typer.Option(None, "--epochs", help="Override the schedule's epochs."),
+    check: bool = typer.Option(False, "--check", help="Only check what every stage needs (compilers, QEMU, "
+                               "CMSIS-NN, disk), print it and exit: 1 if a required part is missing."),
     quiet: bool = quiet_option(),
 ) -> None:
     """The main job on the built-in track world: sets, the closed loop, int8, C and firmware, the targets, a report."""
@@ -37,6 +39,11 @@ def demo_command(
     if resume:
         read_demo(folder)
     config = DemoConfig(full=full, schedule=schedule.value, epochs=epochs)
+    if check:
+        checks = Demo(folder, config).prerequisites()
+        out(checks.render())
+        checks.require()
+        return
     if (full or schedule.value == "paper") and not (folder / DEMO_JSON).is_file():
         err(f"this configuration takes about {estimate_seconds(config) / 60:.0f} minutes on a 2-core machine")
     _run_job(Demo(folder, config, progress=not quiet, say=err), "demo")

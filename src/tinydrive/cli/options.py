@@ -82,7 +82,7 @@ class Messages(logging.Handler):
 
 def parse_seeds(text: Optional[str]) -> Optional[tuple[int, ...]]:
     """``"0,1,2"`` as seeds (None stays None: not given)."""
-    from tinydrive.validate import check_seed
+    from tinydrive.validate import check_seeds
 
     if text is None:
         return None
@@ -90,9 +90,7 @@ def parse_seeds(text: Optional[str]) -> Optional[tuple[int, ...]]:
         seeds = tuple(int(s) for s in text.split(",") if s.strip())
     except ValueError:
         raise ConfigError(f"--seeds {text!r}: expected comma-separated integers such as 0,1,2") from None
-    if not seeds:
-        raise ConfigError("--seeds: expected at least one seed")
-    return tuple(check_seed(s, "--seeds") for s in seeds)
+    return check_seeds(seeds, "--seeds")
 
 
 def parse_models(text: Optional[str]) -> Optional[tuple[str, ...]]:

@@ -73,7 +73,7 @@ def sim_generate(
                             world=world_config(circuit, light))
     start = time.perf_counter()
     with task_progress(not quiet, "collecting") as update:
-        summary = generate(config, out_dir, progress=update)
+        summary = generate(config, out_dir, on_progress=update)
     err(f"wrote {summary['files']} files to {out_dir} in {time.perf_counter() - start:.1f} s "
         f"({_agreement_and_drops(summary)}; see generate.json)")
     out(str(out_dir))

@@ -73,7 +73,7 @@ def _default_sets(sim: bool, quiet: bool) -> list[Path]:
     from tinydrive.progress import task_progress
 
     with task_progress(not quiet, "simulating") as update:
-        return default_training_sets(sim=sim, progress=update)
+        return default_training_sets(sim=sim, on_progress=update)
 
 
 def evaluate(

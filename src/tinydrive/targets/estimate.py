@@ -20,10 +20,11 @@ import math
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
-from tinydrive.errors import ConfigError, TargetError
+from tinydrive.errors import ConfigError, TargetError, TinydriveError
 from tinydrive.nets.models import Conv, Pool, layer_shapes
 from tinydrive.quant.model import QuantModel
 from tinydrive.states import LINE_WIDTH
@@ -59,9 +60,9 @@ def estimate_lines(data: str | Path | None = None, n: int = ESTIMATE_LINES) -> t
     """The lines a measurement runs: the first ``n`` of the Dset-1.0 test split (``data`` or the published
     copy), else ``n`` seeded random lines; and where they came from."""
     from tinydrive.data import load_dataset
-    from tinydrive.paths import data_dir
+    from tinydrive.data.published import published_path
 
-    path = Path(data) if data is not None else data_dir() / "Dset-1.0.tar.gz"
+    path = Path(data) if data is not None else published_path("Dset-1.0")
     if path.exists():
         return load_dataset(path).split("test").lines[:n], str(path)
     if data is not None:
@@ -161,24 +162,69 @@ def board_latency_s(count: CycleCount, mcu: str) -> float:
     return (count.cycles + count.wait_cycles(int(value(f"{mcu}.flash_wait_states")))) / value(f"{mcu}.clock_hz")
 
 
+#: VNN2's CMSIS-NN latencies on the two Cortex-M4 boards that calibrate their powers, as last measured here
+#: (``python benchmarks/calibration.py --write``; a test checks them against a live measurement): the
+#: calibration uses them when CMSIS-NN is not on this machine, so that energies stay comparable without it.
+STORED_CALIBRATION = Path(__file__).with_name("calibration.json")
+CALIBRATION_FORMAT = "tinydrive-power-calibration/1"
+
+
+def calibration_latencies(cmsis_nn: str | None = None) -> dict[str, float]:
+    """Measure VNN2's CMSIS-NN latency (s) on the K64F and the STM32L476: what :func:`calibrate` fits to.
+
+    Raises:
+        TargetError: the toolchain or CMSIS-NN is missing, or the measurement failed.
+    """
+    lines, _ = estimate_lines(n=ESTIMATE_LINES)
+    vnn2 = measure(reference_model("vnn2"), "cmsis-nn", lines, cmsis_nn=cmsis_nn)
+    return {"k64f": board_latency_s(vnn2.count, "k64f"), "stm32l476": board_latency_s(vnn2.count, "stm32l476")}
+
+
+def stored_calibration_latencies() -> dict[str, float]:
+    """The latencies of :func:`calibration_latencies` as stored with the package (:data:`STORED_CALIBRATION`).
+
+    Raises:
+        TargetError: the file is missing or malformed (named).
+    """
+    from tinydrive.storage import read_format_json
+
+    try:
+        data = read_format_json(STORED_CALIBRATION, CALIBRATION_FORMAT, "tinydrive's stored power calibration")
+        return {mcu: float(data["vnn2_cmsis_nn_latency_s"][mcu]) for mcu in ("k64f", "stm32l476")}
+    except (TinydriveError, KeyError, TypeError, ValueError) as exc:
+        raise TargetError(f"{STORED_CALIBRATION}: not a stored power calibration ({exc})") from exc
+
+
 def calibrate(cmsis_nn: str | None = None) -> dict[str, Constant]:
     """The calibrated powers (W) of GAP8, the K64F and the STM32L476, each fitted to one paper figure.
 
     GAP8: VNN4's 18.9 uJ over its modelled latency. K64F: 54.3 uJ for VNN2
     (18.9 uJ is 65.2 % less) over VNN2's measured CMSIS-NN latency. STM32L476:
     18.9 uJ for VNN2 (the paper: the same energy as VNN4 on GAP8) over VNN2's
-    measured CMSIS-NN latency. Measured once per process.
+    measured CMSIS-NN latency. Measured once per process; without CMSIS-NN
+    (none given and none found), the latencies stored with the package
+    (:func:`stored_calibration_latencies`), and the constants' sources say so.
 
     Raises:
-        TargetError: the toolchain or CMSIS-NN is missing (the calibration measures CMSIS-NN).
+        TargetError: the toolchain is missing, or ``cmsis_nn`` was given and is not CMSIS-NN.
     """
+    from tinydrive.targets.cmsis import cmsis_nn_dir
+
     if _CALIBRATION:
         return dict(_CALIBRATION)
-    lines, _ = estimate_lines(n=ESTIMATE_LINES)
-    vnn2 = measure(reference_model("vnn2"), "cmsis-nn", lines, cmsis_nn=cmsis_nn)
+    try:
+        cmsis_nn_dir(cmsis_nn)
+        found = True
+    except TargetError:
+        if cmsis_nn is not None:
+            raise
+        found = False
+    if found:
+        latency, how = calibration_latencies(cmsis_nn), "measured"
+    else:
+        latency, how = stored_calibration_latencies(), "stored (CMSIS-NN not found here)"
     t_gap = gap8_cycles("vnn4") / value("gap8.cluster_clock_hz")
-    t_k64f = board_latency_s(vnn2.count, "k64f")
-    t_stm = board_latency_s(vnn2.count, "stm32l476")
+    t_k64f, t_stm = latency["k64f"], latency["stm32l476"]
     e_k64f = PAPER_VNN4_GAP8_UJ / (1 - PAPER_VNN4_GAP8_LESS_THAN_VNN2_K64F)
     current = value("stm32l476.run_current_per_mhz") * value("stm32l476.clock_hz") / 1e6
     stm_power = PAPER_VNN4_GAP8_UJ * 1e-6 / t_stm
@@ -187,9 +233,9 @@ def calibrate(cmsis_nn: str | None = None) -> dict[str, Constant]:
                                  f"VNN4 on GAP8 18.9 uJ (paper) over its modelled {1e3 * t_gap:.3f} ms"),
         "k64f.power_w": Constant("k64f.power_w", e_k64f * 1e-6 / t_k64f, "W", "calibrated",
                                  f"VNN2 on the K64F {e_k64f:.1f} uJ (paper: VNN4 on GAP8 uses 65.2 % less) over its "
-                                 f"measured CMSIS-NN {1e3 * t_k64f:.3f} ms; no K64F run current was found"),
+                                 f"{how} CMSIS-NN {1e3 * t_k64f:.3f} ms; no K64F run current was found"),
         "stm32l476.power_w": Constant("stm32l476.power_w", stm_power, "W", "calibrated",
-                                      f"VNN2 on the STM32L476 18.9 uJ (paper: as VNN4 on GAP8) over its measured "
+                                      f"VNN2 on the STM32L476 18.9 uJ (paper: as VNN4 on GAP8) over its {how} "
                                       f"CMSIS-NN {1e3 * t_stm:.3f} ms; at the datasheet's {1e3 * current:.0f} mA "
                                       f"that is a {stm_power / current:.2f} V supply"),
     })
@@ -239,6 +285,15 @@ def _layer_rows(base: dict, stages: list[tuple[str, list[int], float, float]], m
     return out
 
 
+#: The backends whose rows need CMSIS-NN's sources (X-CUBE-AI is modelled from CMSIS-NN's measurement).
+CMSIS_NN_BACKENDS = ("cmsis-nn", "x-cube-ai")
+
+
+def backends_without_cmsis_nn(mcus: tuple[str, ...] = MCUS) -> tuple[str, ...]:
+    """Every backend of ``mcus`` but those that need CMSIS-NN (:data:`CMSIS_NN_BACKENDS`), in table order."""
+    return tuple(dict.fromkeys(b for mcu in mcus for b in MCU_BACKENDS[mcu] if b not in CMSIS_NN_BACKENDS))
+
+
 def wanted_pairs(model: QuantModel, mcus: tuple[str, ...] = MCUS,
                  backends: tuple[str, ...] | None = None) -> set[tuple[str, str]]:
     """The (MCU, backend) rows :func:`estimate` gives ``model``: every backend of each MCU (or those asked for)
@@ -259,7 +314,7 @@ def measured_backends(model: QuantModel, mcus: tuple[str, ...] = MCUS,
 
 def estimate(models: list[QuantModel], mcus: tuple[str, ...] = MCUS, backends: tuple[str, ...] | None = None,
              lines: np.ndarray | None = None, layers: bool = False, cmsis_nn: str | None = None,
-             progress=None, require_fit: bool = False) -> list[dict]:
+             on_progress: Callable[[], None] | None = None, require_fit: bool = False) -> list[dict]:
     """One row per model, MCU and backend (see the module docstring); with ``layers``, per-stage rows too
     (``"stage"`` set). ``backends`` None: every backend of each MCU that the model's scheme allows
     (CMSIS-NN and X-CUBE-AI need the ``tflite`` scheme). ``require_fit``: a measured firmware that does not
@@ -293,8 +348,8 @@ def estimate(models: list[QuantModel], mcus: tuple[str, ...] = MCUS, backends: t
         measured: dict[str, Measurement] = {}
         for backend in needed:
             measured[backend] = measure(model, backend, lines, cmsis_nn=cmsis_nn)
-            if progress is not None:
-                progress()
+            if on_progress is not None:
+                on_progress()
         for mcu, backend in sorted(wanted, key=lambda mb: (MCUS.index(mb[0]), MCU_BACKENDS[mb[0]].index(mb[1]))):
             if mcu == "gap8":
                 cores = 1 if backend == "pulp-nn-1core" else 8
@@ -351,7 +406,7 @@ def estimate_shown(models: list[QuantModel], show: bool, label: str = "estimatin
 
     total = sum(len(measured_backends(m, mcus, backends)) for m in models)
     with epoch_progress(show, label, total=total) as bar:
-        return estimate(models, mcus=mcus, backends=backends, progress=bar.advance, **kwargs)
+        return estimate(models, mcus=mcus, backends=backends, on_progress=bar.advance, **kwargs)
 
 
 def estimate_on(models: list[QuantModel], show: bool, label: str = "estimating", data: str | Path | None = None,
