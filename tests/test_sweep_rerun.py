@@ -259,7 +259,7 @@ def test_the_sweep_command_refuses_another_epochs_in_one_line_keeps_the_stored_r
     from test_hardening import run_cli
 
     out = tmp_path / "sweep"
-    common = ("sweep", "--sets", sets, "--out", out, "--models", "vnn1", "--point", "Dset-2.0", "--tests",
+    common = ("sweep", "--sets", sets, "--out", out, "--models", "vnn1", "--training-set", "Dset-2.0", "--tests",
               "Dset-1.0")
     code, _, err = run_cli(capsys, *common, "--seeds", "0", "--epochs", "1")
     assert code == 0, err

@@ -73,7 +73,8 @@ def sweep_command(
                                  "the same --epochs, augmentation and --tests; another configuration is refused)."),
     models: str = models_option("Networks (comma-separated)."),
     seeds: str = seeds_option("Comma-separated seeds, one task each."),
-    point: Optional[list[str]] = typer.Option(None, "--point", help="A training set: published set names joined "
+    _point: Optional[str] = renamed_option("--point", "--training-set", "a training set of the sweep"),
+    point: Optional[list[str]] = typer.Option(None, "--training-set", help="A training set: published set names joined "
                                               "by commas (combined); repeat (default: Dset-2.0, Dset-2.0+I1, "
                                               "Dset-2.0+I2, Dset-2.0+I3, one point each)."),
     tests: str = typer.Option("Dset-2.0,Dset-1.5,Dset-1.0", "--tests", help="Published sets whose test splits "

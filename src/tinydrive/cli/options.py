@@ -155,7 +155,11 @@ def quantized_argument():
 
 
 def model_seed_option():
-    return typer.Option(None, "--seed", help="Which seed of the quantized run (default: the first).")
+    return typer.Option(None, "--model-seed", help="Which seed of the quantized run (default: the first).")
+
+
+def old_model_seed_option():
+    return renamed_option("--seed", "--model-seed", "which seed of the quantized run")
 
 
 def circuit_option():

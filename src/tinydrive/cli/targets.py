@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from tinydrive.cli.options import (KernelBackend, json_option, model_seed_option, out, print_json, quantized_argument,
+from tinydrive.cli.options import (KernelBackend, json_option, model_seed_option, old_model_seed_option, out, print_json, quantized_argument,
                                    quiet_option)
 
 NAME = "targets"
@@ -42,6 +42,7 @@ def targets_build(
     opt: str = _opt_option(),
     cmsis_nn: Optional[Path] = _cmsis_nn_option(),
     seed: Optional[int] = model_seed_option(),
+    _seed: Optional[str] = old_model_seed_option(),
 ) -> None:
     """Cross-compile an int8 model into Cortex-M4 firmware for QEMU's mps2-an386 board."""
     from tinydrive.quant.store import pick_seed
@@ -64,6 +65,7 @@ def targets_run(
     opt: str = _opt_option(),
     cmsis_nn: Optional[Path] = _cmsis_nn_option(),
     seed: Optional[int] = model_seed_option(),
+    _seed: Optional[str] = old_model_seed_option(),
     as_json: bool = json_option(),
 ) -> None:
     """Build the firmware, boot it in QEMU on the test split of DATA, and compare every logit with the host's.
@@ -101,6 +103,7 @@ def targets_estimate(
                                         "runs (default: the published Dset-1.0, else seeded random lines)."),
     cmsis_nn: Optional[Path] = _cmsis_nn_option(),
     seed: Optional[int] = model_seed_option(),
+    _seed: Optional[str] = old_model_seed_option(),
     quiet: bool = quiet_option(),
     as_json: bool = json_option(),
 ) -> None:

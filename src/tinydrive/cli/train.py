@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 
 from tinydrive.cli.options import (Calibration, Engine, InitPolicy, Model, SchedulePreset, Scheme,
-                                   allow_missing_option, err, json_option, model_seed_option, out, parse_seeds,
+                                   allow_missing_option, err, json_option, model_seed_option, old_model_seed_option, out, parse_seeds,
                                    print_json, quantized_argument, quiet_option, renamed_option, skip_bad_option,
                                    value)
 from tinydrive.deploy.export import ExportFormat
@@ -140,6 +140,7 @@ def export_command(
                                      "int8 model as QuantizeLinear/DequantizeLinear ONNX, tflite scheme)."),
     out_dir: Path = typer.Option(..., "--out", "-o", help="Output directory."),
     seed: Optional[int] = model_seed_option(),
+    _seed: Optional[str] = old_model_seed_option(),
     as_json: bool = json_option(),
 ) -> None:
     """Export an int8 model for deployment; reports flash and RAM."""
