@@ -85,11 +85,12 @@ def test_without_cmsis_nn_the_targets_rows_skip_it_and_check_paper_marks_its_fig
     from tinydrive.targets.paper import check_paper
 
     lines, _ = estimate_lines(n=4)
-    rows = estimate([reference_model(m) for m in ("vnn1", "vnn2", "vnn3", "vnn4", "lenet5")],
-                    backends=backends_without_cmsis_nn(), lines=lines)
+    rows = estimate([reference_model("vnn1")], backends=backends_without_cmsis_nn(), lines=lines)
     assert rows and not {r["backend"] for r in rows} & set(CMSIS_NN_BACKENDS)
     assert {r["backend"] for r in rows} == {"tinydrive", "reference", "pulp-nn", "pulp-nn-1core"}
     assert all(r["energy_uj"] > 0 for r in rows)
+    # check-paper's other rows are GAP8's (modelled): every network there, no firmware needed
+    rows += estimate([reference_model(m) for m in ("vnn2", "vnn3", "vnn4", "lenet5")], mcus=("gap8",), lines=lines)
     assert "stored (CMSIS-NN not found here)" in calibrate()["k64f.power_w"].source
     paper = check_paper(rows)
     skipped = [r for r in paper if r.skipped]

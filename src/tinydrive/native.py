@@ -22,6 +22,7 @@ import shutil
 import subprocess
 import tempfile
 from pathlib import Path
+from typing import Any, Callable
 
 from tinydrive.errors import TinydriveError
 from tinydrive.paths import cache_dir
@@ -140,3 +141,44 @@ def die_with_parent(parent: int | None = None) -> None:
         return
     if parent is not None and os.getppid() != parent:
         os._exit(1)
+
+
+def run_parallel(calls: list[tuple[Callable[..., Any], tuple, dict]], workers: int = 2,
+                 on_done: Callable[[int], None] | None = None) -> list[Any]:
+    """Run independent ``(function, args, kwargs)`` calls, up to ``workers`` at a time in processes of their own
+    (spawned, dying with this one), and return their results in order; ``on_done(index)`` as each finishes.
+
+    One worker (or one call, or one core) runs them here in turn. Where processes cannot be started
+    (a ``__main__`` read from stdin cannot be imported again by a spawned worker), they run here too, with a
+    warning. The first call that raises stops the rest and raises its error.
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    workers = min(workers, len(calls), os.cpu_count() or 1)
+    results: dict[int, Any] = {}
+
+    def in_turn() -> list[Any]:
+        for index, (function, args, kwargs) in enumerate(calls):
+            if index not in results:
+                results[index] = function(*args, **kwargs)
+                if on_done is not None:
+                    on_done(index)
+        return [results[i] for i in range(len(calls))]
+
+    if workers <= 1:
+        return in_turn()
+    try:
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                 initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
+            futures = {pool.submit(function, *args, **kwargs): index
+                       for index, (function, args, kwargs) in enumerate(calls)}
+            for future in as_completed(futures):
+                results[futures[future]] = future.result()
+                if on_done is not None:
+                    on_done(futures[future])
+    except BrokenProcessPool as exc:
+        log.warning("worker processes could not run (%s); running the remaining %d of %d here, one at a time",
+                    exc, len(calls) - len(results), len(calls))
+    return in_turn()

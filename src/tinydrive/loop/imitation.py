@@ -63,7 +63,7 @@ from tinydrive.loop.rules import MAX_VISITS_PER_SAMPLE, KeepRule, keep_rule, int
 from tinydrive.loop.schedule import POINT_KINDS, LoopSchedule, Point, schedule_from_json
 from tinydrive.loop.store import CollectPosition, SampleBatch, SampleStore
 from tinydrive.nets.models import MODEL_NAMES, architecture
-from tinydrive.native import die_with_parent
+from tinydrive.native import run_parallel
 from tinydrive.progress import epoch_progress, task_progress
 from tinydrive.states import NUM_STATES
 from tinydrive.quant.quantize import QuantConfig
@@ -274,22 +274,14 @@ class ImitationLoop:
     def _generate_all(self, sets: dict[Path, GenerateConfig]) -> None:
         """Generate ``sets`` (folder -> configuration), two at a time on a machine of two cores or more: a
         set's generation runs on one core, and each set depends only on its configuration."""
-        workers = min(len(sets), os.cpu_count() or 1, 2)
-        if workers <= 1:
+        if len(sets) <= 1 or (os.cpu_count() or 1) < 2:
             for out, config in sets.items():
                 with task_progress(self.progress, f"generating {out.name}") as update:
                     generate(config, out, on_progress=update)
             return
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        with epoch_progress(self.progress, f"generating {len(sets)} sets, {workers} at a time",
-                            total=len(sets)) as bar, \
-                ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                    initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
-            for future in [pool.submit(generate, config, out) for out, config in sets.items()]:
-                future.result()
-                bar.advance()
+        with epoch_progress(self.progress, f"generating {len(sets)} sets, two at a time", total=len(sets)) as bar:
+            run_parallel([(_generate_once, (config, out), {}) for out, config in sets.items()], workers=2,
+                         on_done=lambda _index: bar.advance())
 
     def _sets(self) -> dict[str, Path]:
         sch, cfg = self.schedule, self.config
@@ -664,6 +656,12 @@ class ImitationLoop:
                       + f"); {cfg.deployed} int8 on the deployment test "
                       f"{100 * deployed['mean']:.1f} +- {100 * deployed['std']:.1f} % (expert "
                       f"{100 * run.manifest['expert']['deployment']:.1f} %)")
+
+def _generate_once(config: GenerateConfig, out: Path) -> None:
+    """:func:`generate` ``out``, unless it is there already (a worker finished it before its pool broke)."""
+    if not (out / "generate.json").is_file():
+        generate(config, out)
+
 
 def _predict_states(logits_of: Callable[[np.ndarray], np.ndarray]) -> Callable[[np.ndarray], np.ndarray]:
     """The states (argmax, the engine's first-maximum rule) of a logits function."""

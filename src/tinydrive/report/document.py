@@ -14,7 +14,7 @@ import html
 import json
 import re
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from tinydrive.storage import write_atomic
 
@@ -198,6 +198,31 @@ def link_blocks(out: Path, pairs: list[tuple[str, Path, Path]], note: str) -> li
                                       "published (black)")]
 
 
+#: What the page written after every stage rendered already in this process: the same inputs (files with the
+#: same size and time) give the same blocks and figures, so a page written again redraws only what changed.
+_DONE: dict[tuple, Any] = {}
+
+
+def _set_files(out: Path) -> list[Path]:
+    """The generated sets' summaries: what the audit and the link figures are computed from."""
+    sets = out / "loop" / "sets"
+    return sorted(sets.glob("*/generate.json")) if sets.is_dir() else []
+
+
+def _once(key: tuple, make: Callable[[], Any], *outputs: Path) -> Any:
+    """``make()``, or what it gave before in this process for the same ``key`` (paths in it compared by size and
+    modification time) while the files it wrote (``outputs``) are still there."""
+    stamp = tuple((str(k), k.stat().st_mtime_ns, k.stat().st_size) if isinstance(k, Path) and k.exists() else k
+                  for k in key)
+    if stamp in _DONE:
+        done = _DONE[stamp]
+        figures = [b[1] for b in done if isinstance(b, tuple) and b[0] == "img"] if isinstance(done, list) else []
+        if all(Path(path).is_file() for path in [*outputs, *figures]):
+            return done
+    _DONE[stamp] = result = make()
+    return result
+
+
 def _sim_audit(out: Path) -> dict[str, Any]:
     from tinydrive.data.audit import audit
 
@@ -235,7 +260,8 @@ def _loop_blocks(out: Path, manifest: dict[str, Any]) -> list[Block]:
     """The loop stage's sections: the simulated sets, the loop's table and figures, float against int8."""
     from tinydrive.report.loop import write_loop_report
 
-    write_loop_report(out / "loop", manifest)
+    _once(("loop report", out / "loop" / "loop.json"), lambda: write_loop_report(out / "loop", manifest),
+          out / "loop" / "fig3a.png", out / "loop" / "fig3b.png")
     points = [p for p in manifest["points"] if p.get("status") == "complete"]
     models = manifest["config"]["models"]
     seeds = ", ".join(map(str, manifest["config"]["seeds"]))
@@ -243,7 +269,7 @@ def _loop_blocks(out: Path, manifest: dict[str, Any]) -> list[Block]:
         ("h2", "The simulated sets (audit)"),
         ("p", "What the loop generated (`loop/sets`): rows per split, repeated rows, rows of one split also in "
               "another, bad files."),
-        _audit_table(_sim_audit(out)),
+        _audit_table(_once(("audit", *_set_files(out)), lambda: _sim_audit(out))),
         ("h2", "The closed loop (Fig. 3A, 3B)"),
         ("p", f"Networks {', '.join(models)}, seeds {seeds}; the int8 students at "
               "every point on the deployment test (the unseen track under the deployment light) and on the "
@@ -313,7 +339,7 @@ def demo_blocks(out: str | Path, state: dict[str, Any], models: tuple[str, ...] 
         blocks += _loop_blocks(out, manifest)
         if _done(state, "rules"):
             blocks += _rules_blocks(out, manifest)
-        blocks += [*_demo_link(out), *_float_int8_blocks(manifest)]
+        blocks += [*_once(("link", *_set_files(out)), lambda: _demo_link(out)), *_float_int8_blocks(manifest)]
     if _done(state, "deploy"):
         blocks += _deploy_blocks(out)
     if _done(state, "targets"):

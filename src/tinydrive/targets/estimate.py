@@ -98,6 +98,23 @@ def measure(model: QuantModel, backend: str, lines: np.ndarray, opt: str = "-O2"
                        equal_to_host=equal, stage_layers=_stage_layers(list(count.stages), len(model.layers)))
 
 
+def measure_all(jobs: list[tuple[int, str]], models: list[QuantModel], lines: np.ndarray,
+                cmsis_nn: str | None = None, on_progress=None) -> dict[tuple[int, str], Measurement]:
+    """:func:`measure` for every ``(model index, backend)`` of ``jobs``: two at a time on a machine of two
+    cores or more (each firmware is built and emulated on one core, independently of the others).
+    ``on_progress()`` is called once per measurement done.
+
+    Raises:
+        As :func:`measure` (the first failure).
+    """
+    from tinydrive.native import run_parallel
+
+    results = run_parallel([(measure, (models[i], backend, lines), {"cmsis_nn": cmsis_nn}) for i, backend in jobs],
+                           workers=2 if len(jobs) > 2 else 1,
+                           on_done=None if on_progress is None else lambda _index: on_progress())
+    return dict(zip(jobs, results))
+
+
 # ---- GAP8 / PULP-NN model -----------------------------------------------------------------------------------
 
 def gap8_layers(name: str, cores: int = 8) -> list[dict]:
@@ -337,19 +354,18 @@ def estimate(models: list[QuantModel], mcus: tuple[str, ...] = MCUS, backends: t
     # the CVA on each Cortex-M4 (GAP8 sits beside the K64F, which runs the CVA in the paper's car)
     cva_ms = {mcu: cva_latency_ms("k64f" if mcu == "gap8" else mcu) for mcu in mcus}
     rows: list[dict] = []
+    asked = sorted({"cmsis-nn", "x-cube-ai"} & set(backends or ()))
     for model in models:
-        asked = sorted({"cmsis-nn", "x-cube-ai"} & set(backends or ()))
         if model.scheme != "tflite" and asked:
-            raise TargetError(f"{model.model}: {' and '.join(asked)} {'need' if len(asked) > 1 else 'needs'} a model of the tflite scheme (the TFLite "
-                              f"int8 specification); this one is {model.scheme!r}: quantize with --scheme tflite, "
-                              "or use --backend tinydrive")
+            raise TargetError(f"{model.model}: {' and '.join(asked)} {'need' if len(asked) > 1 else 'needs'} a model "
+                              f"of the tflite scheme (the TFLite int8 specification); this one is {model.scheme!r}: "
+                              "quantize with --scheme tflite, or use --backend tinydrive")
+    every = measure_all([(i, backend) for i, model in enumerate(models)
+                         for backend in measured_backends(model, mcus, backends)], models, lines, cmsis_nn,
+                        on_progress)
+    for i, model in enumerate(models):
         wanted = wanted_pairs(model, mcus, backends)
-        needed = measured_backends(model, mcus, backends)
-        measured: dict[str, Measurement] = {}
-        for backend in needed:
-            measured[backend] = measure(model, backend, lines, cmsis_nn=cmsis_nn)
-            if on_progress is not None:
-                on_progress()
+        measured = {backend: m for (j, backend), m in every.items() if j == i}
         for mcu, backend in sorted(wanted, key=lambda mb: (MCUS.index(mb[0]), MCU_BACKENDS[mb[0]].index(mb[1]))):
             if mcu == "gap8":
                 cores = 1 if backend == "pulp-nn-1core" else 8
