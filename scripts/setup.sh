@@ -29,35 +29,38 @@ if ! "$python" -c 'import sys; sys.exit(sys.version_info < (3, 11))'; then
     exit 1
 fi
 
-# tool or file -> the Debian package that provides it
+# what each stage needs -> the Debian package that provides it
 missing=""
-need() {  # need TOOL-OR-PATH PACKAGE
-    case "$1" in
-        /*) [ -e "$1" ] || missing="$missing $2" ;;
-        *) command -v "$1" >/dev/null 2>&1 || missing="$missing $2" ;;
-    esac
+need() {  # need TOOL PACKAGE: a command on PATH
+    command -v "$1" >/dev/null 2>&1 || missing="$missing $2"
+}
+need_package() {  # need_package PACKAGE FILE: a library: the package where dpkg knows packages, else the file
+    if command -v dpkg-query >/dev/null 2>&1; then
+        dpkg-query -W -f='${Status}' "$1" 2>/dev/null | grep -q "install ok installed" || missing="$missing $1"
+    else
+        [ -e "$2" ] || missing="$missing $1"
+    fi
 }
 need cc gcc
-need /usr/include/stdio.h libc6-dev
+need_package libc6-dev /usr/include/stdio.h
 need arm-none-eabi-gcc gcc-arm-none-eabi
-need /usr/lib/arm-none-eabi/include/string.h libnewlib-arm-none-eabi
+need_package libnewlib-arm-none-eabi /usr/lib/arm-none-eabi/include/string.h
 need qemu-system-arm qemu-system-arm
 if [ "$role" = test ]; then need chromium chromium; fi
-# a Python without venv/ensurepip (Debian's python3 without python3-venv) is checked below, when needed
 
 install_packages() {  # PACKAGES...
     if ! command -v apt-get >/dev/null 2>&1; then
-        echo "error: missing:$*; install them with your system's package manager (they are the Debian" \
+        echo "error: missing: $*; install them with your system's package manager (they are the Debian" \
              "package names) and run this again" >&2
         exit 1
     fi
     if [ "$(id -u)" -ne 0 ]; then
-        echo "error: missing system packages:$*; install them with" >&2
-        echo "  sudo apt-get update && sudo apt-get install -y --no-install-recommends$*" >&2
+        echo "error: missing system packages: $*; install them with" >&2
+        echo "  sudo apt-get update && sudo apt-get install -y --no-install-recommends $*" >&2
         echo "and run this again (nothing else was done)" >&2
         exit 1
     fi
-    echo "installing system packages:$*"
+    echo "installing system packages: $*"
     apt-get update
     DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends "$@"
 }
