@@ -45,8 +45,11 @@ DEMO_JSON = "demo.json"
 DEMO_FORMAT = "tinydrive-demo/1"
 STAGES = ("loop", "rules", "deploy", "targets", "report")
 VNN_FAMILY = ("vnn1", "vnn2", "vnn3", "vnn4")
-#: The default demo's loop stage as measured here (2 cores), to say beforehand how long ``--full`` takes.
-DEFAULT_LOOP_SECONDS = 190.0
+#: The default demo's loop stage as measured here (2 cores; ``benchmarks/demo_time.py``, issue 20), to say
+#: beforehand how long ``--full`` takes.
+DEFAULT_LOOP_SECONDS = 117.0
+#: The share of a loop's points a rule loop trains: the two before the first collection are the main loop's, copied.
+RULE_LOOP_SHARE = 3 / 5
 
 
 @dataclass(frozen=True)
@@ -100,7 +103,7 @@ def estimate_seconds(config: DemoConfig) -> float:
     work = sum(weight[m] for m in config.models) / family
     from tinydrive.loop.rules import RULES
 
-    work += (len(RULES) - 1) * weight["vnn4"] / family  # the rules stage: one VNN4-only loop per other rule
+    work += (len(RULES) - 1) * weight["vnn4"] / family * RULE_LOOP_SHARE  # the rules stage: a VNN4 loop per rule
     seeds = 1.0 + 0.5 * (len(config.seeds) - 1)  # the fused engine trains seeds together
     return DEFAULT_LOOP_SECONDS * work * seeds * epochs / default_epochs + 60.0
 
