@@ -223,6 +223,9 @@ class Demo(_Job):
         RunError: ``out`` holds something that is not a demo run, or a demo of another configuration.
     """
 
+    #: Rule loops run side by side in the rules stage (1: one after the other, in this process).
+    RULE_WORKERS = 2
+
     def __init__(self, out: str | Path, config: DemoConfig | None = None, progress: bool = True,
                  say: Callable[[str], None] | None = None):
         super().__init__(out, config or DemoConfig(), progress, say)
@@ -239,28 +242,26 @@ class Demo(_Job):
         write_demo_report(self.out, state, self.config.models)
 
     def _rules(self, state: dict[str, Any]) -> dict[str, Any]:
+        """The deployed network's loop under each other keep rule, two loops at a time on two cores (a loop
+        trains on two threads but gains little from the second: two loops side by side finish sooner, each
+        the same as alone)."""
         from dataclasses import replace
 
-        from tinydrive.loop.imitation import LOOP_JSON, ImitationLoop
         from tinydrive.loop.rules import RULES
-        from tinydrive.loop.schedule import LoopSchedule
+        from tinydrive.native import run_parallel
+        from tinydrive.progress import epoch_progress
 
         base = self._loop_config()
-        stopped = {}
-        for rule in RULES:
-            if rule == base.rule:
-                continue  # the main loop's
-            folder = self.out / "rules" / rule
-            self.say(f"rules: the loop keeping frames by {rule}")
-            try:
-                ImitationLoop(folder, replace(base, models=(base.deployed,), rule=rule), LoopSchedule(),
-                              resume=(folder / LOOP_JSON).is_file(), progress=self.progress, on_stage=self.say,
-                              sets_from=self.out / "loop").run()
-            except CollectionError as exc:
-                # a rule that finds too few frames with this student (an undertrained one keeps none by low
-                # confidence) is a result of the comparison, not a failure of the demo: the table says so
-                self.say(f"rules: {rule} stopped: {exc}")
-                stopped[rule] = str(exc)
+        rules = [rule for rule in RULES if rule != base.rule]  # the main loop's is done
+        self.say(f"rules: the loops keeping frames by {', '.join(rules)}")
+        calls = [(_rule_loop, (self.out / "rules" / rule, replace(base, models=(base.deployed,), rule=rule),
+                               self.out / "loop"), {}) for rule in rules]
+        with epoch_progress(self.progress, "rule loops", total=len(rules)) as bar:
+            outcomes = run_parallel(calls, workers=self.RULE_WORKERS, on_done=lambda i: (bar.advance(), self.say(
+                f"rules: {rules[i]} done")))
+        stopped = {rule: why for rule, why in zip(rules, outcomes) if why is not None}
+        for rule, why in stopped.items():
+            self.say(f"rules: {rule} stopped: {why}")
         return {"stopped": stopped}
 
     def _loop_config(self):
@@ -346,6 +347,21 @@ class Demo(_Job):
 
         write_demo_report(self.out, state)
         return {}
+
+
+def _rule_loop(folder: Path, config: Any, sets_from: Path) -> str | None:
+    """One rule loop of the demo's rules stage into ``folder`` (resumed if it is there); None when it finished,
+    else why it stopped. A rule that finds too few frames with this student (an undertrained one keeps none by
+    low confidence) is a result of the comparison, not a failure of the demo: the table says so."""
+    from tinydrive.loop.imitation import LOOP_JSON, ImitationLoop
+    from tinydrive.loop.schedule import LoopSchedule
+
+    try:
+        ImitationLoop(folder, config, LoopSchedule(), resume=(folder / LOOP_JSON).is_file(), progress=False,
+                      sets_from=sets_from).run()
+    except CollectionError as exc:
+        return str(exc)
+    return None
 
 
 def _read_job(out: str | Path, job: type[_Job]) -> dict[str, Any]:

@@ -189,8 +189,8 @@ def _cmsis_nn(stages: tuple[str, ...], override: str | None = None) -> Requireme
     return Requirement("CMSIS-NN sources", stages, False, found,
                        f"not found in {', '.join(looked)}: put Arm's CMSIS-NN sources (with the CMSIS-Core "
                        "headers beside them) in one of those folders, or set TINYDRIVE_CMSIS_NN to their folder",
-                       effect="the CMSIS-NN and X-CUBE-AI rows of the targets tables are skipped (the report "
-                              "says so); energies use the stored CMSIS-NN calibration")
+                       effect="the CMSIS-NN and X-CUBE-AI rows of the targets tables, and the paper's figures "
+                              "that need them, are skipped; energies use the stored CMSIS-NN calibration")
 
 
 def _disk(out: Path, need: int, stages: tuple[str, ...]) -> Requirement:
