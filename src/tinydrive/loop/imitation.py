@@ -321,35 +321,26 @@ class ImitationLoop:
     # -- one point ---------------------------------------------------------
 
     def _train(self, dataset: Dataset, folder: Path) -> dict[str, float]:
-        """Train (or continue, or copy) every network of the point on ``dataset`` into ``folder``, then quantize
-        each; two networks at a time on two cores (a training gains little from its second thread: two side by
-        side finish sooner, each the same as alone)."""
         cfg = self.config
+        seconds = {"train": 0.0, "quantize": 0.0}
         schedule = Schedule() if cfg.epochs is None else Schedule(epochs=cfg.epochs)
         calibration = Dataset(dataset.name, {"training": dataset.split("training")}, dataset.sources)
-        start = time.perf_counter()
-        todo = []
         for model in cfg.models:
-            run_dir = folder / model
+            run_dir, int8_dir = folder / model, folder / f"{model}-int8"
+            start = time.perf_counter()
             train_config = TrainConfig(model=model, seeds=cfg.seeds, schedule=schedule,
                                        augment=AugmentConfig(enabled=cfg.augment))
             done = (run_dir / "run.json").is_file() and load_run(run_dir).complete
-            if not done and not (not run_dir.exists() and self._trained_before(run_dir, train_config, dataset)):
-                todo.append((train_config, run_dir))
-        if len(todo) == 1:
-            _train_network(*todo[0], dataset, self.progress)
-        elif todo:
-            with epoch_progress(self.progress, f"training {len(todo)} networks, two at a time",
-                                total=len(todo)) as bar:
-                run_parallel([(_train_network, (config, run_dir, dataset, False), {}) for config, run_dir in todo],
-                             workers=2, on_done=lambda _index: bar.advance())
-        seconds = {"train": time.perf_counter() - start}
-        start = time.perf_counter()
-        for model in cfg.models:
-            if not (folder / f"{model}-int8" / "quant.json").is_file():
-                quantize_run(load_run(folder / model), calibration, QuantConfig(scheme="tflite"),
-                             folder / f"{model}-int8")
-        seconds["quantize"] = time.perf_counter() - start
+            if not done and not run_dir.exists() and self._trained_before(run_dir, train_config, dataset):
+                done = True
+            run = load_run(run_dir) if done else Trainer(train_config, dataset, run_dir,
+                                                          resume=(run_dir / "run.json").is_file(),
+                                                          progress=self.progress).fit()
+            seconds["train"] += time.perf_counter() - start
+            start = time.perf_counter()
+            if not (int8_dir / "quant.json").is_file():
+                quantize_run(run, calibration, QuantConfig(scheme="tflite"), int8_dir)
+            seconds["quantize"] += time.perf_counter() - start
         return seconds
 
     def _trained_before(self, run_dir: Path, config: TrainConfig, dataset: Dataset) -> bool:
@@ -665,11 +656,6 @@ class ImitationLoop:
                       + f"); {cfg.deployed} int8 on the deployment test "
                       f"{100 * deployed['mean']:.1f} +- {100 * deployed['std']:.1f} % (expert "
                       f"{100 * run.manifest['expert']['deployment']:.1f} %)")
-
-def _train_network(config: TrainConfig, run_dir: Path, dataset: Dataset, progress: bool) -> None:
-    """Train one network of a point into ``run_dir``, continuing the run there if there is one."""
-    Trainer(config, dataset, run_dir, resume=(run_dir / "run.json").is_file(), progress=progress).fit()
-
 
 def _generate_once(config: GenerateConfig, out: Path) -> None:
     """:func:`generate` ``out``, unless it is there already (a worker finished it before its pool broke)."""
