@@ -335,7 +335,7 @@ def test_the_demos_rules_stage_reports_a_rule_that_cannot_reach_its_target_and_f
     shutil.copytree(reference, out / "loop")
     demo = Demo(out, DemoConfig(epochs=CONFIG.epochs), progress=False)
     monkeypatch.setattr(demo, "_loop_config", lambda: CONFIG)
-    monkeypatch.setattr(demo, "RULE_WORKERS", 1)  # the rule loops in this process, which the patches below reach
+    monkeypatch.setattr(Demo, "RULE_WORKERS", 1)  # the rule loops in this process, which the patches below reach
     from dataclasses import dataclass
 
     @dataclass(frozen=True)
