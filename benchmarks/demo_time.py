@@ -56,9 +56,9 @@ def main() -> int:
         sums["loop" if label.startswith("loop ") else "rules"] += sum(seconds.values())
         print(f"{label:<32}" + "".join(f"{seconds.get(p, 0.0):>10.1f}" for p in PARTS)
               + f"{sum(seconds.values()):>10.1f}")
-    for stage in ("loop", "rules"):
-        print(f"{stage}: points {sums[stage]:.1f} s, the rest (sets generated, copied, loaded; copied trainings) "
-              f"{stages[stage] - sums[stage]:.1f} s")
+    print(f"loop: points {sums['loop']:.1f} s, the rest (sets generated, loaded) {stages['loop'] - sums['loop']:.1f} s")
+    print(f"rules: points {sums['rules']:.1f} s over its loops, which run two at a time: the stage took "
+          f"{stages['rules']:.1f} s")
     return 0
 
 

@@ -47,7 +47,7 @@ STAGES = ("loop", "rules", "deploy", "targets", "report")
 VNN_FAMILY = ("vnn1", "vnn2", "vnn3", "vnn4")
 #: The default demo's loop stage as measured here (2 cores; ``benchmarks/demo_time.py``, issue 20), to say
 #: beforehand how long ``--full`` takes.
-DEFAULT_LOOP_SECONDS = 127.0
+DEFAULT_LOOP_SECONDS = 133.0
 #: The share of a loop's points a rule loop trains: the two before the first collection are the main loop's, copied.
 RULE_LOOP_SHARE = 3 / 5
 
