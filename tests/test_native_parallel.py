@@ -43,3 +43,20 @@ def test_a_program_read_from_stdin_runs_the_calls_here_with_a_warning():
     assert result.stdout.strip() == "[0, 1, 4, 9]"
     if (os.cpu_count() or 1) >= 2:
         assert "running the remaining 4 of 4 here" in result.stderr
+
+
+def _sleep(seconds: float) -> float:
+    import time
+
+    time.sleep(seconds)
+    return seconds
+
+
+def test_an_error_stops_the_running_calls_and_drops_those_not_started():
+    import time
+
+    start = time.perf_counter()
+    with pytest.raises(ConfigError):
+        run_parallel([(_refuse, (1,), {}), (_sleep, (30,), {}), (_sleep, (30,), {}), (_sleep, (30,), {})],
+                     workers=2)
+    assert time.perf_counter() - start < 20  # the sleeping worker terminated, the others never started

@@ -169,16 +169,33 @@ def run_parallel(calls: list[tuple[Callable[..., Any], tuple, dict]], workers: i
 
     if workers <= 1:
         return in_turn()
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=die_with_parent, initargs=(os.getpid(),))
     try:
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
-            futures = {pool.submit(function, *args, **kwargs): index
-                       for index, (function, args, kwargs) in enumerate(calls)}
-            for future in as_completed(futures):
-                results[futures[future]] = future.result()
-                if on_done is not None:
-                    on_done(futures[future])
+        futures = {pool.submit(function, *args, **kwargs): index
+                   for index, (function, args, kwargs) in enumerate(calls)}
+        for future in as_completed(futures):
+            results[futures[future]] = future.result()
+            if on_done is not None:
+                on_done(futures[future])
     except BrokenProcessPool as exc:
+        _stop(pool)
         log.warning("worker processes could not run (%s); running the remaining %d of %d here, one at a time",
                     exc, len(calls) - len(results), len(calls))
+    except BaseException:  # an error or Ctrl-C: the calls not started are dropped, the running ones stopped
+        _stop(pool)
+        raise
+    else:
+        pool.shutdown()
     return in_turn()
+
+
+def _stop(pool: Any) -> None:
+    """Stop a process pool now: nothing more starts, the workers still running are terminated (what they were
+    writing is staged, and removed by the next run)."""
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        if process.is_alive():
+            process.terminate()
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        process.join(5)
