@@ -50,7 +50,9 @@ def test_a_resumed_training_keeps_its_stored_configuration_and_data_and_takes_a_
         train_setup(TrainOptions(), None, resume=True)
 
 
-def test_load_combined_names_several_sets_by_plus_and_says_what_skip_bad_let_through(toy, tmp_path, caplog):
+def test_load_combined_names_several_sets_by_plus_and_says_what_skip_bad_let_through(toy, tmp_path, caplog,
+                                                                                      monkeypatch):
+    monkeypatch.setattr(logging.getLogger("tinydrive"), "propagate", True)  # the CLI's tests may have set it up
     other = shutil.copytree(toy, tmp_path / "Other")
     bad = next((other / "training").rglob("*.jpeg"))
     bad.write_bytes(b"")
