@@ -24,10 +24,12 @@ from typing import Any
 
 from tinydrive.errors import PrerequisiteError, TinydriveError, printable
 
-#: Free disk space a default demo run needs: its run directory measured 41 MB after a default demo
-#: (``du -sh runs/demo``, issue 20), and the build caches a few more; asked with a margin.
-DEMO_DISK_BYTES = 200 * 1024 ** 2
-#: The same for ``tinydrive reproduce``: five networks x three seeds, their int8 models and the replay.
+#: Free disk space a default demo run needs: its run directory took 139 MB on disk after a default demo
+#: (``du -sh`` of a ``benchmarks/demo_time.py --keep`` run, issue 20: thousands of small JPEG files, 36 MB of
+#: content), and the build caches a few more; asked with a margin.
+DEMO_DISK_BYTES = 300 * 1024 ** 2
+#: The same for ``tinydrive reproduce``: not measured; five networks x three seeds, their int8 models and
+#: the replay, assumed to need at most this.
 REPRODUCE_DISK_BYTES = 500 * 1024 ** 2
 #: What the Debian packages the checks name are, for the line that installs them.
 APT_LINE = "sudo apt-get install -y --no-install-recommends {packages}"
