@@ -257,8 +257,11 @@ class Demo(_Job):
         calls = [(_rule_loop, (self.out / "rules" / rule, replace(base, models=(base.deployed,), rule=rule),
                                self.out / "loop"), {}) for rule in rules]
         with epoch_progress(self.progress, "rule loops", total=len(rules)) as bar:
-            outcomes = run_parallel(calls, workers=self.RULE_WORKERS, on_done=lambda i: (bar.advance(), self.say(
-                f"rules: {rules[i]} done")))
+            def finished(index: int) -> None:
+                bar.advance()
+                self.say(f"rules: {rules[index]} done")
+
+            outcomes = run_parallel(calls, workers=self.RULE_WORKERS, on_done=finished)
         stopped = {rule: why for rule, why in zip(rules, outcomes) if why is not None}
         for rule, why in stopped.items():
             self.say(f"rules: {rule} stopped: {why}")
