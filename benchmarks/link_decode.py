@@ -3,7 +3,7 @@
 Usage: python benchmarks/link_decode.py [--lines 20000] [--repeats 7] [--m4]
 
 The stream is what one car sends for ``--lines`` camera lines: per line a
-LINE (152-byte payload), a PREDICTION and a COMMAND (16 bytes each), and a
+LINE (152-byte payload), a PREDICTION (16 bytes), a COMMAND (22 bytes), and a
 SAMPLE (168 bytes) for one line in ten (a disagreement sent to the PC),
 numbered by one :class:`tinydrive.link.codec.Encoder`. Each figure is the
 median over repeats (after one warm-up run) of the time to decode the whole
@@ -49,7 +49,8 @@ def car_stream(lines: int, seed: int = 0) -> tuple[bytes, int]:
                     Prediction(frame_id=frame_id, model_version=3, state=state,
                                logits=tuple(rng.randrange(-128, 128) for _ in range(7))),
                     Command(frame_id=frame_id, steering_deg=rng.uniform(-20, 20), speed_m_s=1.2,
-                            exposure_ms=rng.uniform(0.5, 4.0))]
+                            exposure_ms=rng.uniform(0.5, 4.0), aim_px=rng.uniform(20, 123), state=state,
+                            aim_known=1)]
         if frame_id % 10 == 0:
             messages.append(Sample(frame_id=frame_id, car=0, expert_state=state, student_state=(state + 1) % 7,
                                    truth=255, driver=1, exposure_ms=1.0, expert_exposure_ms=2.0,

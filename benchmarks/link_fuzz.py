@@ -36,7 +36,7 @@ import numpy as np
 
 from tinydrive.link import (MAX_ENCODED, REASONS, Ack, Command, Decoder, Error, GetStatus, Heartbeat, Line,
                             ModelBegin, ModelChunk, ModelEnd, Nack, Prediction, Rollback, Sample, Status)
-from tinydrive.link.messages import MESSAGE_TYPES
+from tinydrive.link.messages import LINE_CAMERAS, MESSAGE_TYPES
 from tinydrive.link.native import VERDICT_NAMES, CDecoder
 
 HEADER = struct.Struct("<BBHH")
@@ -44,7 +44,8 @@ HEADER = struct.Struct("<BBHH")
 KINDS = {"intact": 34, "flip": 10, "insert": 5, "delete": 5, "truncate": 5, "glue": 5, "duplicate": 5, "stale": 4,
          "restart": 1, "jump": 3, "version": 3, "type": 3, "length": 3, "edge": 6, "size": 3, "garbage": 3,
          "oversized": 1, "idle": 1}
-EDGES = (0, 1, 2, 6, 7, 0x1F, 0x20, 0x7E, 0x7F, 0x80, 0xF4, 0xF5, 0xFE, 0xFF)
+EDGES = (0, 1, 2, 6, 7, 0x1F, 0x20, 0x3F, 0x40, 0x41, 0x42, 0x7E, 0x7F, 0x80, 0x81, 0xC1, 0xC2, 0xF4, 0xF5, 0xFE,
+         0xFF)
 UNKNOWN_TYPES = tuple(t for t in range(256) if t not in MESSAGE_TYPES)
 
 
@@ -80,8 +81,9 @@ def message_pool(rng: random.Random, size: int) -> list:
     makers = [
         (6, lambda: Prediction(frame_id=u32(), model_version=u32(), state=rng.randrange(7),
                                logits=tuple(rng.randrange(-128, 128) for _ in range(7)))),
-        (4, lambda: Line(frame_id=u32(), camera=rng.randrange(2), exposure_ms=f32(), pixels=pixels())),
-        (3, lambda: Command(frame_id=u32(), steering_deg=f32(), speed_m_s=f32(), exposure_ms=f32())),
+        (4, lambda: Line(frame_id=u32(), camera=rng.choice(LINE_CAMERAS), exposure_ms=f32(), pixels=pixels())),
+        (3, lambda: Command(frame_id=u32(), steering_deg=f32(), speed_m_s=f32(), exposure_ms=f32(), aim_px=f32(),
+                            state=rng.randrange(7), aim_known=rng.randrange(2))),
         (2, lambda: Sample(frame_id=u32(), car=rng.randrange(256), expert_state=rng.randrange(7),
                            student_state=rng.randrange(7), truth=rng.choice((*range(7), 255)),
                            driver=rng.randrange(2), exposure_ms=f32(), expert_exposure_ms=f32(),

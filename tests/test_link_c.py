@@ -15,8 +15,9 @@ import zlib
 import pytest
 
 from tinydrive.errors import LinkError
-from tinydrive.link import (CRC_CHECK, MAX_ENCODED, Decoder, Encoder, Error, Line, ModelBegin, ModelChunk,
-                            Prediction, Sample, Status, Command, encode, example_frames, examples)
+from tinydrive.link import (CAMERA_EXPERT, CAMERA_SESSION_START, CAMERA_STUDENT, CAMERA_WHITE, CRC_CHECK,
+                            MAX_ENCODED, Command, Decoder, Encoder, Error, Line, ModelBegin, ModelChunk, Prediction,
+                            Sample, Status, encode, example_frames, examples)
 from tinydrive.link.codec import HEADER, cobs_encode, crc32
 from tinydrive.link.native import (C_DIR, CDecoder, CEncoder, TYPE_ORDER, c_crc32, c_encode, c_type_index,
                                    transcript)
@@ -81,13 +82,20 @@ def test_the_c_encoder_makes_the_python_frames_at_the_cobs_block_edges_and_the_l
 
 BAD = [
     Line(frame_id=1, camera=2, exposure_ms=1.0, pixels=bytes(143)),
+    Line(frame_id=1, camera=0x42, exposure_ms=1.0, pixels=bytes(143)),  # a flag on a camera that is not one
+    Line(frame_id=1, camera=0xA1, exposure_ms=1.0, pixels=bytes(143)),  # bit 5: no flag
     Line(frame_id=1, camera=0, exposure_ms=float("nan"), pixels=bytes(143)),
     Line(frame_id=1, camera=0, exposure_ms=1e39, pixels=bytes(143)),  # beyond binary32: infinite
     Line(frame_id=1, camera=0, exposure_ms=1.0, pixels=bytes(142)),
     Line(frame_id=-1, camera=0, exposure_ms=1.0, pixels=bytes(143)),
     Prediction(frame_id=1, model_version=1, state=7, logits=(0,) * 7),
     Prediction(frame_id=1, model_version=1, state=0, logits=(128,) + (0,) * 6),
-    Command(frame_id=1, steering_deg=float("-inf"), speed_m_s=0.0, exposure_ms=1.0),
+    Command(frame_id=1, steering_deg=float("-inf"), speed_m_s=0.0, exposure_ms=1.0, aim_px=0.0, state=6,
+            aim_known=0),
+    Command(frame_id=1, steering_deg=0.0, speed_m_s=0.0, exposure_ms=1.0, aim_px=float("nan"), state=6, aim_known=1),
+    Command(frame_id=1, steering_deg=0.0, speed_m_s=0.0, exposure_ms=1.0, aim_px=70.0, state=7, aim_known=1),
+    Command(frame_id=1, steering_deg=0.0, speed_m_s=0.0, exposure_ms=1.0, aim_px=70.0, state=255, aim_known=1),
+    Command(frame_id=1, steering_deg=0.0, speed_m_s=0.0, exposure_ms=1.0, aim_px=70.0, state=6, aim_known=2),
     Sample(frame_id=1, car=0, expert_state=3, student_state=3, truth=7, driver=0, exposure_ms=1.0,
            expert_exposure_ms=1.0, light_dn_per_ms=1.0, confidence=1.0, pixels=bytes(143)),
     Sample(frame_id=1, car=0, expert_state=3, student_state=3, truth=255, driver=2, exposure_ms=1.0,
@@ -111,6 +119,41 @@ def test_the_c_encoder_refuses_what_the_python_encoder_refuses(message):
         encode(message, 1)
     with pytest.raises(LinkError, match=message.NAME):
         c_encode(message, 1)
+
+
+def test_a_line_camera_byte_is_camera_0_or_1_with_either_flag_and_both_sides_refuse_every_other_pattern():
+    allowed = {camera | flags for camera in (CAMERA_EXPERT, CAMERA_STUDENT)
+               for flags in (0, CAMERA_SESSION_START, CAMERA_WHITE, CAMERA_SESSION_START | CAMERA_WHITE)}
+    assert sorted(allowed) == [0x00, 0x01, 0x40, 0x41, 0x80, 0x81, 0xC0, 0xC1]
+    template = Line(frame_id=5, camera=0, exposure_ms=1.0, pixels=bytes(range(143))).payload()
+    for camera in range(256):
+        payload = template[:4] + bytes([camera]) + template[5:]
+        python, c = _decoders()
+        frame = _frame(1, Line.TYPE, 1, payload)
+        python.feed(frame)
+        c.feed(frame)
+        assert python.verdicts == c.verdicts == (["LINE"] if camera in allowed else ["payload"]), hex(camera)
+        line = Line(frame_id=5, camera=camera, exposure_ms=1.0, pixels=bytes(range(143)))
+        if camera in allowed:
+            assert c_encode(line, 1) == encode(line, 1)
+        else:
+            with pytest.raises(LinkError, match=f"LINE.camera = {camera}"):
+                encode(line, 1)
+            with pytest.raises(LinkError, match="LINE"):
+                c_encode(line, 1)
+
+
+def test_a_command_with_a_state_over_6_or_an_aim_known_other_than_0_1_is_refused_by_name():
+    base = dict(frame_id=1, steering_deg=2.0, speed_m_s=1.0, exposure_ms=2.0, aim_px=70.5)
+    for fields, match in (({"state": 7, "aim_known": 1}, "COMMAND.state = 7: expected 0-6"),
+                          ({"state": 255, "aim_known": 1}, "COMMAND.state = 255: expected 0-6"),
+                          ({"state": 3, "aim_known": 2}, r"COMMAND.aim_known = 2: expected one of \[0, 1\]")):
+        with pytest.raises(LinkError, match=match):
+            encode(Command(**base, **fields), 1)
+    for state in range(7):
+        for aim_known in (0, 1):
+            command = Command(**base, state=state, aim_known=aim_known)
+            assert CDecoder().feed(c_encode(command, 0)) == Decoder().feed(encode(command, 0)) == [command]
 
 
 def test_the_c_crc_is_crc32_iso_hdlc_with_the_catalogue_check_value():
@@ -193,8 +236,9 @@ CORPORA = ["examples", "random bytes", "random bytes, many delimiters", "mutated
 
 
 #: Byte values at the edges of the field ranges (states 0-6 and 255, 0/1 choices, printable 0x20-0x7E, 244 data
-#: bytes, the top byte of an f32 whose exponent is then all ones).
-EDGES = (0, 1, 2, 6, 7, 0x1F, 0x20, 0x7E, 0x7F, 0x80, 0xF4, 0xF5, 0xFE, 0xFF)
+#: bytes, the top byte of an f32 whose exponent is then all ones, LINE.camera's flags on a camera and on none).
+EDGES = (0, 1, 2, 6, 7, 0x1F, 0x20, 0x3F, 0x40, 0x41, 0x42, 0x7E, 0x7F, 0x80, 0x81, 0xC1, 0xC2, 0xF4, 0xF5, 0xFE,
+         0xFF)
 
 
 def _edges() -> bytes:

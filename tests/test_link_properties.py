@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from tinydrive.link import (MAX_ENCODED, MAX_PAYLOAD, REASONS, Ack, Command, Decoder, Error, GetStatus, Heartbeat, Line,
                             ModelBegin, ModelChunk, ModelEnd, Nack, Prediction, Rollback, Sample, Status, encode)
 from tinydrive.link.codec import HEADER, cobs_encode, crc32
-from tinydrive.link.messages import MESSAGE_TYPES, payload_range
+from tinydrive.link.messages import LINE_CAMERAS, MESSAGE_TYPES, payload_range
 from tinydrive.link.native import CDecoder
 
 PROPERTY = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -25,10 +25,11 @@ f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
 state = st.integers(0, 6)
 pixels = st.binary(min_size=143, max_size=143)
 messages = st.one_of(
-    st.builds(Line, frame_id=u32, camera=st.integers(0, 1), exposure_ms=f32, pixels=pixels),
+    st.builds(Line, frame_id=u32, camera=st.sampled_from(LINE_CAMERAS), exposure_ms=f32, pixels=pixels),
     st.builds(Prediction, frame_id=u32, model_version=u32, state=state,
               logits=st.tuples(*[st.integers(-128, 127)] * 7)),
-    st.builds(Command, frame_id=u32, steering_deg=f32, speed_m_s=f32, exposure_ms=f32),
+    st.builds(Command, frame_id=u32, steering_deg=f32, speed_m_s=f32, exposure_ms=f32, aim_px=f32, state=state,
+              aim_known=st.integers(0, 1)),
     st.builds(Sample, frame_id=u32, car=u8, expert_state=state, student_state=state,
               truth=st.one_of(state, st.just(255)), driver=st.integers(0, 1), exposure_ms=f32,
               expert_exposure_ms=f32, light_dn_per_ms=f32, confidence=f32, pixels=pixels),

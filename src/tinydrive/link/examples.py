@@ -21,7 +21,8 @@ def examples() -> tuple[Message, ...]:
     return (
         Line(frame_id=1200, camera=1, exposure_ms=1.0, pixels=_PIXELS),
         Prediction(frame_id=1200, model_version=3, state=6, logits=(-40, -12, -90, 7, 2, -100, 61)),
-        Command(frame_id=1200, steering_deg=-4.5, speed_m_s=1.0, exposure_ms=2.25),
+        Command(frame_id=1200, steering_deg=-4.5, speed_m_s=1.0, exposure_ms=2.25, aim_px=64.5, state=0,
+                aim_known=1),
         Sample(frame_id=1200, car=0, expert_state=3, student_state=6, truth=3, driver=1, exposure_ms=1.0,
                expert_exposure_ms=2.25, light_dn_per_ms=96.5, confidence=0.5, pixels=_PIXELS),
         ModelBegin(version=4, size=16, image_crc=crc32(_CHUNK), chunk_bytes=16),

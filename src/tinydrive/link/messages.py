@@ -8,10 +8,11 @@ are the specification (``docs/link.md`` prints them from :data:`LAYOUTS`);
 ====  ===========  =======  ===================================================================
 type  name         bytes    fields, in order
 ====  ===========  =======  ===================================================================
-0x01  LINE         152      frame_id u32, camera u8 (0 expert's, 1 student's), exposure_ms f32,
-                            pixels u8[143]
+0x01  LINE         152      frame_id u32, camera u8 (0 expert's, 1 student's; flags 0x40 session
+                            start, 0x80 white target), exposure_ms f32, pixels u8[143]
 0x02  PREDICTION   16       frame_id u32, model_version u32, state u8 (0-6), logits i8[7]
-0x03  COMMAND      16       frame_id u32, steering_deg f32, speed_m_s f32, exposure_ms f32
+0x03  COMMAND      22       frame_id u32, steering_deg f32, speed_m_s f32, exposure_ms f32, aim_px f32,
+                            state u8 (0-6), aim_known u8 (0, 1)
 0x04  SAMPLE       168      frame_id u32, car u8, expert_state u8, student_state u8, truth u8
                             (0-6, 255 unknown), driver u8 (0 expert, 1 student), exposure_ms f32,
                             expert_exposure_ms f32, light_dn_per_ms f32, confidence f32,
@@ -52,6 +53,18 @@ UNKNOWN_STATE = 255
 NO_SLOT = 255
 #: The cameras of a LINE: the expert's auto-exposed one and the student's fixed 1.0 ms one.
 CAMERAS = ("expert", "student")
+#: LINE.camera's low six bits: which camera took the line (an index into :data:`CAMERAS`).
+CAMERA_EXPERT = 0
+CAMERA_STUDENT = 1
+#: LINE.camera's flag: the first line of a session, the car just placed at the start (the controller resets
+#: its expert, exposure and speed zone).
+CAMERA_SESSION_START = 0x40
+#: LINE.camera's flag: a line of the white calibration target (the flat field), not of the track.
+CAMERA_WHITE = 0x80
+#: Every value LINE.camera may take: a camera, with or without either flag.
+LINE_CAMERAS = tuple(sorted(camera | flags for camera in (CAMERA_EXPERT, CAMERA_STUDENT)
+                            for flags in (0, CAMERA_SESSION_START, CAMERA_WHITE,
+                                          CAMERA_SESSION_START | CAMERA_WHITE)))
 #: Who drove a SAMPLE's frame.
 DRIVERS = ("expert", "student")
 #: A NACK's reason codes (the device's update code refuses a request with one of these).
@@ -190,6 +203,14 @@ def _choice(message: Message, name: str, allowed: tuple[int, ...]) -> None:
         raise PayloadError(f"{message.NAME}.{name} = {value}: expected one of {list(allowed)}")
 
 
+def _camera(message: Message, name: str = "camera") -> None:
+    value = getattr(message, name)
+    if value not in LINE_CAMERAS:  # low six bits 0 or 1; bits 6 and 7 are the two flags
+        raise PayloadError(f"{message.NAME}.{name} = {value}: expected {CAMERA_EXPERT} (expert) or "
+                           f"{CAMERA_STUDENT} (student), with the flags 0x{CAMERA_SESSION_START:02X} "
+                           f"(session start) and 0x{CAMERA_WHITE:02X} (white target): one of {list(LINE_CAMERAS)}")
+
+
 def _line(message: Message, name: str = "pixels") -> None:
     if len(getattr(message, name)) != LINE_WIDTH:
         raise PayloadError(f"{message.NAME}.{name}: {len(getattr(message, name))} bytes, expected {LINE_WIDTH}")
@@ -197,7 +218,11 @@ def _line(message: Message, name: str = "pixels") -> None:
 
 @dataclass(frozen=True)
 class Line(Message):
-    """One camera line: 143 pixels (0-255) of ``camera`` at ``exposure_ms``; camera -> accelerator/controller."""
+    """One camera line: 143 pixels (0-255) of ``camera`` at ``exposure_ms``; camera -> accelerator/controller.
+
+    ``camera & 0x3F`` is the camera (:data:`CAMERA_EXPERT` or :data:`CAMERA_STUDENT`); the flag
+    :data:`CAMERA_SESSION_START` marks a session's first line, :data:`CAMERA_WHITE` a line of the white
+    calibration target."""
 
     frame_id: int
     camera: int
@@ -211,7 +236,7 @@ class Line(Message):
 
     def check(self) -> None:
         super().check()
-        _choice(self, "camera", (0, 1))
+        _camera(self)
         _line(self)
 
 
@@ -236,17 +261,26 @@ class Prediction(Message):
 
 @dataclass(frozen=True)
 class Command(Message):
-    """What the controller commands for the next step: steering, speed, and the expert camera's next
-    exposure; controller -> world."""
+    """What the controller commands for the next step: steering (the pure-pursuit angle of its aim), speed, the
+    expert camera's next exposure, and the aim and state it drives by; controller -> world. A simulated world
+    steers by aim_px (with its vehicle model's sway), a real servo by steering_deg."""
 
     frame_id: int
     steering_deg: float
     speed_m_s: float
     exposure_ms: float
+    aim_px: float
+    state: int
+    aim_known: int
     TYPE: ClassVar[int] = 0x03
     NAME: ClassVar[str] = "COMMAND"
-    FIXED: ClassVar[str] = "Ifff"
-    FLOATS: ClassVar[tuple[str, ...]] = ("steering_deg", "speed_m_s", "exposure_ms")
+    FIXED: ClassVar[str] = "IffffBB"
+    FLOATS: ClassVar[tuple[str, ...]] = ("steering_deg", "speed_m_s", "exposure_ms", "aim_px")
+
+    def check(self) -> None:
+        super().check()
+        _state(self, "state")
+        _choice(self, "aim_known", (0, 1))
 
 
 @dataclass(frozen=True)
@@ -446,7 +480,8 @@ def payload_range(cls: type[Message]) -> tuple[int, int]:
     return fixed + cls.TAIL[0], fixed + cls.TAIL[1]
 
 
-__all__ = ["CAMERAS", "DRIVERS", "MAX_CHUNK_BYTES", "MAX_ERROR_TEXT", "MESSAGE_NAMES", "MESSAGE_TYPES",
+__all__ = ["CAMERAS", "CAMERA_EXPERT", "CAMERA_SESSION_START", "CAMERA_STUDENT", "CAMERA_WHITE", "DRIVERS",
+           "LINE_CAMERAS", "MAX_CHUNK_BYTES", "MAX_ERROR_TEXT", "MESSAGE_NAMES", "MESSAGE_TYPES",
            "NACK_REASONS", "NO_SLOT", "UNKNOWN_STATE", "UPDATE_STATES", "Ack", "Command", "Error", "GetStatus",
            "Heartbeat", "Line", "Message", "ModelBegin", "ModelChunk", "ModelEnd", "Nack", "PayloadError",
            "Prediction", "Rollback", "Sample", "Status", "payload_range", "to_f32"]

@@ -65,7 +65,8 @@ class _Prediction(ctypes.Structure):
 
 
 class _Command(ctypes.Structure):
-    _fields_ = [("frame_id", u32), ("steering_deg", f32), ("speed_m_s", f32), ("exposure_ms", f32)]
+    _fields_ = [("frame_id", u32), ("steering_deg", f32), ("speed_m_s", f32), ("exposure_ms", f32),
+                ("aim_px", f32), ("state", u8), ("aim_known", u8)]
 
 
 class _Sample(ctypes.Structure):

@@ -82,18 +82,22 @@ static int finite(float value)
 
 static int state_ok(uint8_t state) { return state < TD_LINK_NUM_STATES; }
 
+/* LINE.camera: the camera (0 or 1) in the low six bits; bits 6 and 7 are the flags, either or both allowed */
+static int camera_ok(uint8_t camera) { return (camera & 0x3Fu) <= TD_LINK_CAMERA_STUDENT; }
+
 /* 1 if every field of message (of a known type) is in its range, else 0 */
 static int fields_ok(const td_link_message *m)
 {
     uint8_t i;
     switch (m->type) {
     case TD_LINK_LINE:
-        return m->u.line.camera <= 1u && finite(m->u.line.exposure_ms);
+        return finite(m->u.line.exposure_ms) && camera_ok(m->u.line.camera);
     case TD_LINK_PREDICTION:
         return state_ok(m->u.prediction.state);
     case TD_LINK_COMMAND:
         return finite(m->u.command.steering_deg) && finite(m->u.command.speed_m_s)
-               && finite(m->u.command.exposure_ms);
+               && finite(m->u.command.exposure_ms) && finite(m->u.command.aim_px)
+               && state_ok(m->u.command.state) && m->u.command.aim_known <= 1u;
     case TD_LINK_SAMPLE:
         return finite(m->u.sample.exposure_ms) && finite(m->u.sample.expert_exposure_ms)
                && finite(m->u.sample.light_dn_per_ms) && finite(m->u.sample.confidence)
@@ -128,7 +132,7 @@ static uint16_t payload_bytes(const td_link_message *m)
     switch (m->type) {
     case TD_LINK_LINE: return 9u + TD_LINK_LINE_WIDTH;
     case TD_LINK_PREDICTION: return 16u;
-    case TD_LINK_COMMAND: return 16u;
+    case TD_LINK_COMMAND: return 22u;
     case TD_LINK_SAMPLE: return 25u + TD_LINK_LINE_WIDTH;
     case TD_LINK_MODEL_BEGIN: return 14u;
     case TD_LINK_MODEL_CHUNK: return (uint16_t)(12u + m->u.model_chunk.length);
@@ -183,11 +187,14 @@ static int parse(td_link_message *m, const uint8_t *p, uint16_t n)
         return 1;
     }
     case TD_LINK_COMMAND:
-        if (n != 16u) return 0;
+        if (n != 22u) return 0;
         m->u.command.frame_id = rd32(p);
         m->u.command.steering_deg = bits_float(rd32(p + 4));
         m->u.command.speed_m_s = bits_float(rd32(p + 8));
         m->u.command.exposure_ms = bits_float(rd32(p + 12));
+        m->u.command.aim_px = bits_float(rd32(p + 16));
+        m->u.command.state = p[20];
+        m->u.command.aim_known = p[21];
         return 1;
     case TD_LINK_SAMPLE:
         if (n != 25u + TD_LINK_LINE_WIDTH) return 0;
@@ -496,6 +503,9 @@ static void put_payload(cobs_writer *w, const td_link_message *m)
         put32(w, float_bits(m->u.command.steering_deg));
         put32(w, float_bits(m->u.command.speed_m_s));
         put32(w, float_bits(m->u.command.exposure_ms));
+        put32(w, float_bits(m->u.command.aim_px));
+        put(w, m->u.command.state);
+        put(w, m->u.command.aim_known);
         break;
     case TD_LINK_SAMPLE:
         put32(w, m->u.sample.frame_id);

@@ -31,6 +31,12 @@
 #define TD_LINK_MAX_CHUNK 244u
 #define TD_LINK_MAX_ERROR_TEXT 64u
 
+/* LINE.camera: the camera in the low six bits (0 or 1), and two flags (messages.py's CAMERA_*) */
+#define TD_LINK_CAMERA_EXPERT 0u
+#define TD_LINK_CAMERA_STUDENT 1u
+#define TD_LINK_CAMERA_SESSION_START 0x40u /* a session's first line: the car was just placed at the start */
+#define TD_LINK_CAMERA_WHITE 0x80u         /* a line of the white calibration target, not of the track */
+
 enum td_link_type {
     TD_LINK_LINE = 0x01,
     TD_LINK_PREDICTION = 0x02,
@@ -94,7 +100,13 @@ typedef struct { uint32_t frame_id; uint8_t camera; float exposure_ms; uint8_t p
     td_link_line;
 typedef struct { uint32_t frame_id; uint32_t model_version; uint8_t state; int8_t logits[TD_LINK_NUM_STATES]; }
     td_link_prediction;
-typedef struct { uint32_t frame_id; float steering_deg; float speed_m_s; float exposure_ms; } td_link_command;
+typedef struct {
+    uint32_t frame_id;
+    float steering_deg, speed_m_s, exposure_ms;
+    float aim_px;      /* where the controller aims on the scan line, output pixels (0.0 when aim_known is 0) */
+    uint8_t state;     /* the state it acts on this frame, 0-6 */
+    uint8_t aim_known; /* 1 it sees where to aim, 0 it sees no centre and goes straight on */
+} td_link_command;
 typedef struct {
     uint32_t frame_id;
     uint8_t car, expert_state, student_state, truth, driver;

@@ -61,6 +61,9 @@ static void describe(const td_link_message *m)
         f32("steering_deg", m->u.command.steering_deg);
         f32("speed_m_s", m->u.command.speed_m_s);
         f32("exposure_ms", m->u.command.exposure_ms);
+        f32("aim_px", m->u.command.aim_px);
+        u32("state", m->u.command.state);
+        u32("aim_known", m->u.command.aim_known);
         break;
     case TD_LINK_SAMPLE:
         u32("frame_id", m->u.sample.frame_id);
