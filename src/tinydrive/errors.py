@@ -97,6 +97,12 @@ class LinkError(TinydriveError):
     reason), a model image that does not verify."""
 
 
+class CarError(TinydriveError):
+    """The emulated car stopped driving: a processor that hung, exited or closed its socket, or said it
+    could not go on. Names the processor (controller, accelerator) and what it did; the samples already
+    received are kept."""
+
+
 class PrerequisiteError(TinydriveError):
     """A job cannot start: a part one of its stages needs (a compiler, the emulator, data, disk space) is
     missing. Lists what was found and what is missing, with how to get it; nothing was run."""

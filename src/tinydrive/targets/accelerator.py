@@ -41,19 +41,24 @@ class AcceleratorFirmware:
     network: str
 
 
-def build_accelerator(network: str, out: str | Path, opt: str = "-O2") -> AcceleratorFirmware:
-    """Cross-compile the accelerator firmware for ``network`` into ``out/accelerator.elf``.
+def build_accelerator(network: str, out: str | Path, opt: str = "-O2", car: bool = False) -> AcceleratorFirmware:
+    """Cross-compile the accelerator firmware for ``network`` into ``out/accelerator.elf``. ``car``: the
+    two-processor car's accelerator (``td_accelerator.c`` with ``TD_CAR``): its camera on UART0, the cable to
+    the controller on UART1.
 
     Raises:
         TargetError: no cross compiler, or the build failed (its first lines of error output quoted).
         ModelError: an unknown network.
     """
-    elf = compile_device_firmware(network, out, "td_accelerator.c", "accelerator.elf", opt, [], FLASH_BASE)
+    elf = compile_device_firmware(network, out, "td_accelerator.c", "accelerator.elf", opt,
+                                  ["-DTD_CAR"] if car else [], FLASH_BASE)
     return AcceleratorFirmware(elf=elf, network=network)
 
 
 class Board:
-    """One ``mps2-an386`` running a firmware in QEMU, its UARTs on UNIX sockets in ``folder``.
+    """One ``mps2-an386`` running a firmware (anything with an ``elf`` path) in QEMU, its UARTs on UNIX
+    sockets in ``folder``; a UART listed in ``connect`` is wired instead to another board's socket (QEMU as
+    the client: a UART-to-UART cable between two boards).
 
     A context manager: entering boots the board and waits until its sockets accept connections; leaving
     stops QEMU. ``url(n)`` is UART n's serial URL.
@@ -62,11 +67,14 @@ class Board:
         TargetError: no QEMU, or it stopped before its sockets were up (its error output quoted).
     """
 
-    def __init__(self, firmware: AcceleratorFirmware, folder: str | Path | None = None, uarts: int = 1,
-                 start_timeout_s: float = 20.0) -> None:
+    def __init__(self, firmware, folder: str | Path | None = None, uarts: int = 1,
+                 start_timeout_s: float = 20.0, connect: dict[int, str | Path] | None = None,
+                 name: str = "board") -> None:
         if not 1 <= uarts <= UARTS:
             raise TargetError(f"uarts = {uarts}: the board has {UARTS}")
         self.firmware, self.uarts, self.start_timeout_s = firmware, uarts, start_timeout_s
+        self.connect = {int(k): Path(v) for k, v in (connect or {}).items()}
+        self.name = name
         self._temporary = None if folder is not None else tempfile.TemporaryDirectory(prefix="tinydrive-board-")
         self.folder = Path(folder if folder is not None else self._temporary.name)
         self.process: subprocess.Popen | None = None
@@ -85,13 +93,16 @@ class Board:
         command = [qemu, "-M", BOARD, "-nographic", "-monitor", "none",
                    "-semihosting-config", "enable=on,target=native", "-kernel", str(Path(self.firmware.elf).resolve())]
         for uart in range(self.uarts):
-            self.socket(uart).unlink(missing_ok=True)
-            command += ["-chardev", f"socket,id=uart{uart},path={self.socket(uart)},server=on,wait=off",
-                        "-serial", f"chardev:uart{uart}"]
+            if uart in self.connect:
+                command += ["-chardev", f"socket,id=uart{uart},path={self.connect[uart]},server=off"]
+            else:
+                self.socket(uart).unlink(missing_ok=True)
+                command += ["-chardev", f"socket,id=uart{uart},path={self.socket(uart)},server=on,wait=off"]
+            command += ["-serial", f"chardev:uart{uart}"]
         self.process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                         stderr=subprocess.PIPE, text=True)
         deadline = time.monotonic() + self.start_timeout_s
-        while not all(self.socket(u).exists() for u in range(self.uarts)):
+        while not all(self.socket(u).exists() for u in range(self.uarts) if u not in self.connect):
             if self.process.poll() is not None:
                 error = self.process.stderr.read().strip()[:500]
                 raise TargetError(f"{self.firmware.elf}: QEMU stopped at start (status {self.process.returncode}): "

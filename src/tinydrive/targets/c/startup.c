@@ -62,10 +62,12 @@ void *memset(void *dst, int value, td_size_t n)
 
 /* any fault ends the run with a status the host reports */
 void td_fault(void) { td_exit(3); }
+/* the SysTick interrupt: a fault unless the firmware has a handler (the car's controller counts milliseconds) */
+void td_systick(void) __attribute__((weak, alias("td_fault")));
 
 __attribute__((section(".vectors"), used))
 static const void *const td_vectors[16] = {
     &_td_stack_top, (const void *)td_reset, (const void *)td_fault, (const void *)td_fault,
     (const void *)td_fault, (const void *)td_fault, (const void *)td_fault, 0, 0, 0, 0,
-    (const void *)td_fault, (const void *)td_fault, 0, (const void *)td_fault, (const void *)td_fault,
+    (const void *)td_fault, (const void *)td_fault, 0, (const void *)td_fault, (const void *)td_systick,
 };

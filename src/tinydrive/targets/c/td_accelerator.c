@@ -2,7 +2,11 @@
    on a second Cortex-M4): the model store and update code of the link (tinydrive/link/c/td_device.c) answering
    its UART. Every byte that arrives on UART0 goes to the device; the frames it answers (ACK, NACK, STATUS, a
    PREDICTION for each LINE, run by the active slot's model) go back on UART0. Built with -DTD_FLASH_BASE: the
-   model flash, TD_FLASH_BYTES of QEMU's PSRAM, which starts zeroed (no valid slot) until an update arrives. */
+   model flash, TD_FLASH_BYTES of QEMU's PSRAM, which starts zeroed (no valid slot) until an update arrives.
+
+   Built with -DTD_CAR (the two-processor car, tinydrive/car/qemu.py), UART0 is its camera and UART1 the cable
+   to the controller: the camera's LINEs arrive on UART0 and their PREDICTIONs leave on UART1; everything else
+   (the updates the controller relays from the PC, GET_STATUS) arrives and is answered on UART1. */
 #include <stdint.h>
 
 #include "td_device.h"
@@ -19,46 +23,95 @@ void td_fault(void);
 
 static td_device td_the_device;
 static uint8_t td_tx[2u * TD_LINK_MAX_FRAME];
-static volatile uint8_t td_rx[TD_RX_RING];
-static volatile uint32_t td_rx_head, td_rx_tail, td_rx_lost;
+#ifdef TD_CAR
+#define TD_RINGS 2
+#define TD_CAMERA_UART TD_MPS2_UART0
+#define TD_CONTROLLER_UART TD_MPS2_UART1
+#else
+#define TD_RINGS 1
+#endif
+static volatile uint8_t td_rx[TD_RINGS][TD_RX_RING];
+static volatile uint32_t td_rx_head[TD_RINGS], td_rx_tail[TD_RINGS], td_rx_lost[TD_RINGS];
 
-/* UART0's receive interrupt: take every byte the UART holds into the ring (one, on this UART). The pending
-   flag is cleared first: a byte that arrives after the drain below raises it again, so none waits unseen. */
-void td_uart0_rx(void)
+/* a receive interrupt: take every byte the UART holds into its ring (one, on this UART). The pending flag is
+   cleared first: a byte that arrives after the drain below raises it again, so none waits unseen. */
+static void td_uart_rx(int n, uint32_t base)
 {
-    TD_UART_REG(TD_LINK_UART, TD_UART_INTSTATUS) = TD_UART_RX_PENDING;
-    while (TD_UART_REG(TD_LINK_UART, TD_UART_STATE) & TD_UART_RX_FULL) {
-        const uint8_t byte = (uint8_t)TD_UART_REG(TD_LINK_UART, TD_UART_DATA);
-        if (td_rx_head - td_rx_tail < TD_RX_RING) {
-            td_rx[td_rx_head % TD_RX_RING] = byte;
-            ++td_rx_head;
+    TD_UART_REG(base, TD_UART_INTSTATUS) = TD_UART_RX_PENDING;
+    while (TD_UART_REG(base, TD_UART_STATE) & TD_UART_RX_FULL) {
+        const uint8_t byte = (uint8_t)TD_UART_REG(base, TD_UART_DATA);
+        if (td_rx_head[n] - td_rx_tail[n] < TD_RX_RING) {
+            td_rx[n][td_rx_head[n] % TD_RX_RING] = byte;
+            ++td_rx_head[n];
         } else {
-            ++td_rx_lost; /* the decoder will refuse the frame it belonged to */
+            ++td_rx_lost[n]; /* the decoder will refuse the frame it belonged to */
         }
     }
 }
+void td_uart0_rx(void) { td_uart_rx(0, TD_MPS2_UART0); }
+#ifdef TD_CAR
+void td_uart1_rx(void) { td_uart_rx(1, TD_MPS2_UART1); }
+#endif
 
 /* the external interrupts' vectors, right after startup.c's 16 (the linker keeps .vectors in command-line
-   order, startup.c first): UART0 receive is interrupt 0 */
+   order, startup.c first): UART0 receive is interrupt 0, UART1 receive interrupt 2 (QEMU hw/arm/mps2.c,
+   uartirq[]) */
 __attribute__((section(".vectors"), used))
+#ifdef TD_CAR
+static const void *const td_irq_vectors[3] = {(const void *)td_uart0_rx, (const void *)td_fault,
+                                              (const void *)td_uart1_rx};
+#else
 static const void *const td_irq_vectors[2] = {(const void *)td_uart0_rx, (const void *)td_fault};
+#endif
 
-/* the next received byte; the core sleeps (WFI) until one arrives */
-static uint8_t td_next_byte(void)
+/* the next received byte and its UART's ring; the core sleeps (WFI) until one arrives */
+static uint8_t td_next_byte(int *ring)
 {
     uint8_t byte;
+    int n = 0;
     for (;;) {
         __asm__ volatile("cpsid i" ::: "memory");
-        if (td_rx_head != td_rx_tail) break;
+        for (n = 0; n < TD_RINGS; ++n)
+            if (td_rx_head[n] != td_rx_tail[n]) break;
+        if (n < TD_RINGS) break;
         __asm__ volatile("wfi" ::: "memory"); /* wakes on the pending interrupt even while it is masked */
         __asm__ volatile("cpsie i" ::: "memory");
     }
-    byte = td_rx[td_rx_tail % TD_RX_RING];
-    ++td_rx_tail;
+    byte = td_rx[n][td_rx_tail[n] % TD_RX_RING];
+    ++td_rx_tail[n];
     __asm__ volatile("cpsie i" ::: "memory");
+    *ring = n;
     return byte;
 }
 
+#ifdef TD_CAR
+int main(void)
+{
+    td_flash flash;
+    td_link_decoder camera;
+    td_link_message message;
+    td_m4_flash(&flash);
+    td_device_init(&td_the_device, &flash);
+    td_link_decoder_init(&camera);
+    td_uart_init(TD_CAMERA_UART, TD_LINK_BAUD);
+    td_uart_init(TD_CONTROLLER_UART, TD_LINK_BAUD);
+    TD_UART_REG(TD_CAMERA_UART, TD_UART_CTRL) |= TD_UART_RX_INTERRUPT;
+    TD_UART_REG(TD_CONTROLLER_UART, TD_UART_CTRL) |= TD_UART_RX_INTERRUPT;
+    TD_NVIC_ISER0 = (1u << TD_UART0_RX_IRQ) | (1u << 2);
+    for (;;) {
+        int ring;
+        const uint8_t byte = td_next_byte(&ring);
+        size_t n = 0, i;
+        if (ring == 1) {
+            n = td_device_feed(&td_the_device, byte, td_tx, sizeof td_tx);
+        } else if (td_link_decoder_feed(&camera, byte, &message) == TD_LINK_MESSAGE &&
+                   message.type == TD_LINK_LINE) {
+            n = td_device_handle(&td_the_device, &message, td_tx, sizeof td_tx);
+        }
+        for (i = 0; i < n; ++i) td_uart_put(TD_CONTROLLER_UART, td_tx[i]);
+    }
+}
+#else
 int main(void)
 {
     td_flash flash;
@@ -68,11 +121,13 @@ int main(void)
     TD_UART_REG(TD_LINK_UART, TD_UART_CTRL) |= TD_UART_RX_INTERRUPT;
     TD_NVIC_ISER0 = 1u << TD_UART0_RX_IRQ;
     for (;;) {
-        const size_t n = td_device_feed(&td_the_device, td_next_byte(), td_tx, sizeof td_tx);
+        int ring;
+        const size_t n = td_device_feed(&td_the_device, td_next_byte(&ring), td_tx, sizeof td_tx);
         size_t i;
         for (i = 0; i < n; ++i) td_uart_put(TD_LINK_UART, td_tx[i]);
     }
 }
+#endif
 
 /* ---- ARM semihosting: the exit, the only use of it (a fault ends the run with status 3) ------------------- */
 #define TD_SYS_EXIT_EXTENDED 0x20

@@ -52,7 +52,7 @@ static void td_uart_put(uint32_t base, uint8_t byte)
     TD_UART_REG(base, TD_UART_DATA) = byte;
 }
 
-static uint8_t td_uart_get(uint32_t base)
+static inline uint8_t td_uart_get(uint32_t base)
 {
     while (!(TD_UART_REG(base, TD_UART_STATE) & TD_UART_RX_FULL)) {}
     return (uint8_t)TD_UART_REG(base, TD_UART_DATA);

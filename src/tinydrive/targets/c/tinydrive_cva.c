@@ -1,19 +1,46 @@
 /* tinydrive_cva.c: the computer-vision expert (tinydrive/expert/cva.py), one stream, as C99.
    float where numpy computes in float32, double where it computes in float64.
    tinydrive_cva_config.h, generated beside it (tinydrive/targets/cva_c.py), holds the calibrated flat field,
-   every threshold of the expert's CVAConfig as a literal, the state indices and the sizes. */
+   every threshold of the expert's CVAConfig as a literal, the state indices and the sizes.
+
+   A firmware with more than one stream (the car's controller: the expert, and the centre finder on the
+   student's camera) includes this file once per stream with TD_CVA(name) naming the stream's state and entry
+   (for example "#define TD_CVA(name) td_expert_##name"), TD_CVA_GAIN its flat field (an array the firmware
+   measures at run time) and TD_CVA_RESET defined to get TD_CVA(reset)() (CVA.reset). By default the state is
+   td_*, the entry tinydrive_cva_run and the flat field the header's td_gain. */
 #include <stdint.h>
 #include "tinydrive_cva_config.h"
 
 #ifndef TD_MARK
 #define TD_MARK(name)
 #endif
+#ifndef TD_CVA
+#define TD_CVA(name) td_##name
+#define TD_CVA_ENTRY tinydrive_cva_run
+#define TD_CVA_GAIN td_gain
+#endif
+#ifndef TD_CVA_ENTRY
+#define TD_CVA_ENTRY TD_CVA(run)
+#endif
 
 /* the stream's history (CVA.reset) */
-static int td_history[VOTE] = TD_HISTORY_INIT;
-static int td_output = S_LOST, td_latched = S_LOST, td_latch_missing = 0, td_since_straight = 0,
-           td_crossing_frames = 0;
+static int TD_CVA(history)[VOTE] = TD_HISTORY_INIT;
+static int TD_CVA(output) = S_LOST, TD_CVA(latched) = S_LOST, TD_CVA(latch_missing) = 0,
+           TD_CVA(since_straight) = 0, TD_CVA(crossing_frames) = 0;
 
+#ifdef TD_CVA_RESET
+/* back to the start of a recording: CVA.reset */
+static void TD_CVA(reset)(void)
+{
+    int k;
+    for (k = 0; k < VOTE; ++k) TD_CVA(history)[k] = S_LOST;
+    TD_CVA(output) = S_LOST; TD_CVA(latched) = S_LOST; TD_CVA(latch_missing) = 0;
+    TD_CVA(since_straight) = 0; TD_CVA(crossing_frames) = 0;
+}
+#endif
+
+#ifndef TD_CVA_HELPERS
+#define TD_CVA_HELPERS
 static int td_clip(int v) { return v < 0 ? 0 : (v > W ? W : v); }
 
 /* k-th smallest of a[0..n) (a is reordered): np.partition(s, k)[k] */
@@ -43,8 +70,9 @@ static double td_mean(const float *cum, int lo, int hi, int *ok)
 
 static int td_marking(int s) { return s == S_START || s == S_END || s == S_FINISH; }
 static int td_track(int s) { return s == S_STRAIGHT || s == S_LEFT || s == S_RIGHT; }
+#endif /* TD_CVA_HELPERS */
 
-int tinydrive_cva_run(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
+int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
 {
     float x[W], s[W], level[W], d[W], sorted[W], level_cum[W + 1];
     int rise[W], fall[W], white[W], track_white[W], dark[W];
@@ -62,7 +90,7 @@ int tinydrive_cva_run(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
 #if PUBLISHED
         if (!(v < TD_LUT_SPLIT)) v = v - TD_LUT_OFFSET;
 #endif
-        x[i] = v / td_gain[i];
+        x[i] = v / TD_CVA_GAIN[i];
     }
     s[0] = x[0]; s[W - 1] = x[W - 1];
     for (i = 1; i < W - 1; ++i) s[i] = (0.25f * x[i - 1] + 0.5f * x[i]) + 0.25f * x[i + 1];
@@ -175,35 +203,35 @@ int tinydrive_cva_run(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
     }
     if (centre_known) centre2 = (int)(2.0 * centre + (centre >= 0 ? 0.5 : -0.5));
     /* 5. temporal context (CVA.update) */
-    prev = td_output;
-    td_since_straight = prev == S_STRAIGHT ? 0 : td_since_straight + 1;
-    td_crossing_frames = prev == S_CROSSING ? td_crossing_frames + 1 : 0;
-    crossing_ok = (td_since_straight <= TD_CROSSING_MEMORY_FRAMES || prev == S_CROSSING || prev == S_LOST)
-                  && td_crossing_frames < TD_CROSSING_MAX_FRAMES;
+    prev = TD_CVA(output);
+    TD_CVA(since_straight) = prev == S_STRAIGHT ? 0 : TD_CVA(since_straight) + 1;
+    TD_CVA(crossing_frames) = prev == S_CROSSING ? TD_CVA(crossing_frames) + 1 : 0;
+    crossing_ok = (TD_CVA(since_straight) <= TD_CROSSING_MEMORY_FRAMES || prev == S_CROSSING || prev == S_LOST)
+                  && TD_CVA(crossing_frames) < TD_CROSSING_MAX_FRAMES;
     o = decision;
     if (o == S_UNIFORM) o = crossing_ok ? S_CROSSING : S_LOST;
     if (o == S_UNCLEAR) o = S_LOST;
-    for (k = 0; k < VOTE - 1; ++k) td_history[k] = td_history[k + 1];
-    td_history[VOTE - 1] = o;
+    for (k = 0; k < VOTE - 1; ++k) TD_CVA(history)[k] = TD_CVA(history)[k + 1];
+    TD_CVA(history)[VOTE - 1] = o;
     for (k = 0; k < TD_STATES; ++k) counts[k] = 0;
-    for (k = 0; k < VOTE; ++k) if (td_history[k] >= 0) counts[td_history[k]] += VOTE + 1 + k;
+    for (k = 0; k < VOTE; ++k) if (TD_CVA(history)[k] >= 0) counts[TD_CVA(history)[k]] += VOTE + 1 + k;
     best = 0;
     for (k = 1; k < TD_STATES; ++k) if (counts[k] > counts[best]) best = k;
     voted = counts[best] > 0 ? best : S_LOST;
     if (td_track(o) && td_track(prev)) voted = o;
     o = voted == S_LOST ? prev : voted;
-    if (o == S_CROSSING && td_crossing_frames >= TD_CROSSING_MAX_FRAMES) o = S_LOST;
-    stripes = td_latched == S_FINISH ? wide >= 1 : (td_latched == S_START ? narrow >= 3 : narrow >= 2);
-    td_latch_missing = stripes ? 0 : td_latch_missing + 1;
-    holding = td_marking(td_latched) && td_latch_missing < TD_LATCH_RELEASE_FRAMES;
+    if (o == S_CROSSING && TD_CVA(crossing_frames) >= TD_CROSSING_MAX_FRAMES) o = S_LOST;
+    stripes = TD_CVA(latched) == S_FINISH ? wide >= 1 : (TD_CVA(latched) == S_START ? narrow >= 3 : narrow >= 2);
+    TD_CVA(latch_missing) = stripes ? 0 : TD_CVA(latch_missing) + 1;
+    holding = td_marking(TD_CVA(latched)) && TD_CVA(latch_missing) < TD_LATCH_RELEASE_FRAMES;
     new_marking = td_marking(o);
-    upgrade = holding && td_latched == S_END && decision == S_START;
+    upgrade = holding && TD_CVA(latched) == S_END && decision == S_START;
     if (upgrade) o = S_START;
     new_marking = new_marking || upgrade;
-    if (holding && !new_marking) o = td_latched;
-    td_latched = new_marking ? o : (holding ? td_latched : S_LOST);
-    if (new_marking) td_latch_missing = 0;
-    td_output = o;
+    if (holding && !new_marking) o = TD_CVA(latched);
+    TD_CVA(latched) = new_marking ? o : (holding ? TD_CVA(latched) : S_LOST);
+    if (new_marking) TD_CVA(latch_missing) = 0;
+    TD_CVA(output) = o;
     TD_MARK("out");
     out[0] = (int8_t)(o == S_LOST ? S_STRAIGHT : o);
     out[1] = (int8_t)(centre2 & 0xFF);
