@@ -99,6 +99,7 @@ class QemuCar:
         self.relay: Relay | None = None
         self.endpoints: dict[str, Endpoint] = {}
         self.transfers: list[UpdateResult] = []
+        self.frame_id = 0  # the cameras' frame counter: it runs on across sessions, as on a car
 
     def build(self) -> tuple[AcceleratorFirmware, ControllerFirmware]:
         """Build both firmwares (``folder/accelerator``, ``folder/controller``)."""
@@ -186,13 +187,21 @@ class QemuDrive:
         self.car, self.world = car, world
         self.settings = car.settings
         self.config = self.settings.drive
-        self.frame_id = 0
         self.step_count = 0
         self.counts = CarCounts()
         self.samples: list[ReceivedSample] = []
         self.commands: list[Command] = []
         self._frames: dict[int, tuple[int, Frame]] = {}
         self._pending: Command | None = None
+
+    @property
+    def frame_id(self) -> int:
+        """The cameras' frame counter (the car's: it runs on across sessions)."""
+        return self.car.frame_id
+
+    @frame_id.setter
+    def frame_id(self, value: int) -> None:
+        self.car.frame_id = value
 
     # -- the link ---------------------------------------------------------------------------------------------
 

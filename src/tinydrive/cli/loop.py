@@ -72,6 +72,10 @@ def loop_run(
                                               "also evaluated at every point; repeat for several."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Seed of the loop: everything random derives from "
                                        "it (default 0)."),
+    car: Optional[str] = typer.Option(None, "--car", help="Where the collections drive: process (the in-process "
+                                      "fleet, the default) or qemu (one car of two emulated boards, the controller "
+                                      "and accelerator firmware: the samples come over the link and the student "
+                                      "is pushed over it before every collection; needs --cars 1)."),
     quiet: bool = quiet_option(),
 ) -> None:
     """Run the closed imitation loop (the paper's Fig. 3A) into a run directory."""
@@ -83,7 +87,7 @@ def loop_run(
         raise typer.BadParameter("give --out RUN for a new loop, or --out RUN --resume to continue one")
     given = {"models": parse_models(models), "deployed": value(deploy), "seeds": parse_seeds(seeds),
              "augment": False if no_augment else None, "epochs": epochs, "cars": cars, "rule": value(rule),
-             "driver": value(driver), "dagger_beta": dagger_beta, "rehearsal": rehearsal, "seed": seed}
+             "driver": value(driver), "dagger_beta": dagger_beta, "rehearsal": rehearsal, "seed": seed, "car": car}
     loop = open_loop(out_dir, resume, given, schedule_file, data, max_visits_per_sample, progress=not quiet,
                      on_stage=err)
     start = time.perf_counter()

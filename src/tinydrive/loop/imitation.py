@@ -59,6 +59,7 @@ from tinydrive.errors import CollectionError, ConfigError, RunError, TinydriveEr
 from tinydrive.car.drive import DriveStep, drive_for
 from tinydrive.car.drivers import Driver, check_probability, driver, who_drove
 from tinydrive.car.generate import GenerateConfig, generate
+from tinydrive.car.firmware import RULES as DEVICE_RULES
 from tinydrive.loop.rules import MAX_VISITS_PER_SAMPLE, KeepRule, keep_rule, int8_margin
 from tinydrive.loop.schedule import POINT_KINDS, LoopSchedule, Point, schedule_from_json
 from tinydrive.loop.store import CollectPosition, SampleBatch, SampleStore
@@ -89,6 +90,8 @@ STOP_BOUNDS = ("max_collect_steps", "max_visits_per_sample")
 #: A collection may always look at this many frames before its rate is judged (one session of 16 cars,
 #: stride 4, so that a small fleet's first session is never cut short).
 MIN_VISITS_BOUND = 6000
+#: Where the collections drive (``LoopConfig.car``).
+CARS = ("process", "qemu")
 
 
 @dataclass(frozen=True)
@@ -122,6 +125,10 @@ class LoopConfig:
             up (before its next session) once its rate so far says it needs more
             (:data:`tinydrive.loop.rules.MAX_VISITS_PER_SAMPLE`). ``--resume`` may change it and
             ``max_collect_steps``: they decide when a collection stops, not what it keeps.
+        car: where the collections drive: ``"process"`` (the in-process fleet) or ``"qemu"`` (one car
+            of two emulated boards, :mod:`tinydrive.car.qemu`: the controller and accelerator firmware,
+            the samples received over the link, the student pushed over it before every collection;
+            one car, the expert driving, a rule the device applies).
     """
 
     models: tuple[str, ...] = MODEL_NAMES
@@ -140,6 +147,7 @@ class LoopConfig:
     seed: int = 0
     max_collect_steps: int = 200_000
     max_visits_per_sample: int = MAX_VISITS_PER_SAMPLE
+    car: str = "process"
 
     def __post_init__(self) -> None:
         for name in self.models:
@@ -163,6 +171,17 @@ class LoopConfig:
         check_int(self.rehearsal, "rehearsal", 0, 1_000_000)
         check_int(self.max_collect_steps, "max_collect_steps", 1, 100_000_000)
         check_int(self.max_visits_per_sample, "max_visits_per_sample", 1, 1_000_000)
+        if self.car not in CARS:
+            raise ConfigError(f"car = {self.car!r}: expected one of {', '.join(CARS)}")
+        if self.car == "qemu":
+            if self.cars != 1:
+                raise ConfigError(f"cars = {self.cars}: the emulated car (car = 'qemu') is one car; use --cars 1")
+            if self.driver != "expert":
+                raise ConfigError(f"driver = {self.driver!r}: the emulated car collects with the expert driving "
+                                  "(the paper's set-up)")
+            if self.rule not in DEVICE_RULES:
+                raise ConfigError(f"rule = {self.rule!r}: the emulated car's controller applies "
+                                  f"{', '.join(DEVICE_RULES)} (the random rule needs the PC's generator)")
 
     @property
     def driver_policy(self) -> Driver:
@@ -232,6 +251,7 @@ class ImitationLoop:
         self.progress = progress
         self.on_stage = on_stage or (lambda text: log.info("%s", text))
         self.resume = resume
+        self._car = None  # the emulated car (car = "qemu"), booted at the first collection
 
     # -- the manifest ------------------------------------------------------
 
@@ -406,12 +426,15 @@ class ImitationLoop:
             RunError: the store holds samples of this point but no position (an older run).
         """
         cfg, sch = self.config, self.schedule
-        deployed = int8_predictor(pick_seed(deployed_dir)[1])  # the first seed's; bit for bit the engine's logits
+        model = pick_seed(deployed_dir)[1]  # the first seed's
+        deployed = int8_predictor(model)  # bit for bit the engine's logits
         rule = keep_rule(cfg.rule)
         world_config = replace(sch.environment_of(point).world(), student_exposure_ms=sch.initial_exposure_ms)
         number = 1 + sum(p.kind == "collect" for p in sch.points[:index])
         policy = cfg.driver_policy
         record["driver"], record["beta"] = policy.name, policy.beta_at(number)
+        if cfg.car == "qemu":
+            self._deploy_to_car(model, number, record)
         mine = store.count([point.name])
         position = store.position(point.name)
         if position is None and mine and store.count() >= target:
@@ -430,6 +453,37 @@ class ImitationLoop:
                            world_config=world_config, number=number, policy=policy, position=position,
                            stored=stored, earlier=earlier, wanted=wanted,
                            bound=max(cfg.max_visits_per_sample * wanted, MIN_VISITS_BOUND))
+
+    def _deploy_to_car(self, model, version: int, record: dict[str, Any]) -> None:
+        """Boot the emulated car with ``model`` (the first time) or push ``model`` over the link into the
+        accelerator's inactive slot as ``version``; record the transfer and the accelerator's STATUS.
+
+        Raises:
+            CollectionError: the accelerator refused the model or the car did not boot (the reason recorded
+                in the point's record as ``car.refused``: the phase is not pushed, nothing is collected).
+        """
+        from tinydrive.car.firmware import ControllerSettings
+        from tinydrive.car.qemu import QemuCar
+
+        cfg = self.config
+        try:
+            if self._car is None:
+                settings = ControllerSettings(driver="expert", rule=cfg.rule, stride=cfg.stride)
+                self._car = QemuCar(model, settings, version=version).__enter__()
+                transfer = self._car.transfers[-1]
+            else:
+                transfer = self._car.push(model, version)
+            status = self._car.status()
+        except TinydriveError as exc:
+            record["car"] = {"pushed": False, "version": version, "refused": str(exc)}
+            raise CollectionError(f"the emulated car: the student of this phase was not deployed: {exc}") from None
+        record["car"] = {"pushed": True, "version": version, "transfer": transfer.to_json(),
+                         "status": {"active_slot": status.active_slot, "active_version": status.active_version,
+                                    "other_version": status.other_version}}
+        if status.active_version != version:
+            record["car"]["pushed"] = False
+            raise CollectionError(f"the emulated car runs version {status.active_version} after the update to "
+                                  f"{version}")
 
     def _publish(self, collection: _Collection, record: dict[str, Any]) -> None:
         """Copy where the collection stands into its point's record (the manifest is saved by the caller)."""
@@ -452,15 +506,23 @@ class ImitationLoop:
         session = position.session
         seed = int(cfg.seed * 1_000_003 + collection.index * 10_007 + session)
         world = VectorWorld(cfg.cars, collection.world_config, seed=seed)
-        drive = drive_for(collection.policy, world, collection.deployed, collection.number,
-                          safety_px=cfg.safety_px, seed=seed)
+        if cfg.car == "qemu":
+            from tinydrive.car.qemu import QemuDrive
+
+            drive = QemuDrive(self._car, world)
+        else:
+            drive = drive_for(collection.policy, world, collection.deployed, collection.number,
+                              safety_px=cfg.safety_px, seed=seed)
         step = drive.reset()
         looked = position.frame  # a resumed session: the frames up to here are counted and stored
         for t in range(SESSION_STEPS):
             if collection.stored >= collection.target:
                 break
             if t % cfg.stride == 0 and t > looked:
-                self._look(collection, step, session, seed, t)
+                if cfg.car == "qemu":
+                    self._look_car(collection, drive, step, seed, t)
+                else:
+                    self._look(collection, step, session, seed, t)
             step = drive.step()
         if collection.stored < collection.target:  # the session ran to its end: the next one starts afresh
             position.session, position.frame = session + 1, -1
@@ -493,6 +555,32 @@ class ImitationLoop:
                             step=np.full(cfg.cars, t), exposure_ms=frame.student_exposure_ms,
                             expert_exposure_ms=frame.expert_exposure_ms, light_dn_per_ms=frame.light_dn_per_ms)
         collection.stored += collection.store.add(collection.point.name, seed, batch.select(chosen), position)
+        collection.update(collection.point.name, collection.stored, collection.target)
+
+    def _look_car(self, collection: _Collection, drive, step: DriveStep, seed: int, t: int) -> None:
+        """Frame ``t`` of the emulated car's session: count it, and store the SAMPLEs its controller sent for
+        it (kept on the device by the rule; the world adds what only it knows), up to the target."""
+        position, frame = collection.position, step.frame
+        received = [r for r in drive.samples if r.step == t]
+        drive.samples = [r for r in drive.samples if r.step > t]
+        position.off_track += int(frame.off_track.sum())
+        position.visited += int((~frame.off_track).sum())
+        position.frame = t
+        kept = [r for r in received if not r.off_track][:max(0, collection.target - collection.stored)]
+        if not kept:
+            return
+        rows = [r.sample for r in kept]
+        batch = SampleBatch(lines=np.frombuffer(b"".join(s.pixels for s in rows), dtype=np.uint8).reshape(len(rows), -1),
+                            expert_state=np.array([s.expert_state for s in rows]),
+                            student_state=np.array([s.student_state for s in rows]),
+                            truth=np.array([r.truth for r in kept]),
+                            confidence=np.array([s.confidence for s in rows], dtype=np.float64),
+                            driver=np.array(["student" if s.driver else "expert" for s in rows]),
+                            car=np.array([s.car for s in rows]), step=np.full(len(rows), t),
+                            exposure_ms=np.array([s.exposure_ms for s in rows], dtype=np.float32),
+                            expert_exposure_ms=np.array([s.expert_exposure_ms for s in rows], dtype=np.float32),
+                            light_dn_per_ms=np.array([r.light_dn_per_ms for r in kept], dtype=np.float32))
+        collection.stored += collection.store.add(collection.point.name, seed, batch, position)
         collection.update(collection.point.name, collection.stored, collection.target)
 
     def _check_bounds(self, collection: _Collection) -> None:
@@ -542,7 +630,12 @@ class ImitationLoop:
                                                                   for p in manifest["points"])
             with SampleStore(self.out / SAMPLES, create=not made) as store:
                 self._check_store(manifest, store)
-                return self._run(manifest, store)
+                try:
+                    return self._run(manifest, store)
+                finally:
+                    if self._car is not None:
+                        self._car.__exit__()
+                        self._car = None
 
     def _check_store(self, manifest: dict[str, Any], store: SampleStore) -> None:
         """Check the run's sample store, and record in the manifest that it was made.

@@ -304,6 +304,9 @@ static float td_student_camera_gain = 1.0f;
 static td_link_line td_student_line; /* the student camera's line of the frame (sent before the expert's) */
 static int td_have_student_line;
 static uint32_t td_frames_lost, td_predictions_late, td_samples_sent;
+static td_link_prediction td_prediction;
+static int td_have_prediction;
+static uint32_t td_next_frame; /* predictions of frames before this one are late */
 
 static void td_error(uint8_t code, const char *text)
 {
@@ -324,6 +327,8 @@ static void td_session_start(void)
     td_limited = 0;
     td_white_count[0] = td_white_count[1] = 0;
     td_have_student_line = 0;
+    td_have_prediction = 0;
+    td_next_frame = 0; /* the camera's frame counter may have started again */
     td_phase = TD_SETTLING;
 }
 
@@ -357,9 +362,6 @@ static double td_centre(const int8_t out[TD_STATES], int *known)
 /* wait for the accelerator's PREDICTION of frame_id: 1 with it, 0 when the watchdog fires first; every
    other frame arriving meanwhile is handled (relayed replies, lines of the next frame wait in their ring) */
 static void td_handle_accelerator(const td_link_message *m);
-static td_link_prediction td_prediction;
-static int td_have_prediction;
-static uint32_t td_next_frame; /* predictions of frames before this one are late */
 
 static int td_wait_prediction(uint32_t frame_id)
 {
