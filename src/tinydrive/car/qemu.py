@@ -23,6 +23,7 @@ SAMPLEs the controller sends.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import tempfile
 import time
@@ -139,7 +140,7 @@ class QemuCar:
         """
         try:
             result = send_model(self.endpoints["pc"], model_image(model), version=version,
-                                config=UpdateConfig(timeout_s=5.0))
+                                config=UpdateConfig(timeout_s=1.0, begin_timeout_s=5.0, retries=20))
         except LinkError as exc:
             raise CarError(f"accelerator: the model update (version {version}) failed: {exc}") from None
         self.transfers.append(result)
@@ -206,8 +207,20 @@ class QemuDrive:
     # -- the link ---------------------------------------------------------------------------------------------
 
     def _line(self, endpoint: str, camera: int, exposure_ms: float, pixels: np.ndarray) -> None:
-        self.car.endpoints[endpoint].send(Line(frame_id=self.frame_id, camera=camera, exposure_ms=float(exposure_ms),
-                                               pixels=np.ascontiguousarray(pixels, dtype=np.uint8).tobytes()))
+        line = Line(frame_id=self.frame_id, camera=camera, exposure_ms=float(exposure_ms),
+                    pixels=np.ascontiguousarray(pixels, dtype=np.uint8).tobytes())
+        with self._link(endpoint):
+            self.car.endpoints[endpoint].send(line)
+
+    @contextlib.contextmanager
+    def _link(self, endpoint: str):
+        """A failed read or write on ``endpoint``'s socket as a :class:`CarError` naming its processor."""
+        try:
+            yield
+        except LinkError as exc:
+            self.car.check_alive()
+            processor = "accelerator" if endpoint == "camera" else "controller"
+            raise CarError(f"{processor}: {exc}") from None
 
     def _command(self) -> Command:
         """The controller's COMMAND for the current frame id, and every SAMPLE it sent before it."""
@@ -215,8 +228,9 @@ class QemuDrive:
         endpoint = self.car.endpoints["world"]
         deadline = time.monotonic() + self.car.timeout_s
         while True:
-            frames = endpoint.receive(0.2, until=lambda f: isinstance(f.message, Command)
-                                      and f.message.frame_id == wanted)
+            with self._link("world"):
+                frames = endpoint.receive(0.2, until=lambda f: isinstance(f.message, Command)
+                                          and f.message.frame_id == wanted)
             for frame in frames:
                 if isinstance(frame.message, Command) and frame.message.frame_id == wanted:
                     self.counts.commands += 1
@@ -229,7 +243,9 @@ class QemuDrive:
                                "firmware hung)")
 
     def _drain_pc(self) -> None:
-        for frame in self.car.endpoints["pc"].receive(0.0):
+        with self._link("pc"):
+            frames = self.car.endpoints["pc"].receive(0.0)
+        for frame in frames:
             message = frame.message
             if isinstance(message, Sample):
                 self._received(message)

@@ -1,0 +1,140 @@
+"""The two-processor car as firmware on two emulated boards, driving the simulated track in lockstep."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from tinydrive.car.drive import ExpertDrive, FleetDrive
+from tinydrive.car.drivers import StudentDriver
+from tinydrive.car.firmware import ControllerSettings
+from tinydrive.car.testdrive import drive_laps
+from tinydrive.data.lut import apply_published_lut
+from tinydrive.deploy.host import int8_predictor
+from tinydrive.errors import CarError
+from tinydrive.nets.models import build
+from tinydrive.quant.quantize import quantize
+from tinydrive.sim.world import VectorWorld, WorldConfig
+
+IN_CI = os.environ.get("CI", "").lower() == "true"
+pytestmark = pytest.mark.skipif((shutil.which("arm-none-eabi-gcc") is None or shutil.which("qemu-system-arm") is None)
+                                and not IN_CI, reason="needs gcc-arm-none-eabi and qemu-system-arm (required in CI)")
+LINES = np.random.default_rng(0).integers(0, 256, (64, 143)).astype(np.uint8)
+STEPS = 150
+
+
+@pytest.fixture(scope="module")
+def model():
+    return quantize(build("vnn1", seed=1), LINES)
+
+
+def _in_process(model, driver: str, seed: int, steps: int):
+    from tinydrive.car.qemu import record_steps
+
+    world = VectorWorld(1, WorldConfig(), seed=seed)
+    log = record_steps(world)
+    if driver == "student":
+        drive = FleetDrive(world, int8_predictor(model), StudentDriver(), safety_px=None, seed=seed)
+    else:
+        drive = ExpertDrive(world)
+    record = drive_laps(drive, 1, steps)
+    record.pop("seconds")
+    return record, log
+
+
+@pytest.mark.parametrize("driver", ["student"])  # the expert drives the loop's test below
+def test_the_emulated_car_drives_command_for_command_as_the_in_process_car(model, driver, tmp_path):
+    from tinydrive.car.qemu import QemuCar, QemuDrive, command_log
+
+    with QemuCar(model, ControllerSettings(driver=driver), folder=tmp_path) as car:
+        drive = QemuDrive(car, VectorWorld(1, WorldConfig(), seed=3))
+        record = drive_laps(drive, 1, STEPS)
+        status = car.status()
+    record.pop("seconds")
+    expected, log = _in_process(model, driver, 3, STEPS)
+    # every step: the state the car acted on, where it aimed (None: straight on), the next exposure
+    assert command_log(drive.commands[:len(log)]) == log and len(log) == STEPS
+    assert record == expected
+    assert status.active_version == 1 and status.lines == (STEPS + 1 if driver == "student" else STEPS // 4 + 1)
+    # a SAMPLE's line is the student's input: the published table over the frame's Cam-VNN line
+    assert drive.samples and all(0 <= s.step <= STEPS for s in drive.samples)
+    assert all(s.sample.student_state != s.sample.expert_state for s in drive.samples)
+
+
+def test_samples_from_a_cable_that_damages_bytes_are_never_corrupted_and_the_drive_goes_on(model, tmp_path):
+    from tinydrive.car.qemu import QemuCar, QemuDrive
+
+    settings = ControllerSettings(driver="student", watchdog_ms=200)
+    with QemuCar(model, settings, folder=tmp_path, link_faults=1e-3, fault_seed=1) as car:
+        drive = QemuDrive(car, VectorWorld(1, WorldConfig(), seed=4))
+        shown = {}
+        original = drive._analyse
+
+        def remember(frame):
+            shown[car.frame_id + 1] = apply_published_lut(frame.student[0]).tobytes()
+            return original(frame)
+
+        drive._analyse = remember
+        record = drive_laps(drive, 1, STEPS)
+        faults = car.relay.counts.to_json()["faults"]
+    assert sum(sum(k.values()) for k in faults.values()) > 0 and record["steps"] == STEPS
+    assert drive.samples and all(s.sample.pixels == shown[s.sample.frame_id] for s in drive.samples)
+    # and the student's state in each is what the model says of that line: no damaged PREDICTION was taken
+    lines = np.frombuffer(b"".join(s.sample.pixels for s in drive.samples), np.uint8).reshape(-1, 143)
+    assert [s.sample.student_state for s in drive.samples] == list(int8_predictor(model)(lines).argmax(axis=1))
+
+
+@pytest.mark.parametrize("processor", ["controller", "accelerator"])
+def test_a_processor_that_stops_ends_the_drive_with_one_line_naming_it_and_keeps_the_samples(model, processor,
+                                                                                            tmp_path):
+    from tinydrive.car.qemu import QemuCar, QemuDrive
+
+    with QemuCar(model, ControllerSettings(driver="student"), folder=tmp_path, timeout_s=5.0) as car:
+        drive = QemuDrive(car, VectorWorld(1, WorldConfig(), seed=3))
+        step = drive.reset()
+        for _ in range(8):
+            step = drive.step()
+        kept = list(drive.samples)
+        board = getattr(car, processor)
+        board.process.kill()
+        board.process.wait(10)
+        with pytest.raises(CarError, match=rf"^{processor}: ") as caught:
+            for _ in range(50):
+                step = drive.step()
+    assert "\n" not in str(caught.value) and drive.samples[:len(kept)] == kept and step.frame is not None
+
+
+def test_loop_with_the_emulated_car_equals_the_in_process_loop_in_samples_and_students(tmp_path):
+    from safetensors.numpy import load_file
+
+    from tinydrive.loop.imitation import ImitationLoop, LoopConfig, read_manifest
+    from tinydrive.loop.schedule import LoopSchedule, Point
+    from tinydrive.loop.store import SampleStore
+
+    schedule = replace(LoopSchedule(), initial_per_class=20,
+                       points=(Point("initial", "initial"), Point("+25%", "collect", 0.25),
+                               Point("+50%", "collect", 0.5)))
+    runs = {}
+    for car in ("process", "qemu"):
+        config = LoopConfig(models=("vnn1",), deployed="vnn1", seeds=(0,), epochs=2, cars=1, test_per_class=10,
+                            car=car)
+        out = tmp_path / car
+        ImitationLoop(out, config, schedule, progress=False,
+                      sets_from=tmp_path / "process" if car == "qemu" else None).run()
+        with SampleStore(out / "samples.sqlite") as store:
+            runs[car] = (store.read(), read_manifest(out))
+    (samples, _), (car_samples, manifest) = runs["process"], runs["qemu"]
+    assert len(samples.lines) == 70
+    for name in vars(samples):
+        assert np.array_equal(getattr(samples, name), getattr(car_samples, name)), name
+    for point in manifest["points"][1:]:  # pushed over the link before the collection, into the other slot
+        assert point["car"]["pushed"] and point["car"]["status"]["active_version"] == point["car"]["version"]
+    assert [p["car"]["status"]["active_slot"] for p in manifest["points"][1:]] == [0, 1]
+    for folder in sorted((tmp_path / "process" / "points").rglob("*.safetensors")):
+        twin = tmp_path / "qemu" / folder.relative_to(tmp_path / "process")
+        mine, theirs = load_file(folder), load_file(twin)
+        assert mine.keys() == theirs.keys() and all(np.array_equal(mine[k], theirs[k]) for k in mine), folder
