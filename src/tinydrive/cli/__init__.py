@@ -20,7 +20,7 @@ import sys
 
 import typer
 
-from tinydrive.cli import data, expert, jobs, link, loop, models, sim, targets, train
+from tinydrive.cli import car, data, expert, jobs, link, loop, models, sim, targets, train
 from tinydrive.cli.options import Messages, err
 from tinydrive.errors import TinydriveError, printable
 
@@ -30,7 +30,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
-for group in (data, sim, expert, loop, targets, link):
+for group in (data, sim, expert, loop, targets, link, car):
     app.add_typer(group.app, name=group.NAME)
 for group in (models, train, jobs):
     for name, command in group.COMMANDS.items():

@@ -569,17 +569,9 @@ class ImitationLoop:
         kept = [r for r in received if not r.off_track][:max(0, collection.target - collection.stored)]
         if not kept:
             return
-        rows = [r.sample for r in kept]
-        batch = SampleBatch(lines=np.frombuffer(b"".join(s.pixels for s in rows), dtype=np.uint8).reshape(len(rows), -1),
-                            expert_state=np.array([s.expert_state for s in rows]),
-                            student_state=np.array([s.student_state for s in rows]),
-                            truth=np.array([r.truth for r in kept]),
-                            confidence=np.array([s.confidence for s in rows], dtype=np.float64),
-                            driver=np.array(["student" if s.driver else "expert" for s in rows]),
-                            car=np.array([s.car for s in rows]), step=np.full(len(rows), t),
-                            exposure_ms=np.array([s.exposure_ms for s in rows], dtype=np.float32),
-                            expert_exposure_ms=np.array([s.expert_exposure_ms for s in rows], dtype=np.float32),
-                            light_dn_per_ms=np.array([r.light_dn_per_ms for r in kept], dtype=np.float32))
+        from tinydrive.loop.cardrive import samples_batch
+
+        batch = samples_batch(kept)
         collection.stored += collection.store.add(collection.point.name, seed, batch, position)
         collection.update(collection.point.name, collection.stored, collection.target)
 

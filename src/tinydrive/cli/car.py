@@ -1,0 +1,95 @@
+"""``tinydrive car``: the paper's two-processor car as firmware on emulated boards: build it, drive it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from tinydrive.cli.options import json_option, model_seed_option, out, print_json, quiet_option
+
+NAME = "car"
+app = typer.Typer(help="The two-processor car (docs/car.md): the controller (the expert, the exposure, the "
+                  "steering, the keep rule) and the accelerator (the int8 student) as Cortex-M4 firmware on "
+                  "QEMU's mps2-an386, wired by their UARTs. `car build Q --out DIR`, `car drive RUN`.")
+
+
+@app.command("build")
+def car_build(
+    quantized: Path = typer.Argument(..., metavar="Q", help="A quantized run (directory) or one .int8.safetensors, "
+                                     "or a loop run (its last point's deployed student)."),
+    out_dir: Path = typer.Option(..., "--out", "-o", help="Where controller.elf, accelerator.elf and car.json go."),
+    driver: str = typer.Option("expert", "--driver", help="Who drives: expert (the CVA; the loop's collection, "
+                               "the paper) or student (the accelerator's states; a test drive)."),
+    rule: str = typer.Option("disagreement", "--rule", help="The keep rule on the controller: disagreement, "
+                             "every or low-confidence."),
+    stride: int = typer.Option(4, "--stride", help="A sample is considered at every n-th frame."),
+    seed: Optional[int] = model_seed_option(),
+    as_json: bool = json_option(),
+) -> None:
+    """Build the car's two firmware images for the emulated boards (QEMU mps2-an386)."""
+    from tinydrive.car.firmware import ControllerSettings, build_controller
+    from tinydrive.link.image import model_image
+    from tinydrive.quant.store import pick_seed
+    from tinydrive.storage import claim_folder, write_json
+    from tinydrive.targets.accelerator import build_accelerator
+
+    source = quantized
+    if (quantized / "loop.json").is_file():
+        from tinydrive.loop.cardrive import CarDriveConfig, student_and_world
+
+        model = student_and_world(quantized, CarDriveConfig())[0]
+    else:
+        model = pick_seed(source, seed)[1]
+    settings = ControllerSettings(driver=driver, rule=rule, stride=stride)
+    with claim_folder(out_dir):
+        controller = build_controller(settings, out_dir / "controller")
+        accelerator = build_accelerator(model.model, out_dir / "accelerator", car=True)
+        image = out_dir / "model.img"
+        image.write_bytes(model_image(model))
+        result = {"controller": str(controller.elf), "accelerator": str(accelerator.elf), "network": model.model,
+                  "model_image": str(image), "driver": driver, "rule": rule, "stride": stride,
+                  "board": "mps2-an386"}
+        write_json(out_dir / "car.json", result)
+    if as_json:
+        print_json(result)
+    else:
+        out(f"{controller.elf}\n{accelerator.elf}\n{image} ({model.model}: send it with `tinydrive link send-model`)")
+
+
+@app.command("drive")
+def car_drive_command(
+    source: Path = typer.Argument(..., metavar="RUN", help="A loop run (a finished point's deployed student) or a "
+                                  "quantized run."),
+    environment: str = typer.Option("deployment", "--environment", help="deployment, initial, or a collection "
+                                    "point's name (its environment)."),
+    point: Optional[str] = typer.Option(None, "--point", help="Which finished point's student (default: the last)."),
+    seconds: float = typer.Option(10.0, "--seconds", help="Simulated seconds of driving."),
+    seed: int = typer.Option(0, "--seed", help="The session (as `loop wheel --cars 1 --seed`)."),
+    link_faults: float = typer.Option(0.0, "--link-faults", help="Chance that a byte on the cable between "
+                                      "accelerator and controller is damaged (dropped, doubled or a bit flipped)."),
+    fault_seed: int = typer.Option(0, "--fault-seed", help="Seed of the cable's faults."),
+    check: bool = typer.Option(False, "--check", help="Drive the same session with the in-process car too and "
+                               "say whether they are equal, state for state and command for command."),
+    out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Write drive.json and samples.sqlite here."),
+    quiet: bool = quiet_option(),
+    as_json: bool = json_option(),
+) -> None:
+    """Drive the emulated car: the world steps it in lockstep, the student at the wheel."""
+    from tinydrive.loop.cardrive import CarDriveConfig, car_drive
+    from tinydrive.progress import task_progress
+
+    config = CarDriveConfig(seconds=seconds, seed=seed, environment=environment, point=point,
+                            link_faults=link_faults, fault_seed=fault_seed, check=check)
+    with task_progress(not quiet, "car drive") as progress:
+        result = car_drive(source, config, out_dir, progress)
+    if as_json:
+        print_json(result)
+        return
+    text = (f"{result['model']}: {result['steps']} steps, {result['laps']} laps, {result['excursions']} "
+            f"excursions, states right {100 * result['states_right']:.1f} %, {result['samples']} samples; "
+            f"{result['wall_s']:.1f} s ({result['steps_per_s']:.1f} steps/s)")
+    if "equal_to_in_process" in result:
+        text += f"; equal to the in-process car: {'yes' if result['equal_to_in_process'] else 'NO'}"
+    out(text)
