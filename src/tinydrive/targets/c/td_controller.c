@@ -24,7 +24,19 @@
 #include "td_car_config.h"
 #include "tinydrive_cva_config.h"
 #include "td_link.h"
+#ifndef TD_CAR_TIMING
 #include "td_uart.h"
+#else
+/* the timing build (tinydrive/car/timing.py): the controller's work per line counted in unicorn by the
+   firmware harness of tinydrive.targets (harness.c calls tinydrive_car_line per line); no UART, no SysTick:
+   what it would send is counted, the accelerator's PREDICTION is decoded from a frame made beforehand */
+#define TD_MPS2_UART0 0u
+#define TD_MPS2_UART1 1u
+#define TD_MPS2_UART2 2u
+static uint32_t td_sent_bytes;
+static void td_uart_put(uint32_t base, uint8_t byte) { (void)base; (void)byte; ++td_sent_bytes; }
+static void td_record_command(const td_link_message *m);
+#endif
 
 /* the two streams of the expert's code (tinydrive_cva.c): the expert, and the centre finder */
 static float td_expert_gain[W], td_follower_gain[W];
@@ -56,6 +68,7 @@ void td_fault(void);
 /* the mps2-an386's core clock, 25 MHz (QEMU hw/arm/mps2.c, SYSCLK_FRQ): one tick a millisecond */
 #define TD_CORE_HZ 25000000u
 
+#ifndef TD_CAR_TIMING
 /* ---- receive rings, one per UART, filled by the receive interrupts ------------------------------------ */
 typedef struct {
     volatile uint8_t data[TD_RX_RING];
@@ -110,6 +123,11 @@ static void td_wait(void)
         __asm__ volatile("wfi" ::: "memory");
     __asm__ volatile("cpsie i" ::: "memory");
 }
+#else
+static volatile uint32_t td_ms;
+static int td_pop(int n, uint8_t *byte) { (void)n; (void)byte; return 0; }
+static void td_wait(void) { ++td_ms; } /* nothing more will come: the watchdog's time passes */
+#endif
 
 /* ---- sending ----------------------------------------------------------------------------------------- */
 static td_link_decoder td_decoders[3];
@@ -128,28 +146,28 @@ static void td_send(uint32_t base, td_link_encoder *encoder, const td_link_messa
 }
 
 /* ---- arithmetic ------------------------------------------------------------------------------------------ */
-/* arctan on [-inf, inf] to about 1e-9 rad: atan(x) = 2 atan(x / (1 + sqrt(1 + x^2))) twice, then the series
-   (no C library here; the angle goes to a real servo only, the simulated world steers by the aim) */
-static double td_sqrt(double x)
+/* arctan in single precision, to about 1e-7 rad: atan(x) = 2 atan(x / (1 + sqrt(1 + x^2))) twice, then the
+   series (no C library here; the angle goes to a real servo only, the simulated world steers by the aim).
+   The square root is the FPU's VSQRT.F32 (ARMv7-M Architecture Reference Manual, A7.7.254). */
+static float td_sqrtf(float x)
 {
-    double r = x > 1.0 ? x : 1.0;
-    int i;
-    if (x <= 0.0) return 0.0;
-    for (i = 0; i < 60; ++i) r = 0.5 * (r + x / r);
+    float r;
+    __asm__("vsqrt.f32 %0, %1" : "=t"(r) : "t"(x));
     return r;
 }
-static double td_atan(double x)
+static float td_atanf(float x)
 {
-    double t = x, sum = 0.0, power, x2;
-    int k, halvings;
-    for (halvings = 0; halvings < 3; ++halvings) t = t / (1.0 + td_sqrt(1.0 + t * t));
+    float t = x, sum = 0.0f, power, x2;
+    int k;
+    t = t / (1.0f + td_sqrtf(1.0f + t * t));
+    t = t / (1.0f + td_sqrtf(1.0f + t * t));
     x2 = t * t;
     power = t;
-    for (k = 0; k < 12; ++k) {
-        sum += (k % 2 ? -power : power) / (double)(2 * k + 1);
+    for (k = 0; k < 8; ++k) {
+        sum += (k % 2 ? -power : power) / (float)(2 * k + 1);
         power *= x2;
     }
-    return sum * 8.0;
+    return sum * 4.0f;
 }
 
 /* the value at index idx of the sorted samples that hist counts */
@@ -402,25 +420,28 @@ static void td_handle_accelerator(const td_link_message *m)
 static void td_command(uint32_t frame_id, double aim, int aim_known, int state, float exposure)
 {
     td_link_message m;
-    double steering = 0.0;
-    if (aim_known) {
-        const double lateral = -(aim - TD_CAM_CENTRE_PX) * TD_PIXEL_M;
-        const double curvature = 2.0 * lateral / (TD_LOOKAHEAD_M * TD_LOOKAHEAD_M + lateral * lateral);
-        steering = td_atan(TD_WHEELBASE_M * curvature) * (180.0 / 3.14159265358979323846);
-        if (steering > TD_MAX_STEER_DEG) steering = TD_MAX_STEER_DEG;
-        if (steering < -TD_MAX_STEER_DEG) steering = -TD_MAX_STEER_DEG;
+    float steering = 0.0f;
+    if (aim_known) { /* pure pursuit (tinydrive.sim.vehicle.steer_towards), in degrees, within the servo's range */
+        const float lateral = (float)(-(aim - TD_CAM_CENTRE_PX) * TD_PIXEL_M);
+        const float curvature = 2.0f * lateral / ((float)(TD_LOOKAHEAD_M * TD_LOOKAHEAD_M) + lateral * lateral);
+        steering = td_atanf((float)TD_WHEELBASE_M * curvature) * (180.0f / 3.14159265f);
+        if (steering > (float)TD_MAX_STEER_DEG) steering = (float)TD_MAX_STEER_DEG;
+        if (steering < -(float)TD_MAX_STEER_DEG) steering = -(float)TD_MAX_STEER_DEG;
     }
     if (state == S_START) td_limited = 1;
     if (state == S_END) td_limited = 0;
     m.type = TD_LINK_COMMAND;
     m.u.command.frame_id = frame_id;
-    m.u.command.steering_deg = (float)steering;
+    m.u.command.steering_deg = steering;
     m.u.command.speed_m_s = td_limited ? TD_LIMITED_SPEED_M_S : TD_SPEED_M_S;
     m.u.command.exposure_ms = exposure;
     m.u.command.aim_px = aim_known ? (float)aim : 0.0f;
     m.u.command.state = (uint8_t)state;
     m.u.command.aim_known = (uint8_t)(aim_known ? 1 : 0);
     td_send(TD_WORLD_UART, &td_world_encoder, &m);
+#ifdef TD_CAR_TIMING
+    td_record_command(&m);
+#endif
 }
 
 /* the loop's keep rules that need only what the device has (tinydrive.loop.rules) */
@@ -547,6 +568,63 @@ static void td_handle_world(const td_link_message *m)
     td_drive(line);
 }
 
+#ifdef TD_CAR_TIMING
+/* one frame as the car's controller gets it (the harness's entry, once per line): the accelerator's
+   PREDICTION, the student camera's line and the expert camera's, each decoded from its frame, then the
+   expert, the exposure, the driver, the keep rule, the SAMPLE and the COMMAND. The frames are made first
+   (stage "world", not the controller's work); out[0] is the state the COMMAND carries. */
+static td_link_message td_last_command;
+static void td_record_command(const td_link_message *m) { td_last_command = *m; }
+
+int tinydrive_car_line(const uint8_t *line, int8_t *out)
+{
+    static uint32_t frame;
+    static int started;
+    static uint8_t frames[3][TD_LINK_MAX_FRAME];
+    size_t sizes[3], i;
+    int k, f;
+    td_link_message m;
+    TD_MARK("world");
+    if (!started) {
+        for (k = 0; k < 3; ++k) td_link_decoder_init(&td_decoders[k]);
+        td_link_encoder_init(&td_world_encoder);
+        td_link_encoder_init(&td_pc_encoder);
+        td_session_start();
+        for (k = 0; k < W; ++k) td_expert_gain[k] = td_follower_gain[k] = 1.0f;
+        td_expert_reset();
+        td_drive_frame = 0;
+        td_phase = TD_DRIVING;
+        started = 1;
+    }
+    ++frame;
+    m.type = TD_LINK_PREDICTION;
+    m.u.prediction.frame_id = frame;
+    m.u.prediction.model_version = 1;
+    for (k = 0; k < TD_STATES; ++k) m.u.prediction.logits[k] = (int8_t)(line[(frame + (uint32_t)k) % TD_LINE] - 128);
+    m.u.prediction.state = (uint8_t)td_argmax(m.u.prediction.logits, &k);
+    sizes[0] = td_link_encode(&m, (uint16_t)frame, frames[0], sizeof frames[0]);
+    m.type = TD_LINK_LINE;
+    m.u.line.frame_id = frame;
+    m.u.line.camera = TD_LINK_CAMERA_STUDENT;
+    m.u.line.exposure_ms = 1.0f;
+    for (i = 0; i < TD_LINE; ++i) m.u.line.pixels[i] = line[i];
+    sizes[1] = td_link_encode(&m, (uint16_t)(2u * frame - 1u), frames[1], sizeof frames[1]);
+    m.u.line.camera = TD_LINK_CAMERA_EXPERT;
+    m.u.line.exposure_ms = td_exposure_ms;
+    sizes[2] = td_link_encode(&m, (uint16_t)(2u * frame), frames[2], sizeof frames[2]);
+    TD_MARK("controller");
+    for (f = 0; f < 3; ++f) {
+        for (i = 0; i < sizes[f]; ++i) {
+            if (td_link_decoder_feed(&td_decoders[f == 0 ? 1 : 0], frames[f][i], &m) != TD_LINK_MESSAGE) continue;
+            if (f == 0) td_handle_accelerator(&m);
+            else td_handle_world(&m);
+        }
+    }
+    for (k = 0; k < TD_STATES; ++k) out[k] = 0;
+    out[0] = (int8_t)td_last_command.u.command.state;
+    return out[0];
+}
+#else
 int main(void)
 {
     int n;
@@ -584,6 +662,9 @@ int main(void)
     }
 }
 
+#endif /* TD_CAR_TIMING */
+
+#ifndef TD_CAR_TIMING
 /* ---- ARM semihosting: the exit, the only use of it (a fault ends the run with status 3) ------------------- */
 #define TD_SYS_EXIT_EXTENDED 0x20
 #define TD_ADP_STOPPED_APPLICATION_EXIT 0x20026
@@ -596,3 +677,4 @@ void td_exit(int status)
     __asm__ volatile("bkpt 0xab" : "+r"(r0) : "r"(r1) : "memory");
     for (;;) {}
 }
+#endif
