@@ -20,13 +20,11 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from tinydrive.car.firmware import ControllerSettings
-from tinydrive.car.qemu import QemuCar, QemuDrive, ReceivedSample, command_log, record_steps
+from tinydrive.car.qemu import QemuCar, QemuDrive, command_log, record_steps
 from tinydrive.car.testdrive import drive_laps
 from tinydrive.errors import ConfigError, RunError
-from tinydrive.loop.store import SampleBatch, SampleStore
+from tinydrive.loop.store import SampleStore, samples_batch
 from tinydrive.sim.world import VectorWorld, WorldConfig
 from tinydrive.storage import claim_folder, write_json
 from tinydrive.validate import check_int, check_seed
@@ -69,22 +67,6 @@ class CarDriveConfig:
         if not 0 <= self.link_faults <= 0.1:
             raise ConfigError(f"link_faults = {self.link_faults!r}: expected a rate from 0 to 0.1")
         check_int(self.watchdog_ms, "watchdog_ms", 1, 60_000)
-
-
-def samples_batch(received: list[ReceivedSample]) -> SampleBatch:
-    """The SAMPLEs a controller sent, with what the world added, as a batch of the loop's store."""
-    rows = [r.sample for r in received]
-    return SampleBatch(lines=np.frombuffer(b"".join(s.pixels for s in rows), dtype=np.uint8).reshape(len(rows), -1),
-                       expert_state=np.array([s.expert_state for s in rows], dtype=np.int64),
-                       student_state=np.array([s.student_state for s in rows], dtype=np.int64),
-                       truth=np.array([r.truth for r in received], dtype=np.int64),
-                       confidence=np.array([s.confidence for s in rows], dtype=np.float64),
-                       driver=np.array(["student" if s.driver else "expert" for s in rows]),
-                       car=np.array([s.car for s in rows], dtype=np.int64),
-                       step=np.array([r.step for r in received], dtype=np.int64),
-                       exposure_ms=np.array([s.exposure_ms for s in rows], dtype=np.float32),
-                       expert_exposure_ms=np.array([s.expert_exposure_ms for s in rows], dtype=np.float32),
-                       light_dn_per_ms=np.array([r.light_dn_per_ms for r in received], dtype=np.float32))
 
 
 def student_and_world(source: str | Path, config: CarDriveConfig) -> tuple[Any, WorldConfig, str]:
@@ -204,4 +186,4 @@ def _stepper(drive: QemuDrive, progress, steps: int):
     return lambda label, done, wanted: progress(f"steps ({done} laps)", drive.step_count, steps)
 
 
-__all__ = ["CarDriveConfig", "DRIVE_PHASE", "car_drive", "samples_batch", "student_and_world"]
+__all__ = ["CarDriveConfig", "DRIVE_PHASE", "car_drive", "student_and_world"]

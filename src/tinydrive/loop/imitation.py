@@ -62,7 +62,7 @@ from tinydrive.car.generate import GenerateConfig, generate
 from tinydrive.car.firmware import RULES as DEVICE_RULES
 from tinydrive.loop.rules import MAX_VISITS_PER_SAMPLE, KeepRule, keep_rule, int8_margin
 from tinydrive.loop.schedule import POINT_KINDS, LoopSchedule, Point, schedule_from_json
-from tinydrive.loop.store import CollectPosition, SampleBatch, SampleStore
+from tinydrive.loop.store import CollectPosition, SampleBatch, SampleStore, samples_batch
 from tinydrive.nets.models import MODEL_NAMES, architecture
 from tinydrive.native import run_parallel
 from tinydrive.progress import epoch_progress, task_progress
@@ -569,8 +569,6 @@ class ImitationLoop:
         kept = [r for r in received if not r.off_track][:max(0, collection.target - collection.stored)]
         if not kept:
             return
-        from tinydrive.loop.cardrive import samples_batch
-
         batch = samples_batch(kept)
         collection.stored += collection.store.add(collection.point.name, seed, batch, position)
         collection.update(collection.point.name, collection.stored, collection.target)

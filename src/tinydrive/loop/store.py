@@ -152,6 +152,24 @@ class SampleBatch:
         return SampleBatch(**{name: np.asarray(value)[keep] for name, value in vars(self).items()})
 
 
+def samples_batch(received) -> SampleBatch:
+    """The SAMPLEs a car's controller sent, each with what the world added (a
+    :class:`~tinydrive.car.qemu.ReceivedSample`: the message, its step, truth, light), as a batch."""
+    rows = [r.sample for r in received]
+    return SampleBatch(lines=np.frombuffer(b"".join(s.pixels for s in rows), dtype=np.uint8).reshape(len(rows), -1),
+                       expert_state=np.array([s.expert_state for s in rows], dtype=np.int64),
+                       student_state=np.array([s.student_state for s in rows], dtype=np.int64),
+                       truth=np.array([r.truth for r in received], dtype=np.int64),
+                       confidence=np.array([s.confidence for s in rows], dtype=np.float64),
+                       driver=np.array(["student" if s.driver else "expert" for s in rows]),
+                       car=np.array([s.car for s in rows], dtype=np.int64),
+                       step=np.array([r.step for r in received], dtype=np.int64),
+                       exposure_ms=np.array([s.exposure_ms for s in rows], dtype=np.float32),
+                       expert_exposure_ms=np.array([s.expert_exposure_ms for s in rows], dtype=np.float32),
+                       light_dn_per_ms=np.array([r.light_dn_per_ms for r in received], dtype=np.float32))
+
+
+
 @dataclass
 class Samples:
     """Rows read back from the store (arrays, in insertion order)."""
