@@ -34,8 +34,8 @@ from collections import Counter
 
 import numpy as np
 
-from tinydrive.link import (MAX_ENCODED, REASONS, Ack, Command, Decoder, Error, GetStatus, Heartbeat, Line,
-                            ModelBegin, ModelChunk, ModelEnd, Nack, Prediction, Rollback, Sample, Status)
+from tinydrive.link import (MAX_ENCODED, REASONS, Ack, Command, ControllerStatus, Decoder, Error, GetStatus, Heartbeat,
+                            Line, ModelBegin, ModelChunk, ModelEnd, Nack, Prediction, Rollback, Sample, Status)
 from tinydrive.link.messages import LINE_CAMERAS, MESSAGE_TYPES
 from tinydrive.link.native import VERDICT_NAMES, CDecoder
 
@@ -97,6 +97,7 @@ def message_pool(rng: random.Random, size: int) -> list:
         (1, lambda: Nack(of_type=rng.randrange(256), of_seq=rng.randrange(65536), reason=rng.randrange(256),
                          value=u32())),
         (1, lambda: Status(rng.choice((0, 1, 255)), rng.randrange(256), *(u32() for _ in range(8)))),
+        (1, lambda: ControllerStatus(*(u32() for _ in range(8)), rejected=tuple(u32() for _ in REASONS))),
         (1, lambda: Heartbeat(uptime_ms=u32())),
         (1, lambda: Error(code=rng.randrange(256),
                           text="".join(chr(rng.randrange(0x20, 0x7F)) for _ in range(rng.randrange(65))))),

@@ -16,14 +16,15 @@ import pytest
 
 from tinydrive.errors import LinkError
 from tinydrive.link import (CAMERA_EXPERT, CAMERA_SESSION_START, CAMERA_STUDENT, CAMERA_WHITE, CRC_CHECK,
-                            MAX_ENCODED, Command, Decoder, Encoder, Error, Line, ModelBegin, ModelChunk, Prediction,
-                            Sample, Status, encode, example_frames, examples)
+                            MAX_ENCODED, REASONS, Command, ControllerStatus, Decoder, Encoder, Error, Heartbeat, Line,
+                            ModelBegin, ModelChunk, Prediction, Sample, Status, encode, example_frames, examples)
 from tinydrive.link.codec import HEADER, cobs_encode, crc32
-from tinydrive.link.native import (C_DIR, CDecoder, CEncoder, TYPE_ORDER, c_crc32, c_encode, c_type_index,
-                                   transcript)
+from tinydrive.link.native import (C_DIR, VERDICT_EMPTY, CDecoder, CEncoder, TYPE_ORDER, c_crc32, c_encode,
+                                   c_type_index, transcript)
 from tinydrive.link.messages import MESSAGE_TYPES
 
 STREAM = b"".join(frame for _, frame in example_frames())
+HEARTBEAT = next(m for m in examples() if isinstance(m, Heartbeat))
 IN_CI = os.environ.get("CI", "").lower() == "true"
 HAVE_CROSS = shutil.which("arm-none-eabi-gcc") is not None and shutil.which("arm-none-eabi-size") is not None
 needs_cross = pytest.mark.skipif(not HAVE_CROSS and not IN_CI,
@@ -53,7 +54,7 @@ def test_the_c_decoder_decodes_every_worked_example_fed_byte_by_byte_or_in_rando
             python.feed(STREAM[start:end])
         assert [f.message for f in frames] == list(examples()), chunking
         assert [f.seq for f in frames] == list(range(len(examples())))
-        assert c.stats == python.stats and c.stats.accepted == 14 and c.stats.bytes == len(STREAM)
+        assert c.stats == python.stats and c.stats.accepted == len(MESSAGE_TYPES) and c.stats.bytes == len(STREAM)
         assert c.verdicts == python.verdicts == [m.NAME for m in examples()]
 
 
@@ -62,7 +63,7 @@ def test_the_c_encoder_makes_the_python_frame_for_every_worked_example_and_numbe
         assert c_encode(message, seq) == frame, message.NAME
         assert c_encode(message, 65535 - seq) == encode(message, 65535 - seq)
     python, c = Encoder(), CEncoder()
-    heartbeat = examples()[12]
+    heartbeat = HEARTBEAT
     for _ in range(65537):  # 0, 1, ..., 65535, then 1 (0 only starts a sender)
         assert c.encode(heartbeat) == python.encode(heartbeat)
     assert c.seq == python.seq == 1
@@ -107,6 +108,14 @@ BAD = [
     ModelChunk(version=1, offset=0, chunk_crc=0, data=bytes(245)),
     Status(active_slot=2, update_state=0, active_version=1, other_version=0, lines=0, predictions=0, frames_ok=0,
            frames_rejected=0, updates=0, uptime_ms=0),
+    ControllerStatus(lines=0, predictions=0, frames_lost=0, predictions_late=0, samples=0, relayed=0, uptime_ms=0,
+                     frames_ok=0, rejected=(0,) * 9),  # a count per reason: ten, not nine
+    ControllerStatus(lines=0, predictions=0, frames_lost=0, predictions_late=0, samples=0, relayed=0, uptime_ms=0,
+                     frames_ok=0, rejected=(0,) * 11),
+    ControllerStatus(lines=0, predictions=0, frames_lost=0, predictions_late=0, samples=0, relayed=0, uptime_ms=0,
+                     frames_ok=0, rejected=(0,) * 9 + (2**32,)),
+    ControllerStatus(lines=2**32, predictions=0, frames_lost=0, predictions_late=0, samples=0, relayed=0,
+                     uptime_ms=0, frames_ok=0, rejected=(0,) * 10),
     Error(code=1, text="tab\there"),
     Error(code=1, text="x" * 65),
     Error(code=1, text="caf\u00e9"),
@@ -154,6 +163,26 @@ def test_a_command_with_a_state_over_6_or_an_aim_known_other_than_0_1_is_refused
         for aim_known in (0, 1):
             command = Command(**base, state=state, aim_known=aim_known)
             assert CDecoder().feed(c_encode(command, 0)) == Decoder().feed(encode(command, 0)) == [command]
+
+
+def test_a_controller_status_counts_each_refusal_reason_at_its_own_place_in_the_decoders_order_on_both_sides():
+    assert len(REASONS) == 10 and ControllerStatus.ARRAYS == {"rejected": len(REASONS)}
+    for i, reason in enumerate(REASONS):
+        rejected = tuple(0xA0B0C0D0 + 1000 * i if j == i else 0 for j in range(len(REASONS)))
+        status = ControllerStatus(lines=1, predictions=2, frames_lost=3, predictions_late=4, samples=5, relayed=6,
+                                  uptime_ms=7, frames_ok=0xFFFFFFFF, rejected=rejected)
+        payload = status.payload()
+        assert len(payload) == 72
+        assert struct.unpack_from("<I", payload, 32 + 4 * i)[0] == 0xA0B0C0D0 + 1000 * i, reason
+        assert struct.unpack("<8I", payload[:32]) == (1, 2, 3, 4, 5, 6, 7, 0xFFFFFFFF)
+        assert c_encode(status, 9) == encode(status, 9)
+        assert CDecoder().feed(encode(status, 0)) == Decoder().feed(c_encode(status, 0)) == [status]
+    for size in (71, 73, 0):  # a payload of another size is refused by both
+        python, c = _decoders()
+        frame = _frame(1, ControllerStatus.TYPE, 1, bytes(range(1, 1 + size)))
+        python.feed(frame)
+        c.feed(frame)
+        assert python.verdicts == c.verdicts == ["payload"], size
 
 
 def test_the_c_crc_is_crc32_iso_hdlc_with_the_catalogue_check_value():
@@ -260,7 +289,7 @@ def _edges() -> bytes:
 def _sequences(rng: random.Random) -> bytes:
     """HEARTBEAT frames whose numbers step by the rules' edges (0, 1, half a cycle either side, a whole cycle
     less one) and cross the wrap from 65535 to 1, with restarts."""
-    payload = examples()[12].payload()
+    payload = HEARTBEAT.payload()
     out = bytearray()
     seq = 0
     for _ in range(3000):
@@ -269,7 +298,7 @@ def _sequences(rng: random.Random) -> bytes:
         else:
             seq = (seq + rng.choice((0, 1, 2, 32766, 32767, 32768, 32769, 32770, 65534, 65535))) % 65536
         seq = 1 if seq == 0 and rng.random() < 0.9 else seq
-        out += _frame(1, examples()[12].TYPE, seq, payload)
+        out += _frame(1, HEARTBEAT.TYPE, seq, payload)
     return bytes(out)
 
 
@@ -398,7 +427,7 @@ def _emulated_decoder(tmp_path):
         frames = struct.unpack("<I", read("td_emu_frames"))[0]
         assert frames < symbols["td_emu_verdicts"][1]
         codes = list(read("td_emu_verdicts", frames))
-        accepted = sum(1 for code in codes if code < 14)
+        accepted = sum(1 for code in codes if code < VERDICT_EMPTY)
         digests = list(struct.unpack(f"<{accepted}I", read("td_emu_digests", 4 * accepted)))
         return codes, digests, decoder_stats(read("td_emu_decoder")), executed[0]
 

@@ -12,8 +12,9 @@ from collections import Counter
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tinydrive.link import (MAX_ENCODED, MAX_PAYLOAD, REASONS, Ack, Command, Decoder, Error, GetStatus, Heartbeat, Line,
-                            ModelBegin, ModelChunk, ModelEnd, Nack, Prediction, Rollback, Sample, Status, encode)
+from tinydrive.link import (MAX_ENCODED, MAX_PAYLOAD, REASONS, Ack, Command, ControllerStatus, Decoder, Error, GetStatus,
+                            Heartbeat, Line, ModelBegin, ModelChunk, ModelEnd, Nack, Prediction, Rollback, Sample,
+                            Status, encode)
 from tinydrive.link.codec import HEADER, cobs_encode, crc32
 from tinydrive.link.messages import LINE_CAMERAS, MESSAGE_TYPES, payload_range
 from tinydrive.link.native import CDecoder
@@ -43,6 +44,8 @@ messages = st.one_of(
     st.builds(Status, active_slot=st.sampled_from((0, 1, 255)), update_state=u8, active_version=u32,
               other_version=u32, lines=u32, predictions=u32, frames_ok=u32, frames_rejected=u32, updates=u32,
               uptime_ms=u32),
+    st.builds(ControllerStatus, lines=u32, predictions=u32, frames_lost=u32, predictions_late=u32, samples=u32,
+              relayed=u32, uptime_ms=u32, frames_ok=u32, rejected=st.tuples(*[u32] * len(REASONS))),
     st.builds(Heartbeat, uptime_ms=u32),
     st.builds(Error, code=u8, text=st.text(st.characters(min_codepoint=0x20, max_codepoint=0x7E), max_size=64)),
 )

@@ -21,11 +21,11 @@ from tinydrive.link.codec import (CRC_CHECK, MAX_ENCODED, MAX_PAYLOAD, MAX_RAW, 
                                   Decoder, Encoder, Frame, LinkStats, crc32, encode)
 from tinydrive.link.examples import example_frames, examples
 from tinydrive.link.messages import (CAMERA_EXPERT, CAMERA_SESSION_START, CAMERA_STUDENT, CAMERA_WHITE,
-                                     MESSAGE_NAMES, MESSAGE_TYPES, NACK_REASONS, Ack, Command, Error, GetStatus,
-                                     Heartbeat, Line, Message, ModelBegin, ModelChunk, ModelEnd, Nack, Prediction,
-                                     Rollback, Sample, Status)
+                                     MESSAGE_NAMES, MESSAGE_TYPES, NACK_REASONS, Ack, Command, ControllerStatus,
+                                     Error, GetStatus, Heartbeat, Line, Message, ModelBegin, ModelChunk, ModelEnd,
+                                     Nack, Prediction, Rollback, Sample, Status)
 
 __all__ = ["CAMERA_EXPERT", "CAMERA_SESSION_START", "CAMERA_STUDENT", "CAMERA_WHITE", "CRC_CHECK", "MAX_ENCODED", "MAX_PAYLOAD", "MAX_RAW", "MESSAGE_NAMES", "MESSAGE_TYPES", "NACK_REASONS",
-           "PROTOCOL_VERSION", "REASONS", "Ack", "Command", "Decoder", "Encoder", "Error", "Frame", "GetStatus",
-           "Heartbeat", "Line", "LinkStats", "Message", "ModelBegin", "ModelChunk", "ModelEnd", "Nack", "Prediction",
+           "PROTOCOL_VERSION", "REASONS", "Ack", "Command", "ControllerStatus", "Decoder", "Encoder", "Error", "Frame",
+           "GetStatus", "Heartbeat", "Line", "LinkStats", "Message", "ModelBegin", "ModelChunk", "ModelEnd", "Nack", "Prediction",
            "Rollback", "Sample", "Status", "crc32", "encode", "example_frames", "examples"]

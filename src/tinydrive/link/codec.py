@@ -31,7 +31,7 @@ import zlib
 from dataclasses import dataclass, field
 
 from tinydrive.errors import LinkError
-from tinydrive.link.messages import MESSAGE_TYPES, Message, PayloadError
+from tinydrive.link.messages import MESSAGE_TYPES, REASONS, Message, PayloadError
 
 PROTOCOL_VERSION = 1
 HEADER = struct.Struct("<BBHH")
@@ -44,9 +44,8 @@ MAX_RAW = HEADER_BYTES + MAX_PAYLOAD + CRC_BYTES
 MAX_ENCODED = MAX_RAW + (MAX_RAW + 253) // 254
 #: The CRC-32 of the ASCII bytes "123456789" (the catalogue's check value of CRC-32/ISO-HDLC).
 CRC_CHECK = 0xCBF43926
-#: Why a frame was refused, in the order the decoder checks; ``empty`` (two delimiters in a row, idle
-#: fill) is counted but is not an error.
-REASONS = ("too_long", "cobs", "short", "crc", "version", "length", "type", "payload", "duplicate", "stale")
+# REASONS (why a frame was refused, in the order the decoder checks) is defined with the messages, since
+# CONTROLLER_STATUS counts by it; it is this module's too.
 SEQ_CYCLE = 65536
 
 

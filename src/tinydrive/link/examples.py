@@ -9,8 +9,8 @@ Both decoders are tested on them (``tests/test_link_protocol.py``,
 from __future__ import annotations
 
 from tinydrive.link.codec import crc32, encode
-from tinydrive.link.messages import (Ack, Command, Error, GetStatus, Heartbeat, Line, Message, ModelBegin,
-                                     ModelChunk, ModelEnd, Nack, Prediction, Rollback, Sample, Status)
+from tinydrive.link.messages import (Ack, Command, ControllerStatus, Error, GetStatus, Heartbeat, Line, Message,
+                                     ModelBegin, ModelChunk, ModelEnd, Nack, Prediction, Rollback, Sample, Status)
 
 _PIXELS = bytes((17 + 3 * i) % 256 for i in range(143))
 _CHUNK = bytes(range(1, 17))
@@ -34,6 +34,8 @@ def examples() -> tuple[Message, ...]:
         Nack(of_type=0x10, of_seq=4, reason=2, value=4),
         Status(active_slot=1, update_state=0, active_version=4, other_version=3, lines=52000, predictions=51987,
                frames_ok=104012, frames_rejected=3, updates=2, uptime_ms=61250),
+        ControllerStatus(lines=12000, predictions=11990, frames_lost=10, predictions_late=2, samples=1500, relayed=120,
+                         uptime_ms=61000, frames_ok=24100, rejected=(0, 1, 0, 3, 0, 0, 0, 0, 0, 0)),  # cobs 1, crc 3
         Heartbeat(uptime_ms=61250),
         Error(code=2, text="watchdog: no PREDICTION for 20 ms"),
     )

@@ -5,31 +5,34 @@ finite (an exponent of all ones, infinity or NaN, is refused). The layouts
 are the specification (``docs/link.md`` prints them from :data:`LAYOUTS`);
 ``link.c`` implements the same table.
 
-====  ===========  =======  ===================================================================
-type  name         bytes    fields, in order
-====  ===========  =======  ===================================================================
-0x01  LINE         152      frame_id u32, camera u8 (0 expert's, 1 student's; flags 0x40 session
-                            start, 0x80 white target), exposure_ms f32, pixels u8[143]
-0x02  PREDICTION   16       frame_id u32, model_version u32, state u8 (0-6), logits i8[7]
-0x03  COMMAND      22       frame_id u32, steering_deg f32, speed_m_s f32, exposure_ms f32, aim_px f32,
-                            state u8 (0-6), aim_known u8 (0, 1)
-0x04  SAMPLE       168      frame_id u32, car u8, expert_state u8, student_state u8, truth u8
-                            (0-6, 255 unknown), driver u8 (0 expert, 1 student), exposure_ms f32,
-                            expert_exposure_ms f32, light_dn_per_ms f32, confidence f32,
-                            pixels u8[143]
-0x10  MODEL_BEGIN  14       version u32 (>= 1), size u32, image_crc u32, chunk_bytes u16
-0x11  MODEL_CHUNK  13-256   version u32, offset u32, chunk_crc u32, data u8[1-244]
-0x12  MODEL_END    12       version u32, size u32, image_crc u32
-0x13  ROLLBACK     4        version u32 (the version running, to leave)
-0x14  GET_STATUS   0        -
-0x20  ACK          7        of_type u8, of_seq u16, value u32
-0x21  NACK         8        of_type u8, of_seq u16, reason u8, value u32
-0x30  STATUS       34       active_slot u8 (0, 1, 255 none), update_state u8, active_version u32,
-                            other_version u32, lines u32, predictions u32, frames_ok u32,
-                            frames_rejected u32, updates u32, uptime_ms u32
-0x40  HEARTBEAT    4        uptime_ms u32
-0x41  ERROR        1-65     code u8, text (printable ASCII 0x20-0x7E, 0-64 bytes)
-====  ===========  =======  ===================================================================
+====  =================  =======  ===================================================================
+type  name               bytes    fields, in order
+====  =================  =======  ===================================================================
+0x01  LINE               152      frame_id u32, camera u8 (0 expert's, 1 student's; flags 0x40 session
+                                  start, 0x80 white target), exposure_ms f32, pixels u8[143]
+0x02  PREDICTION         16       frame_id u32, model_version u32, state u8 (0-6), logits i8[7]
+0x03  COMMAND            22       frame_id u32, steering_deg f32, speed_m_s f32, exposure_ms f32, aim_px f32,
+                                  state u8 (0-6), aim_known u8 (0, 1)
+0x04  SAMPLE             168      frame_id u32, car u8, expert_state u8, student_state u8, truth u8
+                                  (0-6, 255 unknown), driver u8 (0 expert, 1 student), exposure_ms f32,
+                                  expert_exposure_ms f32, light_dn_per_ms f32, confidence f32,
+                                  pixels u8[143]
+0x10  MODEL_BEGIN        14       version u32 (>= 1), size u32, image_crc u32, chunk_bytes u16
+0x11  MODEL_CHUNK        13-256   version u32, offset u32, chunk_crc u32, data u8[1-244]
+0x12  MODEL_END          12       version u32, size u32, image_crc u32
+0x13  ROLLBACK           4        version u32 (the version running, to leave)
+0x14  GET_STATUS         0        -
+0x20  ACK                7        of_type u8, of_seq u16, value u32
+0x21  NACK               8        of_type u8, of_seq u16, reason u8, value u32
+0x30  STATUS             34       active_slot u8 (0, 1, 255 none), update_state u8, active_version u32,
+                                  other_version u32, lines u32, predictions u32, frames_ok u32,
+                                  frames_rejected u32, updates u32, uptime_ms u32
+0x31  CONTROLLER_STATUS  72       lines u32, predictions u32, frames_lost u32, predictions_late u32,
+                                  samples u32, relayed u32, uptime_ms u32, frames_ok u32, rejected u32[10]
+                                  (frames refused per reason, in the order of REASONS)
+0x40  HEARTBEAT          4        uptime_ms u32
+0x41  ERROR              1-65     code u8, text (printable ASCII 0x20-0x7E, 0-64 bytes)
+====  =================  =======  ===================================================================
 """
 
 from __future__ import annotations
@@ -72,6 +75,10 @@ NACK_REASONS = ("unknown", "busy", "old_version", "too_large", "bad_size", "wron
                 "chunk_crc", "short_image", "image_crc", "layers", "no_transfer", "no_previous", "flash")
 #: A device's update states (STATUS.update_state).
 UPDATE_STATES = ("idle", "receiving")
+#: Why a decoder refused a frame, in the order it checks (:class:`tinydrive.link.codec.Decoder`); ``empty`` (two
+#: delimiters in a row, idle fill) is counted but is not an error. Here, with the messages, because
+#: CONTROLLER_STATUS.rejected counts the controller's refused frames by these reasons, in this order.
+REASONS = ("too_long", "cobs", "short", "crc", "version", "length", "type", "payload", "duplicate", "stale")
 
 
 #: The range of each integer wire type (struct codes).
@@ -102,6 +109,8 @@ class Message:
     TAIL: ClassVar[tuple[int, int]] = (0, 0)
     #: fields that are f32 (checked finite).
     FLOATS: ClassVar[tuple[str, ...]] = ()
+    #: fixed-size array fields (a tuple of ints in Python, an array in C) and their number of values.
+    ARRAYS: ClassVar[dict[str, int]] = {}
 
     def __post_init__(self) -> None:
         # an f32 field holds the binary32 the wire carries, so that a decoded message equals the one encoded
@@ -141,9 +150,9 @@ class Message:
             if cls.TAIL != (0, 0) and i == len(names) - 1:
                 tail = bytes(payload[fixed:])
                 values.append(tail.decode("latin-1") if name == "text" else tail)
-            elif name == "logits":
-                values.append(tuple(flat[:NUM_STATES]))
-                del flat[:NUM_STATES]
+            elif name in cls.ARRAYS:
+                values.append(tuple(flat[:cls.ARRAYS[name]]))
+                del flat[:cls.ARRAYS[name]]
             else:
                 values.append(flat.pop(0))
         message = cls(*values)
@@ -211,6 +220,12 @@ def _camera(message: Message, name: str = "camera") -> None:
                            f"(session start) and 0x{CAMERA_WHITE:02X} (white target): one of {list(LINE_CAMERAS)}")
 
 
+def _array(message: Message, name: str) -> None:
+    values = getattr(message, name)
+    if len(values) != message.ARRAYS[name]:
+        raise PayloadError(f"{message.NAME}.{name}: {len(values)} values, expected {message.ARRAYS[name]}")
+
+
 def _line(message: Message, name: str = "pixels") -> None:
     if len(getattr(message, name)) != LINE_WIDTH:
         raise PayloadError(f"{message.NAME}.{name}: {len(getattr(message, name))} bytes, expected {LINE_WIDTH}")
@@ -252,11 +267,11 @@ class Prediction(Message):
     TYPE: ClassVar[int] = 0x02
     NAME: ClassVar[str] = "PREDICTION"
     FIXED: ClassVar[str] = "IIB7b"
+    ARRAYS: ClassVar[dict[str, int]] = {"logits": NUM_STATES}
 
     def check(self) -> None:
         _state(self, "state")
-        if len(self.logits) != NUM_STATES:
-            raise PayloadError(f"PREDICTION.logits: {len(self.logits)} values, expected {NUM_STATES}")
+        _array(self, "logits")
 
 
 @dataclass(frozen=True)
@@ -377,7 +392,7 @@ class Rollback(Message):
 
 @dataclass(frozen=True)
 class GetStatus(Message):
-    """Ask for a STATUS."""
+    """Ask for a STATUS (the controller, asked on its world link, answers with its own CONTROLLER_STATUS)."""
 
     TYPE: ClassVar[int] = 0x14
     NAME: ClassVar[str] = "GET_STATUS"
@@ -440,6 +455,33 @@ class Status(Message):
 
 
 @dataclass(frozen=True)
+class ControllerStatus(Message):
+    """The controller's own counters: lines, predictions used, frames lost to its watchdog, late predictions,
+    samples sent, frames relayed, uptime, and the frames its decoders accepted and refused by reason;
+    controller -> world, the answer to a GET_STATUS on its world link.
+
+    ``rejected[i]`` counts the frames refused for ``REASONS[i]``, summed over its three links (world,
+    accelerator, PC)."""
+
+    lines: int
+    predictions: int
+    frames_lost: int
+    predictions_late: int
+    samples: int
+    relayed: int
+    uptime_ms: int
+    frames_ok: int
+    rejected: tuple[int, ...]
+    TYPE: ClassVar[int] = 0x31
+    NAME: ClassVar[str] = "CONTROLLER_STATUS"
+    FIXED: ClassVar[str] = f"8I{len(REASONS)}I"
+    ARRAYS: ClassVar[dict[str, int]] = {"rejected": len(REASONS)}
+
+    def check(self) -> None:
+        _array(self, "rejected")
+
+
+@dataclass(frozen=True)
 class Heartbeat(Message):
     """I am alive (sent when nothing else was sent for a while)."""
 
@@ -469,7 +511,7 @@ class Error(Message):
 #: Every message type, by type code.
 MESSAGE_TYPES: dict[int, type[Message]] = {cls.TYPE: cls for cls in (
     Line, Prediction, Command, Sample, ModelBegin, ModelChunk, ModelEnd, Rollback, GetStatus, Ack, Nack,
-    Status, Heartbeat, Error)}
+    Status, ControllerStatus, Heartbeat, Error)}
 #: Every message type, by name.
 MESSAGE_NAMES: dict[str, type[Message]] = {cls.NAME: cls for cls in MESSAGE_TYPES.values()}
 
@@ -482,6 +524,7 @@ def payload_range(cls: type[Message]) -> tuple[int, int]:
 
 __all__ = ["CAMERAS", "CAMERA_EXPERT", "CAMERA_SESSION_START", "CAMERA_STUDENT", "CAMERA_WHITE", "DRIVERS",
            "LINE_CAMERAS", "MAX_CHUNK_BYTES", "MAX_ERROR_TEXT", "MESSAGE_NAMES", "MESSAGE_TYPES",
-           "NACK_REASONS", "NO_SLOT", "UNKNOWN_STATE", "UPDATE_STATES", "Ack", "Command", "Error", "GetStatus",
-           "Heartbeat", "Line", "Message", "ModelBegin", "ModelChunk", "ModelEnd", "Nack", "PayloadError",
-           "Prediction", "Rollback", "Sample", "Status", "payload_range", "to_f32"]
+           "NACK_REASONS", "NO_SLOT", "REASONS", "UNKNOWN_STATE", "UPDATE_STATES", "Ack", "Command",
+           "ControllerStatus", "Error", "GetStatus", "Heartbeat", "Line", "Message", "ModelBegin", "ModelChunk",
+           "ModelEnd", "Nack", "PayloadError", "Prediction", "Rollback", "Sample", "Status", "payload_range",
+           "to_f32"]

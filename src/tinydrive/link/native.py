@@ -40,10 +40,11 @@ HEADER = C_DIR / "td_link.h"
 
 #: The message types in the order of ``td_link_type_index()`` (by type code).
 TYPE_ORDER: tuple[type[Message], ...] = tuple(MESSAGE_TYPES[code] for code in sorted(MESSAGE_TYPES))
-#: Verdict codes of the batch path: 0-13 a frame accepted (its type's index in :data:`TYPE_ORDER`),
-#: :data:`VERDICT_EMPTY` an empty frame, :data:`VERDICT_REJECTED` + i a frame refused for ``REASONS[i]``.
-VERDICT_EMPTY = 14
-VERDICT_REJECTED = 16
+#: Verdict codes of the batch path: 0-14 a frame accepted (its type's index in :data:`TYPE_ORDER`),
+#: :data:`VERDICT_EMPTY` (15, ``TD_LINK_TYPE_COUNT``) an empty frame, :data:`VERDICT_REJECTED` + i (16 + i) a frame
+#: refused for ``REASONS[i]``; ``c/td_link_emu.c`` writes the same codes.
+VERDICT_EMPTY = len(TYPE_ORDER)
+VERDICT_REJECTED = VERDICT_EMPTY + 1
 #: A verdict code's name, as :attr:`tinydrive.link.codec.Decoder.verdicts` records it.
 VERDICT_NAMES: dict[int, str] = {**{i: cls.NAME for i, cls in enumerate(TYPE_ORDER)}, VERDICT_EMPTY: "empty",
                                  **{VERDICT_REJECTED + i: reason for i, reason in enumerate(REASONS)}}
@@ -102,6 +103,11 @@ class _Status(ctypes.Structure):
                                  "frames_rejected", "updates", "uptime_ms")]
 
 
+class _ControllerStatus(ctypes.Structure):
+    _fields_ = [(name, u32) for name in ("lines", "predictions", "frames_lost", "predictions_late", "samples",
+                                         "relayed", "uptime_ms", "frames_ok")] + [("rejected", u32 * len(REASONS))]
+
+
 class _Rollback(ctypes.Structure):
     _fields_ = [("version", u32)]
 
@@ -120,7 +126,7 @@ _MEMBERS: dict[str, tuple[str | None, type[ctypes.Structure] | None]] = {
     "SAMPLE": ("sample", _Sample), "MODEL_BEGIN": ("model_begin", _ModelBegin),
     "MODEL_CHUNK": ("model_chunk", _ModelChunk), "MODEL_END": ("model_end", _ModelEnd), "ROLLBACK": ("rollback", _Rollback),
     "GET_STATUS": (None, None), "ACK": ("ack", _Ack), "NACK": ("nack", _Nack), "STATUS": ("status", _Status),
-    "HEARTBEAT": ("heartbeat", _Heartbeat), "ERROR": ("error", _Error)}
+    "CONTROLLER_STATUS": ("controller_status", _ControllerStatus), "HEARTBEAT": ("heartbeat", _Heartbeat), "ERROR": ("error", _Error)}
 
 
 class _Union(ctypes.Union):
@@ -208,6 +214,12 @@ def c_type_index(code: int) -> int:
 
 
 # ---- messages between Python and C ---------------------------------------------------------------------------
+def _int_range(kind) -> tuple[int, int]:
+    """The values a ctypes integer type holds."""
+    bits = 8 * ctypes.sizeof(kind)
+    return (-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if kind(-1).value < 0 else (0, (1 << bits) - 1)
+
+
 def _to_c(message: Message) -> _Message:
     """The C message of ``message``; LinkError names a field that does not fit its C type."""
     out = _Message(type=message.TYPE)
@@ -225,10 +237,11 @@ def _to_c(message: Message) -> _Message:
                 raise LinkError(f"{where} = {value!r}: expected ASCII") from None
         if isinstance(value, (bytes, tuple)):
             array = getattr(target, f.name)
-            if len(value) > len(array) or (f.name in ("pixels", "logits") and len(value) != len(array)):
+            exact = f.name == "pixels" or f.name in message.ARRAYS  # data and text: up to the array's size
+            if len(value) > len(array) or (exact and len(value) != len(array)):
                 raise LinkError(f"{where}: {len(value)} values, expected "
-                                f"{'' if f.name in ('pixels', 'logits') else 'at most '}{len(array)}")
-            low, high = (-128, 127) if f.name == "logits" else (0, 255)
+                                f"{'' if exact else 'at most '}{len(array)}")
+            low, high = _int_range(array._type_)
             if any(not (isinstance(v, int) and low <= v <= high) for v in value):
                 raise LinkError(f"{where}: values must be integers {low}-{high}")
             array[:len(value)] = value
@@ -260,7 +273,7 @@ def _from_c(message: _Message) -> Message:
             value = value.decode("latin-1") if f.name == "text" else value
         elif f.name == "pixels":
             value = bytes(value)
-        elif f.name == "logits":
+        elif f.name in cls.ARRAYS:
             value = tuple(value)
         values[f.name] = value
     return cls(**values)
@@ -357,7 +370,7 @@ def _stats(s: _Stats) -> LinkStats:
 
 def decoder_stats(raw: bytes) -> LinkStats:
     """The statistics held in the bytes of a ``td_link_decoder`` (little-endian, as a Cortex-M4 or the host
-    lays it out: ``sizeof`` 400), for example read from an emulated MCU's RAM.
+    lays it out: ``sizeof`` 404), for example read from an emulated MCU's RAM.
 
     Raises:
         LinkError: ``raw`` is not the size of a ``td_link_decoder``.

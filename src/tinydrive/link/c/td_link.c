@@ -50,8 +50,9 @@ int td_link_type_index(uint8_t type)
     case TD_LINK_ACK: return 9;
     case TD_LINK_NACK: return 10;
     case TD_LINK_STATUS: return 11;
-    case TD_LINK_HEARTBEAT: return 12;
-    case TD_LINK_ERROR: return 13;
+    case TD_LINK_CONTROLLER_STATUS: return 12;
+    case TD_LINK_HEARTBEAT: return 13;
+    case TD_LINK_ERROR: return 14;
     default: return -1;
     }
 }
@@ -121,7 +122,7 @@ static int fields_ok(const td_link_message *m)
             }
         }
         return 1;
-    default: /* MODEL_END, ROLLBACK, GET_STATUS, ACK, NACK, HEARTBEAT: every value is allowed */
+    default: /* MODEL_END, ROLLBACK, GET_STATUS, ACK, NACK, CONTROLLER_STATUS, HEARTBEAT: every value is allowed */
         return td_link_type_index(m->type) >= 0;
     }
 }
@@ -141,6 +142,7 @@ static uint16_t payload_bytes(const td_link_message *m)
     case TD_LINK_ACK: return 7u;
     case TD_LINK_NACK: return 8u;
     case TD_LINK_STATUS: return 34u;
+    case TD_LINK_CONTROLLER_STATUS: return 32u + 4u * TD_LINK_REASON_COUNT;
     case TD_LINK_HEARTBEAT: return 4u;
     case TD_LINK_ERROR: return (uint16_t)(1u + m->u.error.length);
     default: return 0u; /* GET_STATUS */
@@ -263,6 +265,22 @@ static int parse(td_link_message *m, const uint8_t *p, uint16_t n)
         m->u.status.updates = rd32(p + 26);
         m->u.status.uptime_ms = rd32(p + 30);
         return 1;
+    case TD_LINK_CONTROLLER_STATUS: {
+        uint8_t i;
+        if (n != 32u + 4u * TD_LINK_REASON_COUNT) return 0;
+        m->u.controller_status.lines = rd32(p);
+        m->u.controller_status.predictions = rd32(p + 4);
+        m->u.controller_status.frames_lost = rd32(p + 8);
+        m->u.controller_status.predictions_late = rd32(p + 12);
+        m->u.controller_status.samples = rd32(p + 16);
+        m->u.controller_status.relayed = rd32(p + 20);
+        m->u.controller_status.uptime_ms = rd32(p + 24);
+        m->u.controller_status.frames_ok = rd32(p + 28);
+        for (i = 0; i < TD_LINK_REASON_COUNT; i++) {
+            m->u.controller_status.rejected[i] = rd32(p + 32 + 4 * i);
+        }
+        return 1;
+    }
     case TD_LINK_HEARTBEAT:
         if (n != 4u) return 0;
         m->u.heartbeat.uptime_ms = rd32(p);
@@ -559,6 +577,19 @@ static void put_payload(cobs_writer *w, const td_link_message *m)
         put32(w, m->u.status.frames_rejected);
         put32(w, m->u.status.updates);
         put32(w, m->u.status.uptime_ms);
+        break;
+    case TD_LINK_CONTROLLER_STATUS:
+        put32(w, m->u.controller_status.lines);
+        put32(w, m->u.controller_status.predictions);
+        put32(w, m->u.controller_status.frames_lost);
+        put32(w, m->u.controller_status.predictions_late);
+        put32(w, m->u.controller_status.samples);
+        put32(w, m->u.controller_status.relayed);
+        put32(w, m->u.controller_status.uptime_ms);
+        put32(w, m->u.controller_status.frames_ok);
+        for (i = 0; i < TD_LINK_REASON_COUNT; i++) {
+            put32(w, m->u.controller_status.rejected[i]);
+        }
         break;
     case TD_LINK_HEARTBEAT:
         put32(w, m->u.heartbeat.uptime_ms);

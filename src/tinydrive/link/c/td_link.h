@@ -50,10 +50,11 @@ enum td_link_type {
     TD_LINK_ACK = 0x20,
     TD_LINK_NACK = 0x21,
     TD_LINK_STATUS = 0x30,
+    TD_LINK_CONTROLLER_STATUS = 0x31,
     TD_LINK_HEARTBEAT = 0x40,
     TD_LINK_ERROR = 0x41
 };
-#define TD_LINK_TYPE_COUNT 14u /* the types above; td_link_type_index() numbers them 0-13 in this order */
+#define TD_LINK_TYPE_COUNT 15u /* the types above; td_link_type_index() numbers them 0-14 in this order */
 
 /* why a frame was refused, in the order the decoder checks (tinydrive.link.codec.REASONS) */
 enum td_link_reason {
@@ -124,6 +125,18 @@ typedef struct {
     uint8_t active_slot, update_state;
     uint32_t active_version, other_version, lines, predictions, frames_ok, frames_rejected, updates, uptime_ms;
 } td_link_status;
+/* the controller's own counters (its answer to a GET_STATUS on its world link) */
+typedef struct {
+    uint32_t lines;            /* LINEs received from the world */
+    uint32_t predictions;      /* the accelerator's PREDICTIONs used */
+    uint32_t frames_lost;      /* frames driven without the student's PREDICTION (the watchdog fired) */
+    uint32_t predictions_late; /* PREDICTIONs that came too late or were replaced, dropped */
+    uint32_t samples;          /* SAMPLEs sent */
+    uint32_t relayed;          /* frames relayed between the PC and the accelerator */
+    uint32_t uptime_ms;
+    uint32_t frames_ok;        /* frames its decoders accepted, all three links */
+    uint32_t rejected[TD_LINK_REASON_COUNT]; /* frames its decoders refused, per enum td_link_reason, summed */
+} td_link_controller_status;
 typedef struct { uint32_t uptime_ms; } td_link_heartbeat;
 typedef struct { uint8_t code; uint8_t length; char text[TD_LINK_MAX_ERROR_TEXT]; } td_link_error;
 
@@ -143,6 +156,7 @@ typedef struct {
         td_link_ack ack;
         td_link_nack nack;
         td_link_status status;
+        td_link_controller_status controller_status;
         td_link_heartbeat heartbeat;
         td_link_error error;
     } u;
@@ -181,7 +195,7 @@ typedef struct { uint16_t seq; uint8_t started; } td_link_encoder;
 /* CRC-32/ISO-HDLC, continued from crc (0 to start), as zlib.crc32(data, crc) */
 uint32_t td_link_crc32(uint32_t crc, const uint8_t *data, size_t length);
 
-/* 0-13 for a known type (the order of enum td_link_type), -1 otherwise */
+/* 0-14 for a known type (the order of enum td_link_type), -1 otherwise */
 int td_link_type_index(uint8_t type);
 
 void td_link_decoder_init(td_link_decoder *decoder);

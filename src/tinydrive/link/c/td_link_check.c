@@ -5,7 +5,8 @@
    The bytes are fed one at a time to td_link_decoder_feed. One line per delimited frame:
      seq=S NAME field=value ...   a frame accepted: its sequence number and every field, as
                                   Message.describe() prints it except that an f32 is "%.9g" (which gives
-                                  the binary32 back exactly); bytes as lowercase hex, logits comma-separated
+                                  the binary32 back exactly); bytes as lowercase hex, arrays (logits,
+                                  rejected) comma-separated
      rejected REASON              a frame refused (tinydrive.link.codec.REASONS)
      empty                        two delimiters in a row
    then one line of statistics:
@@ -19,7 +20,7 @@
 
 static const char *const type_names[TD_LINK_TYPE_COUNT] = {
     "LINE", "PREDICTION", "COMMAND", "SAMPLE", "MODEL_BEGIN", "MODEL_CHUNK", "MODEL_END", "ROLLBACK",
-    "GET_STATUS", "ACK", "NACK", "STATUS", "HEARTBEAT", "ERROR"};
+    "GET_STATUS", "ACK", "NACK", "STATUS", "CONTROLLER_STATUS", "HEARTBEAT", "ERROR"};
 static const char *const reason_names[TD_LINK_REASON_COUNT] = {
     "too_long", "cobs", "short", "crc", "version", "length", "type", "payload", "duplicate", "stale"};
 
@@ -117,6 +118,20 @@ static void describe(const td_link_message *m)
         u32("frames_rejected", m->u.status.frames_rejected);
         u32("updates", m->u.status.updates);
         u32("uptime_ms", m->u.status.uptime_ms);
+        break;
+    case TD_LINK_CONTROLLER_STATUS:
+        u32("lines", m->u.controller_status.lines);
+        u32("predictions", m->u.controller_status.predictions);
+        u32("frames_lost", m->u.controller_status.frames_lost);
+        u32("predictions_late", m->u.controller_status.predictions_late);
+        u32("samples", m->u.controller_status.samples);
+        u32("relayed", m->u.controller_status.relayed);
+        u32("uptime_ms", m->u.controller_status.uptime_ms);
+        u32("frames_ok", m->u.controller_status.frames_ok);
+        printf(" rejected=");
+        for (i = 0; i < (int)TD_LINK_REASON_COUNT; i++) {
+            printf(i ? ",%lu" : "%lu", (unsigned long)m->u.controller_status.rejected[i]);
+        }
         break;
     case TD_LINK_HEARTBEAT:
         u32("uptime_ms", m->u.heartbeat.uptime_ms);

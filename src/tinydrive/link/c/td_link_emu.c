@@ -2,10 +2,10 @@
 
    Linked with td_link.c and the firmware's startup.c and link.ld (tinydrive/targets/c). The host stops the
    emulator at main, writes a byte stream into td_emu_input and its length into td_emu_length, runs on to
-   td_exit, and reads back one verdict code per delimited frame (td_emu_verdicts: 0-13 accepted, its type's
-   td_link_type_index; 14 empty; 16 + reason refused, as tinydrive.link.native's codes), the CRC-32 of the
-   frame td_link_encode makes again of each accepted message (td_emu_digests), and the decoder's
-   statistics (td_emu_decoder.stats). With -DTD_EMU_DECODE_ONLY the digests are left out, so that the
+   td_exit, and reads back one verdict code per delimited frame (td_emu_verdicts: 0-14 accepted, its type's
+   td_link_type_index; 15, TD_LINK_TYPE_COUNT, empty; 16 + reason refused, as tinydrive.link.native's codes),
+   the CRC-32 of the frame td_link_encode makes again of each accepted message (td_emu_digests), and the
+   decoder's statistics (td_emu_decoder.stats). With -DTD_EMU_DECODE_ONLY the digests are left out, so that the
    instructions executed in main are the decoder's own (benchmarks/link_decode.py --m4). */
 #include "td_link.h"
 
@@ -48,9 +48,9 @@ int main(void)
 #endif
             td_emu_verdicts[td_emu_frames] = (uint8_t)td_link_type_index(message.type);
         } else if (verdict == TD_LINK_IDLE) {
-            td_emu_verdicts[td_emu_frames] = 14u;
+            td_emu_verdicts[td_emu_frames] = (uint8_t)TD_LINK_TYPE_COUNT;
         } else {
-            td_emu_verdicts[td_emu_frames] = (uint8_t)(16u + td_emu_decoder.reason);
+            td_emu_verdicts[td_emu_frames] = (uint8_t)(TD_LINK_TYPE_COUNT + 1u + td_emu_decoder.reason);
         }
         td_emu_frames++;
     }

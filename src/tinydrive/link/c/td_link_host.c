@@ -2,7 +2,7 @@
 
    Not for the MCU: it only loops td_link_decoder_feed over a buffer, so that Python pays one call per buffer
    instead of one per byte. The verdict codes are tinydrive.link.native's (passed in as -D flags):
-     0-13                      a frame accepted, its type's td_link_type_index()
+     0-14                      a frame accepted, its type's td_link_type_index()
      TD_VERDICT_EMPTY          an empty frame (two delimiters in a row)
      TD_VERDICT_REJECTED + r   a frame refused for reason r (enum td_link_reason) */
 #include "td_link.h"
