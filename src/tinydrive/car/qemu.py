@@ -37,7 +37,7 @@ from tinydrive.car.drive import DriveStep
 from tinydrive.car.firmware import ControllerFirmware, ControllerSettings, build_controller
 from tinydrive.data.lut import apply_published_lut
 from tinydrive.errors import CarError, LinkError
-from tinydrive.link import Command, Error, Line, Sample
+from tinydrive.link import REASONS, Command, ControllerStatus, Error, GetStatus, Line, Sample
 from tinydrive.link.image import model_image
 from tinydrive.link.messages import CAMERA_EXPERT, CAMERA_SESSION_START, CAMERA_STUDENT, CAMERA_WHITE
 from tinydrive.link.relay import Relay
@@ -149,6 +149,22 @@ class QemuCar:
     def status(self):
         """The accelerator's STATUS (active slot and version), asked over the PC's link."""
         return get_status(self.endpoints["pc"], 5.0, 3)
+
+    def controller_status(self) -> dict[str, Any]:
+        """The controller's own counters (its CONTROLLER_STATUS, asked on the world link), JSON-ready: the
+        frames it lost to its watchdog, the late predictions, and its decoders' refusals by reason.
+
+        Raises:
+            CarError: the controller did not answer.
+        """
+        try:
+            status = self.endpoints["world"].request(GetStatus(), (ControllerStatus,), timeout_s=2.0, retries=3)
+        except LinkError as exc:
+            raise CarError(f"controller: {exc}") from None
+        return {"lines": status.lines, "predictions": status.predictions, "frames_lost": status.frames_lost,
+                "predictions_late": status.predictions_late, "samples": status.samples, "relayed": status.relayed,
+                "uptime_ms": status.uptime_ms, "frames_ok": status.frames_ok,
+                "rejected": dict(zip(REASONS, status.rejected))}
 
     def check_alive(self) -> None:
         """Raise :class:`CarError` naming the processor whose QEMU has stopped, if one has."""

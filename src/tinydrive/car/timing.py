@@ -40,12 +40,12 @@ def build_timing_firmware(settings: ControllerSettings, out: str | Path, opt: st
     src = out / "src"
     src.mkdir(parents=True, exist_ok=True)
     (source,) = copy_c_sources(C_DIR, ["td_controller.c"], src)
-    copy_c_sources(C_DIR, [CVA_SOURCE], src)
+    copy_c_sources(C_DIR, [CVA_SOURCE, "td_hal_timing.h"], src)
     (src / CVA_HEADER).write_text(cva_header(CVA(1, settings.drive.cva), flat_field=False))
     (src / "td_car_config.h").write_text(car_header(settings))
     return link_firmware(out, "tinydrive_car_line", [str(source), str(LINK_C_DIR / "td_link.c")], opt=opt,
                          model="controller", scheme="car", fpu=True,
-                         extra=["-DTD_CAR_TIMING", f"-I{src}", f"-I{LINK_C_DIR}"])
+                         extra=["-DTD_CAR_TIMING", '-DTD_HAL="td_hal_timing.h"', f"-I{src}", f"-I{LINK_C_DIR}"])
 
 
 def drive_lines(frames: int = 64, seed: int = 0) -> np.ndarray:

@@ -24,19 +24,6 @@
 #include "td_car_config.h"
 #include "tinydrive_cva_config.h"
 #include "td_link.h"
-#ifndef TD_CAR_TIMING
-#include "td_uart.h"
-#else
-/* the timing build (tinydrive/car/timing.py): the controller's work per line counted in unicorn by the
-   firmware harness of tinydrive.targets (harness.c calls tinydrive_car_line per line); no UART, no SysTick:
-   what it would send is counted, the accelerator's PREDICTION is decoded from a frame made beforehand */
-#define TD_MPS2_UART0 0u
-#define TD_MPS2_UART1 1u
-#define TD_MPS2_UART2 2u
-static uint32_t td_sent_bytes;
-static void td_uart_put(uint32_t base, uint8_t byte) { (void)base; (void)byte; ++td_sent_bytes; }
-static void td_record_command(const td_link_message *m);
-#endif
 
 /* the two streams of the expert's code (tinydrive_cva.c): the expert, and the centre finder */
 static float td_expert_gain[W], td_follower_gain[W];
@@ -54,56 +41,34 @@ static float td_expert_gain[W], td_follower_gain[W];
 void td_exit(int status);
 void td_fault(void);
 
-#define TD_WORLD_UART TD_MPS2_UART0
-#define TD_ACCEL_UART TD_MPS2_UART1
-#define TD_PC_UART TD_MPS2_UART2
+/* the controller's three links, by port: the world (cameras in, COMMANDs out), the accelerator, the PC */
+#define TD_WORLD 0
+#define TD_ACCEL 1
+#define TD_PC 2
+#define TD_PORTS 3
 #define TD_LINK_BAUD 115200u
-#define TD_RX_RING 2048u /* per UART, a power of two */
+#define TD_RX_RING 2048u /* per port, a power of two */
 
-/* SysTick (ARMv7-M Architecture Reference Manual, B3.3.2: SYST_CSR 0xE000E010, SYST_RVR 0xE000E014,
-   SYST_CVR 0xE000E018; CSR bit 0 enable, bit 1 interrupt, bit 2 the processor clock) */
-#define TD_SYST_CSR (*(volatile uint32_t *)0xE000E010u)
-#define TD_SYST_RVR (*(volatile uint32_t *)0xE000E014u)
-#define TD_SYST_CVR (*(volatile uint32_t *)0xE000E018u)
-/* the mps2-an386's core clock, 25 MHz (QEMU hw/arm/mps2.c, SYSCLK_FRQ): one tick a millisecond */
-#define TD_CORE_HZ 25000000u
-
-#ifndef TD_CAR_TIMING
-/* ---- receive rings, one per UART, filled by the receive interrupts ------------------------------------ */
+/* ---- receive rings, one per port, filled by the receive interrupts (td_hal_*.h) ---------------------- */
 typedef struct {
     volatile uint8_t data[TD_RX_RING];
     volatile uint32_t head, tail, lost;
 } td_ring;
-static td_ring td_rings[3];
-static const uint32_t td_uart_base[3] = {TD_WORLD_UART, TD_ACCEL_UART, TD_PC_UART};
+static td_ring td_rings[TD_PORTS];
 static volatile uint32_t td_ms;
 
-static void td_rx(int n)
+static void td_ring_push(int n, uint8_t byte)
 {
-    const uint32_t base = td_uart_base[n];
     td_ring *ring = &td_rings[n];
-    TD_UART_REG(base, TD_UART_INTSTATUS) = TD_UART_RX_PENDING;
-    while (TD_UART_REG(base, TD_UART_STATE) & TD_UART_RX_FULL) {
-        const uint8_t byte = (uint8_t)TD_UART_REG(base, TD_UART_DATA);
-        if (ring->head - ring->tail < TD_RX_RING) {
-            ring->data[ring->head % TD_RX_RING] = byte;
-            ++ring->head;
-        } else {
-            ++ring->lost; /* the decoder refuses the frame it belonged to */
-        }
+    if (ring->head - ring->tail < TD_RX_RING) {
+        ring->data[ring->head % TD_RX_RING] = byte;
+        ++ring->head;
+    } else {
+        ++ring->lost; /* the decoder refuses the frame it belonged to */
     }
 }
-void td_uart0_rx(void) { td_rx(0); }
-void td_uart1_rx(void) { td_rx(1); }
-void td_uart2_rx(void) { td_rx(2); }
-void td_systick(void) { ++td_ms; }
 
-/* external interrupts 0-4 after startup.c's 16 vectors: the receive interrupts of UART0, 1 and 2 are 0, 2
-   and 4, their transmit ones 1, 3 and 5 (QEMU hw/arm/mps2.c, uartirq[]; not enabled) */
-__attribute__((section(".vectors"), used))
-static const void *const td_irq_vectors[5] = {(const void *)td_uart0_rx, (const void *)td_fault,
-                                              (const void *)td_uart1_rx, (const void *)td_fault,
-                                              (const void *)td_uart2_rx};
+static int td_ring_room(int n) { return td_rings[n].head - td_rings[n].tail < TD_RX_RING; }
 
 static int td_pop(int n, uint8_t *byte)
 {
@@ -114,35 +79,34 @@ static int td_pop(int n, uint8_t *byte)
     return 1;
 }
 
-/* sleep until an interrupt (a byte or the millisecond tick) */
-static void td_wait(void)
+static int td_rings_empty(void)
 {
-    __asm__ volatile("cpsid i" ::: "memory");
-    if (td_rings[0].head == td_rings[0].tail && td_rings[1].head == td_rings[1].tail &&
-        td_rings[2].head == td_rings[2].tail)
-        __asm__ volatile("wfi" ::: "memory");
-    __asm__ volatile("cpsie i" ::: "memory");
+    return td_rings[0].head == td_rings[0].tail && td_rings[1].head == td_rings[1].tail &&
+           td_rings[2].head == td_rings[2].tail;
 }
-#else
-static volatile uint32_t td_ms;
-static int td_pop(int n, uint8_t *byte) { (void)n; (void)byte; return 0; }
-static void td_wait(void) { ++td_ms; } /* nothing more will come: the watchdog's time passes */
+
+/* the board: td_hal_init(), td_hal_put(port, byte), td_hal_idle() (sleep until an interrupt; also drains
+   the UARTs into the rings), the receive interrupts and the millisecond tick. TD_HAL names the header:
+   td_hal_mps2.h (QEMU's mps2-an386), td_hal_frdm_k64f.h, td_hal_nucleo_l476rg.h, td_hal_timing.h. */
+#ifndef TD_HAL
+#define TD_HAL "td_hal_mps2.h"
 #endif
+#include TD_HAL
 
 /* ---- sending ----------------------------------------------------------------------------------------- */
-static td_link_decoder td_decoders[3];
+static td_link_decoder td_decoders[TD_PORTS];
 static td_link_encoder td_world_encoder, td_pc_encoder;
 static uint8_t td_tx[TD_LINK_MAX_FRAME];
 
-static void td_send_bytes(uint32_t base, const uint8_t *bytes, size_t n)
+static void td_send_bytes(int port, const uint8_t *bytes, size_t n)
 {
     size_t i;
-    for (i = 0; i < n; ++i) td_uart_put(base, bytes[i]);
+    for (i = 0; i < n; ++i) td_hal_put(port, bytes[i]);
 }
 
-static void td_send(uint32_t base, td_link_encoder *encoder, const td_link_message *message)
+static void td_send(int port, td_link_encoder *encoder, const td_link_message *message)
 {
-    td_send_bytes(base, td_tx, td_link_encoder_encode(encoder, message, td_tx, sizeof td_tx));
+    td_send_bytes(port, td_tx, td_link_encoder_encode(encoder, message, td_tx, sizeof td_tx));
 }
 
 /* ---- arithmetic ------------------------------------------------------------------------------------------ */
@@ -321,7 +285,7 @@ static int td_limited;            /* inside a speed-limit zone */
 static float td_student_camera_gain = 1.0f;
 static td_link_line td_student_line; /* the student camera's line of the frame (sent before the expert's) */
 static int td_have_student_line;
-static uint32_t td_frames_lost, td_predictions_late, td_samples_sent;
+static uint32_t td_frames_lost, td_predictions_late, td_samples_sent, td_predictions_used, td_lines, td_relayed;
 static td_link_prediction td_prediction;
 static int td_have_prediction;
 static uint32_t td_next_frame; /* predictions of frames before this one are late */
@@ -334,7 +298,7 @@ static void td_error(uint8_t code, const char *text)
     while (text[n] && n < (int)TD_LINK_MAX_ERROR_TEXT) { m.u.error.text[n] = text[n]; ++n; }
     m.u.error.code = code;
     m.u.error.length = (uint8_t)n;
-    td_send(TD_PC_UART, &td_pc_encoder, &m);
+    td_send(TD_PC, &td_pc_encoder, &m);
 }
 
 static void td_session_start(void)
@@ -377,17 +341,47 @@ static double td_centre(const int8_t out[TD_STATES], int *known)
     return *known ? (double)twice / 2.0 : 0.0;
 }
 
+/* the top logit and the margin to the second (tinydrive.loop.rules.int8_margin); the first maximum wins */
+static int td_argmax(const int8_t logits[TD_STATES], int *margin)
+{
+    int best = 0, k, second = -1000;
+    for (k = 1; k < TD_STATES; ++k) if (logits[k] > logits[best]) best = k;
+    for (k = 0; k < TD_STATES; ++k) if (k != best && logits[k] > second) second = logits[k];
+    *margin = logits[best] - second;
+    return best;
+}
+
 /* wait for the accelerator's PREDICTION of frame_id: 1 with it, 0 when the watchdog fires first; every
    other frame arriving meanwhile is handled (relayed replies, lines of the next frame wait in their ring) */
 static void td_handle_accelerator(const td_link_message *m);
 
+#if TD_ONE_BOARD
+/* the one-board car: the student runs here, beside the controller (TD_STUDENT_RUN, our DSP kernels), on the
+   student camera's line through the published lookup table, as the accelerator would */
+int TD_STUDENT_RUN(const uint8_t line[TD_LINE], int8_t logits[TD_STATES]);
+
+static int td_wait_prediction(uint32_t frame_id)
+{
+    uint8_t line[TD_LINE];
+    int i, margin;
+    for (i = 0; i < TD_LINE; ++i) line[i] = td_published_lut[td_student_line.pixels[i]];
+    for (i = 0; i < TD_LUT_CONSTANT_COUNT; ++i) line[td_lut_constant_columns[i]] = 255;
+    TD_STUDENT_RUN(line, td_prediction.logits);
+    td_prediction.frame_id = frame_id;
+    td_prediction.model_version = 0;
+    td_prediction.state = (uint8_t)td_argmax(td_prediction.logits, &margin);
+    td_have_prediction = 1;
+    ++td_predictions_used;
+    return 1;
+}
+#else
 static int td_wait_prediction(uint32_t frame_id)
 {
     const uint32_t start = td_ms;
     uint8_t byte;
     td_link_message m;
     for (;;) {
-        if (td_have_prediction && td_prediction.frame_id == frame_id) return 1;
+        if (td_have_prediction && td_prediction.frame_id == frame_id) { ++td_predictions_used; return 1; }
         if (td_have_prediction && td_prediction.frame_id > frame_id) return 0; /* a later frame's came first */
         while (td_pop(1, &byte)) {
             if (td_link_decoder_feed(&td_decoders[1], byte, &m) == TD_LINK_MESSAGE) {
@@ -397,9 +391,10 @@ static int td_wait_prediction(uint32_t frame_id)
         }
         if (td_have_prediction && td_prediction.frame_id >= frame_id) continue;
         if (td_ms - start >= TD_CAR_WATCHDOG_MS) return 0;
-        td_wait();
+        td_hal_idle();
     }
 }
+#endif
 
 static void td_handle_accelerator(const td_link_message *m)
 {
@@ -414,7 +409,8 @@ static void td_handle_accelerator(const td_link_message *m)
         return;
     }
     /* the accelerator's replies to the PC's requests (ACK, NACK, STATUS, ...): on to the PC */
-    td_send(TD_PC_UART, &td_pc_encoder, m);
+    td_send(TD_PC, &td_pc_encoder, m);
+    ++td_relayed;
 }
 
 static void td_command(uint32_t frame_id, double aim, int aim_known, int state, float exposure)
@@ -438,7 +434,7 @@ static void td_command(uint32_t frame_id, double aim, int aim_known, int state, 
     m.u.command.aim_px = aim_known ? (float)aim : 0.0f;
     m.u.command.state = (uint8_t)state;
     m.u.command.aim_known = (uint8_t)(aim_known ? 1 : 0);
-    td_send(TD_WORLD_UART, &td_world_encoder, &m);
+    td_send(TD_WORLD, &td_world_encoder, &m);
 #ifdef TD_CAR_TIMING
     td_record_command(&m);
 #endif
@@ -450,16 +446,6 @@ static int td_keep(int student, int expert, int margin)
     if (TD_CAR_RULE == TD_RULE_DISAGREEMENT) return student != expert;
     if (TD_CAR_RULE == TD_RULE_EVERY) return 1;
     return margin <= TD_CAR_MARGIN_STEPS; /* TD_RULE_LOW_CONFIDENCE */
-}
-
-/* the top logit and the margin to the second (tinydrive.loop.rules.int8_margin); the first maximum wins */
-static int td_argmax(const int8_t logits[TD_STATES], int *margin)
-{
-    int best = 0, k, second = -1000;
-    for (k = 1; k < TD_STATES; ++k) if (logits[k] > logits[best]) best = k;
-    for (k = 0; k < TD_STATES; ++k) if (k != best && logits[k] > second) second = logits[k];
-    *margin = logits[best] - second;
-    return best;
 }
 
 static void td_sample(uint32_t frame_id, int expert, int student, int drove_student, float expert_exposure,
@@ -480,7 +466,7 @@ static void td_sample(uint32_t frame_id, int expert, int student, int drove_stud
     m.u.sample.confidence = (float)margin;
     for (i = 0; i < TD_LINE; ++i) m.u.sample.pixels[i] = td_published_lut[td_student_line.pixels[i]];
     for (i = 0; i < TD_LUT_CONSTANT_COUNT; ++i) m.u.sample.pixels[td_lut_constant_columns[i]] = 255;
-    td_send(TD_PC_UART, &td_pc_encoder, &m);
+    td_send(TD_PC, &td_pc_encoder, &m);
     ++td_samples_sent;
 }
 
@@ -537,11 +523,48 @@ static void td_drive(const td_link_line *line)
     ++td_drive_frame;
 }
 
+/* a frame from the PC: with an accelerator, on to it as it came (its replies come back through
+   td_handle_accelerator); the one-board car takes no updates over the link (its student is built in) */
+static void td_handle_pc(const td_link_message *m)
+{
+#if TD_ONE_BOARD
+    (void)m;
+#else
+    td_send_bytes(TD_ACCEL, td_tx, td_link_encode(m, m->seq, td_tx, sizeof td_tx));
+    ++td_relayed;
+#endif
+}
+
+/* the controller's own counters (CONTROLLER_STATUS), the answer to a GET_STATUS on the world link */
+static void td_controller_status(void)
+{
+    td_link_message m;
+    int n, r;
+    m.type = TD_LINK_CONTROLLER_STATUS;
+    m.u.controller_status.lines = td_lines;
+    m.u.controller_status.predictions = td_predictions_used;
+    m.u.controller_status.frames_lost = td_frames_lost;
+    m.u.controller_status.predictions_late = td_predictions_late;
+    m.u.controller_status.samples = td_samples_sent;
+    m.u.controller_status.relayed = td_relayed;
+    m.u.controller_status.uptime_ms = td_ms;
+    m.u.controller_status.frames_ok = 0;
+    for (r = 0; r < TD_LINK_REASON_COUNT; ++r) m.u.controller_status.rejected[r] = 0;
+    for (n = 0; n < TD_PORTS; ++n) {
+        m.u.controller_status.frames_ok += td_decoders[n].stats.accepted;
+        for (r = 0; r < TD_LINK_REASON_COUNT; ++r)
+            m.u.controller_status.rejected[r] += td_decoders[n].stats.rejected[r];
+    }
+    td_send(TD_WORLD, &td_world_encoder, &m);
+}
+
 static void td_handle_world(const td_link_message *m)
 {
     const td_link_line *line = &m->u.line;
     int camera, white, i;
-    if (m->type != TD_LINK_LINE) return; /* the world sends only lines */
+    if (m->type == TD_LINK_GET_STATUS) { td_controller_status(); return; }
+    if (m->type != TD_LINK_LINE) return; /* the world sends lines, and may ask for the counters */
+    ++td_lines;
     camera = line->camera & 0x3F;
     white = (line->camera & TD_LINK_CAMERA_WHITE) != 0;
     if (line->camera & TD_LINK_CAMERA_SESSION_START) td_session_start();
@@ -630,38 +653,27 @@ int main(void)
     int n;
     uint8_t byte;
     td_link_message m;
-    for (n = 0; n < 3; ++n) {
-        td_link_decoder_init(&td_decoders[n]);
-        td_uart_init(td_uart_base[n], TD_LINK_BAUD);
-        TD_UART_REG(td_uart_base[n], TD_UART_CTRL) |= TD_UART_RX_INTERRUPT;
-    }
+    for (n = 0; n < TD_PORTS; ++n) td_link_decoder_init(&td_decoders[n]);
     td_link_encoder_init(&td_world_encoder);
     td_link_encoder_init(&td_pc_encoder);
-    TD_NVIC_ISER0 = (1u << 0) | (1u << 2) | (1u << 4);
-    TD_SYST_RVR = TD_CORE_HZ / 1000u - 1u;
-    TD_SYST_CVR = 0;
-    TD_SYST_CSR = 0x7u;
+    td_hal_init();
     for (;;) {
         int busy = 0;
-        if (td_pop(2, &byte)) { /* the PC: everything goes on to the accelerator, as it came */
+        if (td_pop(TD_PC, &byte)) {
             busy = 1;
-            if (td_link_decoder_feed(&td_decoders[2], byte, &m) == TD_LINK_MESSAGE) {
-                const size_t length = td_link_encode(&m, m.seq, td_tx, sizeof td_tx);
-                td_send_bytes(TD_ACCEL_UART, td_tx, length);
-            }
+            if (td_link_decoder_feed(&td_decoders[TD_PC], byte, &m) == TD_LINK_MESSAGE) td_handle_pc(&m);
         }
-        if (td_pop(1, &byte)) {
+        if (td_pop(TD_ACCEL, &byte)) {
             busy = 1;
-            if (td_link_decoder_feed(&td_decoders[1], byte, &m) == TD_LINK_MESSAGE) td_handle_accelerator(&m);
+            if (td_link_decoder_feed(&td_decoders[TD_ACCEL], byte, &m) == TD_LINK_MESSAGE) td_handle_accelerator(&m);
         }
-        if (td_pop(0, &byte)) {
+        if (td_pop(TD_WORLD, &byte)) {
             busy = 1;
-            if (td_link_decoder_feed(&td_decoders[0], byte, &m) == TD_LINK_MESSAGE) td_handle_world(&m);
+            if (td_link_decoder_feed(&td_decoders[TD_WORLD], byte, &m) == TD_LINK_MESSAGE) td_handle_world(&m);
         }
-        if (!busy) td_wait();
+        if (!busy) td_hal_idle();
     }
 }
-
 #endif /* TD_CAR_TIMING */
 
 #ifndef TD_CAR_TIMING
