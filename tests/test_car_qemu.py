@@ -138,3 +138,31 @@ def test_loop_with_the_emulated_car_equals_the_in_process_loop_in_samples_and_st
         twin = tmp_path / "qemu" / folder.relative_to(tmp_path / "process")
         mine, theirs = load_file(folder), load_file(twin)
         assert mine.keys() == theirs.keys() and all(np.array_equal(mine[k], theirs[k]) for k in mine), folder
+
+
+def test_car_drive_and_car_build_on_the_command_line(model, tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from tinydrive.loop.store import SampleStore
+
+    quantized = model.save(tmp_path / "vnn1.int8.safetensors")
+
+    def tinydrive(*args: str) -> dict:
+        done = subprocess.run([sys.executable, "-m", "tinydrive.cli", *args, "--json"], capture_output=True,
+                              text=True, timeout=600)
+        assert done.returncode == 0, done.stderr
+        return json.loads(done.stdout)
+
+    result = tinydrive("car", "drive", str(quantized), "--seconds", "0.3", "--seed", "5", "--check", "-q",
+                       "--out", str(tmp_path / "drive"))
+    assert result["steps"] == 60 and result["equal_to_in_process"] is True
+    assert {"laps", "excursions", "states_right", "samples"} <= set(result)
+    assert result["link"]["controller"]["frames_lost"] == 0 and result["link"]["controller"]["lines"] > 60
+    with SampleStore(tmp_path / "drive" / "samples.sqlite") as store:
+        assert store.count() == result["samples"] > 0
+    built = tinydrive("car", "build", str(quantized), "--board", "frdm-k64f", "--out", str(tmp_path / "k64"))
+    assert built["flash"].startswith("pyocd flash -t k64f ") and os.path.getsize(built["bin"]) > 10_000
+    two = tinydrive("car", "build", str(quantized), "--out", str(tmp_path / "qemu"))
+    assert os.path.isfile(two["controller"]) and os.path.isfile(two["accelerator"])

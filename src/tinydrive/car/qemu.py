@@ -72,6 +72,25 @@ class CarCounts:
         return {"commands": self.commands, "samples": self.samples, "errors": list(self.errors)}
 
 
+class _Tee:
+    """A port that keeps a copy of every byte written to it and read from it."""
+
+    def __init__(self, port) -> None:
+        self._port, self.written, self.read_bytes = port, bytearray(), bytearray()
+
+    def write(self, data: bytes) -> int:
+        self.written += data
+        return self._port.write(data)
+
+    def read(self, n: int = 1) -> bytes:
+        data = self._port.read(n)
+        self.read_bytes += data
+        return data
+
+    def __getattr__(self, name: str):
+        return getattr(self._port, name)
+
+
 class QemuCar:
     """The two boards booted, wired and given the student; a context manager.
 
@@ -83,6 +102,8 @@ class QemuCar:
         link_faults: the fault rate of the cable between accelerator and controller (a
             :class:`~tinydrive.link.relay.Relay`; 0: a clean cable, QEMU to QEMU).
         timeout_s: how long a COMMAND may take before the controller counts as hung.
+        record: keep every byte the controller's world and PC links carried (:meth:`recorded`), for
+            example to replay the drive's stream into a board image (:mod:`tinydrive.car.boards`).
 
     Raises (on entering):
         TargetError: no cross compiler or QEMU, or a board did not boot.
@@ -90,7 +111,8 @@ class QemuCar:
     """
 
     def __init__(self, model, settings: ControllerSettings | None = None, folder: str | Path | None = None,
-                 link_faults: float = 0.0, fault_seed: int = 0, version: int = 1, timeout_s: float = 20.0) -> None:
+                 link_faults: float = 0.0, fault_seed: int = 0, version: int = 1, timeout_s: float = 20.0,
+                 record: bool = False) -> None:
         self.model, self.settings = model, settings or ControllerSettings()
         self.link_faults, self.fault_seed, self.version, self.timeout_s = link_faults, fault_seed, version, timeout_s
         self._temporary = None if folder is not None else tempfile.TemporaryDirectory(prefix="tinydrive-car-")
@@ -101,6 +123,7 @@ class QemuCar:
         self.endpoints: dict[str, Endpoint] = {}
         self.transfers: list[UpdateResult] = []
         self.frame_id = 0  # the cameras' frame counter: it runs on across sessions, as on a car
+        self.record = record
 
     def build(self) -> tuple[AcceleratorFirmware, ControllerFirmware]:
         """Build both firmwares (``folder/accelerator``, ``folder/controller``)."""
@@ -126,6 +149,8 @@ class QemuCar:
                               "pc": open_endpoint(self.controller.url(2))}
             for name, endpoint in self.endpoints.items():
                 endpoint.name = f"{name} link"
+                if self.record:
+                    endpoint.port = _Tee(endpoint.port)
             self.push(self.model, self.version)
         except BaseException:
             self.__exit__()
@@ -145,6 +170,14 @@ class QemuCar:
             raise CarError(f"accelerator: the model update (version {version}) failed: {exc}") from None
         self.transfers.append(result)
         return result
+
+    def recorded(self) -> dict[str, bytes]:
+        """With ``record``: the bytes the world sent the controller (``world_in``), and those the controller
+        sent the world (``world_out``) and the PC (``pc_out``), so far."""
+        if not self.record:
+            raise CarError("the car was not started with record=True")
+        world, pc = self.endpoints["world"].port, self.endpoints["pc"].port
+        return {"world_in": bytes(world.written), "world_out": bytes(world.read_bytes), "pc_out": bytes(pc.read_bytes)}
 
     def status(self):
         """The accelerator's STATUS (active slot and version), asked over the PC's link."""

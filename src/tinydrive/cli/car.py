@@ -25,10 +25,14 @@ def car_build(
     rule: str = typer.Option("disagreement", "--rule", help="The keep rule on the controller: disagreement, "
                              "every or low-confidence."),
     stride: int = typer.Option(4, "--stride", help="A sample is considered at every n-th frame."),
+    board: str = typer.Option("mps2-an386", "--board", help="mps2-an386 (QEMU: the controller and the "
+                              "accelerator, two boards), or a board a team owns: frdm-k64f or nucleo-l476rg (a "
+                              "one-board car, the student built in beside the controller; writes an ELF and a "
+                              ".bin to flash, e.g. `pyocd flash -t k64f controller.bin`)."),
     seed: Optional[int] = model_seed_option(),
     as_json: bool = json_option(),
 ) -> None:
-    """Build the car's two firmware images for the emulated boards (QEMU mps2-an386)."""
+    """Build the car's firmware: the two images of the emulated car, or the one-board car for a real board."""
     from tinydrive.car.firmware import ControllerSettings, build_controller
     from tinydrive.link.image import model_image
     from tinydrive.quant.store import pick_seed
@@ -42,7 +46,26 @@ def car_build(
         model = student_and_world(quantized, CarDriveConfig())[0]
     else:
         model = pick_seed(source, seed)[1]
+    from tinydrive.car.boards import BOARDS
+
+    if board != "mps2-an386" and board not in BOARDS:
+        raise typer.BadParameter(f"--board {board!r}: expected mps2-an386, {', '.join(BOARDS)}")
     settings = ControllerSettings(driver=driver, rule=rule, stride=stride)
+    if board != "mps2-an386":
+        from tinydrive.car.boards import board_spec, build_board
+
+        spec = board_spec(board)
+        with claim_folder(out_dir):
+            firmware = build_board(model, settings, board, out_dir)
+            result = {"controller": str(firmware.elf), "bin": str(firmware.bin), "network": model.model,
+                      "driver": driver, "rule": rule, "stride": stride, "board": board,
+                      "flash": f"pyocd flash -t {spec.pyocd} {firmware.bin}"}
+            write_json(out_dir / "car.json", result)
+        if as_json:
+            print_json(result)
+        else:
+            out(f"{firmware.elf}\n{firmware.bin} (flash it: {result['flash']})")
+        return
     with claim_folder(out_dir):
         controller = build_controller(settings, out_dir / "controller")
         accelerator = build_accelerator(model.model, out_dir / "accelerator", car=True)

@@ -16,9 +16,16 @@ uint32_t td_stack_used(void)
     return (uint32_t)((const uint8_t *)&_td_stack_top - (const uint8_t *)p);
 }
 
+#ifdef TD_BOARD_EARLY
+void td_board_early(void); /* a real board's first steps after reset (its watchdog), before anything else */
+#endif
+
 void td_reset(void)
 {
     uint32_t *src = &_td_data_load, *dst = &_td_data_start, *sp;
+#ifdef TD_BOARD_EARLY
+    td_board_early();
+#endif
 #ifdef TD_FPU
     /* grant full access to the FPU (CPACR CP10, CP11) before any floating-point instruction */
     *(volatile uint32_t *)0xE000ED88u |= 0xFu << 20;

@@ -676,7 +676,14 @@ int main(void)
 }
 #endif /* TD_CAR_TIMING */
 
-#ifndef TD_CAR_TIMING
+#if TD_ONE_BOARD
+/* a real board has no host to exit to: a fault stops the car here (the debugger finds it waiting) */
+void td_exit(int status)
+{
+    (void)status;
+    for (;;) __asm__ volatile("wfi" ::: "memory");
+}
+#elif !defined(TD_CAR_TIMING)
 /* ---- ARM semihosting: the exit, the only use of it (a fault ends the run with status 3) ------------------- */
 #define TD_SYS_EXIT_EXTENDED 0x20
 #define TD_ADP_STOPPED_APPLICATION_EXIT 0x20026

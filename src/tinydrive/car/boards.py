@@ -1,0 +1,240 @@
+"""The car's application for the boards a team owns: the FRDM-K64F and the NUCLEO-L476RG, a one-board car.
+
+``build_board(model, settings, board, out)`` builds ``td_controller.c`` for the board with the student
+beside it (``TD_ONE_BOARD``: the int8 model compiled in with our DSP kernels, :mod:`tinydrive.targets.dsp`,
+instead of an accelerator over a cable), the board's linker script and startup (its flash configuration
+field and watchdog), and its UARTs: the world link (the camera's LINEs in, COMMANDs out: on the bench a
+replayed stream, on a car the camera's ADC and the servo's PWM) and the PC link on the UART its debug
+probe exposes as a serial port (SAMPLEs out). It writes ``controller.elf`` and ``controller.bin`` (to
+flash, for example with ``pyocd flash -t k64f controller.bin`` or ``pyocd flash -t stm32l476rg
+controller.bin``).
+
+No board is here: :func:`run_board` boots an image in unicorn with the board's memory map and a
+register-level model of its UARTs (the reference manuals' registers, cited in ``targets/c/td_hal_*.h``),
+feeds the world link a recorded stream of LINEs, and returns what the firmware sent on each link. Unicorn
+has no NVIC: the firmware's idle loop drains the UARTs (as its receive interrupt does on the board), and
+SysTick does not tick (the one-board car has no watchdog to wait on).
+"""
+
+from __future__ import annotations
+
+import subprocess
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tinydrive.car.firmware import ControllerSettings, car_header
+from tinydrive.deploy.csource import copy_c_sources
+from tinydrive.errors import ConfigError, TargetError
+from tinydrive.expert.cva import CVA
+from tinydrive.link.native import C_DIR as LINK_C_DIR
+from tinydrive.targets.cva_c import CVA_HEADER, CVA_SOURCE, cva_header
+from tinydrive.targets.cycles import read_elf
+from tinydrive.targets.firmware import C_DIR, CPU_FLAGS, cross_compiler
+
+
+@dataclass(frozen=True)
+class Uart:
+    """A UART of the board model: its base, its register family (``"k64"``: the K64's 8-bit UART,
+    ``"stm32"``: the STM32L4's USART) and the link it carries."""
+
+    base: int
+    family: str
+    link: str
+
+
+@dataclass(frozen=True)
+class BoardSpec:
+    """A board the car's application is built for.
+
+    Attributes:
+        name: the board (``frdm-k64f``, ``nucleo-l476rg``); mcu: its microcontroller's key in
+            :mod:`tinydrive.targets.constants`; pyocd: pyocd's target name.
+        hal, linker: the board layer and linker script in ``targets/c``.
+        memory: (base, size) of its flash and RAMs; peripherals: the register pages the firmware touches
+            that are plain memory in the model (clock gates, pins, watchdog, SysTick); uarts: the UARTs.
+        flash: where the image and its vector table start.
+    """
+
+    name: str
+    mcu: str
+    pyocd: str
+    hal: str
+    linker: str
+    flash: int
+    memory: tuple[tuple[int, int], ...]
+    peripherals: tuple[int, ...]
+    uarts: tuple[Uart, ...] = field(default_factory=tuple)
+
+
+#: The boards (registers: NXP K64P144M120SF5RM rev. 2; ST RM0351 rev. 9; see the td_hal_*.h files).
+BOARDS = {
+    "frdm-k64f": BoardSpec(
+        name="frdm-k64f", mcu="k64f", pyocd="k64f", hal="td_hal_frdm_k64f.h", linker="frdm_k64f.ld", flash=0x0,
+        memory=((0x00000000, 0x100000), (0x1FFF0000, 0x10000), (0x20000000, 0x30000)),
+        peripherals=(0x40048000, 0x4004A000, 0x4004B000, 0x40052000, 0xE000E000),
+        uarts=(Uart(0x4006B000, "k64", "world"), Uart(0x4006A000, "k64", "pc"))),
+    "nucleo-l476rg": BoardSpec(
+        name="nucleo-l476rg", mcu="stm32l476", pyocd="stm32l476rg", hal="td_hal_nucleo_l476rg.h",
+        linker="nucleo_l476rg.ld", flash=0x08000000,
+        memory=((0x08000000, 0x100000), (0x20000000, 0x18000), (0x10000000, 0x8000)),
+        peripherals=(0x40021000, 0x48000000, 0xE000E000),
+        uarts=(Uart(0x40013800, "stm32", "world"), Uart(0x40004400, "stm32", "pc"))),
+}
+
+
+@dataclass(frozen=True)
+class BoardFirmware:
+    """A built board image: the ELF, the raw image to flash, the board and the network built in."""
+
+    elf: Path
+    bin: Path
+    board: str
+    network: str
+    settings: ControllerSettings
+
+
+def board_spec(board: str) -> BoardSpec:
+    """The board called ``board``.
+
+    Raises:
+        ConfigError: an unknown board (the known ones named).
+    """
+    if board not in BOARDS:
+        raise ConfigError(f"board {board!r}: expected one of {', '.join(BOARDS)}")
+    return BOARDS[board]
+
+
+def build_board(model, settings: ControllerSettings, board: str, out: str | Path, opt: str = "-O2") -> BoardFirmware:
+    """Build the one-board car for ``board`` with ``model`` (a :class:`~tinydrive.quant.model.QuantModel`)
+    built in: ``out/controller.elf`` and ``out/controller.bin``.
+
+    Raises:
+        ConfigError: an unknown board.
+        ModelError: a model the DSP kernels do not cover.
+        TargetError: no cross compiler, or the build failed (its first lines of error output quoted).
+    """
+    from tinydrive.targets.dsp import export_dsp_c
+
+    spec = board_spec(board)
+    cc = cross_compiler()
+    out = Path(out)
+    src = out / "src"
+    src.mkdir(parents=True, exist_ok=True)
+    copy_c_sources(C_DIR, ["td_controller.c", "startup.c", CVA_SOURCE, spec.hal, spec.linker], src)
+    (src / CVA_HEADER).write_text(cva_header(CVA(1, settings.drive.cva), flat_field=False))
+    (src / "td_car_config.h").write_text(car_header(settings))
+    student, entry = export_dsp_c(model, src / "student")
+    elf = out / "controller.elf"
+    command = [cc, *CPU_FLAGS[:-1], "-mfpu=fpv4-sp-d16", "-mfloat-abi=softfp", "-DTD_FPU", "-DTD_BOARD_EARLY", opt,
+               "-std=c99", "-ffreestanding", "-nostdlib", "-Wall", "-Wextra", "-ffunction-sections",
+               "-fdata-sections", "-Wl,--gc-sections", "-T", str(src / spec.linker), f"-I{src}", f"-I{LINK_C_DIR}",
+               f"-I{src / 'student'}", f'-DTD_HAL="{spec.hal}"', f"-DTD_STUDENT_RUN={entry}", "-DTD_MARK(name)=",
+               str(src / "startup.c"), str(src / "td_controller.c"), str(LINK_C_DIR / "td_link.c"), str(student),
+               "-lgcc", "-o", str(elf)]
+    result = subprocess.run(command, capture_output=True, text=True)
+    if result.returncode != 0:
+        raise TargetError(f"{board}: the controller's build failed: {result.stderr.strip()[:800]}")
+    image = out / "controller.bin"
+    objcopy = str(Path(cc).with_name(Path(cc).name.replace("gcc", "objcopy")))
+    result = subprocess.run([objcopy, "-O", "binary", str(elf), str(image)], capture_output=True, text=True)
+    if result.returncode != 0:
+        raise TargetError(f"{board}: objcopy failed: {result.stderr.strip()[:400]}")
+    return BoardFirmware(elf=elf, bin=image, board=board, network=model.model, settings=settings)
+
+
+@dataclass
+class _UartModel:
+    uart: Uart
+    rx: bytearray
+    tx: bytearray = field(default_factory=bytearray)
+    registers: dict[int, int] = field(default_factory=dict)
+    position: int = 0
+
+    def pending(self) -> bool:
+        return self.position < len(self.rx)
+
+    def read(self, offset: int) -> int:
+        if self.uart.family == "k64":  # S1 0x4: TDRE | TC, RDRF when a byte waits; D 0x7: the byte
+            if offset == 0x4:
+                return 0xC0 | (0x20 if self.pending() else 0)
+            if offset == 0x7:
+                return self._pop()
+        else:  # ISR 0x1C: TXE | TC, RXNE when a byte waits; RDR 0x24: the byte
+            if offset == 0x1C:
+                return 0xC0 | (0x20 if self.pending() else 0)
+            if offset == 0x24:
+                return self._pop()
+        return self.registers.get(offset, 0)
+
+    def write(self, offset: int, value: int) -> None:
+        if (self.uart.family == "k64" and offset == 0x7) or (self.uart.family == "stm32" and offset == 0x28):
+            self.tx.append(value & 0xFF)
+        else:
+            self.registers[offset] = value
+
+    def _pop(self) -> int:
+        if not self.pending():
+            return 0
+        self.position += 1
+        return self.rx[self.position - 1]
+
+
+def run_board(firmware: BoardFirmware, world: bytes, pc: bytes = b"",
+              max_instructions: int = 2_000_000_000) -> dict[str, bytes]:
+    """Boot ``firmware`` in unicorn with its board's memory map and UART models, feed the world link
+    ``world`` (and the PC link ``pc``), run until it has taken every byte and sleeps; return what it sent on
+    each link (``{"world": ..., "pc": ...}``).
+
+    Raises:
+        TargetError: unicorn missing, the firmware faulted, or it did not finish within the budget.
+    """
+    from tinydrive.targets.cycles import _emulation_modules
+
+    _capstone, unicorn, A = _emulation_modules()
+    spec = board_spec(firmware.board)
+    elf = read_elf(firmware.elf)
+    idle = elf.symbols.get("td_hal_idle")
+    if idle is None:
+        raise TargetError(f"{firmware.elf}: no td_hal_idle: not a board image of the car")
+    uc = unicorn.Uc(unicorn.UC_ARCH_ARM, unicorn.UC_MODE_THUMB | unicorn.UC_MODE_MCLASS)
+    uc.ctl_set_cpu_model(A.UC_CPU_ARM_CORTEX_M4)
+    for base, size in spec.memory:
+        uc.mem_map(base, size)
+    for page in spec.peripherals:
+        uc.mem_map(page, 0x1000)
+    inputs = {"world": world, "pc": pc}
+    models = {u.link: _UartModel(u, bytearray(inputs[u.link])) for u in spec.uarts}
+    for model in models.values():
+        page = model.uart.base & ~0xFFF
+        low = model.uart.base - page
+
+        def read(_uc, offset, _size, _data, model=model, low=low):
+            return model.read(offset - low)
+
+        def write(_uc, offset, _size, value, _data, model=model, low=low):
+            model.write(offset - low, value)
+
+        uc.mmio_map(page, 0x1000, read, None, write, None)
+    for address, data in elf.segments:
+        uc.mem_write(address, data)
+    vectors = bytes(uc.mem_read(spec.flash, 8))
+    uc.reg_write(A.UC_ARM_REG_SP, int.from_bytes(vectors[:4], "little"))
+    done = {"idle": False}
+
+    def on_idle(_uc, _address, _size, _data):
+        if not any(m.pending() for m in models.values()):
+            done["idle"] = True
+            uc.emu_stop()
+
+    uc.hook_add(unicorn.UC_HOOK_CODE, on_idle, begin=idle & ~1, end=idle & ~1)
+    try:
+        uc.emu_start(int.from_bytes(vectors[4:], "little") | 1, 0, count=max_instructions)
+    except unicorn.UcError as exc:
+        pc_now = uc.reg_read(A.UC_ARM_REG_PC)
+        raise TargetError(f"{firmware.elf}: the board image faulted at 0x{pc_now:08x} ({exc})") from None
+    if not done["idle"]:
+        raise TargetError(f"{firmware.elf}: did not take its whole input within {max_instructions:,} instructions")
+    return {link: bytes(m.tx) for link, m in models.items()}
+
+
+__all__ = ["BOARDS", "BoardFirmware", "BoardSpec", "Uart", "board_spec", "build_board", "run_board"]
