@@ -292,8 +292,13 @@ class QemuDrive:
                                "firmware hung)")
 
     def _drain_pc(self) -> None:
+        """Take the SAMPLEs (and ERRORs) waiting on the PC link. The controller sends a frame's SAMPLE before its
+        COMMAND, so once the COMMAND is here the SAMPLE's bytes are in the socket: nothing is waited for."""
+        endpoint = self.car.endpoints["pc"]
+        frames = []
         with self._link("pc"):
-            frames = self.car.endpoints["pc"].receive(0.0)
+            while endpoint.port.in_waiting:
+                frames += endpoint.receive(0.0)
         for frame in frames:
             message = frame.message
             if isinstance(message, Sample):
