@@ -157,7 +157,7 @@ def test_car_drive_and_car_build_on_the_command_line(model, tmp_path):
 
     result = tinydrive("car", "drive", str(quantized), "--seconds", "0.3", "--seed", "5", "--check", "-q",
                        "--out", str(tmp_path / "drive"))
-    assert result["steps"] == 60 and result["equal_to_in_process"] is True
+    assert result["steps"] == 60 and result["equal_to_in_process"] is True and result["samples_corrupted"] == 0
     assert {"laps", "excursions", "states_right", "samples"} <= set(result)
     assert result["link"]["controller"]["frames_lost"] == 0 and result["link"]["controller"]["lines"] > 60
     with SampleStore(tmp_path / "drive" / "samples.sqlite") as store:
@@ -166,3 +166,29 @@ def test_car_drive_and_car_build_on_the_command_line(model, tmp_path):
     assert built["flash"].startswith("pyocd flash -t k64f ") and os.path.getsize(built["bin"]) > 10_000
     two = tinydrive("car", "build", str(quantized), "--out", str(tmp_path / "qemu"))
     assert os.path.isfile(two["controller"]) and os.path.isfile(two["accelerator"])
+
+
+def test_a_refused_update_leaves_the_car_on_its_model_and_the_loops_phase_unpushed_with_the_reason(model, tmp_path):
+    from tinydrive.car.qemu import QemuCar
+    from tinydrive.errors import CollectionError
+    from tinydrive.loop.imitation import ImitationLoop, LoopConfig
+
+    newer = quantize(build("vnn1", seed=2), LINES)
+    other = quantize(build("vnn2", seed=2), LINES)
+    with QemuCar(model, ControllerSettings(), folder=tmp_path, version=3) as car:
+        with pytest.raises(CarError, match=r"^accelerator: the model update \(version 2\) failed: .*old"):
+            car.push(newer, 2)  # older than the running version 3
+        with pytest.raises(CarError, match=r"^accelerator: the model update \(version 4\) failed"):
+            car.push(other, 4)  # another network's image: its layers are not the firmware's
+        assert (car.status().active_version, car.status().active_slot) == (3, 0)
+        loop = ImitationLoop(tmp_path / "run", LoopConfig(models=("vnn1",), deployed="vnn1", cars=1, car="qemu"))
+        loop._car = car
+        record: dict = {}
+        with pytest.raises(CollectionError, match="not deployed"):
+            loop._deploy_to_car(newer, 2, record)
+        assert record["car"]["pushed"] is False and "old" in record["car"]["refused"]
+        assert car.status().active_version == 3
+        loop._deploy_to_car(newer, 5, record)  # a newer version goes into the other slot
+        assert record["car"]["pushed"] and record["car"]["status"] == {"active_slot": 1, "active_version": 5,
+                                                                       "other_version": 3}
+        loop._car = None

@@ -56,6 +56,7 @@ class ReceivedSample:
     truth: int
     light_dn_per_ms: float
     off_track: bool
+    line_as_shown: bool = True  # its pixels are the frame's Cam-VNN line through the published table
 
 
 @dataclass
@@ -313,9 +314,10 @@ class QemuDrive:
             raise CarError(f"controller: a SAMPLE of frame {sample.frame_id}, which the world never showed it")
         t, frame = known
         self.counts.samples += 1
+        shown = apply_published_lut(frame.student[0]).tobytes()
         self.samples.append(ReceivedSample(sample=sample, step=t, truth=int(frame.truth[0]),
                                            light_dn_per_ms=float(frame.light_dn_per_ms[0]),
-                                           off_track=bool(frame.off_track[0])))
+                                           off_track=bool(frame.off_track[0]), line_as_shown=sample.pixels == shown))
 
     # -- the drive --------------------------------------------------------------------------------------------
 

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import contextlib
 import time
+
+import numpy as np
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -146,11 +148,13 @@ def car_drive(source: str | Path, config: CarDriveConfig | None = None, out: str
                 store.close()
         wall = time.perf_counter() - start
         record.pop("seconds", None)
+        corrupted = _corrupted(model, drive.samples)
         result = {"model": label, "config": asdict(config), "steps": record["steps"],
                   "laps": record["laps_completed"], "excursions": record["excursions"],
                   "states_right": record["state_accuracy"], "samples": len([r for r in drive.samples
                                                                             if not r.off_track]),
                   "samples_off_track": len([r for r in drive.samples if r.off_track]),
+                  "samples_corrupted": corrupted,
                   "wall_s": wall, "steps_per_s": record["steps"] / wall if wall else None,
                   "record": record, "link": {"accelerator": {"active_slot": status.active_slot,
                                                              "active_version": status.active_version,
@@ -165,6 +169,18 @@ def car_drive(source: str | Path, config: CarDriveConfig | None = None, out: str
         if out is not None:
             write_json(out / DRIVE_JSON, {"format": DRIVE_FORMAT, **result})
     return result
+
+
+def _corrupted(model, received) -> int:
+    """How many SAMPLEs are not what the car saw and thought: a line other than the frame's Cam-VNN line, or a
+    student state other than the model's on that line (a damaged PREDICTION taken)."""
+    from tinydrive.deploy.host import int8_predictor
+
+    if not received:
+        return 0
+    lines = np.frombuffer(b"".join(r.sample.pixels for r in received), np.uint8).reshape(len(received), -1)
+    states = int8_predictor(model)(lines).argmax(axis=1)
+    return int(sum((not r.line_as_shown) or r.sample.student_state != int(s) for r, s in zip(received, states)))
 
 
 def _check(model, world_config: WorldConfig, seed: int, steps: int, record: dict[str, Any], drive: QemuDrive) -> bool:
