@@ -89,13 +89,17 @@ def test_every_c_source_the_generators_use_ships_in_the_wheel():
     from tinydrive.targets.firmware import FIRMWARE_SOURCES
     from tinydrive.targets.accelerator import ACCELERATOR_SOURCES
     from tinydrive.targets.linkdevice import FLASH_HEADER, HARNESS
+    from tinydrive.car.boards import BOARD_SOURCES
+    from tinydrive.car.firmware import CONTROLLER_SOURCES
+    from tinydrive.car.timing import TIMING_SOURCES
 
     root = Path(tinydrive.__file__).parent
     patterns = tomllib.loads((root.parents[1] / "pyproject.toml").read_text())["tool"]["setuptools"][
         "package-data"]["tinydrive"]
     used = [C_DIR / KERNELS_FILE, C_DIR / "td_batch.c"] + [
         root / "targets" / "c" / name for name in [*FIRMWARE_SOURCES, *DSP_SOURCES, *CMSIS_SOURCES, CVA_SOURCE, HARNESS,
-                                                  FLASH_HEADER, *ACCELERATOR_SOURCES]]
+                                                  FLASH_HEADER, *ACCELERATOR_SOURCES, *CONTROLLER_SOURCES,
+                                                  *BOARD_SOURCES, *TIMING_SOURCES]]
     # the link: the host builds, the device's sources (the interpreter included by both schemes' files), the
     # headers, and the two drivers the tests and benchmarks build (td_link_check: sanitizers; td_link_emu: the M4)
     used += [*LINK_HOST_SOURCES] + [root / "link" / "c" / name for name in [

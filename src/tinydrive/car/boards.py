@@ -82,6 +82,10 @@ BOARDS = {
 }
 
 
+#: The board layers and linker scripts in ``targets/c`` (beside the controller's sources).
+BOARD_SOURCES = tuple(name for spec in BOARDS.values() for name in (spec.hal, spec.linker))
+
+
 @dataclass(frozen=True)
 class BoardFirmware:
     """A built board image: the ELF, the raw image to flash, the board and the network built in."""
@@ -237,4 +241,4 @@ def run_board(firmware: BoardFirmware, world: bytes, pc: bytes = b"",
     return {link: bytes(m.tx) for link, m in models.items()}
 
 
-__all__ = ["BOARDS", "BoardFirmware", "BoardSpec", "Uart", "board_spec", "build_board", "run_board"]
+__all__ = ["BOARDS", "BOARD_SOURCES", "BoardFirmware", "BoardSpec", "Uart", "board_spec", "build_board", "run_board"]

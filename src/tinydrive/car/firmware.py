@@ -38,7 +38,8 @@ DRIVERS = {"expert": 0, "student": 1}
 #: The keep rules the device can apply: they need only its states and logits (``TD_CAR_RULE``).
 RULES = {"disagreement": 0, "every": 1, "low-confidence": 2}
 #: The controller's C and what it includes, in ``targets/c``.
-CONTROLLER_SOURCES = ("td_controller.c", "td_uart.h", "td_hal_mps2.h", "startup.c", "link.ld", CVA_SOURCE)
+CONTROLLER_SOURCES = ("td_controller.c", "td_uart.h", "td_hal_mps2.h", "td_semihost_exit.h", "startup.c", "link.ld",
+                      CVA_SOURCE)
 #: The generated header of the car's settings.
 CAR_HEADER = "td_car_config.h"
 

@@ -32,6 +32,8 @@ CVA_FRAME_MS = 2.0
 STUDENT_FRAME_MS = 1.0
 #: The boards of the timing table: the paper's controller (K64F) and the STM32L476 (Sec. IV-C).
 MCUS = ("k64f", "stm32l476")
+#: The timing builds' own sources in ``targets/c``.
+TIMING_SOURCES = ("td_hal_timing.h", "td_accel_timing.c")
 
 
 def build_timing_firmware(settings: ControllerSettings, out: str | Path, opt: str = "-O2"):
@@ -131,5 +133,5 @@ def timing_rows(networks: tuple[str, ...] = ("vnn1", "vnn2", "vnn3", "vnn4", "le
     return rows
 
 
-__all__ = ["CVA_FRAME_MS", "MCUS", "STUDENT_FRAME_MS", "accelerator_link_cycles", "build_timing_firmware",
+__all__ = ["CVA_FRAME_MS", "MCUS", "STUDENT_FRAME_MS", "TIMING_SOURCES", "accelerator_link_cycles", "build_timing_firmware",
            "controller_core_cycles", "controller_cycles", "drive_lines", "timing_rows"]

@@ -25,7 +25,7 @@ from tinydrive.targets.linkdevice import compile_device_firmware
 from tinydrive.targets.qemu import BOARD, qemu_binary
 
 #: The accelerator's C (beside the link's device code), and the headers it includes.
-ACCELERATOR_SOURCES = ("td_accelerator.c", "td_flash_m4.h", "td_uart.h", "startup.c", "link.ld")
+ACCELERATOR_SOURCES = ("td_accelerator.c", "td_flash_m4.h", "td_uart.h", "td_semihost_exit.h", "startup.c", "link.ld")
 #: Where the model flash lives on the board: QEMU's PSRAM (16 MB at 0x21000000, hw/arm/mps2.c), apart from the
 #: code (0x00000000) and the RAM (0x20000000) of the linker script.
 FLASH_BASE = 0x21000000

@@ -81,7 +81,7 @@ def compile_device_firmware(network: str, out: str | Path, main_source: str, elf
     out = Path(out)
     src = out / "src"
     src.mkdir(parents=True, exist_ok=True)
-    copy_c_sources(C_DIR, ["link.ld", "startup.c", main_source, FLASH_HEADER, "td_uart.h"], src)
+    copy_c_sources(C_DIR, ["link.ld", "startup.c", main_source, FLASH_HEADER, "td_uart.h", "td_semihost_exit.h"], src)
     sources, includes = device_sources(network, src)
     elf = out / elf_name
     command = [cc, *CPU_FLAGS, opt, "-std=c99", "-ffreestanding", "-nostdlib", "-Wall", "-Wextra",

@@ -684,16 +684,5 @@ void td_exit(int status)
     for (;;) __asm__ volatile("wfi" ::: "memory");
 }
 #elif !defined(TD_CAR_TIMING)
-/* ---- ARM semihosting: the exit, the only use of it (a fault ends the run with status 3) ------------------- */
-#define TD_SYS_EXIT_EXTENDED 0x20
-#define TD_ADP_STOPPED_APPLICATION_EXIT 0x20026
-
-void td_exit(int status)
-{
-    uint32_t block[2] = {TD_ADP_STOPPED_APPLICATION_EXIT, (uint32_t)status};
-    register int r0 __asm__("r0") = TD_SYS_EXIT_EXTENDED;
-    register void *r1 __asm__("r1") = block;
-    __asm__ volatile("bkpt 0xab" : "+r"(r0) : "r"(r1) : "memory");
-    for (;;) {}
-}
+#include "td_semihost_exit.h"
 #endif
