@@ -201,7 +201,7 @@ def _check(model, world_config: WorldConfig, seed: int, steps: int, record: dict
 def _stepper(drive: QemuDrive, progress, steps: int):
     if progress is None:
         return None
-    return lambda label, done, wanted: progress(f"steps ({done} laps)", drive.step_count, steps)
+    return lambda label, laps, wanted: progress("steps", drive.step_count, steps)
 
 
 __all__ = ["CarDriveConfig", "DRIVE_PHASE", "car_drive", "student_and_world"]
