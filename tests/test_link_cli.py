@@ -111,8 +111,11 @@ def test_link_relay_carries_a_link_through_a_faulty_wire_and_counts_what_it_dama
         assert sent["status"]["active_version"] == 2
     finally:
         relay.send_signal(2)  # Ctrl-C: the relay prints its counts
-        out, errors = relay.communicate(timeout=30)
-        device.stop()
+        try:
+            out, errors = relay.communicate(timeout=30)
+        finally:
+            relay.kill()
+            device.stop()
     counts = json.loads(out)
     assert counts["bytes"]["b->a"] >= 1208 and counts["bytes"]["a->b"] > 0, errors
     assert sum(sum(kinds.values()) for kinds in counts["faults"].values()) > 0

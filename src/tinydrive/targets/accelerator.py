@@ -14,6 +14,8 @@ The data goes only over the UART; semihosting serves only the final exit.
 
 from __future__ import annotations
 
+import functools
+import os
 import subprocess
 import tempfile
 import time
@@ -21,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from tinydrive.errors import TargetError
+from tinydrive.native import die_with_parent
 from tinydrive.targets.linkdevice import compile_device_firmware
 from tinydrive.targets.qemu import BOARD, qemu_binary
 
@@ -99,8 +102,10 @@ class Board:
                 self.socket(uart).unlink(missing_ok=True)
                 command += ["-chardev", f"socket,id=uart{uart},path={self.socket(uart)},server=on,wait=off"]
             command += ["-serial", f"chardev:uart{uart}"]
+        # QEMU dies with this process (killed, it would leave the board running and its sockets bound)
         self.process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                        stderr=subprocess.PIPE, text=True)
+                                        stderr=subprocess.PIPE, text=True,
+                                        preexec_fn=functools.partial(die_with_parent, os.getpid()))
         deadline = time.monotonic() + self.start_timeout_s
         while not all(self.socket(u).exists() for u in range(self.uarts) if u not in self.connect):
             if self.process.poll() is not None:
