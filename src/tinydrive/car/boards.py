@@ -146,6 +146,40 @@ def build_board(model, settings: ControllerSettings, board: str, out: str | Path
     return BoardFirmware(elf=elf, bin=image, board=board, network=model.model, settings=settings)
 
 
+def build_car(model, settings: ControllerSettings, board: str, out: str | Path) -> dict:
+    """``tinydrive car build``: the emulated car's two images (``board="mps2-an386"``: ``out/controller``,
+    ``out/accelerator``, the model's image ``out/model.img``) or the one-board car for a real board; writes
+    and returns ``out/car.json`` (the files, the settings, how to flash).
+
+    Raises:
+        ConfigError: an unknown board. StorageError: ``out`` cannot be claimed. TargetError: a build failed.
+    """
+    from tinydrive.link.image import model_image
+    from tinydrive.storage import claim_folder, write_json
+    from tinydrive.targets.accelerator import build_accelerator
+
+    if board != "mps2-an386":
+        spec = board_spec(board)
+    out = Path(out)
+    result = {"network": model.model, "driver": settings.driver, "rule": settings.rule, "stride": settings.stride,
+              "board": board}
+    with claim_folder(out):
+        if board == "mps2-an386":
+            from tinydrive.car.firmware import build_controller
+
+            controller = build_controller(settings, out / "controller")
+            accelerator = build_accelerator(model.model, out / "accelerator", car=True)
+            (out / "model.img").write_bytes(model_image(model))
+            result.update(controller=str(controller.elf), accelerator=str(accelerator.elf),
+                          model_image=str(out / "model.img"))
+        else:
+            firmware = build_board(model, settings, board, out)
+            result.update(controller=str(firmware.elf), bin=str(firmware.bin),
+                          flash=f"pyocd flash -t {spec.pyocd} {firmware.bin}")
+        write_json(out / "car.json", result)
+    return result
+
+
 @dataclass
 class _UartModel:
     uart: Uart
@@ -241,4 +275,5 @@ def run_board(firmware: BoardFirmware, world: bytes, pc: bytes = b"",
     return {link: bytes(m.tx) for link, m in models.items()}
 
 
-__all__ = ["BOARDS", "BOARD_SOURCES", "BoardFirmware", "BoardSpec", "Uart", "board_spec", "build_board", "run_board"]
+__all__ = ["BOARDS", "BOARD_SOURCES", "BoardFirmware", "BoardSpec", "Uart", "board_spec", "build_board", "build_car",
+           "run_board"]

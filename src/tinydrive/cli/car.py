@@ -33,52 +33,26 @@ def car_build(
     as_json: bool = json_option(),
 ) -> None:
     """Build the car's firmware: the two images of the emulated car, or the one-board car for a real board."""
-    from tinydrive.car.firmware import ControllerSettings, build_controller
-    from tinydrive.link.image import model_image
+    from tinydrive.car.boards import BOARDS, build_car
+    from tinydrive.car.firmware import ControllerSettings
     from tinydrive.quant.store import pick_seed
-    from tinydrive.storage import claim_folder, write_json
-    from tinydrive.targets.accelerator import build_accelerator
 
-    source = quantized
+    if board != "mps2-an386" and board not in BOARDS:
+        raise typer.BadParameter(f"--board {board!r}: expected mps2-an386, {', '.join(BOARDS)}")
     if (quantized / "loop.json").is_file():
         from tinydrive.loop.cardrive import CarDriveConfig, student_and_world
 
         model = student_and_world(quantized, CarDriveConfig())[0]
     else:
-        model = pick_seed(source, seed)[1]
-    from tinydrive.car.boards import BOARDS
-
-    if board != "mps2-an386" and board not in BOARDS:
-        raise typer.BadParameter(f"--board {board!r}: expected mps2-an386, {', '.join(BOARDS)}")
-    settings = ControllerSettings(driver=driver, rule=rule, stride=stride)
-    if board != "mps2-an386":
-        from tinydrive.car.boards import board_spec, build_board
-
-        spec = board_spec(board)
-        with claim_folder(out_dir):
-            firmware = build_board(model, settings, board, out_dir)
-            result = {"controller": str(firmware.elf), "bin": str(firmware.bin), "network": model.model,
-                      "driver": driver, "rule": rule, "stride": stride, "board": board,
-                      "flash": f"pyocd flash -t {spec.pyocd} {firmware.bin}"}
-            write_json(out_dir / "car.json", result)
-        if as_json:
-            print_json(result)
-        else:
-            out(f"{firmware.elf}\n{firmware.bin} (flash it: {result['flash']})")
-        return
-    with claim_folder(out_dir):
-        controller = build_controller(settings, out_dir / "controller")
-        accelerator = build_accelerator(model.model, out_dir / "accelerator", car=True)
-        image = out_dir / "model.img"
-        image.write_bytes(model_image(model))
-        result = {"controller": str(controller.elf), "accelerator": str(accelerator.elf), "network": model.model,
-                  "model_image": str(image), "driver": driver, "rule": rule, "stride": stride,
-                  "board": "mps2-an386"}
-        write_json(out_dir / "car.json", result)
+        model = pick_seed(quantized, seed)[1]
+    result = build_car(model, ControllerSettings(driver=driver, rule=rule, stride=stride), board, out_dir)
     if as_json:
         print_json(result)
+    elif "flash" in result:
+        out(f"{result['controller']}\n{result['bin']} (flash it: {result['flash']})")
     else:
-        out(f"{controller.elf}\n{accelerator.elf}\n{image} ({model.model}: send it with `tinydrive link send-model`)")
+        out(f"{result['controller']}\n{result['accelerator']}\n{result['model_image']} ({model.model}: send it with "
+            "`tinydrive link send-model`)")
 
 
 @app.command("drive")

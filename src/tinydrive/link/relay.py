@@ -116,25 +116,35 @@ def run_relay(a_url: str, b_url: str | None, rate: float, seed: int = 0, seconds
     Raises:
         LinkError: a URL cannot be opened. ConfigError: a rate outside [0, 1].
     """
+    import signal
+    import threading
     import time
 
     from tinydrive.link.transport import open_port, open_pty
 
     a = open_port(a_url)
     b = open_pty() if b_url is None else open_port(b_url)
-    announce(b.name if b_url is None else b_url)
-    relay = Relay(a, b, rate, seed).start()
-    deadline = None if seconds is None else time.monotonic() + seconds
+    interrupted = threading.Event()
+    # Ctrl-C (SIGINT) ends the relay through an event the loop waits on, whichever thread the signal reaches
+    previous = signal.signal(signal.SIGINT, lambda *_: interrupted.set()) \
+        if threading.current_thread() is threading.main_thread() else None
     try:
-        while not relay.stopped() and (deadline is None or time.monotonic() < deadline):
-            time.sleep(0.05)
-    except KeyboardInterrupt:
-        pass
-    counts = relay.stop()
+        announce(b.name if b_url is None else b_url)
+        relay = Relay(a, b, rate, seed).start()
+        deadline = None if seconds is None else time.monotonic() + seconds
+        while not relay.stopped() and not interrupted.is_set() and (deadline is None or time.monotonic() < deadline):
+            interrupted.wait(0.05)
+        counts = relay.stop()
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
     if relay.error:
         announce(f"the relay stopped: {relay.error}")
-    a.close()
-    b.close()
+    for port in (a, b):
+        try:
+            port.close()
+        except OSError:
+            pass
     return counts
 
 

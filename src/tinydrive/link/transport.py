@@ -202,6 +202,9 @@ class PtyPort:
     :class:`PacedPort`) when asked.
     """
 
+    #: How long a write waits for the other end to read before it fails.
+    write_timeout_s = 5.0
+
     def __init__(self, master: int, slave: int, path: str, timeout_s: float = 0.05) -> None:
         self.fd, self._slave, self.name, self.timeout = master, slave, path, timeout_s
         self.port = f"pty:{path}"
@@ -219,10 +222,19 @@ class PtyPort:
         return os.read(self.fd, n) if ready else b""
 
     def write(self, data: bytes) -> int:
-        """Write every byte of ``data``."""
+        """Write every byte of ``data``.
+
+        Raises:
+            OSError: the other end has read nothing for ``write_timeout_s`` (the pseudo-terminal's buffer is
+                full: nobody is reading it), instead of waiting for ever.
+        """
 
         view = memoryview(data)
         while view:
+            _, ready, _ = select.select([], [self.fd], [], self.write_timeout_s)
+            if not ready:
+                raise OSError(f"{self.name}: nothing read the pseudo-terminal for {self.write_timeout_s:g} s "
+                              f"({len(view)} bytes not written)")
             view = view[os.write(self.fd, view):]
         return len(data)
 
