@@ -134,6 +134,8 @@ def test_loop_with_the_emulated_car_equals_the_in_process_loop_in_samples_and_st
     for point in manifest["points"][1:]:  # pushed over the link before the collection, into the other slot
         assert point["car"]["pushed"] and point["car"]["status"]["active_version"] == point["car"]["version"]
     assert [p["car"]["status"]["active_slot"] for p in manifest["points"][1:]] == [0, 1]
+    controller = manifest["points"][-1]["car"]["controller"]  # since the car booted
+    assert controller["frames_lost"] == 0 and controller["samples"] >= 70 and sum(controller["rejected"].values()) == 0
     for folder in sorted((tmp_path / "process" / "points").rglob("*.safetensors")):
         twin = tmp_path / "qemu" / folder.relative_to(tmp_path / "process")
         mine, theirs = load_file(folder), load_file(twin)

@@ -715,6 +715,9 @@ class ImitationLoop:
         record.pop("stopped", None)
         record["status"] = "running"
         seconds["collect"] = seconds.get("collect", 0.0) + time.perf_counter() - start
+        if self._car is not None and isinstance(record.get("car"), dict):
+            # the controller's own counters since the car booted: frames lost to its watchdog, refusals by reason
+            record["car"]["controller"] = self._car.controller_status()
         mine = store.read([point.name])
         # how often the expert's label (what the student learns) is the map's truth
         record["label_accuracy"] = float((mine.expert_state == mine.truth).mean()) if len(mine) else None
