@@ -109,3 +109,18 @@ def test_a_model_update_through_a_wire_that_damages_bytes_arrives_whole_and_noth
     for p in predictions:  # whatever arrived is exactly the engine's answer for its line
         assert np.array_equal(np.array(p.logits), run(model, LINES[p.frame_id - 100:p.frame_id - 99])[0])
 
+
+
+@pytest.mark.parametrize("network", ["vnn1", "vnn2", "vnn3", "vnn4", "lenet5"])
+def test_the_accelerators_dsp_kernels_with_tables_from_the_image_equal_the_engine_in_both_schemes(network, tmp_path):
+    from tinydrive.quant import QuantConfig
+    from tinydrive.targets.cycles import count_cycles
+    from tinydrive.targets.dsp import build_runtime_dsp_firmware
+
+    lines = LINES[:8]
+    for scheme in ("pow2", "tflite"):
+        model = quantize(build(network, seed=3), LINES, QuantConfig(scheme=scheme))
+        count = count_cycles(build_runtime_dsp_firmware(model, tmp_path / scheme), lines)
+        # the image prepared on the device (a refused one gives logits of -101 or -102 everywhere)
+        assert np.array_equal(count.logits, run(model, lines)), (network, scheme)
+        assert count.stages["prepare"] > count.cycles * 0.02  # the tables were filled, once

@@ -80,6 +80,17 @@ def controller_core_cycles(count) -> float:
     return float(sum(v for k, v in count.stages.items() if k not in ("world", "harness")))
 
 
+def accelerator_model_cycles(model, lines: np.ndarray, opt: str = "-O2"):
+    """The accelerator's inference of ``model`` as it runs in the car: our DSP kernels with their tables
+    prepared from the model's image (:func:`tinydrive.targets.dsp.build_runtime_dsp_firmware`; the
+    ``prepare`` stage, once after an update, is left out of the rows)."""
+    from tinydrive.targets.cycles import count_cycles
+    from tinydrive.targets.dsp import build_runtime_dsp_firmware
+
+    with tempfile.TemporaryDirectory(prefix="tinydrive-accel-dsp-") as tmp:
+        return count_cycles(build_runtime_dsp_firmware(model, tmp, opt), lines)
+
+
 def accelerator_link_cycles(lines: np.ndarray | None = None, opt: str = "-O2"):
     """The accelerator's link work per line: a LINE decoded and its PREDICTION encoded (``link`` stage)."""
     from tinydrive.targets.cycles import count_cycles
@@ -102,13 +113,13 @@ def timing_rows(networks: tuple[str, ...] = ("vnn1", "vnn2", "vnn3", "vnn4", "le
     (processing within the frame period, so that it runs while the next frame is exposed), and the frames
     per second, ``1 / max(period, processing)``."""
     from tinydrive.targets.constants import value
-    from tinydrive.targets.estimate import board_latency_s, measure, reference_model
+    from tinydrive.targets.estimate import reference_model
 
     lines = drive_lines()
     rows: list[dict[str, Any]] = []
     counts = {driver: controller_cycles(driver, lines) for driver in ("student", "expert")}
     link = accelerator_link_cycles(lines)
-    nets = {name: measure(reference_model(name), "tinydrive", lines).count for name in networks}
+    nets = {name: accelerator_model_cycles(reference_model(name), lines) for name in networks}
     for mcu in mcus:
         waits = int(value(f"{mcu}.flash_wait_states"))
         hz = value(f"{mcu}.clock_hz")
@@ -126,12 +137,12 @@ def timing_rows(networks: tuple[str, ...] = ("vnn1", "vnn2", "vnn3", "vnn4", "le
         link_core = float(link.stages.get("link", 0.0))
         link_ms = 1e3 * (link_core + link_core / max(link.cycles, 1.0) * link.wait_cycles(waits)) / hz
         for name, count in nets.items():
-            row("accelerator", f"{name} (our DSP kernels) + link", float(count.cycles), count, STUDENT_FRAME_MS,
-                link_ms)
+            core = float(count.cycles) - float(count.stages.get("prepare", 0.0))
+            row("accelerator", f"{name} (our DSP kernels, tables from the slot) + link", core, count,
+                STUDENT_FRAME_MS, link_ms)
             rows[-1]["cycles"] += link_core
-            rows[-1]["network_ms"] = 1e3 * board_latency_s(count, mcu)
     return rows
 
 
 __all__ = ["CVA_FRAME_MS", "MCUS", "STUDENT_FRAME_MS", "TIMING_SOURCES", "accelerator_link_cycles", "build_timing_firmware",
-           "controller_core_cycles", "controller_cycles", "drive_lines", "timing_rows"]
+           "accelerator_model_cycles", "controller_core_cycles", "controller_cycles", "drive_lines", "timing_rows"]

@@ -53,9 +53,43 @@ def build_accelerator(network: str, out: str | Path, opt: str = "-O2", car: bool
         TargetError: no cross compiler, or the build failed (its first lines of error output quoted).
         ModelError: an unknown network.
     """
-    elf = compile_device_firmware(network, out, "td_accelerator.c", "accelerator.elf", opt,
-                                  ["-DTD_CAR"] if car else [], FLASH_BASE)
+    defines, sources = (["-DTD_CAR"], ()) if car else ([], ())
+    if car:
+        more, sources = _dsp_modules(network, Path(out) / "src")
+        defines += more
+    elf = compile_device_firmware(network, out, "td_accelerator.c", "accelerator.elf", opt, defines, FLASH_BASE,
+                                  sources)
     return AcceleratorFirmware(elf=elf, network=network)
+
+
+def _dsp_modules(network: str, src: Path) -> tuple[list[str], tuple[Path, ...]]:
+    """The car accelerator's DSP modules for ``network``, one per scheme, with tables filled from the slot's
+    image at run time (:func:`tinydrive.targets.dsp.export_dsp_runtime_c`), and the header naming them; the
+    defines and sources to build them in. A network the DSP kernels do not cover keeps the reference kernels."""
+    import numpy as np
+
+    from tinydrive.errors import ModelError
+    from tinydrive.nets.models import build
+    from tinydrive.quant import QuantConfig, quantize
+    from tinydrive.targets.dsp import export_dsp_runtime_c
+
+    lines = np.random.default_rng(0).integers(0, 256, size=(16, 143), dtype=np.uint8)
+    names, sources = [], []
+    try:
+        for scheme in ("pow2", "tflite"):
+            shapes = quantize(build(network, seed=0), lines, QuantConfig(scheme=scheme))  # the shapes only
+            source, run, prepare = export_dsp_runtime_c(shapes, src / f"dsp-{scheme}")
+            names.append((scheme.upper(), run, prepare))
+            sources.append(source)
+    except ModelError:
+        return [], ()
+    header = ["/* td_accel_dsp.h: the car accelerator's DSP modules, generated (tinydrive/targets/accelerator.py) */",
+              "#include <stdint.h>"]
+    for scheme, run, prepare in names:
+        header += [f"int {run}(const uint8_t line[143], int8_t logits[7]);", f"int {prepare}(const uint8_t *image);",
+                   f"#define TD_DSP_{scheme}_RUN {run}", f"#define TD_DSP_{scheme}_PREPARE {prepare}"]
+    (src / "td_accel_dsp.h").write_text("\n".join(header) + "\n")
+    return ["-DTD_ACCEL_DSP", "-DTD_DEVICE_RUN=td_accelerator_run"], tuple(sources)
 
 
 class Board:

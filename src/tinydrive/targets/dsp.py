@@ -87,9 +87,10 @@ def _folded_bias(layer: QLayer, weight: np.ndarray) -> np.ndarray:
     return bias
 
 
-def _requant_expr(model: QuantModel, layer: QLayer, name: str, acc: str, channel: str) -> str:
-    """The requantization of ``acc`` reading channel ``channel``'s constants from the tables."""
-    short = _right_shifts_only(model, layer)
+def _requant_expr(model: QuantModel, layer: QLayer, name: str, acc: str, channel: str, general: bool = False) -> str:
+    """The requantization of ``acc`` reading channel ``channel``'s constants from the tables (``general``: the
+    form for any shift, as tables filled at run time need)."""
+    short = not general and _right_shifts_only(model, layer)
     if model.scheme == "tflite":
         if short:
             return f"td_rq_right({acc}, {name}_M[{channel}], {name}_RS[{channel}])"
@@ -111,9 +112,10 @@ def _channel_constants(model: QuantModel, name: str, layer: QLayer) -> str:
     return f"{common}, sh = {name}_S[c];"
 
 
-def _requant_local(model: QuantModel, layer: QLayer, acc: str) -> str:
-    """The requantization of ``acc`` with the hoisted constants (the short form where the layer allows)."""
-    short = _right_shifts_only(model, layer)
+def _requant_local(model: QuantModel, layer: QLayer, acc: str, general: bool = False) -> str:
+    """The requantization of ``acc`` with the hoisted constants (the short form where the layer allows, unless
+    ``general``)."""
+    short = not general and _right_shifts_only(model, layer)
     if model.scheme == "tflite":
         return f"td_rq_right({acc}, m, rs)" if short else f"td_rq({acc}, m, ls, rs)"
     return f"td_rq_right({acc}, sh)" if short else f"td_rq({acc}, sh)"
@@ -129,6 +131,21 @@ def _requant_tables(model: QuantModel, name: str, layer: QLayer, padded: int) ->
         return [c_array("int32_t", f"{name}_M", mult), c_array("int32_t", f"{name}_LS", np.maximum(shift, 0)),
                 c_array("int32_t", f"{name}_RS", np.maximum(-shift, 0))]
     return [c_array("int32_t", f"{name}_S", shift)]
+
+
+def _runtime_tables(model: QuantModel, name: str, weights: int, padded: int) -> list[str]:
+    """RAM tables of a stage whose weights, bias, requantization and clamp a prepare function fills."""
+    names = ("M", "LS", "RS") if model.scheme == "tflite" else ("S",)
+    return [f"static int16_t {name}_W[{weights}] __attribute__((aligned(4)));\n",
+            f"static int32_t {name}_B[{padded}];\n", *[f"static int32_t {name}_{t}[{padded}];\n" for t in names],
+            f"static int32_t {name}_z, {name}_lo, {name}_hi;\n"]
+
+
+def _clamp_defines(name: str, layer: QLayer, runtime: bool) -> list[tuple[str, object]]:
+    """The output zero point and clamp of a stage: literals, or (``runtime``) the prepared variables."""
+    if runtime:
+        return [("TD_OUT_ZERO", f"{name}_z"), ("TD_ACT_MIN", f"{name}_lo"), ("TD_ACT_MAX", f"{name}_hi")]
+    return [("TD_OUT_ZERO", layer.out_zero), ("TD_ACT_MIN", layer.act_min), ("TD_ACT_MAX", layer.act_max)]
 
 
 def _dot_kernel(name: str, n: int, step: int, pass_elems: int) -> str:
@@ -162,9 +179,11 @@ def _dot_kernel(name: str, n: int, step: int, pass_elems: int) -> str:
 
 
 def _conv_stage(model: QuantModel, i: int, conv: QLayer, pool: QLayer | None, src: str, dst: str,
-                dst_last: bool) -> tuple[list[str], str, int, int]:
+                dst_last: bool, runtime: bool = False) -> tuple[list[str], str, int, int]:
     """Tables and the stage function of conv layer ``i`` (and the pool after it); the accumulator words it
-    needs and how many elements of its source buffer it reads."""
+    needs and how many elements of its source buffer it reads. ``runtime``: the tables are RAM that
+    :func:`export_dsp_runtime_c`'s prepare function fills from a model image, the zero point and clamp
+    variables, and the requantization the general form (any shift)."""
     out_ch, in_ch, k = conv.weight.shape
     in_len, out_len, stride = conv.in_shape[1], conv.out_shape[1], conv.stride
     pk, ps = (pool.kernel, pool.stride) if pool is not None else (1, 1)
@@ -188,8 +207,9 @@ def _conv_stage(model: QuantModel, i: int, conv: QLayer, pool: QLayer | None, sr
     name = f"L{i}"
     # [block][pair][channel in block][2]: one pointer walks the 4 channels' pairs together
     packed = flat.reshape(ocp // BLOCK, BLOCK, n // 2, 2).transpose(0, 2, 1, 3)
-    tables = [_aligned(c_array("int16_t", f"{name}_W", packed)), c_array("int32_t", f"{name}_B", bias),
-              *_requant_tables(model, name, conv, ocp)]
+    tables = _runtime_tables(model, name, packed.size, ocp) if runtime else [
+        _aligned(c_array("int16_t", f"{name}_W", packed)), c_array("int32_t", f"{name}_B", bias),
+        *_requant_tables(model, name, conv, ocp)]
     # the second position's field at a constant distance from the first's (one pointer; the shifted copy of the
     # line sits right after td_x_a); a pass past the last needed position reads the buffers' zero padding
     if in_ch == 1:
@@ -197,7 +217,7 @@ def _conv_stage(model: QuantModel, i: int, conv: QLayer, pool: QLayer | None, sr
     else:
         step = stride * in_ch
     store = "int8_t" if dst_last else "int16_t"
-    rq = _requant_local(model, conv, "best + bias")
+    rq = _requant_local(model, conv, "best + bias", general=runtime)
     passes = _pad(needed, 2) // 2
     x_start = f"{src}_a" if in_ch == 1 else src
     pass_elems = 2 * stride * in_ch
@@ -209,14 +229,14 @@ def _conv_stage(model: QuantModel, i: int, conv: QLayer, pool: QLayer | None, sr
                 ("TD_STORE", store), ("TD_BLOCKS", ocp // BLOCK), ("TD_OUT_CH", out_ch), ("TD_X", x_start),
                 ("TD_X_END", passes * pass_elems), ("TD_POOLED", pooled), ("TD_POOL_KERNEL", pk),
                 ("TD_POOL_STRIDE", ps), ("TD_CONSTANTS", _channel_constants(model, name, conv)),
-                ("TD_REQUANT", rq), ("TD_OUT_ZERO", conv.out_zero), ("TD_ACT_MIN", conv.act_min),
-                ("TD_ACT_MAX", conv.act_max)]) + '#include "td_dsp_conv.h"\n')
+                ("TD_REQUANT", rq), *_clamp_defines(name, conv, runtime)]) + '#include "td_dsp_conv.h"\n')
     # elements of the source buffer the last pass reads (its second position may be past the needed ones)
     reads = (_pad(needed, 2) - 1) * stride * in_ch + n if in_ch > 1 else 0
     return tables, body, _pad(needed, 2) * BLOCK, reads
 
 
-def _dense_stage(model: QuantModel, i: int, layer: QLayer, src: str, last: bool) -> tuple[list[str], str]:
+def _dense_stage(model: QuantModel, i: int, layer: QLayer, src: str, last: bool,
+                 runtime: bool = False) -> tuple[list[str], str]:
     n_out, n_in = layer.weight.shape
     weight = layer.weight.astype(np.int64)
     if len(layer.in_shape) == 2:  # after a conv/pool: channel-major columns -> our channels-last activations
@@ -229,14 +249,15 @@ def _dense_stage(model: QuantModel, i: int, layer: QLayer, src: str, last: bool)
     bias[:n_out] = _folded_bias(layer, layer.weight)
     name = f"L{i}"
     packed = flat.reshape(ocp // BLOCK, BLOCK, n // 2, 2).transpose(0, 2, 1, 3)
-    tables = [_aligned(c_array("int16_t", f"{name}_W", packed)), c_array("int32_t", f"{name}_B", bias),
-              *_requant_tables(model, name, layer, ocp)]
+    tables = _runtime_tables(model, name, packed.size, ocp) if runtime else [
+        _aligned(c_array("int16_t", f"{name}_W", packed)), c_array("int32_t", f"{name}_B", bias),
+        *_requant_tables(model, name, layer, ocp)]
     store = "int8_t" if last else "int16_t"
-    rq = _requant_expr(model, layer, name, f"a[q] + {name}_B[c]", "c")
+    rq = _requant_expr(model, layer, name, f"a[q] + {name}_B[c]", "c", general=runtime)
     body = f"\n/* layer {i}: dense {n_in}->{n_out} */\n" + c_defines([
         ("TD_STAGE", f"td_stage{i}"), ("TD_W", f"{name}_W"), ("TD_FIELD", n), ("TD_X", src), ("TD_STORE", store),
-        ("TD_BLOCKS", ocp // BLOCK), ("TD_OUT_CH", n_out), ("TD_REQUANT", rq), ("TD_OUT_ZERO", layer.out_zero),
-        ("TD_ACT_MIN", layer.act_min), ("TD_ACT_MAX", layer.act_max)]) + '#include "td_dsp_dense.h"\n'
+        ("TD_BLOCKS", ocp // BLOCK), ("TD_OUT_CH", n_out), ("TD_REQUANT", rq),
+        *_clamp_defines(name, layer, runtime)]) + '#include "td_dsp_dense.h"\n'
     return tables, body
 
 
@@ -251,16 +272,37 @@ def export_dsp_c(model: QuantModel, out_dir: str | Path) -> tuple[Path, str]:
             an odd input channel count above 1), or accumulators that could exceed the bound the
             kernels' rounding identities need; the message says to use the reference backend.
     """
+    return _export(model, out_dir, f"tinydrive_{model.model}", runtime=False)
+
+
+def export_dsp_runtime_c(model: QuantModel, out_dir: str | Path) -> tuple[Path, str, str]:
+    """Write a DSP-kernel module for ``model``'s network and scheme whose tables are filled at run time from a
+    model image (tinydrive.link.image's format, checked by the device first), for a firmware whose model
+    arrives over the link (the car's accelerator). ``model`` gives the shapes only. Returns the source, the
+    entry point (``int <prefix>_run(line, logits)``, as :func:`export_dsp_c`'s) and the prepare function
+    (``int <prefix>_prepare(const uint8_t *image)``: 0 when the image's model is loaded; 1 a non-positive
+    multiplier, 2 accumulators beyond the kernels' bound: then the reference kernels must run it). The
+    generated code includes ``td_device_model.h`` (the image's field offsets).
+
+    Raises:
+        ModelError: a network the DSP kernels do not cover.
+    """
+    prefix = f"tinydrive_{model.model}_{model.scheme}_rt"
+    source, entry = _export(model, out_dir, prefix, runtime=True)
+    return source, entry, f"{prefix}_prepare"
+
+
+def _export(model: QuantModel, out_dir: str | Path, prefix: str, runtime: bool) -> tuple[Path, str]:
     layers = model.layers
     if layers[0].kind != "conv" or layers[-1].kind != "dense" or int(np.prod(layers[-1].out_shape)) != NUM_STATES:
         raise ModelError(f"{model.model}: the DSP kernels need a convolution first and a {NUM_STATES}-logit dense "
                          "layer last: use --backend reference")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    prefix = f"tinydrive_{model.model}"
     tables: list[str] = []
     stages: list[str] = []
     calls: list[str] = []
+    prepare: list[str] = []
     largest, acc_words = LINE_WIDTH + 8, 8
     i, buf = 0, 0
     src = "td_x"
@@ -271,17 +313,19 @@ def export_dsp_c(model: QuantModel, out_dir: str | Path) -> tuple[Path, str]:
         dst = f"td_buf{buf}"
         if layer.kind == "conv":
             pool = nxt if nxt is not None and nxt.kind == "pool" else None
-            t, body, words, reads = _conv_stage(model, i, layer, pool, src, dst, last)
+            t, body, words, reads = _conv_stage(model, i, layer, pool, src, dst, last, runtime)
             largest = max(largest, reads + 8)
             acc_words = max(acc_words, words)
             size = int(np.prod((pool or layer).out_shape))
             step = 2 if pool is not None else 1
         elif layer.kind == "dense":
-            t, body = _dense_stage(model, i, layer, src, last)
+            t, body = _dense_stage(model, i, layer, src, last, runtime)
             size, step = int(np.prod(layer.out_shape)), 1
         else:
             raise ModelError(f"{model.model}: layer {i} ({layer.kind}) is not after a convolution; the DSP kernels "
                              "fuse pooling into the convolution before it: use --backend reference")
+        if runtime:
+            prepare.append(_prepare_stage(model, i, layer))
         tables += t
         stages.append(body)
         largest = max(largest, _pad(size, 2) + 8)
@@ -294,15 +338,142 @@ def export_dsp_c(model: QuantModel, out_dir: str | Path) -> tuple[Path, str]:
     shifted = first.weight.shape[1] == 1 and first.stride % 2 == 1
     source = out_dir / f"{prefix}_dsp.c"
     copy_c_sources(C_DIR, DSP_SOURCES, out_dir)
-    source.write_text(f"""/* {prefix}_dsp.c: {model.model} int8 ({model.scheme} scheme) with Cortex-M4 DSP kernels, generated by
+    kind = " (its tables filled at run time from a model image)" if runtime else ""
+    text = (f"""/* {prefix}_dsp.c: {model.model} int8 ({model.scheme} scheme) with Cortex-M4 DSP kernels{kind}, generated by
    tinydrive (tinydrive/targets/dsp.py). The arithmetic is the reference engine's, bit for bit. */
 """ + c_defines([("TD_TFLITE", 1 if model.scheme == "tflite" else 0), ("TD_BLOCK", BLOCK),
                 ("TD_LINE_COPY", _LINE_COPY), ("TD_BUF_ELEMS", largest), ("TD_ACC_WORDS", acc_words)])
-                      + '#include "td_dsp.h"\n\n' + "".join(tables) + "".join(stages) + "\n"
-                      + c_defines([("TD_RUN", f"{prefix}_run"), ("TD_LINE", LINE_WIDTH), ("TD_STATES", NUM_STATES),
-                                  ("TD_SHIFTED", 1 if shifted else 0)])
-                      + c_macro("TD_STAGES", calls) + '#include "td_dsp_run.h"\n')
+            + '#include "td_dsp.h"\n\n' + "".join(tables) + "".join(stages) + "\n"
+            + c_defines([("TD_RUN", f"{prefix}_run"), ("TD_LINE", LINE_WIDTH), ("TD_STATES", NUM_STATES),
+                         ("TD_SHIFTED", 1 if shifted else 0)])
+            + c_macro("TD_STAGES", calls) + '#include "td_dsp_run.h"\n')
+    if runtime:
+        text += _prepare_function(model, prefix, prepare)
+    source.write_text(text)
     return source, f"{prefix}_run"
 
 
-__all__ = ["ACC_BOUND", "BLOCK", "export_dsp_c"]
+def _prepare_stage(model: QuantModel, i: int, layer: QLayer) -> str:
+    """C filling stage ``i``'s tables from the image's layer ``i`` (as :func:`_conv_stage` and
+    :func:`_dense_stage` arrange them at export, and :func:`_folded_bias` checks them)."""
+    name = f"L{i}"
+    if layer.kind == "conv":
+        out_ch, in_ch, k = layer.weight.shape
+        n = _pad(k, 2) if in_ch == 1 else k * in_ch
+        # receptive-field element j = kk * in_ch + c of the engine's [out][in][k] weights
+        source = (f"const int kk = j / {in_ch}, c = j % {in_ch};\n"
+                  f"                if (kk < {k}) v = w[(o * {in_ch} + c) * {k} + kk];")
+    else:
+        out_ch, n_in = layer.weight.shape
+        n = _pad(n_in, 2)
+        if len(layer.in_shape) == 2:  # channel-major columns -> channels-last activations
+            ch, length = layer.in_shape
+            source = (f"const int l = j / {ch}, c = j % {ch};\n"
+                      f"                if (j < {n_in}) v = w[o * {n_in} + c * {length} + l];")
+        else:
+            source = f"if (j < {n_in}) v = w[o * {n_in} + j];"
+    ocp = _pad(out_ch, BLOCK)
+    if model.scheme == "tflite":
+        requant = (f"const int32_t m = o < {out_ch} ? mult[o] : (1 << 30), sh = o < {out_ch} ? shift[o] : 0;\n"
+                   f"            if (m <= 0) return 1;\n"
+                   f"            {name}_M[o] = m; {name}_LS[o] = sh > 0 ? sh : 0; {name}_RS[o] = sh < 0 ? -sh : 0;\n"
+                   f"            left = any_mult && sh > 0 ? sh : 0;")
+        mult = "const int32_t *mult = td_rt_array(image, e, TD_IMG_L_MULTIPLIER_OFFSET);\n        int any_mult = 0;\n" \
+               f"        for (o = 0; o < {out_ch}; ++o) any_mult |= mult[o] != 0;\n        if (!mult) return 1;\n"
+    else:
+        requant = f"{name}_S[o] = o < {out_ch} ? shift[o] : 0;\n            left = 0;"
+        mult = ""
+    return f"""    {{ /* layer {i}: {layer.kind} */
+        const uint8_t *e = image + TD_IMG_HEADER_BYTES + {i}u * TD_IMG_LAYER_BYTES;
+        const int8_t *w = (const int8_t *)(image + td_rt_u32(e + TD_IMG_L_WEIGHT_OFFSET));
+        const int32_t *bias = td_rt_array(image, e, TD_IMG_L_BIAS_OFFSET);
+        const int32_t *shift = td_rt_array(image, e, TD_IMG_L_SHIFT_OFFSET);
+        const int64_t in_zero = (int8_t)e[TD_IMG_L_IN_ZERO];
+        int o, j, left;
+        {mult}        if (!shift) return 1;
+        {name}_z = (int8_t)e[TD_IMG_L_OUT_ZERO];
+        {name}_lo = (int8_t)e[TD_IMG_L_ACT_MIN];
+        {name}_hi = (int8_t)e[TD_IMG_L_ACT_MAX];
+        for (o = 0; o < {ocp}; ++o) {{
+            int64_t sum = 0, sum_abs = 0, b;
+            for (j = 0; j < {n}; ++j) {{
+                int v = 0;
+                if (o < {out_ch}) {{
+                {source}
+                }}
+                {name}_W[(((o / {BLOCK}) * {n // 2} + j / 2) * {BLOCK} + o % {BLOCK}) * 2 + j % 2] = (int16_t)v;
+                sum += v;
+                sum_abs += v < 0 ? -v : v;
+            }}
+            b = o < {out_ch} ? (int64_t)(bias ? bias[o] : 0) - in_zero * sum : 0;
+            {requant}
+            if (((b < 0 ? -b : b) + 128 * sum_abs) * ((int64_t)1 << left) >= ((int64_t)1 << 30)) return 2;
+            {name}_B[o] = (int32_t)b;
+        }}
+    }}
+"""
+
+
+def _prepare_function(model: QuantModel, prefix: str, stages: list[str]) -> str:
+    return ("""
+/* the image's fields (tinydrive/link/image.py; td_device_model.h): little-endian, arrays 4-aligned */
+#include "td_device_model.h"
+
+static uint32_t td_rt_u32(const uint8_t *p)
+{
+    return (uint32_t)p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24;
+}
+
+static const int32_t *td_rt_array(const uint8_t *image, const uint8_t *entry, unsigned field)
+{
+    const uint32_t offset = td_rt_u32(entry + field), length = td_rt_u32(entry + field + 4);
+    return length ? (const int32_t *)(const void *)(image + offset) : (const int32_t *)0;
+}
+
+/* fill the tables from a checked image of this network and scheme: 0; 1 a missing array or a non-positive
+   multiplier, 2 accumulators beyond 2^30 (the DSP kernels' rounding identities need less) */
+int """ + prefix + """_prepare(const uint8_t *image)
+{
+""" + "".join(stages) + "    return 0;\n}\n")
+
+
+def build_runtime_dsp_firmware(model: QuantModel, out: str | Path, opt: str = "-O2"):
+    """A harness firmware (:func:`tinydrive.targets.cycles.count_cycles`) running ``model`` as the car's
+    accelerator does: :func:`export_dsp_runtime_c`'s module, its tables prepared from ``model``'s image (as it
+    arrives over the link) on the first line, in a stage of its own (``prepare``). If the prepare function
+    refuses the image, every line's logits are -100 - its code, which no int8 model's are all at once."""
+    from tinydrive.deploy.c_export import c_array as array
+    from tinydrive.link.device import MODEL_HEADER
+    from tinydrive.link.image import format_header, model_image
+    from tinydrive.targets.firmware import link_firmware
+
+    out = Path(out)
+    src = out / "src"
+    source, run, prepare = export_dsp_runtime_c(model, src / "dsp")
+    (src / "dsp" / MODEL_HEADER).write_text(format_header(model.model))
+    image = np.frombuffer(model_image(model), dtype=np.uint8)
+    entry = src / "td_runtime_entry.c"
+    entry.write_text(f"""/* the car accelerator's DSP path for the cycle counter: the image prepared once, then run (generated) */
+#include <stdint.h>
+int {run}(const uint8_t line[143], int8_t logits[7]);
+int {prepare}(const uint8_t *image);
+""" + array("uint8_t", "td_image", image).replace("static const uint8_t td_image", "static const uint8_t td_image_bytes")
+        .replace("] = {", "] __attribute__((aligned(4))) = {", 1) + f"""
+int td_runtime_entry(const uint8_t *line, int8_t *logits)
+{{
+    static int ready = -1;
+    int k;
+    TD_MARK("prepare"); /* the stage the cycle counter leaves out: the tables filled once, after an update */
+    if (ready < 0) ready = {prepare}(td_image_bytes);
+    if (ready != 0) {{
+        for (k = 0; k < 7; ++k) logits[k] = (int8_t)(-100 - ready);
+        return -1;
+    }}
+    return {run}(line, logits);
+}}
+""")
+    return link_firmware(out, "td_runtime_entry", [str(source), str(entry)], opt=opt, model=model.model,
+                         scheme=model.scheme)
+
+
+__all__ = ["ACC_BOUND", "BLOCK", "build_runtime_dsp_firmware", "export_dsp_c", "export_dsp_runtime_c"]

@@ -66,7 +66,7 @@ class LinkFirmware:
 
 
 def compile_device_firmware(network: str, out: str | Path, main_source: str, elf_name: str, opt: str,
-                            defines: list[str], flash_base: int) -> Path:
+                            defines: list[str], flash_base: int, extra_sources: tuple[Path, ...] = ()) -> Path:
     """Cross-compile a firmware around the link's device code for ``network``: ``main_source`` (in
     ``targets/c``) with the startup, the linker script and the model flash at ``flash_base``, into
     ``out/elf_name``; return the ELF's path.
@@ -87,7 +87,7 @@ def compile_device_firmware(network: str, out: str | Path, main_source: str, elf
     command = [cc, *CPU_FLAGS, opt, "-std=c99", "-ffreestanding", "-nostdlib", "-Wall", "-Wextra",
                "-ffunction-sections", "-fdata-sections", "-Wl,--gc-sections", "-T", str(src / "link.ld"), *includes,
                f"-DTD_FLASH_BASE=0x{flash_base:08X}u", *defines, str(src / "startup.c"), str(src / main_source),
-               *map(str, sources), "-lgcc", "-o", str(elf)]
+               *map(str, sources), *map(str, extra_sources), "-lgcc", "-o", str(elf)]
     result = subprocess.run(command, capture_output=True, text=True)
     if result.returncode != 0:
         raise TargetError(f"{network}: the firmware build ({main_source}) failed: {result.stderr.strip()[:800]}")

@@ -264,8 +264,13 @@ int td_device_run(td_device *device, const uint8_t line[TD_LINK_LINE_WIDTH], int
     const uint8_t *image = td_device_active_image(device, &size);
     if (image == NULL) return -1;
     ++device->predictions;
+#ifdef TD_DEVICE_RUN
+    /* a firmware with its own kernels for the active slot's model (the car's accelerator: our DSP kernels) */
+    return TD_DEVICE_RUN(device, image, line, logits);
+#else
     return image[TD_IMG_H_SCHEME] == TD_SCHEME_TFLITE ? td_interp_run_tflite(image, line, logits)
                                                       : td_interp_run_pow2(image, line, logits);
+#endif
 }
 
 int td_device_program(td_device *device, uint8_t slot, const uint8_t *image, uint32_t size, uint32_t version)

@@ -84,6 +84,32 @@ static uint8_t td_next_byte(int *ring)
     return byte;
 }
 
+#ifdef TD_ACCEL_DSP
+/* the active slot's model on our DSP kernels (tinydrive/targets/dsp.py, export_dsp_runtime_c): td_accel_dsp.h,
+   generated, names the network's two modules (pow2 and tflite schemes). Their tables are filled from the slot's
+   image when the active slot's generation or image changes; an image the kernels cannot take (accumulators
+   beyond their bound) runs on the reference kernels instead. */
+#include "td_accel_dsp.h"
+#include "td_device_model.h"
+
+static uint32_t td_prepared_generation = 0xFFFFFFFFu, td_prepared_crc;
+static int td_dsp_ready;
+
+int td_accelerator_run(td_device *device, const uint8_t *image, const uint8_t *line, int8_t *logits)
+{
+    const td_slot_info *slot = &device->slots[device->active];
+    const int tflite = image[TD_IMG_H_SCHEME] == TD_SCHEME_TFLITE;
+    if (slot->generation != td_prepared_generation || slot->image_crc != td_prepared_crc) {
+        td_dsp_ready = (tflite ? TD_DSP_TFLITE_PREPARE(image) : TD_DSP_POW2_PREPARE(image)) == 0;
+        td_prepared_generation = slot->generation;
+        td_prepared_crc = slot->image_crc;
+    }
+    if (!td_dsp_ready)
+        return tflite ? td_interp_run_tflite(image, line, logits) : td_interp_run_pow2(image, line, logits);
+    return tflite ? TD_DSP_TFLITE_RUN(line, logits) : TD_DSP_POW2_RUN(line, logits);
+}
+#endif
+
 #ifdef TD_CAR
 int main(void)
 {
