@@ -81,6 +81,10 @@ def test_samples_from_a_cable_that_damages_bytes_are_never_corrupted_and_the_dri
         drive._analyse = remember
         record = drive_laps(drive, 1, STEPS)
         faults = car.relay.counts.to_json()["faults"]
+        controller, accelerator = car.controller_status(), car.accelerator_counters()
+    # what the cable damaged is refused on both sides, counted by reason; a lost PREDICTION is a lost frame
+    assert sum(controller["rejected"].values()) > 0 and controller["frames_lost"] > 0
+    assert set(accelerator["rejected"]) == set(controller["rejected"]) and accelerator["lines"] == STEPS + 1
     assert sum(sum(k.values()) for k in faults.values()) > 0 and record["steps"] == STEPS
     assert drive.samples and all(s.sample.pixels == shown[s.sample.frame_id] for s in drive.samples)
     # and the student's state in each is what the model says of that line: no damaged PREDICTION was taken

@@ -191,10 +191,25 @@ class QemuCar:
         Raises:
             CarError: the controller did not answer.
         """
+        return self._counters("world", "controller")
+
+    def accelerator_counters(self) -> dict[str, Any]:
+        """The accelerator's own counters (asked on its camera link; CONTROLLER_STATUS's layout): lines,
+        predictions, uptime, and the frames its two decoders (the camera's, the cable's) refused by reason.
+
+        Raises:
+            CarError: the accelerator did not answer.
+        """
+        counters = self._counters("camera", "accelerator")
+        for name in ("frames_lost", "predictions_late", "samples", "relayed"):
+            counters.pop(name)
+        return counters
+
+    def _counters(self, endpoint: str, processor: str) -> dict[str, Any]:
         try:
-            status = self.endpoints["world"].request(GetStatus(), (ControllerStatus,), timeout_s=2.0, retries=3)
+            status = self.endpoints[endpoint].request(GetStatus(), (ControllerStatus,), timeout_s=2.0, retries=3)
         except LinkError as exc:
-            raise CarError(f"controller: {exc}") from None
+            raise CarError(f"{processor}: {exc}") from None
         return {"lines": status.lines, "predictions": status.predictions, "frames_lost": status.frames_lost,
                 "predictions_late": status.predictions_late, "samples": status.samples, "relayed": status.relayed,
                 "uptime_ms": status.uptime_ms, "frames_ok": status.frames_ok,

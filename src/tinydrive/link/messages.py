@@ -392,7 +392,8 @@ class Rollback(Message):
 
 @dataclass(frozen=True)
 class GetStatus(Message):
-    """Ask for a STATUS (the controller, asked on its world link, answers with its own CONTROLLER_STATUS)."""
+    """Ask for a STATUS (the car's controller, asked on its world link, and its accelerator, asked on its camera
+    link, answer with their own CONTROLLER_STATUS)."""
 
     TYPE: ClassVar[int] = 0x14
     NAME: ClassVar[str] = "GET_STATUS"
@@ -458,7 +459,8 @@ class Status(Message):
 class ControllerStatus(Message):
     """The controller's own counters: lines, predictions used, frames lost to its watchdog, late predictions,
     samples sent, frames relayed, uptime, and the frames its decoders accepted and refused by reason;
-    controller -> world, the answer to a GET_STATUS on its world link.
+    controller -> world, the answer to a GET_STATUS on its world link (the car's accelerator answers one on
+    its camera link with its lines, predictions, uptime and decoders, the controller's fields 0).
 
     ``rejected[i]`` counts the frames refused for ``REASONS[i]``, summed over its three links (world,
     accelerator, PC)."""

@@ -137,6 +137,7 @@ def car_drive(source: str | Path, config: CarDriveConfig | None = None, out: str
                 record = drive_laps(drive, 10_000, steps, on_step, label)
                 status = car.status()
                 controller = car.controller_status()
+                accelerator = car.accelerator_counters()
                 relay = car.relay.counts.to_json() if car.relay is not None else None
                 decoders = {name: endpoint.decoder.stats.to_json() for name, endpoint in car.endpoints.items()}
         finally:
@@ -161,7 +162,7 @@ def car_drive(source: str | Path, config: CarDriveConfig | None = None, out: str
                                                              "lines": status.lines,
                                                              "predictions": status.predictions,
                                                              "frames_rejected": status.frames_rejected},
-                                             "controller": controller,
+                                             "controller": controller, "accelerator_counters": accelerator,
                                              "cable_faults": relay, "decoders": decoders,
                                              "commands": drive.counts.commands}}
         if config.check:

@@ -111,6 +111,28 @@ int td_accelerator_run(td_device *device, const uint8_t *image, const uint8_t *l
 #endif
 
 #ifdef TD_CAR
+static td_link_encoder td_camera_encoder;
+
+/* the accelerator's counters as a CONTROLLER_STATUS: lines and predictions of its device, the frames both its
+   decoders (the camera's and the cable's) accepted and refused by reason, its uptime */
+static size_t td_counters(const td_link_decoder *camera, uint8_t *out, size_t capacity)
+{
+    td_link_message m;
+    int r;
+    m.type = TD_LINK_CONTROLLER_STATUS;
+    m.u.controller_status.lines = td_the_device.lines;
+    m.u.controller_status.predictions = td_the_device.predictions;
+    m.u.controller_status.frames_lost = 0;
+    m.u.controller_status.predictions_late = 0;
+    m.u.controller_status.samples = 0;
+    m.u.controller_status.relayed = 0;
+    m.u.controller_status.uptime_ms = td_the_device.uptime_ms;
+    m.u.controller_status.frames_ok = camera->stats.accepted + td_the_device.decoder.stats.accepted;
+    for (r = 0; r < TD_LINK_REASON_COUNT; ++r)
+        m.u.controller_status.rejected[r] = camera->stats.rejected[r] + td_the_device.decoder.stats.rejected[r];
+    return td_link_encoder_encode(&td_camera_encoder, &m, out, capacity);
+}
+
 int main(void)
 {
     td_flash flash;
@@ -119,6 +141,7 @@ int main(void)
     td_m4_flash(&flash);
     td_device_init(&td_the_device, &flash);
     td_link_decoder_init(&camera);
+    td_link_encoder_init(&td_camera_encoder);
     td_uart_init(TD_CAMERA_UART, TD_LINK_BAUD);
     td_uart_init(TD_CONTROLLER_UART, TD_LINK_BAUD);
     TD_UART_REG(TD_CAMERA_UART, TD_UART_CTRL) |= TD_UART_RX_INTERRUPT;
@@ -130,9 +153,15 @@ int main(void)
         size_t n = 0, i;
         if (ring == 1) {
             n = td_device_feed(&td_the_device, byte, td_tx, sizeof td_tx);
-        } else if (td_link_decoder_feed(&camera, byte, &message) == TD_LINK_MESSAGE &&
-                   message.type == TD_LINK_LINE) {
-            n = td_device_handle(&td_the_device, &message, td_tx, sizeof td_tx);
+        } else if (td_link_decoder_feed(&camera, byte, &message) == TD_LINK_MESSAGE) {
+            if (message.type == TD_LINK_LINE) {
+                n = td_device_handle(&td_the_device, &message, td_tx, sizeof td_tx);
+            } else if (message.type == TD_LINK_GET_STATUS) {
+                /* the world asks on the camera link for the accelerator's own counters: CONTROLLER_STATUS's
+                   layout, its two decoders' refusals by reason (the controller-only fields 0) */
+                const size_t m = td_counters(&camera, td_tx, sizeof td_tx);
+                for (i = 0; i < m; ++i) td_uart_put(TD_CAMERA_UART, td_tx[i]);
+            }
         }
         for (i = 0; i < n; ++i) td_uart_put(TD_CONTROLLER_UART, td_tx[i]);
     }
