@@ -67,15 +67,4 @@ int main(void)
     return 0;
 }
 
-/* ---- ARM semihosting: the exit (the emulator ends the run with the status) ------------------------------- */
-#define TD_SYS_EXIT_EXTENDED 0x20
-#define TD_ADP_STOPPED_APPLICATION_EXIT 0x20026
-
-void td_exit(int status)
-{
-    uint32_t block[2] = {TD_ADP_STOPPED_APPLICATION_EXIT, (uint32_t)status};
-    register int r0 __asm__("r0") = TD_SYS_EXIT_EXTENDED;
-    register void *r1 __asm__("r1") = block;
-    __asm__ volatile("bkpt 0xab" : "+r"(r0) : "r"(r1) : "memory");
-    for (;;) {}
-}
+#include "td_semihost_exit.h"
