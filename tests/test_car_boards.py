@@ -49,10 +49,18 @@ def test_each_board_image_answers_a_recorded_stream_as_the_qemu_car_did_byte_for
                                                                                      tmp_path):
     from tinydrive.car.boards import build_board, run_board
 
+    from tinydrive.link import ControllerStatus, GetStatus, encode
+
     firmware = build_board(model, SETTINGS, board, tmp_path)
-    sent = run_board(firmware, recorded["world_in"])
-    # every COMMAND, frame for frame (the settling ones and the 61 of the drive)
-    assert sent["world"] == recorded["world_out"] and len(_messages(sent["world"], Command)) == 40 + 61
+    run = run_board(firmware, recorded["world_in"] + encode(GetStatus(), 0))
+    sent = run.sent
+    # every COMMAND, frame for frame (the settling ones and the 61 of the drive), then its counters
+    n = len(recorded["world_out"])
+    assert sent["world"][:n] == recorded["world_out"] and len(_messages(sent["world"], Command)) == 40 + 61
+    (status,) = _messages(sent["world"][n:], ControllerStatus)
+    # its SysTick ticked (the model takes the exception) and the uptime it reports counts the ticks
+    assert run.systick_interrupts > 100 and 0.9 * run.systick_interrupts < status.uptime_ms <= run.systick_interrupts
+    assert status.frames_lost == 0 and status.predictions == 61 and status.samples == len(_messages(sent["pc"], Sample))
     # the SAMPLEs (the QEMU car's PC link also carried the model update's replies, which take sequence numbers)
     samples = _messages(sent["pc"], Sample)
     assert samples and samples == _messages(recorded["pc_out"], Sample)

@@ -13,7 +13,8 @@ No board is here: :func:`run_board` boots an image in unicorn with the board's m
 register-level model of its UARTs (the reference manuals' registers, cited in ``targets/c/td_hal_*.h``),
 feeds the world link a recorded stream of LINEs, and returns what the firmware sent on each link. Unicorn
 has no NVIC: the firmware's idle loop drains the UARTs (as its receive interrupt does on the board), and
-SysTick does not tick (the one-board car has no watchdog to wait on).
+the model takes SysTick's exception itself between basic blocks (the frame pushed and popped as the core
+does), counting one cycle an instruction, about.
 """
 
 from __future__ import annotations
@@ -217,11 +218,76 @@ class _UartModel:
         return self.rx[self.position - 1]
 
 
+class _SysTick:
+    """SysTick at register level (ARMv7-M Architecture Reference Manual, B3.3: SYST_CSR 0xE000E010 with ENABLE
+    bit 0, TICKINT bit 1, COUNTFLAG bit 16; SYST_RVR 0xE000E014; SYST_CVR 0xE000E018), counting down one a
+    cycle (an instruction in the model), its exception (15) taken between basic blocks while PRIMASK is clear:
+    the basic frame pushed as the core pushes it, EXC_RETURN 0xFFFFFFF9 in LR, and the frame popped again
+    when the handler returns there. The rest of the System Control Space is plain memory."""
+
+    CSR, RVR, CVR = 0x010, 0x014, 0x018
+    RETURN = 0xFFFFFFF9
+
+    def __init__(self) -> None:
+        self.registers: dict[int, int] = {}
+        self.csr = self.rvr = 0
+        self.count = 0  # cycles since the counter was last reloaded
+        self.pending = False
+        self.taken = 0
+
+    def read(self, offset: int, size: int) -> int:
+        if offset == self.CSR:
+            value = self.csr | (0x10000 if self.pending_flag() else 0)
+            self.flag = False
+            return value
+        if offset == self.RVR:
+            return self.rvr
+        if offset == self.CVR:
+            return (self.rvr - self.count % (self.rvr + 1)) if self.rvr else 0
+        return int.from_bytes(bytes(self.registers.get(offset + i, 0) for i in range(size)), "little")
+
+    def write(self, offset: int, size: int, value: int) -> None:
+        if offset == self.CSR:
+            self.csr = value & 0x7
+        elif offset == self.RVR:
+            self.rvr = value & 0xFFFFFF
+        elif offset == self.CVR:
+            self.count = 0
+        else:
+            for i in range(size):
+                self.registers[offset + i] = (value >> (8 * i)) & 0xFF
+
+    flag = False
+
+    def pending_flag(self) -> bool:
+        return self.flag
+
+    def advance(self, cycles: int) -> bool:
+        """Count ``cycles`` down; whether the counter wrapped with its interrupt enabled."""
+        if not self.csr & 1 or not self.rvr:
+            return False
+        before = self.count // (self.rvr + 1)
+        self.count += cycles
+        wrapped = self.count // (self.rvr + 1) > before
+        if wrapped:
+            self.flag = True
+        return wrapped and bool(self.csr & 2)
+
+
+@dataclass
+class BoardRun:
+    """What a board image sent on each link (``sent["world"]``, ``sent["pc"]``), and how many SysTick
+    interrupts it took."""
+
+    sent: dict[str, bytes]
+    systick_interrupts: int
+
+
 def run_board(firmware: BoardFirmware, world: bytes, pc: bytes = b"",
-              max_instructions: int = 2_000_000_000) -> dict[str, bytes]:
+              max_instructions: int = 2_000_000_000) -> BoardRun:
     """Boot ``firmware`` in unicorn with its board's memory map and UART models, feed the world link
     ``world`` (and the PC link ``pc``), run until it has taken every byte and sleeps; return what it sent on
-    each link (``{"world": ..., "pc": ...}``).
+    each link and the SysTick interrupts it took (:class:`BoardRun`).
 
     Raises:
         TargetError: unicorn missing, the firmware faulted, or it did not finish within the budget.
@@ -239,7 +305,11 @@ def run_board(firmware: BoardFirmware, world: bytes, pc: bytes = b"",
     for base, size in spec.memory:
         uc.mem_map(base, size)
     for page in spec.peripherals:
-        uc.mem_map(page, 0x1000)
+        if page != 0xE000E000:
+            uc.mem_map(page, 0x1000)
+    systick = _SysTick()
+    uc.mmio_map(0xE000E000, 0x1000, lambda _uc, offset, size, _d: systick.read(offset, size), None,
+                lambda _uc, offset, size, value, _d: systick.write(offset, size, value), None)
     inputs = {"world": world, "pc": pc}
     models = {u.link: _UartModel(u, bytearray(inputs[u.link])) for u in spec.uarts}
     for model in models.values():
@@ -265,6 +335,40 @@ def run_board(firmware: BoardFirmware, world: bytes, pc: bytes = b"",
             uc.emu_stop()
 
     uc.hook_add(unicorn.UC_HOOK_CODE, on_idle, begin=idle & ~1, end=idle & ~1)
+    handler = int.from_bytes(bytes(uc.mem_read(spec.flash + 4 * 15, 4)), "little")
+    frames: list[int] = []
+    regs = [A.UC_ARM_REG_R0, A.UC_ARM_REG_R1, A.UC_ARM_REG_R2, A.UC_ARM_REG_R3, A.UC_ARM_REG_R12, A.UC_ARM_REG_LR]
+
+    def on_block(_uc, address, size, _data):
+        # one cycle an instruction, about: a Thumb-2 block of n bytes holds n/3 instructions on average
+        if not systick.advance(max(1, size // 3)) or frames or uc.reg_read(A.UC_ARM_REG_PRIMASK) & 1:
+            return
+        sp = uc.reg_read(A.UC_ARM_REG_SP)
+        align = sp & 4  # the frame is 8-aligned; bit 9 of the stacked xPSR says it was realigned
+        sp = (sp - 32 - align) & 0xFFFFFFFF
+        xpsr = uc.reg_read(A.UC_ARM_REG_XPSR) | (0x200 if align else 0) | 0x01000000
+        words = [uc.reg_read(r) for r in regs] + [address | 0, xpsr]
+        uc.mem_write(sp, b"".join(w.to_bytes(4, "little") for w in words))
+        uc.reg_write(A.UC_ARM_REG_SP, sp)
+        uc.reg_write(A.UC_ARM_REG_LR, _SysTick.RETURN)
+        frames.append(sp)
+        systick.taken += 1
+        uc.reg_write(A.UC_ARM_REG_PC, handler | 1)
+
+    def on_return(_uc, intno, _data):
+        if intno != 8 or not frames:  # QEMU's EXCP_EXCEPTION_EXIT: a branch to EXC_RETURN
+            uc.emu_stop()
+            return
+        sp = frames.pop()
+        words = [int.from_bytes(bytes(uc.mem_read(sp + 4 * i, 4)), "little") for i in range(8)]
+        for r, w in zip(regs, words):
+            uc.reg_write(r, w)
+        uc.reg_write(A.UC_ARM_REG_SP, sp + 32 + (4 if words[7] & 0x200 else 0))
+        uc.reg_write(A.UC_ARM_REG_XPSR, words[7] & ~0x200)  # the flags (NZCV, Q, GE) as they were
+        uc.reg_write(A.UC_ARM_REG_PC, words[6] | 1)
+
+    uc.hook_add(unicorn.UC_HOOK_BLOCK, on_block)
+    uc.hook_add(unicorn.UC_HOOK_INTR, on_return)
     try:
         uc.emu_start(int.from_bytes(vectors[4:], "little") | 1, 0, count=max_instructions)
     except unicorn.UcError as exc:
@@ -272,8 +376,8 @@ def run_board(firmware: BoardFirmware, world: bytes, pc: bytes = b"",
         raise TargetError(f"{firmware.elf}: the board image faulted at 0x{pc_now:08x} ({exc})") from None
     if not done["idle"]:
         raise TargetError(f"{firmware.elf}: did not take its whole input within {max_instructions:,} instructions")
-    return {link: bytes(m.tx) for link, m in models.items()}
+    return BoardRun(sent={link: bytes(m.tx) for link, m in models.items()}, systick_interrupts=systick.taken)
 
 
-__all__ = ["BOARDS", "BOARD_SOURCES", "BoardFirmware", "BoardSpec", "Uart", "board_spec", "build_board", "build_car",
+__all__ = ["BOARDS", "BOARD_SOURCES", "BoardFirmware", "BoardRun", "BoardSpec", "Uart", "board_spec", "build_board", "build_car",
            "run_board"]
