@@ -57,13 +57,14 @@ def task_progress(enabled: bool, label: str) -> Iterator[ProgressCallback | None
         yield None
         return
     progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                        console=Console(stderr=True), transient=False)
+                        TextColumn("{task.fields[note]}"), console=Console(stderr=True), transient=False)
     tasks: dict[str, int] = {}
 
-    def update(task: str, done: int, total: int) -> None:
+    def update(task: str, done: int, total: int, note: str = "") -> None:
+        """Move task's bar to ``done`` of ``total``; ``note``: a word beside it (for example the laps driven)."""
         if task not in tasks:
-            tasks[task] = progress.add_task(f"{label} {task}", total=total)
-        progress.update(tasks[task], completed=done)
+            tasks[task] = progress.add_task(f"{label} {task}", total=total, note=note)
+        progress.update(tasks[task], completed=done, note=note)
 
     with progress:
         yield update

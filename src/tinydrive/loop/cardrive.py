@@ -112,7 +112,8 @@ def student_and_world(source: str | Path, config: CarDriveConfig) -> tuple[Any, 
 def car_drive(source: str | Path, config: CarDriveConfig | None = None, out: str | Path | None = None,
               progress=None) -> dict[str, Any]:
     """Drive the emulated car (see the module docstring); return the result (and write it, with the samples'
-    store, into ``out`` when given). ``progress(task, done, total)`` is told the steps driven.
+    store, into ``out`` when given). ``progress(task, done, total, note)`` is told the steps driven and, as
+    its note, the laps.
 
     Raises:
         RunError: a bad source (see :func:`student_and_world`).
@@ -134,6 +135,8 @@ def car_drive(source: str | Path, config: CarDriveConfig | None = None, out: str
             with QemuCar(model, settings, link_faults=config.link_faults, fault_seed=config.fault_seed) as car:
                 drive = QemuDrive(car, VectorWorld(1, world_config, seed=config.seed))
                 on_step = _stepper(drive, progress, steps)
+                if progress is not None:  # the bar from the start: booting, settling and the white target take seconds
+                    progress("steps", 0, steps, "0 laps")
                 record = drive_laps(drive, 10_000, steps, on_step, label)
                 status = car.status()
                 controller = car.controller_status()
@@ -202,7 +205,7 @@ def _check(model, world_config: WorldConfig, seed: int, steps: int, record: dict
 def _stepper(drive: QemuDrive, progress, steps: int):
     if progress is None:
         return None
-    return lambda label, laps, wanted: progress("steps", drive.step_count, steps)
+    return lambda label, laps, wanted: progress("steps", drive.step_count, steps, f"{laps} laps")
 
 
 __all__ = ["CarDriveConfig", "DRIVE_PHASE", "car_drive", "student_and_world"]
