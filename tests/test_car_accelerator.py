@@ -115,7 +115,7 @@ def test_a_model_update_through_a_wire_that_damages_bytes_arrives_whole_and_noth
 def test_the_accelerators_dsp_kernels_with_tables_from_the_image_equal_the_engine_in_both_schemes(network, tmp_path):
     from tinydrive.quant import QuantConfig
     from tinydrive.targets.cycles import count_cycles
-    from tinydrive.targets.dsp import build_runtime_dsp_firmware
+    from tinydrive.targets.accelerator import build_runtime_dsp_firmware
 
     lines = LINES[:8]
     for scheme in ("pow2", "tflite"):

@@ -82,10 +82,10 @@ def controller_core_cycles(count) -> float:
 
 def accelerator_model_cycles(model, lines: np.ndarray, opt: str = "-O2"):
     """The accelerator's inference of ``model`` as it runs in the car: our DSP kernels with their tables
-    prepared from the model's image (:func:`tinydrive.targets.dsp.build_runtime_dsp_firmware`; the
+    prepared from the model's image (:func:`tinydrive.targets.accelerator.build_runtime_dsp_firmware`; the
     ``prepare`` stage, once after an update, is left out of the rows)."""
     from tinydrive.targets.cycles import count_cycles
-    from tinydrive.targets.dsp import build_runtime_dsp_firmware
+    from tinydrive.targets.accelerator import build_runtime_dsp_firmware
 
     with tempfile.TemporaryDirectory(prefix="tinydrive-accel-dsp-") as tmp:
         return count_cycles(build_runtime_dsp_firmware(model, tmp, opt), lines)

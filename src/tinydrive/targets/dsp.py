@@ -437,43 +437,4 @@ int """ + prefix + """_prepare(const uint8_t *image)
 """ + "".join(stages) + "    return 0;\n}\n")
 
 
-def build_runtime_dsp_firmware(model: QuantModel, out: str | Path, opt: str = "-O2"):
-    """A harness firmware (:func:`tinydrive.targets.cycles.count_cycles`) running ``model`` as the car's
-    accelerator does: :func:`export_dsp_runtime_c`'s module, its tables prepared from ``model``'s image (as it
-    arrives over the link) on the first line, in a stage of its own (``prepare``). If the prepare function
-    refuses the image, every line's logits are -100 - its code, which no int8 model's are all at once."""
-    from tinydrive.deploy.c_export import c_array as array
-    from tinydrive.link.device import MODEL_HEADER
-    from tinydrive.link.image import format_header, model_image
-    from tinydrive.targets.firmware import link_firmware
-
-    out = Path(out)
-    src = out / "src"
-    source, run, prepare = export_dsp_runtime_c(model, src / "dsp")
-    (src / "dsp" / MODEL_HEADER).write_text(format_header(model.model))
-    image = np.frombuffer(model_image(model), dtype=np.uint8)
-    entry = src / "td_runtime_entry.c"
-    entry.write_text(f"""/* the car accelerator's DSP path for the cycle counter: the image prepared once, then run (generated) */
-#include <stdint.h>
-int {run}(const uint8_t line[143], int8_t logits[7]);
-int {prepare}(const uint8_t *image);
-""" + array("uint8_t", "td_image", image).replace("static const uint8_t td_image", "static const uint8_t td_image_bytes")
-        .replace("] = {", "] __attribute__((aligned(4))) = {", 1) + f"""
-int td_runtime_entry(const uint8_t *line, int8_t *logits)
-{{
-    static int ready = -1;
-    int k;
-    TD_MARK("prepare"); /* the stage the cycle counter leaves out: the tables filled once, after an update */
-    if (ready < 0) ready = {prepare}(td_image_bytes);
-    if (ready != 0) {{
-        for (k = 0; k < 7; ++k) logits[k] = (int8_t)(-100 - ready);
-        return -1;
-    }}
-    return {run}(line, logits);
-}}
-""")
-    return link_firmware(out, "td_runtime_entry", [str(source), str(entry)], opt=opt, model=model.model,
-                         scheme=model.scheme)
-
-
-__all__ = ["ACC_BOUND", "BLOCK", "build_runtime_dsp_firmware", "export_dsp_c", "export_dsp_runtime_c"]
+__all__ = ["ACC_BOUND", "BLOCK", "export_dsp_c", "export_dsp_runtime_c"]
