@@ -25,7 +25,7 @@ from typing import Any
 from tinydrive.car.firmware import ControllerSettings
 from tinydrive.car.qemu import QemuCar, QemuDrive, command_log, record_steps
 from tinydrive.car.testdrive import drive_laps
-from tinydrive.errors import ConfigError, RunError
+from tinydrive.errors import ConfigError, RunError, printable
 from tinydrive.loop.store import SampleStore, samples_batch
 from tinydrive.sim.world import VectorWorld, WorldConfig
 from tinydrive.storage import claim_folder, write_json
@@ -83,6 +83,9 @@ def student_and_world(source: str | Path, config: CarDriveConfig) -> tuple[Any, 
     from tinydrive.quant.store import pick_seed
 
     source = Path(source)
+    if not source.exists():
+        raise RunError(f"{printable(str(source))}: no such file or folder (expected a loop run, a quantized run or "
+                       "an .int8.safetensors file)")
     if (source / "loop.json").is_file():
         manifest = read_manifest(source)
         schedule = schedule_from_json(manifest["schedule"], str(source / "loop.json"))
