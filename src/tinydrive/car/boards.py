@@ -23,14 +23,13 @@ import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tinydrive.car.firmware import ControllerSettings, car_header
+from tinydrive.car.firmware import ControllerSettings, car_header, compile_controller
 from tinydrive.deploy.csource import copy_c_sources
 from tinydrive.errors import ConfigError, TargetError
 from tinydrive.expert.cva import CVA
-from tinydrive.link.native import C_DIR as LINK_C_DIR
 from tinydrive.targets.cva_c import CVA_HEADER, CVA_SOURCE, cva_header
 from tinydrive.targets.cycles import read_elf
-from tinydrive.targets.firmware import C_DIR, CPU_FLAGS, cross_compiler
+from tinydrive.targets.firmware import C_DIR, cross_compiler
 
 
 @dataclass(frozen=True)
@@ -129,16 +128,10 @@ def build_board(model, settings: ControllerSettings, board: str, out: str | Path
     (src / CVA_HEADER).write_text(cva_header(CVA(1, settings.drive.cva), flat_field=False))
     (src / "td_car_config.h").write_text(car_header(settings))
     student, entry = export_dsp_c(model, src / "student")
-    elf = out / "controller.elf"
-    command = [cc, *CPU_FLAGS[:-1], "-mfpu=fpv4-sp-d16", "-mfloat-abi=softfp", "-DTD_FPU", "-DTD_BOARD_EARLY", opt,
-               "-std=c99", "-ffreestanding", "-nostdlib", "-Wall", "-Wextra", "-ffunction-sections",
-               "-fdata-sections", "-Wl,--gc-sections", "-T", str(src / spec.linker), f"-I{src}", f"-I{LINK_C_DIR}",
-               f"-I{src / 'student'}", f'-DTD_HAL="{spec.hal}"', f"-DTD_STUDENT_RUN={entry}", "-DTD_MARK(name)=",
-               str(src / "startup.c"), str(src / "td_controller.c"), str(LINK_C_DIR / "td_link.c"), str(student),
-               "-lgcc", "-o", str(elf)]
-    result = subprocess.run(command, capture_output=True, text=True)
-    if result.returncode != 0:
-        raise TargetError(f"{board}: the controller's build failed: {result.stderr.strip()[:800]}")
+    elf = compile_controller(cc, src, spec.linker,
+                             ["-DTD_BOARD_EARLY", f'-DTD_HAL="{spec.hal}"', f"-DTD_STUDENT_RUN={entry}",
+                              "-DTD_MARK(name)=", f"-I{src / 'student'}"], [student], out / "controller.elf",
+                             opt, board + ": the controller")
     image = out / "controller.bin"
     objcopy = str(Path(cc).with_name(Path(cc).name.replace("gcc", "objcopy")))
     result = subprocess.run([objcopy, "-O", "binary", str(elf), str(image)], capture_output=True, text=True)
@@ -232,12 +225,12 @@ class _SysTick:
         self.registers: dict[int, int] = {}
         self.csr = self.rvr = 0
         self.count = 0  # cycles since the counter was last reloaded
-        self.pending = False
+        self.flag = False  # COUNTFLAG: the counter wrapped since CSR was last read
         self.taken = 0
 
     def read(self, offset: int, size: int) -> int:
         if offset == self.CSR:
-            value = self.csr | (0x10000 if self.pending_flag() else 0)
+            value = self.csr | (0x10000 if self.flag else 0)
             self.flag = False
             return value
         if offset == self.RVR:
@@ -256,11 +249,6 @@ class _SysTick:
         else:
             for i in range(size):
                 self.registers[offset + i] = (value >> (8 * i)) & 0xFF
-
-    flag = False
-
-    def pending_flag(self) -> bool:
-        return self.flag
 
     def advance(self, cycles: int) -> bool:
         """Count ``cycles`` down; whether the counter wrapped with its interrupt enabled."""

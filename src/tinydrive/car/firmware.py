@@ -23,15 +23,15 @@ from pathlib import Path
 import numpy as np
 
 from tinydrive.car.drive import TURN_AIM_PX, DriveConfig
-from tinydrive.data.lut import LUT_CONSTANT_COLUMNS, apply_published_lut
+from tinydrive.data.lut import LUT_CONSTANT_COLUMNS, recorded_from_raw
 from tinydrive.deploy.csource import copy_c_sources
 from tinydrive.errors import ConfigError, TargetError
 from tinydrive.expert.cva import CVA
 from tinydrive.link.native import C_DIR as LINK_C_DIR
 from tinydrive.sim.world import WorldConfig
-from tinydrive.states import LINE_WIDTH
 from tinydrive.targets.cva_c import CVA_HEADER, CVA_SOURCE, cva_header
-from tinydrive.targets.firmware import C_DIR, CPU_FLAGS, cross_compiler
+from tinydrive.targets.cva_c import _f32, _f64  # the CVA header's exact literals
+from tinydrive.targets.firmware import C_DIR, FPU_CPU_FLAGS, cross_compiler
 
 #: Who drives, as the firmware numbers them (``TD_CAR_DRIVER``).
 DRIVERS = {"expert": 0, "student": 1}
@@ -108,21 +108,11 @@ class ControllerFirmware:
     settings: ControllerSettings
 
 
-def _f32(x: float) -> str:
-    return float(np.float32(x)).hex() + "f"
-
-
-def _f64(x: float) -> str:
-    return float(x).hex()
-
-
 def car_header(settings: ControllerSettings) -> str:
     """The generated ``td_car_config.h``: every constant of the controller, each with where it comes from."""
     ex, vc, cam = settings.drive.exposure, settings.world.vehicle, settings.world.camera
     inner = ex.last_px - ex.first_px + 1
-    lut = apply_published_lut(np.arange(256, dtype=np.uint8)[None, :].repeat(LINE_WIDTH, 0).T)
-    # the table maps a raw value to its published one away from the constant columns
-    table = [int(v) for v in lut[:, 2]]
+    table = [int(v) for v in recorded_from_raw(np.arange(256, dtype=np.float64))]  # raw -> published
     defines = [
         ("TD_DRIVER_EXPERT", DRIVERS["expert"], "who drives (tinydrive.car.firmware.DRIVERS)"),
         ("TD_DRIVER_STUDENT", DRIVERS["student"], ""),
@@ -185,17 +175,27 @@ def build_controller(settings: ControllerSettings, out: str | Path, opt: str = "
     copy_c_sources(C_DIR, list(CONTROLLER_SOURCES), src)
     (src / CVA_HEADER).write_text(cva_header(CVA(1, settings.drive.cva), flat_field=False))
     (src / CAR_HEADER).write_text(car_header(settings))
-    elf = out / "controller.elf"
-    command = [cc, *CPU_FLAGS[:-1], "-mfpu=fpv4-sp-d16", "-mfloat-abi=softfp", "-DTD_FPU", opt, "-std=c99",
-               "-ffreestanding", "-nostdlib", "-Wall", "-Wextra", "-ffunction-sections", "-fdata-sections",
-               "-Wl,--gc-sections", "-T", str(src / "link.ld"), f"-I{src}", f"-I{LINK_C_DIR}",
-               str(src / "startup.c"), str(src / "td_controller.c"), str(LINK_C_DIR / "td_link.c"), "-lgcc",
-               "-o", str(elf)]
-    result = subprocess.run(command, capture_output=True, text=True)
-    if result.returncode != 0:
-        raise TargetError(f"the controller's build failed: {result.stderr.strip()[:800]}")
+    elf = compile_controller(cc, src, "link.ld", [], [], out / "controller.elf", opt, "the controller")
     return ControllerFirmware(elf=elf, settings=settings)
 
 
+def compile_controller(cc: str, src: Path, linker: str, defines: list[str], sources: list[Path], elf: Path,
+                       opt: str, what: str) -> Path:
+    """Compile ``td_controller.c`` in ``src`` (with its headers there), the startup, the link's codec and
+    ``sources`` for the Cortex-M4F with ``linker`` and ``defines``, into ``elf``.
+
+    Raises:
+        TargetError: the build failed (its first lines of error output quoted, ``what`` named).
+    """
+    command = [cc, *FPU_CPU_FLAGS, opt, "-std=c99", "-ffreestanding", "-nostdlib", "-Wall", "-Wextra",
+               "-ffunction-sections", "-fdata-sections", "-Wl,--gc-sections", "-T", str(src / linker), f"-I{src}",
+               f"-I{LINK_C_DIR}", *defines, str(src / "startup.c"), str(src / "td_controller.c"),
+               str(LINK_C_DIR / "td_link.c"), *map(str, sources), "-lgcc", "-o", str(elf)]
+    result = subprocess.run(command, capture_output=True, text=True)
+    if result.returncode != 0:
+        raise TargetError(f"{what}'s build failed: {result.stderr.strip()[:800]}")
+    return elf
+
+
 __all__ = ["CAR_HEADER", "CONTROLLER_SOURCES", "ControllerFirmware", "ControllerSettings", "DRIVERS", "RULES",
-           "build_controller", "car_header"]
+           "build_controller", "car_header", "compile_controller"]

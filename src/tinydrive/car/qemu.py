@@ -393,12 +393,6 @@ class QemuDrive:
         return self._analyse(frame)
 
 
-def commands_json(commands: list[Command]) -> list[dict[str, Any]]:
-    """The COMMANDs as JSON rows (frame, state, aim or None, exposure)."""
-    return [{"frame_id": c.frame_id, "state": c.state, "aim_px": c.aim_px if c.aim_known else None,
-             "exposure_ms": c.exposure_ms, "steering_deg": c.steering_deg, "speed_m_s": c.speed_m_s}
-            for c in commands]
-
 
 def record_steps(world: VectorWorld) -> list[tuple[int, float | None, float]]:
     """Make ``world`` log what each of its steps is given, as ``(state, aim or None, next exposure)`` of
@@ -423,4 +417,4 @@ def command_log(commands: list[Command]) -> list[tuple[int, float | None, float]
     return [(c.state, c.aim_px if c.aim_known else None, float(np.float32(c.exposure_ms))) for c in commands]
 
 
-__all__ = ["CarCounts", "QemuCar", "QemuDrive", "ReceivedSample", "command_log", "commands_json", "record_steps"]
+__all__ = ["CarCounts", "QemuCar", "QemuDrive", "ReceivedSample", "command_log", "record_steps"]

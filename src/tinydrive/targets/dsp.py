@@ -203,7 +203,8 @@ def _conv_stage(model: QuantModel, i: int, conv: QLayer, pool: QLayer | None, sr
         raise ModelError(f"{model.model}: layer {i} has {in_ch} input channels; the DSP kernels take 1 or an even "
                          "number: use --backend reference")
     bias = np.zeros(ocp, np.int64)
-    bias[:out_ch] = _folded_bias(conv, conv.weight)
+    if not runtime:  # a runtime stage's bias is folded (and bounded) on the device, from the image's weights
+        bias[:out_ch] = _folded_bias(conv, conv.weight)
     name = f"L{i}"
     # [block][pair][channel in block][2]: one pointer walks the 4 channels' pairs together
     packed = flat.reshape(ocp // BLOCK, BLOCK, n // 2, 2).transpose(0, 2, 1, 3)
@@ -246,7 +247,8 @@ def _dense_stage(model: QuantModel, i: int, layer: QLayer, src: str, last: bool,
     flat = np.zeros((ocp, n), np.int64)
     flat[:n_out, :n_in] = weight
     bias = np.zeros(ocp, np.int64)
-    bias[:n_out] = _folded_bias(layer, layer.weight)
+    if not runtime:
+        bias[:n_out] = _folded_bias(layer, layer.weight)
     name = f"L{i}"
     packed = flat.reshape(ocp // BLOCK, BLOCK, n // 2, 2).transpose(0, 2, 1, 3)
     tables = _runtime_tables(model, name, packed.size, ocp) if runtime else [
@@ -379,7 +381,7 @@ def _prepare_stage(model: QuantModel, i: int, layer: QLayer) -> str:
                    f"            {name}_M[o] = m; {name}_LS[o] = sh > 0 ? sh : 0; {name}_RS[o] = sh < 0 ? -sh : 0;\n"
                    f"            left = any_mult && sh > 0 ? sh : 0;")
         mult = "const int32_t *mult = td_rt_array(image, e, TD_IMG_L_MULTIPLIER_OFFSET);\n        int any_mult = 0;\n" \
-               f"        for (o = 0; o < {out_ch}; ++o) any_mult |= mult[o] != 0;\n        if (!mult) return 1;\n"
+               f"        if (!mult) return 1;\n        for (o = 0; o < {out_ch}; ++o) any_mult |= mult[o] != 0;\n"
     else:
         requant = f"{name}_S[o] = o < {out_ch} ? shift[o] : 0;\n            left = 0;"
         mult = ""

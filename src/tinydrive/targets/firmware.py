@@ -47,6 +47,8 @@ CHUNK_LINES = 64
 #: The cross compiler (Debian package gcc-arm-none-eabi).
 CROSS_CC = "arm-none-eabi-gcc"
 CPU_FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=soft"]
+#: The same for the Cortex-M4F's FPU (single precision, soft-float calling convention), enabled at reset.
+FPU_CPU_FLAGS = [*CPU_FLAGS[:-1], "-mfpu=fpv4-sp-d16", "-mfloat-abi=softfp", "-DTD_FPU"]
 
 #: The firmware's fixed sources (startup, harness, linker script, layer markers), copied into ``out/src``.
 C_DIR = Path(__file__).resolve().with_name("c")
@@ -156,7 +158,7 @@ def link_firmware(out: str | Path, function: str, model_files: list[str], opt: s
     copy_c_sources(C_DIR, FIRMWARE_SOURCES, src)
     (src / "td_firmware.h").write_text(firmware_header(function))
     elf = out / "fw.elf"
-    cpu = [*CPU_FLAGS[:-1], "-mfpu=fpv4-sp-d16", "-mfloat-abi=softfp", "-DTD_FPU"] if fpu else CPU_FLAGS
+    cpu = FPU_CPU_FLAGS if fpu else CPU_FLAGS
     command = [cc, *cpu, opt, "-std=c99", "-ffreestanding", "-nostdlib", "-Wall", "-Wextra",
                "-ffunction-sections", "-fdata-sections", "-Wl,--gc-sections", "-T", str(src / "link.ld"),
                "-include", str(src / "td_mark.h"), *(extra or []),
