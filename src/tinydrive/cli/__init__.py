@@ -20,7 +20,7 @@ import sys
 
 import typer
 
-from tinydrive.cli import car, data, expert, jobs, link, loop, models, sim, targets, train
+from tinydrive.cli import car, data, expert, jobs, link, loop, models, robustness, sim, targets, train
 from tinydrive.cli.options import Messages, err
 from tinydrive.errors import TinydriveError, printable
 
@@ -32,7 +32,7 @@ app = typer.Typer(
 )
 for group in (data, sim, expert, loop, targets, link, car):
     app.add_typer(group.app, name=group.NAME)
-for group in (models, train, jobs):
+for group in (models, train, robustness, jobs):
     for name, command in group.COMMANDS.items():
         app.command(name)(command)
 

@@ -12,6 +12,7 @@ from tinydrive.cli.options import (Calibration, Engine, InitPolicy, Model, Sched
                                    print_json, quantized_argument, quiet_option, renamed_option, skip_bad_option,
                                    value)
 from tinydrive.deploy.export import ExportFormat
+from tinydrive.errors import ConfigError
 
 
 def train(
@@ -43,10 +44,14 @@ def train(
     allow_missing_states: bool = allow_missing_option(),
     sim: bool = typer.Option(False, "--sim", help="Train on simulated Dset-2.0/1.5/1.0-like sets from the "
                              "built-in track world (the default when the published data is not found)."),
+    sim_mix: Optional[float] = typer.Option(None, "--sim-mix", help="Mix simulated rows into the training "
+                                            "split, this share of the whole (0 < FRACTION < 1), from the "
+                                            "built-in world's Dset-2.0/1.5/1.0-like sets (generated once, "
+                                            "cached)."),
     quiet: bool = quiet_option(),
 ) -> None:
     """Train a network from scratch (several seeds at once) and write a run directory."""
-    from tinydrive.data import LoadConfig, load_combined
+    from tinydrive.data import LoadConfig, load_combined, mix
     from tinydrive.storage import check_output_path
     from tinydrive.train import train as run_training
     from tinydrive.train.resume import TrainOptions, default_run_dir, train_setup
@@ -56,7 +61,20 @@ def train(
                            threads=threads, allow_missing_states=allow_missing_states)
     setup = train_setup(options, out_dir and check_output_path(out_dir), resume)
     paths = list(data or []) or setup.stored_data or _default_sets(sim, quiet)
-    dataset = load_combined(paths, LoadConfig(skip_bad=skip_bad, allow_missing_states=setup.allow_missing_states))
+    load = LoadConfig(skip_bad=skip_bad, allow_missing_states=setup.allow_missing_states)
+    dataset = load_combined(paths, load)
+    if setup.stored_sim_mix is not None:
+        if sim_mix is not None and sim_mix != setup.stored_sim_mix["fraction"]:
+            raise ConfigError(f"--sim-mix {sim_mix}: {out_dir} was trained with --sim-mix "
+                              f"{setup.stored_sim_mix['fraction']}; train into a new --out")
+        dataset = mix(dataset, load_combined(setup.stored_sim_mix["paths"], load), setup.stored_sim_mix["fraction"],
+                      setup.stored_sim_mix["seed"])
+    elif sim_mix is not None:
+        if sim:
+            raise ConfigError("--sim-mix mixes simulated rows into real data: use it with --data, not --sim")
+        if resume and setup.stored_data:
+            raise ConfigError(f"--sim-mix {sim_mix}: {out_dir} was trained without it; train into a new --out")
+        dataset = mix(dataset, load_combined(_default_sets(True, quiet), load), sim_mix)
     out_dir = out_dir or default_run_dir(setup.config.model)
     err(f"training {setup.config.model} seeds {list(setup.config.seeds)} on {dataset.name} "
         f"({len(dataset.split('training'))} training rows) -> {out_dir}")

@@ -8,7 +8,7 @@
 - :func:`tinydrive.data.audit.audit`: counts, duplicates, leakage and every bad file.
 """
 
-from tinydrive.data.dataset import SPLITS, Dataset, Split, combine, frame_number, name_metadata, row_hashes
+from tinydrive.data.dataset import SPLITS, Dataset, Split, combine, frame_number, mix, name_metadata, row_hashes
 from tinydrive.data.reader import LoadConfig, decode_line, load_combined, load_dataset, load_datasets, load_each, scan
 from tinydrive.data.writer import JPEG_QUALITY, encode_line, write_dataset
 
@@ -26,6 +26,7 @@ __all__ = [
     "load_dataset",
     "load_datasets",
     "load_each",
+    "mix",
     "name_metadata",
     "row_hashes",
     "scan",

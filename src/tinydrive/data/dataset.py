@@ -211,3 +211,33 @@ def combine(datasets: list[Dataset], name: str | None = None) -> Dataset:
         sources=[src for d in datasets for src in d.sources],
         skipped=[p for d in datasets for p in d.skipped],
     )
+
+
+def mix(real: Dataset, sim: Dataset, fraction: float, seed: int = 0) -> Dataset:
+    """Return ``real``'s training rows and simulated training rows that make up ``fraction`` of the whole.
+
+    ``fraction`` is the share of simulated rows in the mixed training split: ``round(fraction * n_real /
+    (1 - fraction))`` rows of ``sim``'s training split, drawn without replacement by ``seed`` (every row
+    once, in whole repeats, when more are needed than it holds). Every real row is kept. The other splits
+    are ``real``'s. Each simulated source records ``sim_mix: {fraction, seed, rows}`` (what a resumed
+    training mixes again).
+
+    Raises:
+        ConfigError: ``fraction`` outside (0, 1), or either set without a training split.
+    """
+    if not 0.0 < fraction < 1.0:
+        raise ConfigError(f"sim-mix fraction {fraction!r}: expected a share strictly between 0 and 1")
+    for which, data in (("real", real), ("simulated", sim)):
+        if "training" not in data.splits or not len(data.splits["training"]):
+            raise ConfigError(f"sim-mix: the {which} data {data.name} has no training rows")
+    real_rows, pool = real.splits["training"], sim.splits["training"]
+    wanted = int(round(fraction * len(real_rows) / (1.0 - fraction)))
+    rng = np.random.default_rng([seed, wanted])
+    repeats, rest = divmod(wanted, len(pool))
+    index = np.concatenate([np.arange(len(pool))] * repeats + [rng.permutation(len(pool))[:rest]])
+    splits = dict(real.splits)
+    splits["training"] = Split.concatenate([real_rows, pool.select(np.sort(index))])
+    record = {"fraction": float(fraction), "seed": int(seed), "rows": wanted}
+    return Dataset(name=f"{real.name}+sim{round(100 * fraction)}%", splits=splits,
+                   sources=list(real.sources) + [{**src, "sim_mix": record} for src in sim.sources],
+                   skipped=list(real.skipped) + list(sim.skipped))

@@ -15,6 +15,20 @@ track-camera-expert.md, data README):
   line relates to a 2.0 ms one, and it changes contrast, not only level.
 - **gain / offset**: a per-recording light level and floor brightness.
 - **noise**: sensor noise, Gaussian with a random sigma.
+
+Another car's camera (issue 23, :mod:`tinydrive.data.shifts` measures the same axes on test lines) is
+prepared for by the *camera* transforms, drawn per epoch on the uint8 lines before the ones above
+(:func:`camera_augment`; the sensor's output is 8 bits, so the result is rounded as a camera would):
+
+- **scale**: the camera mounted higher or lower, pitched otherwise: the track spans a factor more or
+  fewer pixels, about a centre that may sit off the image centre; linear resampling, edges held.
+- **vignetting**: a lens whose off-axis light falls as cos^4 of the field angle.
+- **flare**: veiling glare, a share of the line's mean light spread over it (contrast falls).
+- **black level**: a lifted sensor black level (raw DN added).
+- **blur**: defocus, a Gaussian of a random sigma.
+
+The optical ones act on raw light, through the published lookup table and back, as in
+:mod:`tinydrive.data.shifts`.
 """
 
 from __future__ import annotations
@@ -23,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tinydrive.data.lut import raw_from_recorded, recorded_from_raw
+from tinydrive.data.lut import LUT_CONSTANT_COLUMNS, raw_from_recorded, recorded_from_raw
 from tinydrive.errors import ConfigError
 from tinydrive.states import LINE_WIDTH, MIRROR_INDEX
 
@@ -50,20 +64,57 @@ class AugmentConfig:
     offset: tuple[float, float] = (-15.0, 15.0)
     p_noise: float = 0.5
     noise_sigma: tuple[float, float] = (0.0, 6.0)
+    p_scale: float = 0.0
+    scale: tuple[float, float] = (0.5, 2.0)
+    scale_centre_px: float = 12.0
+    p_vignetting: float = 0.0
+    vignetting: tuple[float, float] = (0.0, 0.6)
+    p_flare: float = 0.0
+    flare: tuple[float, float] = (0.0, 0.5)
+    p_black_level: float = 0.0
+    black_level_dn: tuple[float, float] = (0.0, 48.0)
+    p_blur: float = 0.0
+    blur_sigma_px: tuple[float, float] = (0.3, 3.0)
 
     def __post_init__(self) -> None:
-        for name in ("p_mirror", "p_shift", "p_exposure", "p_gain", "p_noise"):
+        for name in ("p_mirror", "p_shift", "p_exposure", "p_gain", "p_noise") + CAMERA_PROBABILITIES:
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
                 raise ConfigError(f"augment.{name} = {value}: expected a probability in [0, 1]")
         if not 0 <= self.max_shift_px < INNER_WIDTH // 2:
             raise ConfigError(f"augment.max_shift_px = {self.max_shift_px}: expected 0..{INNER_WIDTH // 2 - 1}")
-        for name in ("exposure_ratio", "gain", "offset", "noise_sigma"):
+        for name in RANGE_FIELDS:
             low, high = getattr(self, name)
             if low > high:
                 raise ConfigError(f"augment.{name} = ({low}, {high}): expected low <= high")
         if self.exposure_ratio[0] <= 0:
             raise ConfigError(f"augment.exposure_ratio = {self.exposure_ratio}: expected positive ratios")
+        if self.scale[0] <= 0:
+            raise ConfigError(f"augment.scale = {self.scale}: expected positive factors")
+        if not 0 <= self.scale_centre_px < 40:
+            raise ConfigError(f"augment.scale_centre_px = {self.scale_centre_px}: expected 0..40 px")
+        if not (0 <= self.vignetting[0] and self.vignetting[1] < 0.95):
+            raise ConfigError(f"augment.vignetting = {self.vignetting}: expected edge losses in [0, 0.95)")
+        if not (0 <= self.flare[0] and self.flare[1] < 1):
+            raise ConfigError(f"augment.flare = {self.flare}: expected shares in [0, 1)")
+        if not (0 <= self.black_level_dn[0] and self.black_level_dn[1] <= 128):
+            raise ConfigError(f"augment.black_level_dn = {self.black_level_dn}: expected 0..128 raw DN")
+        if not (0 < self.blur_sigma_px[0] and self.blur_sigma_px[1] <= 6):
+            raise ConfigError(f"augment.blur_sigma_px = {self.blur_sigma_px}: expected sigmas in (0, 6] px")
+
+    @property
+    def camera(self) -> bool:
+        """Whether any camera transform (scale, vignetting, flare, black level, blur) is on."""
+        return self.enabled and any(getattr(self, name) > 0 for name in CAMERA_PROBABILITIES)
+
+
+#: The camera transforms' probabilities; a run.json written before they existed lacks them, and they are
+#: then off (:data:`LEGACY_OFF`), so that such a run resumes as it was trained.
+CAMERA_PROBABILITIES = ("p_scale", "p_vignetting", "p_flare", "p_black_level", "p_blur")
+LEGACY_OFF = {name: 0.0 for name in CAMERA_PROBABILITIES}
+#: The (low, high) fields.
+RANGE_FIELDS = ("exposure_ratio", "gain", "offset", "noise_sigma", "scale", "vignetting", "flare",
+                "black_level_dn", "blur_sigma_px")
 
 
 #: Bits of :attr:`AugmentParams.flags`.
@@ -191,3 +242,85 @@ def apply_augment(lines: np.ndarray, params: AugmentParams, sample_base: int = 0
     np.clip(x, 0.0, 255.0, out=x)
     x *= np.float32(1.0 / 255.0)
     return x
+
+
+def _cos4(edge_loss: np.ndarray) -> np.ndarray:
+    """Per row, the cos^4 fall-off ``(1 + (x / f)^2)^-2`` whose ends lose ``edge_loss`` (0 = none)."""
+    half = (LINE_WIDTH - 1) / 2
+    x = (np.arange(LINE_WIDTH, dtype=np.float64) - half) / half
+    # (1 + (x/f)^2)^-2 = 1 - loss at x = 1  <=>  1/f^2 = (1 - loss)^-1/2 - 1
+    inv_f2 = (1.0 - edge_loss) ** -0.5 - 1.0
+    return ((1.0 + inv_f2[:, None] * x[None, :] ** 2) ** -2).astype(np.float32)
+
+
+def _blur_rows(raw: np.ndarray, sigma: np.ndarray, chunk: int = 4096) -> np.ndarray:
+    """Each row convolved with a normalised Gaussian of its own sigma (edges held)."""
+    radius = int(np.ceil(3 * sigma.max()))
+    offsets = np.arange(-radius, radius + 1, dtype=np.float32)
+    taps = np.exp(-0.5 * (offsets[None, :] / sigma[:, None].astype(np.float32)) ** 2)
+    taps /= taps.sum(axis=1, keepdims=True)
+    padded = np.pad(raw, ((0, 0), (radius, radius)), mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * radius + 1, axis=1)
+    out = np.empty_like(raw)
+    for a in range(0, len(raw), chunk):
+        out[a:a + chunk] = np.einsum("npk,nk->np", windows[a:a + chunk], taps[a:a + chunk])
+    return out
+
+
+def camera_augment(lines: np.ndarray, rng: np.random.Generator, config: AugmentConfig) -> np.ndarray:
+    """Return uint8 lines ``(N, 143)`` as other cameras would have recorded them (see the module docstring).
+
+    Each transform applies to a line with its probability, with a parameter drawn uniformly in its range
+    (the scale factor log-uniformly); lines no transform touched are returned unchanged, bit for bit, and
+    with every camera probability 0 neither the lines nor ``rng`` are touched.
+    """
+    lines = np.asarray(lines, dtype=np.uint8)
+    if not config.camera or not len(lines):
+        return lines
+    n = len(lines)
+    draws = {name: rng.random(n) < getattr(config, name) for name in CAMERA_PROBABILITIES}
+    log_lo, log_hi = np.log(config.scale)
+    factor = np.exp(rng.uniform(log_lo, log_hi, n))
+    centre = 71.5 + rng.uniform(-config.scale_centre_px, config.scale_centre_px, n)
+    vignetting = rng.uniform(*config.vignetting, n)
+    flare = rng.uniform(*config.flare, n)
+    black = rng.uniform(*config.black_level_dn, n)
+    sigma = rng.uniform(*config.blur_sigma_px, n)
+    touched = np.flatnonzero(np.any(np.stack(list(draws.values())), axis=0))
+    if not len(touched):
+        return lines
+    x = lines[touched].astype(np.float32)
+    # the table's constant columns are no light: the transforms see their neighbours' values there
+    x[:, :2] = x[:, 2:3]
+    x[:, -1] = x[:, -2]
+    rows = draws["p_scale"][touched]
+    if rows.any():
+        # pixel i of the new camera sees what pixel c + (i - c) / s of the recorded one saw
+        i = np.arange(LINE_WIDTH, dtype=np.float64)[None, :]
+        c = centre[touched][rows, None]
+        source = np.clip(c + (i - c) / factor[touched][rows, None], 0.0, LINE_WIDTH - 1.0)
+        left = np.floor(source).astype(np.int64)
+        right = np.minimum(left + 1, LINE_WIDTH - 1)
+        t = (source - left).astype(np.float32)
+        part = x[rows]
+        x[rows] = (np.take_along_axis(part, left, 1) * (1 - t) + np.take_along_axis(part, right, 1) * t)
+    raw = raw_from_recorded(x)
+    rows = draws["p_blur"][touched]
+    if rows.any():
+        raw[rows] = _blur_rows(raw[rows], sigma[touched][rows])
+    rows = draws["p_vignetting"][touched]
+    if rows.any():
+        raw[rows] *= _cos4(vignetting[touched][rows])
+    rows = draws["p_flare"][touched]
+    if rows.any():
+        share = flare[touched][rows, None].astype(np.float32)
+        raw[rows] = raw[rows] * (1 - share) + share * raw[rows].mean(axis=1, keepdims=True)
+    rows = draws["p_black_level"][touched]
+    if rows.any():
+        raw[rows] += black[touched][rows, None].astype(np.float32)
+    recorded = recorded_from_raw(np.clip(np.rint(raw), 0.0, 255.0))
+    out = lines.copy()
+    out[touched] = np.clip(np.rint(recorded), 0, 255).astype(np.uint8)
+    constant = list(LUT_CONSTANT_COLUMNS)
+    out[touched[:, None], constant] = lines[touched[:, None], constant]
+    return out

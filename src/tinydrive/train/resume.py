@@ -57,6 +57,9 @@ class TrainSetup:
     stored_data: list[Path] | None = None
     #: Whether sets lacking states are let through (asked now, or stored in the resumed run).
     allow_missing_states: bool = False
+    #: The resumed run's simulated sources and how they were mixed in (``{"paths", "fraction", "seed"}``),
+    #: None for a run without ``--sim-mix``.
+    stored_sim_mix: dict | None = None
 
 
 def train_setup(options: TrainOptions, out: str | Path | None = None, resume: bool = False) -> TrainSetup:
@@ -80,8 +83,14 @@ def train_setup(options: TrainOptions, out: str | Path | None = None, resume: bo
     config = TrainConfig.from_json(stored["config"], printable(str(Path(out) / "run.json")))
     if options.engine != "auto":
         config.backend = options.engine
-    return TrainSetup(config, [Path(s["path"]) for s in stored["data"]["sources"]],
-                      options.allow_missing_states or config.allow_missing_states)
+    sources = stored["data"]["sources"]
+    mixed = [s for s in sources if "sim_mix" in s]
+    sim_mix = None
+    if mixed:
+        sim_mix = {"paths": [Path(s["path"]) for s in mixed], "fraction": mixed[0]["sim_mix"]["fraction"],
+                   "seed": mixed[0]["sim_mix"]["seed"]}
+    return TrainSetup(config, [Path(s["path"]) for s in sources if "sim_mix" not in s],
+                      options.allow_missing_states or config.allow_missing_states, sim_mix)
 
 
 def default_run_dir(model: str) -> Path:

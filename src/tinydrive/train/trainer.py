@@ -40,7 +40,7 @@ from tinydrive.progress import epoch_progress
 from tinydrive.states import STATES
 from tinydrive.train import kernels
 from tinydrive.train.engines import ENGINES
-from tinydrive.train.augment import AugmentConfig, draw_augment
+from tinydrive.train.augment import LEGACY_OFF, RANGE_FIELDS, AugmentConfig, camera_augment, draw_augment
 from tinydrive.train.init import INIT_POLICIES, revive_dead_units
 from tinydrive.storage import (RunFolder, claim_folder, open_run_folder, read_safetensors, save_safetensors,
                                write_json)
@@ -131,9 +131,10 @@ class TrainConfig:
             unknown = set(augment) - set(AugmentConfig.__dataclass_fields__)
             if unknown:
                 raise RunError(f"unknown augment field(s) {', '.join(sorted(unknown))}")
-            for key in ("exposure_ratio", "gain", "offset", "noise_sigma"):
+            for key in RANGE_FIELDS:
                 if key in augment:
                     augment[key] = tuple(augment[key])
+            augment = {**LEGACY_OFF, **augment}
             return cls(
                 model=fields.text("model"),
                 seeds=tuple(fields.seeds("seeds")),
@@ -206,7 +207,7 @@ def _data_record(dataset: Dataset, split: Split) -> dict[str, Any]:
         "missing_states": [s for s in STATES if s not in have],
         "sources": [
             {k: src[k] for k in ("path", "name", "kind", "sha256", "rows", "missing_states") if k in src}
-            | {k: v for k, v in src.items() if k in ("acquisition_ms", "imitation_phase")}
+            | {k: v for k, v in src.items() if k in ("acquisition_ms", "imitation_phase", "sim_mix")}
             for src in dataset.sources
         ],
         "skipped_files": [p.to_json() for p in dataset.skipped],
@@ -447,10 +448,11 @@ class Trainer:
                 plans = []
                 for rng in self.rngs:
                     perm = rng.permutation(n)
+                    epoch_lines = camera_augment(lines[perm], rng, self.config.augment)
                     aug, y = draw_augment(states[perm], rng, self.config.augment)
                     noise_seeds = rng.integers(0, 2**63, size=steps)
                     dropout_seeds = rng.integers(0, 2**62, size=steps)
-                    plans.append((np.ascontiguousarray(lines[perm]), aug, y, noise_seeds, dropout_seeds))
+                    plans.append((np.ascontiguousarray(epoch_lines), aug, y, noise_seeds, dropout_seeds))
                 loss_sum = np.zeros(n_seeds)
                 correct = np.zeros(n_seeds)
                 lr = sch.lr

@@ -1,0 +1,177 @@
+"""Robustness to another car: the camera augmentation, sim mixing and the cross-domain protocol."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tinydrive.data import Dataset, Split, load_dataset, mix
+from tinydrive.data.dataset import row_hashes
+from tinydrive.errors import ConfigError
+from tinydrive.report.robustness import RobustnessConfig, carve_validation, folds, robustness
+from tinydrive.train.augment import AugmentConfig, camera_augment
+from tinydrive.train.schedule import Schedule
+from tinydrive.train.trainer import TrainConfig
+
+
+def _lines(n: int = 64, seed: int = 0) -> np.ndarray:
+    """Published-looking lines: floor through the table, a dark tape band about the middle."""
+    rng = np.random.default_rng(seed)
+    raw = np.full((n, 143), 70.0) + rng.normal(0, 2, (n, 143))
+    for k in range(n):
+        c = 71 + rng.integers(-10, 11)
+        raw[k, c - 4:c + 4] = 4.0
+    lines = np.where(raw < 89, raw, raw + 106).clip(0, 255).round().astype(np.uint8)
+    lines[:, [0, 1, 142]] = 255
+    return lines
+
+
+def test_camera_augment_off_touches_neither_the_lines_nor_the_generator():
+    lines = _lines()
+    rng = np.random.default_rng(1)
+    state = rng.bit_generator.state
+    assert camera_augment(lines, rng, AugmentConfig()) is lines
+    assert rng.bit_generator.state == state
+
+
+def test_camera_scale_widens_and_narrows_the_tape_about_the_centre():
+    lines = _lines(200)
+    dark = lambda x: (x[:, 2:-1] < 30).sum(axis=1)  # noqa: E731
+    wide = camera_augment(lines, np.random.default_rng(0), AugmentConfig(p_scale=1.0, scale=(2.0, 2.0),
+                                                                          scale_centre_px=0.0))
+    narrow = camera_augment(lines, np.random.default_rng(0), AugmentConfig(p_scale=1.0, scale=(0.5, 0.5),
+                                                                            scale_centre_px=0.0))
+    assert np.median(dark(wide)) >= 1.8 * np.median(dark(lines))
+    assert np.median(dark(narrow)) <= 0.6 * np.median(dark(lines))
+    # the constant columns of the published table stay as they were
+    assert (wide[:, [0, 1, 142]] == 255).all() and (narrow[:, [0, 1, 142]] == 255).all()
+
+
+def test_camera_black_level_lifts_the_tape_and_flare_lowers_the_contrast():
+    lines = _lines(100)
+    tape = lines < 30
+    lifted = camera_augment(lines, np.random.default_rng(0), AugmentConfig(p_black_level=1.0,
+                                                                            black_level_dn=(30.0, 30.0)))
+    assert abs(float(lifted[tape].astype(float).mean() - lines[tape].astype(float).mean()) - 30) < 2
+    flared = camera_augment(lines, np.random.default_rng(0), AugmentConfig(p_flare=1.0, flare=(0.4, 0.4)))
+    assert flared[tape].mean() > lines[tape].mean() + 15
+
+
+def test_camera_augment_is_a_function_of_the_generator_and_only_changes_drawn_lines():
+    lines = _lines(300)
+    config = AugmentConfig(p_scale=0.3, p_blur=0.3)
+    a = camera_augment(lines, np.random.default_rng(5), config)
+    b = camera_augment(lines, np.random.default_rng(5), config)
+    assert np.array_equal(a, b)
+    changed = (a != lines).any(axis=1)
+    assert 0.3 < changed.mean() < 0.7  # about 1 - 0.7^2 of the lines drawn
+
+
+def test_bad_camera_ranges_are_refused_by_name():
+    with pytest.raises(ConfigError, match="scale"):
+        AugmentConfig(scale=(0.0, 2.0))
+    with pytest.raises(ConfigError, match="p_blur"):
+        AugmentConfig(p_blur=1.5)
+    with pytest.raises(ConfigError, match="black_level_dn"):
+        AugmentConfig(black_level_dn=(10.0, 5.0))
+
+
+def test_a_run_json_from_before_the_camera_transforms_resumes_with_them_off():
+    stored = TrainConfig().to_json()
+    for name in ("p_scale", "p_vignetting", "p_flare", "p_black_level", "p_blur"):
+        del stored["augment"][name]
+    config = TrainConfig.from_json(stored)
+    assert not config.augment.camera
+
+
+def _split(n: int, state_of=lambda k: k % 7, seed: int = 0) -> Split:
+    lines = _lines(n, seed)
+    return Split(lines, np.array([state_of(k) for k in range(n)]), [f"f{k}.jpg" for k in range(n)], np.arange(n))
+
+
+def test_mix_keeps_every_real_row_and_adds_the_asked_share_of_simulated_ones():
+    real = Dataset("real", {"training": _split(300), "test": _split(20)}, sources=[{"path": "r", "sha256": "a"}])
+    sim = Dataset("sim", {"training": _split(100, seed=3)}, sources=[{"path": "s", "sha256": "b"}])
+    mixed = mix(real, sim, 0.25, seed=0)
+    rows = mixed.split("training")
+    assert len(rows) == 400  # 100 simulated = 25 % of 400
+    assert np.isin(row_hashes(real.split("training").lines), row_hashes(rows.lines)).all()
+    assert mixed.split("test") is real.split("test")
+    assert mixed.sources[-1]["sim_mix"] == {"fraction": 0.25, "seed": 0, "rows": 100}
+    assert len(mix(real, sim, 0.5).split("training")) == 600  # the simulated rows repeated when too few
+    with pytest.raises(ConfigError, match="between 0 and 1"):
+        mix(real, sim, 1.0)
+
+
+def test_validation_tails_hold_the_last_frames_of_every_state():
+    split = _split(700)
+    rest, tail = carve_validation(split, 0.2)
+    assert len(rest) + len(tail) == 700 and len(tail) == 140
+    for state in range(7):
+        assert tail.frames[tail.states == state].min() > rest.frames[rest.states == state].max()
+
+
+def test_folds_leave_each_set_out_then_take_each_alone():
+    assert folds(["a", "b", "c"]) == [("b", "c"), ("a", "c"), ("a", "b"), ("a",), ("b",), ("c",)]
+    assert folds(["a", "b"], singles=False) == []
+
+
+def test_validation_mode_never_reads_a_test_split(published, tmp_path, monkeypatch):
+    """Selection mode trains and scores on training splits only; the report says where each figure comes from."""
+    from tinydrive.train import train
+
+    sets = [load_dataset(published / f"{n}.tar.gz") for n in ("Dset-2.0", "Dset-1.0")]
+    recipe = TrainConfig(model="vnn1", seeds=(0,), schedule=Schedule(epochs=1),
+                         augment=AugmentConfig(p_scale=0.5))
+    run = train(recipe, sets[1], tmp_path / "run", progress=False)
+    read = []
+    original = Dataset.split
+
+    def spy(self, name):
+        read.append(name)
+        return original(self, name)
+
+    monkeypatch.setattr(Dataset, "split", spy)
+    report = robustness(run.path, sets, RobustnessConfig(split="validation", axes=("scale",)), tmp_path / "rob")
+    assert "test" not in read
+    assert report["own"]["retrained"] and report["own"]["trained_on"] == ["Dset-1.0"]
+    assert [f["train"] for f in report["folds"]] == [["Dset-2.0"], ["Dset-1.0"]]
+    fold = report["folds"][1]["scores"]
+    assert fold["Dset-1.0"]["in_domain"] and not fold["Dset-2.0"]["in_domain"]
+    # a set left out is scored on its whole training split, a set trained on on its held-out tail
+    assert fold["Dset-2.0"]["n"] == len(sets[0].splits["training"])
+    assert fold["Dset-1.0"]["n"] == report["sets"]["Dset-1.0"]["own_rows"] < len(sets[1].splits["training"])
+    # the folds trained with the run's recipe, camera augmentation included
+    stored = json.loads((tmp_path / "rob" / "folds" / "validation-Dset-1.0" / "float" / "run.json").read_text())
+    assert stored["config"]["augment"]["p_scale"] == 0.5
+    assert (tmp_path / "rob" / "shifts.png").stat().st_size > 1000
+    assert len(report["shifts"]["axes"]["scale"]["severities"]) == 5
+
+
+def test_robustness_on_the_command_line_scores_an_int8_run(published, tmp_path):
+    from typer.testing import CliRunner
+
+    from tinydrive.cli import app
+
+    runner = CliRunner()
+    d10 = str(published / "Dset-1.0.tar.gz")
+    d15 = str(published / "Dset-1.5.tar.gz")
+    result = runner.invoke(app, ["train", "--model", "vnn1", "--seeds", "0", "--epochs", "1", "--data", d10,
+                                 "--out", str(tmp_path / "run"), "--quiet"])
+    assert result.exit_code == 0, result.output
+    result = runner.invoke(app, ["quantize", str(tmp_path / "run"), "--data", d10, "--out", str(tmp_path / "q")])
+    assert result.exit_code == 0, result.output
+    result = runner.invoke(app, ["robustness", str(tmp_path / "q"), "--data", d10, "--data", d15, "--no-singles",
+                                 "--axes", "black_level", "--no-sim-cars", "--quiet", "--json"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["int8"]["scheme"] == "tflite" and report["split"] == "test"
+    assert report["own"]["scores"]["Dset-1.0"]["in_domain"] and not report["own"]["scores"]["Dset-1.5"]["in_domain"]
+    assert set(report["shifts"]["axes"]) == {"black_level"}
+    bad = subprocess.run([sys.executable, "-m", "tinydrive.cli", "robustness", str(tmp_path / "q"), "--data", d10,
+                          "--axes", "warp"], capture_output=True, text=True)
+    assert bad.returncode == 1 and "shift axis 'warp': expected one of scale" in bad.stderr
