@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 import subprocess
 import sys
 
@@ -30,20 +31,31 @@ def _lines(n: int = 64, seed: int = 0) -> np.ndarray:
     return lines
 
 
+def cam(**changes) -> AugmentConfig:
+    """The line transforms' preset with the given camera transforms on."""
+    return replace(AugmentConfig.preset("line"), **changes)
+
+
+def test_the_default_turns_on_the_camera_transforms_chosen_on_the_training_splits():
+    default = AugmentConfig()
+    assert default.camera and default.p_scale > 0 and default.p_black_level > 0
+    assert default.p_vignetting == default.p_flare == default.p_blur == 0  # measured to cost in-domain accuracy
+
+
 def test_camera_augment_off_touches_neither_the_lines_nor_the_generator():
     lines = _lines()
     rng = np.random.default_rng(1)
     state = rng.bit_generator.state
-    assert camera_augment(lines, rng, AugmentConfig()) is lines
+    assert camera_augment(lines, rng, cam()) is lines
     assert rng.bit_generator.state == state
 
 
 def test_camera_scale_widens_and_narrows_the_tape_about_the_centre():
     lines = _lines(200)
     dark = lambda x: (x[:, 2:-1] < 30).sum(axis=1)  # noqa: E731
-    wide = camera_augment(lines, np.random.default_rng(0), AugmentConfig(p_scale=1.0, scale=(2.0, 2.0),
+    wide = camera_augment(lines, np.random.default_rng(0), cam(p_scale=1.0, scale=(2.0, 2.0),
                                                                           scale_centre_px=0.0))
-    narrow = camera_augment(lines, np.random.default_rng(0), AugmentConfig(p_scale=1.0, scale=(0.5, 0.5),
+    narrow = camera_augment(lines, np.random.default_rng(0), cam(p_scale=1.0, scale=(0.5, 0.5),
                                                                             scale_centre_px=0.0))
     assert np.median(dark(wide)) >= 1.8 * np.median(dark(lines))
     assert np.median(dark(narrow)) <= 0.6 * np.median(dark(lines))
@@ -54,16 +66,16 @@ def test_camera_scale_widens_and_narrows_the_tape_about_the_centre():
 def test_camera_black_level_lifts_the_tape_and_flare_lowers_the_contrast():
     lines = _lines(100)
     tape = lines < 30
-    lifted = camera_augment(lines, np.random.default_rng(0), AugmentConfig(p_black_level=1.0,
+    lifted = camera_augment(lines, np.random.default_rng(0), cam(p_black_level=1.0,
                                                                             black_level_dn=(30.0, 30.0)))
     assert abs(float(lifted[tape].astype(float).mean() - lines[tape].astype(float).mean()) - 30) < 2
-    flared = camera_augment(lines, np.random.default_rng(0), AugmentConfig(p_flare=1.0, flare=(0.4, 0.4)))
+    flared = camera_augment(lines, np.random.default_rng(0), cam(p_flare=1.0, flare=(0.4, 0.4)))
     assert flared[tape].mean() > lines[tape].mean() + 15
 
 
 def test_camera_augment_is_a_function_of_the_generator_and_only_changes_drawn_lines():
     lines = _lines(300)
-    config = AugmentConfig(p_scale=0.3, p_blur=0.3)
+    config = cam(p_scale=0.3, p_blur=0.3)
     a = camera_augment(lines, np.random.default_rng(5), config)
     b = camera_augment(lines, np.random.default_rng(5), config)
     assert np.array_equal(a, b)
@@ -175,3 +187,28 @@ def test_robustness_on_the_command_line_scores_an_int8_run(published, tmp_path):
     bad = subprocess.run([sys.executable, "-m", "tinydrive.cli", "robustness", str(tmp_path / "q"), "--data", d10,
                           "--axes", "warp"], capture_output=True, text=True)
     assert bad.returncode == 1 and "shift axis 'warp': expected one of scale" in bad.stderr
+
+
+def test_augmentation_presets_and_changes_from_the_command_line():
+    from tinydrive.train.resume import TrainOptions
+
+    line = TrainOptions(augment_preset="line").new_config().augment
+    assert not line.camera and line.exposure_ratio == (0.5, 1.3)
+    changed = TrainOptions(augment_preset="line", augment=("p_scale=0.5", "scale=0.7:1.4")).new_config().augment
+    assert changed.camera and changed.scale == (0.7, 1.4) and changed.exposure_ratio == (0.5, 1.3)
+    assert not TrainOptions(no_augment=True).new_config().augment.enabled
+    with pytest.raises(ConfigError, match="expected LO:HI"):
+        TrainOptions(augment=("scale=2",)).new_config()
+    with pytest.raises(ConfigError, match="FIELD one of enabled"):
+        TrainOptions(augment=("warp=1",)).new_config()
+    with pytest.raises(ConfigError, match="preset 'wide'"):
+        TrainOptions(augment_preset="wide").new_config()
+
+
+def test_a_run_recorded_before_the_camera_transforms_is_the_same_training_as_the_line_preset():
+    from tinydrive.train.augment import CAMERA_FIELDS, augment_identity
+
+    now = TrainConfig(augment=AugmentConfig.preset("line")).to_json()["augment"]
+    before = {k: v for k, v in now.items() if k not in CAMERA_FIELDS}
+    assert augment_identity(before) == augment_identity(json.loads(json.dumps(now)))
+    assert augment_identity(TrainConfig().to_json()["augment"]) != augment_identity(before)

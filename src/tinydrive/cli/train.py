@@ -31,6 +31,13 @@ def train(
     lr: Optional[float] = typer.Option(None, "--lr", help="Override the (peak) learning rate."),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", help="Override the batch size."),
     no_augment: bool = typer.Option(False, "--no-augment", help="Train on the lines as recorded."),
+    augment_preset: Optional[str] = typer.Option(None, "--augment-preset", help="default, line (the line "
+                                                 "transforms alone, with their earlier exposure range: how "
+                                                 "tinydrive trained before its other-camera transforms) or "
+                                                 "none."),
+    augment: Optional[list[str]] = typer.Option(None, "--augment", help="Change one augmentation setting, "
+                                                "FIELD=VALUE (ranges LO:HI), e.g. --augment p_scale=0.5 "
+                                                "--augment exposure_ratio=0.5:3; repeat for several."),
     init: Optional[InitPolicy] = typer.Option(None, "--init", help="revive (default: re-draw ReLU units dead on "
                                               "the training data) or torch (PyTorch's initialisation alone)."),
     engine: Engine = typer.Option("auto", "--engine", help="The training engine: auto (fused if the C kernels "
@@ -57,7 +64,8 @@ def train(
     from tinydrive.train.resume import TrainOptions, default_run_dir, train_setup
 
     options = TrainOptions(model=value(model), seeds=parse_seeds(seeds), schedule=value(schedule), epochs=epochs,
-                           lr=lr, batch_size=batch_size, no_augment=no_augment, init=value(init), engine=engine.value,
+                           lr=lr, batch_size=batch_size, no_augment=no_augment,
+                           augment_preset=augment_preset, augment=tuple(augment) if augment else None, init=value(init), engine=engine.value,
                            threads=threads, allow_missing_states=allow_missing_states)
     setup = train_setup(options, out_dir and check_output_path(out_dir), resume)
     paths = list(data or []) or setup.stored_data or _default_sets(sim, quiet)

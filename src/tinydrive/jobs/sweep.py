@@ -157,7 +157,7 @@ def run_task(task: SweepTask) -> dict[str, Any]:
     start = time.perf_counter()
     data = load_datasets([published_set(n, task.data) for n in task.train_sets])
     schedule = preset("fast", epochs=task.epochs)
-    augment = AugmentConfig(enabled=task.augment)
+    augment = AugmentConfig.preset("line" if task.augment else "none")
     with tempfile.TemporaryDirectory(prefix="tinydrive-task-") as tmp:
         run = train(TrainConfig(model=task.model, seeds=(task.seed,), schedule=schedule, augment=augment), data,
                     Path(tmp) / "run", progress=False)

@@ -349,7 +349,7 @@ class ImitationLoop:
             run_dir, int8_dir = folder / model, folder / f"{model}-int8"
             start = time.perf_counter()
             train_config = TrainConfig(model=model, seeds=cfg.seeds, schedule=schedule,
-                                       augment=AugmentConfig(enabled=cfg.augment))
+                                       augment=AugmentConfig.preset("line" if cfg.augment else "none"))
             done = (run_dir / "run.json").is_file() and load_run(run_dir).complete
             if not done and not run_dir.exists() and self._trained_before(run_dir, train_config, dataset):
                 done = True

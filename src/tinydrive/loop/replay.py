@@ -154,7 +154,7 @@ def replay(data: str | Path, out: str | Path, config: ReplayConfig | None = None
                     run = load_run(run_dir)
                 else:
                     train_config = TrainConfig(model=model, seeds=config.seeds, schedule=schedule,
-                                               augment=AugmentConfig(enabled=config.augment))
+                                               augment=AugmentConfig.preset("line" if config.augment else "none"))
                     run = Trainer(train_config, dataset, run_dir, resume=(run_dir / "run.json").is_file(),
                                   progress=progress).fit()
                 seconds = time.perf_counter() - start

@@ -57,22 +57,22 @@ class AugmentConfig:
     p_mirror: float = 0.5
     p_shift: float = 0.5
     max_shift_px: int = 6
-    p_exposure: float = 0.5
-    exposure_ratio: tuple[float, float] = (0.5, 1.3)
+    p_exposure: float = 0.8
+    exposure_ratio: tuple[float, float] = (0.5, 3.0)
     p_gain: float = 0.5
     gain: tuple[float, float] = (0.85, 1.15)
     offset: tuple[float, float] = (-15.0, 15.0)
     p_noise: float = 0.5
     noise_sigma: tuple[float, float] = (0.0, 6.0)
-    p_scale: float = 0.0
+    p_scale: float = 0.5
     scale: tuple[float, float] = (0.5, 2.0)
     scale_centre_px: float = 12.0
     p_vignetting: float = 0.0
     vignetting: tuple[float, float] = (0.0, 0.6)
     p_flare: float = 0.0
     flare: tuple[float, float] = (0.0, 0.5)
-    p_black_level: float = 0.0
-    black_level_dn: tuple[float, float] = (0.0, 48.0)
+    p_black_level: float = 0.3
+    black_level_dn: tuple[float, float] = (0.0, 24.0)
     p_blur: float = 0.0
     blur_sigma_px: tuple[float, float] = (0.3, 3.0)
 
@@ -102,6 +102,58 @@ class AugmentConfig:
         if not (0 < self.blur_sigma_px[0] and self.blur_sigma_px[1] <= 6):
             raise ConfigError(f"augment.blur_sigma_px = {self.blur_sigma_px}: expected sigmas in (0, 6] px")
 
+    @classmethod
+    def preset(cls, name: str) -> "AugmentConfig":
+        """A named configuration: ``default`` (this class's defaults), ``line`` (the line transforms only, the
+        camera ones off: the default before issue 23) or ``none`` (no augmentation).
+
+        Raises:
+            ConfigError: an unknown name (the names listed).
+        """
+        if name == "default":
+            return cls()
+        if name == "line":
+            return cls(**LEGACY_OFF, **LEGACY_LINE)
+        if name == "none":
+            return cls(enabled=False, **LEGACY_OFF, **LEGACY_LINE)
+        raise ConfigError(f"augmentation preset {name!r}: expected one of {', '.join(AUGMENT_PRESETS)}")
+
+    def with_changes(self, changes: list[str]) -> "AugmentConfig":
+        """A copy with ``FIELD=VALUE`` changes (``--augment p_scale=0.5``, ranges as ``LO:HI``).
+
+        Raises:
+            ConfigError: an unknown field, or a value that is not a number (or LO:HI for a range), naming it.
+        """
+        from dataclasses import fields, replace
+
+        kinds = {f.name: f.type for f in fields(self)}
+        updates: dict = {}
+        for change in changes:
+            name, sep, text = change.partition("=")
+            name = name.strip().replace("-", "_")
+            if not sep or name not in kinds:
+                raise ConfigError(f"--augment {change!r}: expected FIELD=VALUE with FIELD one of "
+                                  f"{', '.join(kinds)}")
+            try:
+                if name in RANGE_FIELDS:
+                    low, colon, high = text.partition(":")
+                    if not colon:
+                        raise ValueError
+                    updates[name] = (float(low), float(high))
+                elif name == "enabled":
+                    if text.lower() not in ("true", "false", "1", "0"):
+                        raise ValueError
+                    updates[name] = text.lower() in ("true", "1")
+                elif name == "max_shift_px":
+                    updates[name] = int(text)
+                else:
+                    updates[name] = float(text)
+            except ValueError:
+                want = "LO:HI (two numbers)" if name in RANGE_FIELDS else "true or false" if name == "enabled" \
+                    else "a number"
+                raise ConfigError(f"--augment {change!r}: expected {want} for {name}") from None
+        return replace(self, **updates)
+
     @property
     def camera(self) -> bool:
         """Whether any camera transform (scale, vignetting, flare, black level, blur) is on."""
@@ -112,6 +164,24 @@ class AugmentConfig:
 #: then off (:data:`LEGACY_OFF`), so that such a run resumes as it was trained.
 CAMERA_PROBABILITIES = ("p_scale", "p_vignetting", "p_flare", "p_black_level", "p_blur")
 LEGACY_OFF = {name: 0.0 for name in CAMERA_PROBABILITIES}
+#: The line transforms' settings before issue 23 (the ``line`` preset).
+LEGACY_LINE = {"p_exposure": 0.5, "exposure_ratio": (0.5, 1.3)}
+#: The names :meth:`AugmentConfig.preset` knows.
+AUGMENT_PRESETS = ("default", "line", "none")
+#: The fields the camera transforms added (a run.json from before them lacks them all).
+CAMERA_FIELDS = CAMERA_PROBABILITIES + ("scale", "scale_centre_px", "vignetting", "flare", "black_level_dn",
+                                        "blur_sigma_px")
+
+
+def augment_identity(augment: dict) -> dict:
+    """What decides a training's augmentation in a stored ``augment`` record: the record without the camera
+    fields when every camera probability is 0 (absent or 0 in a run.json from before them), so that such
+    a run and the same run recorded now compare equal."""
+    if all(not augment.get(name) for name in CAMERA_PROBABILITIES):
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in augment.items() if k not in CAMERA_FIELDS}
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in augment.items()}
+
+
 #: The (low, high) fields.
 RANGE_FIELDS = ("exposure_ratio", "gain", "offset", "noise_sigma", "scale", "vignetting", "flare",
                 "black_level_dn", "blur_sigma_px")

@@ -19,7 +19,8 @@ from tinydrive.validate import refuse_on_resume
 
 #: The option that sets each field a resumed run takes from its run.json.
 STORED_OPTIONS = {"model": "--model", "seeds": "--seeds", "schedule": "--schedule", "epochs": "--epochs",
-                  "lr": "--lr", "batch_size": "--batch-size", "no_augment": "--no-augment", "init": "--init"}
+                  "lr": "--lr", "batch_size": "--batch-size", "no_augment": "--no-augment", "init": "--init",
+                  "augment_preset": "--augment-preset", "augment": "--augment"}
 
 
 @dataclass(frozen=True)
@@ -33,6 +34,9 @@ class TrainOptions:
     lr: float | None = None
     batch_size: int | None = None
     no_augment: bool = False
+    #: An :meth:`AugmentConfig.preset` name, then ``FIELD=VALUE`` changes (:meth:`AugmentConfig.with_changes`).
+    augment_preset: str | None = None
+    augment: tuple[str, ...] | None = None
     init: str | None = None
     engine: str = "auto"
     threads: int = 0
@@ -43,9 +47,22 @@ class TrainOptions:
         return TrainConfig(model=self.model or "vnn4", seeds=self.seeds or (0, 1, 2),
                            schedule=preset(self.schedule or "fast", epochs=self.epochs, lr=self.lr,
                                            batch_size=self.batch_size),
-                           augment=AugmentConfig(enabled=not self.no_augment), backend=self.engine,
+                           augment=self.augment_config(), backend=self.engine,
                            threads=self.threads, init=self.init or "revive",
                            allow_missing_states=self.allow_missing_states)
+
+    def augment_config(self) -> AugmentConfig:
+        """The augmentation asked for: the preset (default ``default``), the changes, off with ``no_augment``.
+
+        Raises:
+            ConfigError: an unknown preset or a bad change (named).
+        """
+        config = AugmentConfig.preset(self.augment_preset or "default").with_changes(list(self.augment or ()))
+        if self.no_augment:
+            from dataclasses import replace
+
+            config = replace(config, enabled=False)
+        return config
 
 
 @dataclass(frozen=True)

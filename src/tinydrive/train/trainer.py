@@ -40,7 +40,8 @@ from tinydrive.progress import epoch_progress
 from tinydrive.states import STATES
 from tinydrive.train import kernels
 from tinydrive.train.engines import ENGINES
-from tinydrive.train.augment import LEGACY_OFF, RANGE_FIELDS, AugmentConfig, camera_augment, draw_augment
+from tinydrive.train.augment import (LEGACY_OFF, RANGE_FIELDS, AugmentConfig, augment_identity, camera_augment,
+                                     draw_augment)
 from tinydrive.train.init import INIT_POLICIES, revive_dead_units
 from tinydrive.storage import (RunFolder, claim_folder, open_run_folder, read_safetensors, save_safetensors,
                                write_json)
@@ -217,7 +218,8 @@ def _data_record(dataset: Dataset, split: Split) -> dict[str, Any]:
 def _resume_configuration(config: dict[str, Any], data: dict[str, Any]) -> dict[str, Any]:
     """What a resumed training must share with the stored one: the configuration's fields that decide the
     weights (``init`` as its default in runs from before it was recorded) and the data (SHA-256 per source)."""
-    return {**{key: config.get(key) for key in ("model", "seeds", "schedule", "augment")},
+    return {**{key: config.get(key) for key in ("model", "seeds", "schedule")},
+            "augment": augment_identity(config.get("augment") or {}),
             "init": config.get("init", TrainConfig.init),
             "data": [source.get("sha256") for source in data.get("sources", [])]}
 
@@ -534,7 +536,12 @@ def same_training(run_dir: str | Path, config: TrainConfig, dataset: Dataset) ->
         run = load_run(run_dir)
     except TinydriveError:
         return False
-    if not run.complete or run.meta.get("config") != json.loads(json.dumps(config.to_json())):
+    def identity(stored: Any) -> Any:
+        if not isinstance(stored, dict):
+            return stored
+        return {**stored, "augment": augment_identity(stored.get("augment") or {})}
+
+    if not run.complete or identity(run.meta.get("config")) != identity(json.loads(json.dumps(config.to_json()))):
         return False
 
     def content(record: dict[str, Any]) -> list[Any]:
