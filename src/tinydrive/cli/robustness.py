@@ -34,28 +34,19 @@ def robustness_command(
     from tinydrive.data import LoadConfig, load_each
     from tinydrive.data.published import default_train_sets
     from tinydrive.data.shifts import SHIFT_AXES
-    from tinydrive.progress import task_progress
-    from tinydrive.report.robustness import RobustnessConfig, render_robustness, robustness, shift_figure
+    from tinydrive.report.robustness import RobustnessConfig, render_robustness, robustness_of_runs
     from tinydrive.storage import check_output_path
 
     chosen = tuple(SHIFT_AXES) if axes is None else tuple(a.strip() for a in axes.split(",") if a.strip()
                                                            and a.strip() != "none")
     config = RobustnessConfig(split=split, validation_fraction=validation_fraction, loso=loso, singles=singles,
                               shifts=bool(chosen), axes=chosen or tuple(SHIFT_AXES), sim_cars=sim_cars)
-    paths = list(data) if data else default_train_sets()
-    datasets = load_each(paths, LoadConfig(skip_bad=skip_bad))
+    datasets = load_each(list(data) if data else default_train_sets(), LoadConfig(skip_bad=skip_bad))
     cars = _sim_cars(config, quiet) if sim_cars and config.split == "test" else None
-    if out_dir is not None:
-        check_output_path(out_dir)
-    reports = {}
-    for run in runs:
-        folder = None if out_dir is None else (out_dir if len(runs) == 1 else out_dir / run.name)
-        with task_progress(not quiet, run.name) as update:
-            reports[run.name] = robustness(run, datasets, config, folder, sim_cars=cars, on_progress=update)
-    if out_dir is not None and len(runs) > 1 and config.shifts:
-        err(f"wrote {shift_figure(reports, out_dir / 'shifts.png')}")
+    out_dir = out_dir and check_output_path(out_dir)
+    reports = robustness_of_runs(runs, datasets, config, out_dir, cars, progress=not quiet)
     if as_json:
-        print_json(reports if len(runs) > 1 else reports[runs[0].name])
+        print_json(reports if len(runs) > 1 else next(iter(reports.values())))
         return
     out("\n\n".join(render_robustness(r) for r in reports.values()))
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 from typing import Optional
 
@@ -12,7 +13,6 @@ from tinydrive.cli.options import (Calibration, Engine, InitPolicy, Model, Sched
                                    print_json, quantized_argument, quiet_option, renamed_option, skip_bad_option,
                                    value)
 from tinydrive.deploy.export import ExportFormat
-from tinydrive.errors import ConfigError
 
 
 def train(
@@ -58,31 +58,18 @@ def train(
     quiet: bool = quiet_option(),
 ) -> None:
     """Train a network from scratch (several seeds at once) and write a run directory."""
-    from tinydrive.data import LoadConfig, load_combined, mix
+    from tinydrive.data import LoadConfig
     from tinydrive.storage import check_output_path
     from tinydrive.train import train as run_training
-    from tinydrive.train.resume import TrainOptions, default_run_dir, train_setup
+    from tinydrive.train.resume import TrainOptions, default_run_dir, train_setup, training_data
 
     options = TrainOptions(model=value(model), seeds=parse_seeds(seeds), schedule=value(schedule), epochs=epochs,
-                           lr=lr, batch_size=batch_size, no_augment=no_augment,
-                           augment_preset=augment_preset, augment=tuple(augment) if augment else None, init=value(init), engine=engine.value,
+                           lr=lr, batch_size=batch_size, no_augment=no_augment, augment_preset=augment_preset,
+                           augment=tuple(augment or ()) or None, init=value(init), engine=engine.value,
                            threads=threads, allow_missing_states=allow_missing_states)
     setup = train_setup(options, out_dir and check_output_path(out_dir), resume)
-    paths = list(data or []) or setup.stored_data or _default_sets(sim, quiet)
     load = LoadConfig(skip_bad=skip_bad, allow_missing_states=setup.allow_missing_states)
-    dataset = load_combined(paths, load)
-    if setup.stored_sim_mix is not None:
-        if sim_mix is not None and sim_mix != setup.stored_sim_mix["fraction"]:
-            raise ConfigError(f"--sim-mix {sim_mix}: {out_dir} was trained with --sim-mix "
-                              f"{setup.stored_sim_mix['fraction']}; train into a new --out")
-        dataset = mix(dataset, load_combined(setup.stored_sim_mix["paths"], load), setup.stored_sim_mix["fraction"],
-                      setup.stored_sim_mix["seed"])
-    elif sim_mix is not None:
-        if sim:
-            raise ConfigError("--sim-mix mixes simulated rows into real data: use it with --data, not --sim")
-        if resume and setup.stored_data:
-            raise ConfigError(f"--sim-mix {sim_mix}: {out_dir} was trained without it; train into a new --out")
-        dataset = mix(dataset, load_combined(_default_sets(True, quiet), load), sim_mix)
+    dataset = training_data(setup, list(data or []), load, partial(_default_sets, quiet=quiet), sim, sim_mix, resume)
     out_dir = out_dir or default_run_dir(setup.config.model)
     err(f"training {setup.config.model} seeds {list(setup.config.seeds)} on {dataset.name} "
         f"({len(dataset.split('training'))} training rows) -> {out_dir}")

@@ -279,6 +279,26 @@ def robustness(run_path: str | Path, datasets: list[Dataset], config: Robustness
             temporary.cleanup()
 
 
+def robustness_of_runs(runs: list[Path], datasets: list[Dataset], config: RobustnessConfig,
+                       out: Path | None = None, sim_cars: list[tuple[str, Dataset]] | None = None,
+                       progress: bool = False) -> dict[str, dict[str, Any]]:
+    """:func:`robustness` of several runs, labelled by their folder names (their paths where two share a
+    name), each in ``out/<label>`` (``out`` itself for one run); with several, their shift curves overlaid in
+    ``out/shifts.png``. ``progress``: a progress bar per run."""
+    from tinydrive.progress import task_progress
+
+    names = [Path(run).name for run in runs]
+    labels = names if len(set(names)) == len(names) else [str(run).strip("/").replace("/", "_") for run in runs]
+    reports = {}
+    for run, label in zip(runs, labels):
+        folder = None if out is None else (Path(out) if len(runs) == 1 else Path(out) / label)
+        with task_progress(progress, label) as update:
+            reports[label] = robustness(run, datasets, config, folder, sim_cars=sim_cars, on_progress=update)
+    if out is not None and len(runs) > 1 and config.shifts:
+        shift_figure(reports, Path(out) / "shifts.png")
+    return reports
+
+
 def shift_figure(reports: dict[str, dict[str, Any]], png: str | Path) -> Path:
     """Accuracy against severity (0 = clean), one panel per axis, one curve (mean +- std) per report."""
     import matplotlib
@@ -358,5 +378,5 @@ def render_robustness(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["MODES", "RobustnessConfig", "Sets", "carve_validation", "folds", "render_robustness", "robustness",
+__all__ = ["MODES", "RobustnessConfig", "Sets", "carve_validation", "folds", "render_robustness", "robustness", "robustness_of_runs",
            "score_sets", "shift_curves", "shift_figure"]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Callable
 
 from tinydrive.errors import ConfigError, printable
 from tinydrive.train.augment import AugmentConfig
@@ -16,6 +17,9 @@ from tinydrive.train.run import load_run
 from tinydrive.train.schedule import preset
 from tinydrive.train.trainer import TrainConfig
 from tinydrive.validate import refuse_on_resume
+
+if TYPE_CHECKING:
+    from tinydrive.data import Dataset, LoadConfig
 
 #: The option that sets each field a resumed run takes from its run.json.
 STORED_OPTIONS = {"model": "--model", "seeds": "--seeds", "schedule": "--schedule", "epochs": "--epochs",
@@ -110,6 +114,35 @@ def train_setup(options: TrainOptions, out: str | Path | None = None, resume: bo
                       options.allow_missing_states or config.allow_missing_states, sim_mix)
 
 
+def training_data(setup: TrainSetup, data: list[Path], load: "LoadConfig",
+                  default_sets: Callable[[bool], list[Path]], sim: bool = False, sim_mix: float | None = None,
+                  resume: bool = False) -> "Dataset":
+    """The dataset a training reads: ``data``, else the resumed run's sources, else ``default_sets(sim)``;
+    with ``sim_mix`` (or a resumed run that had it) simulated rows from ``default_sets(True)`` mixed in
+    (:func:`tinydrive.data.mix`, the same rows again on resume).
+
+    Raises:
+        ConfigError: ``sim_mix`` with ``sim``, or on a resume whose run was mixed otherwise (or not at all).
+        DatasetError: as :func:`tinydrive.data.load_combined`.
+    """
+    from tinydrive.data import load_combined, mix
+
+    dataset = load_combined(data or setup.stored_data or default_sets(sim), load)
+    stored = setup.stored_sim_mix
+    if stored is not None:
+        if sim_mix is not None and sim_mix != stored["fraction"]:
+            raise ConfigError(f"--sim-mix {sim_mix}: the run was trained with --sim-mix {stored['fraction']}; "
+                              "train into a new --out")
+        return mix(dataset, load_combined(stored["paths"], load), stored["fraction"], stored["seed"])
+    if sim_mix is None:
+        return dataset
+    if sim:
+        raise ConfigError("--sim-mix mixes simulated rows into real data: use it with --data, not --sim")
+    if resume and setup.stored_data:
+        raise ConfigError(f"--sim-mix {sim_mix}: the run was trained without it; train into a new --out")
+    return mix(dataset, load_combined(default_sets(True), load), sim_mix)
+
+
 def default_run_dir(model: str) -> Path:
     """Where a training without ``--out`` goes: ``runs/<model>-<date>-<time>`` (local time, to the second)."""
     import time
@@ -117,4 +150,4 @@ def default_run_dir(model: str) -> Path:
     return Path("runs") / f"{model}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
-__all__ = ["STORED_OPTIONS", "TrainOptions", "TrainSetup", "default_run_dir", "train_setup"]
+__all__ = ["STORED_OPTIONS", "TrainOptions", "TrainSetup", "default_run_dir", "train_setup", "training_data"]
