@@ -387,7 +387,11 @@ class CVA:
         if lines.shape != (self.streams, LINE_WIDTH):
             raise SimError(f"lines have shape {lines.shape}: expected ({self.streams}, {LINE_WIDTH})"
                            + (" or (143,)" if self.streams == 1 else ""))
-        fa = self.analyse(lines)
+        return self.step(self.analyse(lines), single=single)
+
+    def step(self, fa: FrameAnalysis, single: bool = False):
+        """The temporal stage (step 5 of the module docstring) on the per-frame analysis of every stream's next
+        frame (:meth:`analyse` of ``(streams, 143)`` lines); returns what :meth:`update` returns."""
         dec = fa.decision.copy()
         prev = self.output
         self.since_straight = np.where(prev == STRAIGHT, 0, self.since_straight + 1)
@@ -427,6 +431,31 @@ class CVA:
         if single:
             return int(states[0]), float(fa.centre_px[0])
         return states, fa.centre_px.copy()
+
+
+def run_streams(config: CVAConfig, gain: np.ndarray, streams: list[np.ndarray]) -> list[np.ndarray]:
+    """The states the expert gives on each of ``streams`` (each ``(frames, 143)``, one recording), all from their
+    start, with the flat field ``gain`` (``(width,)``, as :meth:`CVA.calibrate` measures it).
+
+    The same as feeding each stream to its own :class:`CVA` frame by frame (:meth:`CVA.update`), faster: the
+    per-frame stage runs on every frame at once, the temporal stage on the streams in lockstep.
+    """
+    streams = [np.asarray(s) for s in streams if len(s)]
+    if not streams:
+        return []
+    lengths = [len(s) for s in streams]
+    one = CVA(1, config)
+    one.gain = np.asarray(gain, dtype=np.float32).reshape(1, -1)
+    fa = one.analyse(np.concatenate(streams))
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    cva = CVA(len(streams), config)
+    out = np.zeros((len(streams), max(lengths)), dtype=np.int64)
+    lengths = np.asarray(lengths)
+    for t in range(max(lengths)):
+        rows = starts + np.minimum(t, lengths - 1)  # a stream that has ended repeats its last frame
+        frame = FrameAnalysis(**{k: getattr(fa, k)[rows] for k in fa.__dataclass_fields__})
+        out[:, t] = cva.step(frame)[0]
+    return [out[i, :n] for i, n in enumerate(lengths)]
 
 
 def _majority(history: np.ndarray) -> np.ndarray:
