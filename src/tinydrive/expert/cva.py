@@ -21,7 +21,8 @@ vectorized over many streams (one per car):
    track white in the ``boundary_window_px`` to its left is the left boundary,
    the rightmost falling edge with none to its right the right one. Both: Straight; only the right one:
    LeftTurn; only the left one: RightTurn; no edge at all: uniform.
-5. **Temporal context.** Uniform is Crossing only soon after Straight, or
+5. **Temporal context.** Uniform is Crossing only soon after Straight (or
+   any track state, ``crossing_after_turns``), or
    after Crossing (otherwise the track is lost); unclear and lost frames hold the last
    output; a majority vote over the last ``vote_frames`` decisions (changes
    among Straight and the turns take effect at once); a
@@ -33,11 +34,40 @@ vectorized over many streams (one per car):
 
 Published recordings went through a lookup table: pass
 ``CVAConfig(input="published")`` to invert it first (spec section 0.2).
+
+**Calibrated rules** (off by default, so that the simulated expert and its C
+twin in the car's firmware are what they were; ``tinydrive expert calibrate``
+switches them on and fits their thresholds on a team's own recordings,
+docs/expert.md):
+
+* ``edge_contrast``: an edge must also exceed this fraction of the line's white
+  level, so that the gate follows the light (the DN gate is then only a floor
+  for dark lines);
+* ``bright_floor_lines``: a thin dark line with track white on its inner side
+  is a boundary even when the floor beyond is as bright as the track (a
+  saturated 2.0 ms image);
+* ``min_track_px``: a left and a right boundary closer than this (or crossed)
+  cannot both be the track's: the one with less light on its inner side is a
+  floor feature (a bright speck, a reflection) and is dropped;
+* ``stripes_inside``: marking stripes count only between the track boundaries
+  (the markings are on the track; a dark gap on the floor is not one);
+* ``stripe_dark_level``: how dark a stripe must get (the finish stripes of the
+  published track are grey, not black);
+* ``flat_field``: the per-pixel gain, carried by the configuration (JSON) rather
+  than measured at start-up.
+
+A configuration (with its flat field) reads from and writes to JSON:
+:meth:`CVAConfig.from_json`, :meth:`CVAConfig.to_json`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+import math
+import types
+import typing
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
 
 import numpy as np
 
@@ -96,6 +126,20 @@ class CVAConfig:
             than this fraction of white on both sides are a StartSpeedLimit
             whose outer stripes merged into the edge lines.
         min_white_dn: below this white level the frame is too dark to read (lost).
+        edge_contrast: an edge must also exceed this fraction of the line's
+            white level (0: the DN gate alone).
+        bright_floor_lines: a thin dark line (``<= thin_line_px``) with track
+            white just inside it is a boundary whatever lies beyond.
+        min_track_px: boundaries closer than this are inconsistent; the one
+            with less light on its inner side is dropped (0: boundaries as found).
+        stripes_inside: count marking stripes only between the track boundaries.
+        stripe_dark_level: a stripe's darkest pixel must be below this fraction
+            of white (None: ``dark_level``).
+        crossing_after_turns: uniform frames soon after any track state (not
+            only Straight) are Crossing: a crossing entered slightly off-axis
+            shows one edge line (a turn) just before it.
+        flat_field: the per-pixel gain over ``first_px..last_px`` (None: ones,
+            until :meth:`CVA.calibrate` measures one).
     """
 
     input: str = "raw"
@@ -120,6 +164,13 @@ class CVAConfig:
     end_offset_px: float = 8.0
     end_clean_white: float = 0.6
     min_white_dn: float = 20.0
+    edge_contrast: float = 0.0
+    bright_floor_lines: bool = False
+    min_track_px: int = 0
+    stripes_inside: bool = False
+    stripe_dark_level: float | None = None
+    crossing_after_turns: bool = False
+    flat_field: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.input not in ("raw", "published"):
@@ -141,6 +192,127 @@ class CVAConfig:
             raise ConfigError(f"CVAConfig.vote_frames = {self.vote_frames!r}: expected an integer >= 1")
         if self.edge_threshold_dn <= 0:
             raise ConfigError(f"CVAConfig.edge_threshold_dn = {self.edge_threshold_dn!r}: expected > 0")
+        if not 0 <= self.edge_contrast < 1:
+            raise ConfigError(f"CVAConfig.edge_contrast = {self.edge_contrast!r}: expected 0 <= value < 1")
+        if self.min_track_px < 0:
+            raise ConfigError(f"CVAConfig.min_track_px = {self.min_track_px!r}: expected >= 0")
+        if self.stripe_dark_level is not None and not 0 < self.stripe_dark_level <= 1.5:
+            raise ConfigError(f"CVAConfig.stripe_dark_level = {self.stripe_dark_level!r}: expected None or "
+                              f"0 < value <= 1.5")
+        for name in ("narrow_px", "wide_px"):
+            lo, hi = getattr(self, name)
+            if not 1 <= lo <= hi:
+                raise ConfigError(f"CVAConfig.{name} = {(lo, hi)!r}: expected 1 <= low <= high")
+        if self.flat_field is not None:
+            object.__setattr__(self, "flat_field", tuple(float(g) for g in self.flat_field))
+            width = self.last_px - self.first_px + 1
+            if len(self.flat_field) != width:
+                raise ConfigError(f"CVAConfig.flat_field has {len(self.flat_field)} values: expected {width} "
+                                  f"(first_px..last_px = {self.first_px}..{self.last_px})")
+            if not all(math.isfinite(g) and g > 0 for g in self.flat_field):
+                raise ConfigError("CVAConfig.flat_field: expected finite values > 0")
+
+    @property
+    def width_px(self) -> int:
+        """Pixels the expert reads (``first_px..last_px``)."""
+        return self.last_px - self.first_px + 1
+
+    # ------------------------------------------------------------------ JSON
+
+    def to_json(self) -> dict:
+        """Every field as JSON values (tuples as lists), readable back by :meth:`from_json`."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_json(cls, source: dict | str | Path, name: str | None = None) -> "CVAConfig":
+        """A configuration from a JSON object or file: a bare configuration (:meth:`to_json`) or a calibration
+        file (``tinydrive expert calibrate``), whose ``"cva"`` object is the configuration. Fields left out take
+        their defaults.
+
+        Raises:
+            ConfigError: the file is missing or not JSON, a field is unknown or of the wrong type, or a value is
+                out of range; the message names the file and the field.
+        """
+        where = name or "CVA configuration"
+        if isinstance(source, (str, Path)):
+            where = str(source)
+            try:
+                source = json.loads(Path(source).read_text())
+            except FileNotFoundError:
+                raise ConfigError(f"{where}: no such calibration file") from None
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+                raise ConfigError(f"{where}: not a JSON calibration file ({e})") from None
+        prefix = ""
+        if isinstance(source, dict) and "cva" in source:
+            fmt = source.get("format")
+            if fmt != CALIBRATION_FORMAT:
+                raise ConfigError(f"{where}: field 'format' = {fmt!r}: expected {CALIBRATION_FORMAT!r}")
+            version = source.get("version")
+            if version != CALIBRATION_VERSION:
+                raise ConfigError(f"{where}: field 'version' = {version!r}: expected {CALIBRATION_VERSION}")
+            source, prefix = source["cva"], "cva."
+        if not isinstance(source, dict):
+            raise ConfigError(f"{where}: expected a JSON object of CVAConfig fields, got {type(source).__name__}")
+        known = {f.name: f for f in fields(cls)}
+        hints = typing.get_type_hints(cls)
+        values = {}
+        for key, value in source.items():
+            if key not in known:
+                raise ConfigError(f"{where}: field '{prefix}{key}' is not a CVAConfig field (expected one of "
+                                  f"{', '.join(known)})")
+            try:
+                values[key] = _from_json_value(hints[key], value)
+            except (TypeError, ValueError) as e:
+                raise ConfigError(f"{where}: field '{prefix}{key}' = {_short(value)}: {e}") from None
+        try:
+            return cls(**values)
+        except ConfigError as e:
+            raise ConfigError(f"{where}: {e}") from None
+
+
+#: The ``format`` and ``version`` of a calibration file (``tinydrive expert calibrate``).
+CALIBRATION_FORMAT = "tinydrive-cva-calibration"
+CALIBRATION_VERSION = 1
+
+
+def _short(value) -> str:
+    text = json.dumps(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _from_json_value(hint, value):
+    """``value`` (from JSON) as the type ``hint`` of a CVAConfig field; TypeError says what was expected."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        (hint,) = [a for a in args if a is not type(None)]
+        return _from_json_value(hint, value)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise TypeError("expected true or false")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise TypeError("expected an integer")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise TypeError("expected a number")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise TypeError("expected a string")
+        return value
+    if origin is tuple:
+        if not isinstance(value, list):
+            raise TypeError("expected a list")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_from_json_value(args[0], v) for v in value)
+        if len(value) != len(args):
+            raise TypeError(f"expected a list of {len(args)}")
+        return tuple(_from_json_value(a, v) for a, v in zip(args, value))
+    raise TypeError(f"unsupported field type {hint}")  # pragma: no cover - every field's type is handled above
 
 
 @dataclass
@@ -152,6 +324,8 @@ class FrameAnalysis:
     narrow: np.ndarray
     wide: np.ndarray
     white_dn: np.ndarray
+    left_px: np.ndarray  # the left boundary (a rise, in the expert's pixels from first_px), -1 if none
+    right_px: np.ndarray  # the right boundary (a fall), -1 if none
 
 
 def _shift(a: np.ndarray, k: int, fill) -> np.ndarray:
@@ -181,8 +355,9 @@ class CVA:
             raise ConfigError(f"streams = {streams!r}: expected an integer >= 1")
         self.config = config or CVAConfig()
         self.streams = int(streams)
-        width = self.config.last_px - self.config.first_px + 1
-        self.gain = np.ones((self.streams, width), dtype=np.float32)
+        width = self.config.width_px
+        gain = np.ones(width) if self.config.flat_field is None else np.asarray(self.config.flat_field)
+        self.gain = np.broadcast_to(gain.astype(np.float32), (self.streams, width)).copy()
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -242,7 +417,8 @@ class CVA:
         level = s / np.maximum(white_dn, 1.0)[:, None]
         d = np.zeros_like(s)
         d[:, 1:-1] = s[:, 2:] - s[:, :-2]
-        t = c.edge_threshold_dn
+        # the DN gate, or (calibrated) a fraction of the line's white if that is more: float32 as the C
+        t = np.maximum(np.float32(c.edge_threshold_dn), np.float32(c.edge_contrast) * white_dn)[:, None]
         peak = np.maximum.reduce([_shift(d, k, -np.inf) for k in (-2, -1, 1, 2)])
         trough = np.minimum.reduce([_shift(d, k, np.inf) for k in (-2, -1, 1, 2)])
         rise = (d > t) & (d > _shift(d, 1, -np.inf)) & (d >= peak)
@@ -251,33 +427,9 @@ class CVA:
         track_white = level > c.boundary_white_level
         dark = level < c.dark_level
         dark_cum = np.concatenate([np.zeros((n, 1), np.int64), np.cumsum(dark, axis=1)], axis=1)
-
-        # marking stripes: consecutive fall -> rise pairs with dark inside, white outside
-        rows, cols = np.nonzero(rise | fall)
-        is_rise = rise[rows, cols]
-        narrow = np.zeros(n, dtype=np.int64)
-        wide = np.zeros(n, dtype=np.int64)
-        stripe_lo = np.full(n, width, dtype=np.int64)
-        stripe_hi = np.full(n, -1, dtype=np.int64)
-        if rows.size > 1:
-            a, b = cols[:-1], cols[1:]
-            pair = (rows[:-1] == rows[1:]) & ~is_rise[:-1] & is_rise[1:]
-            m = c.white_margin_px
-            white_left = np.zeros_like(white)
-            white_right = np.zeros_like(white)
-            for k in range(1, m + 1):
-                white_left |= _shift(white, k, False)  # white within m px to the left of i
-                white_right |= _shift(white, -k, False)
-            r = rows[:-1]
-            ok = pair & white_left[r, a] & white_right[r, b] & (dark_cum[r, b + 1] - dark_cum[r, a] > 0)
-            w = b - a
-            is_narrow = ok & (w >= c.narrow_px[0]) & (w <= c.narrow_px[1])
-            is_wide = ok & (w >= c.wide_px[0]) & (w <= c.wide_px[1])
-            narrow = np.bincount(r[is_narrow], minlength=n)
-            wide = np.bincount(r[is_wide], minlength=n)
-            stripe = is_narrow | is_wide
-            np.minimum.at(stripe_lo, r[stripe], a[stripe])
-            np.maximum.at(stripe_hi, r[stripe], b[stripe])
+        stripe_dark = dark if c.stripe_dark_level is None else level < c.stripe_dark_level
+        stripe_dark_cum = np.concatenate([np.zeros((n, 1), np.int64), np.cumsum(stripe_dark, axis=1)], axis=1)
+        rows_n = np.arange(n)
 
         # track boundaries
         has_rise, has_fall = rise.any(axis=1), fall.any(axis=1)
@@ -315,10 +467,16 @@ class CVA:
         q, r = rise_pos
         thin = fall_cum[q, r] - fall_cum[q, np.clip(r - t_px, 0, width)] > 0
         brighter = mean_level(q, r + 2, r + 10) > mean_level(q, r - t_px - 9, r - t_px - 1) + c.thin_line_contrast
+        if c.bright_floor_lines:
+            # (calibrated) or track white just inside it, whatever lies beyond: a
+            # saturated floor is as bright as the track, the black line is the boundary
+            brighter |= mean_level(q, r + 1, r + 4) > c.boundary_white_level
         ok_rise |= thin & brighter
         q, f = fall_pos
         thin = rise_cum[q, np.clip(f + t_px + 1, 0, width)] - rise_cum[q, f + 1] > 0
         brighter = mean_level(q, f - 9, f - 1) > mean_level(q, f + t_px + 2, f + t_px + 10) + c.thin_line_contrast
+        if c.bright_floor_lines:
+            brighter |= mean_level(q, f - 3, f) > c.boundary_white_level
         ok_fall |= thin & brighter
         left_rise = np.full(n, width, dtype=np.int64)
         np.minimum.at(left_rise, rise_pos[0][ok_rise], rise_pos[1][ok_rise])
@@ -326,6 +484,49 @@ class CVA:
         np.maximum.at(right_fall, fall_pos[0][ok_fall], fall_pos[1][ok_fall])
         left_ok = left_rise < width
         right_ok = right_fall >= 0
+        if c.min_track_px > 0:
+            # (calibrated) the track lies between its boundaries and is wide: a pair
+            # closer than min_track_px (or crossed) holds one floor feature (a bright
+            # speck, a reflection); keep the one with more light on its inner side
+            clash = left_ok & right_ok & (left_rise + c.min_track_px > right_fall)
+            inner_left = level_cum[rows_n, width] - level_cum[rows_n, np.clip(left_rise, 0, width)]
+            inner_right = level_cum[rows_n, np.clip(right_fall + 1, 0, width)]
+            drop_left = clash & (inner_left < inner_right)
+            left_rise = np.where(drop_left, width, left_rise)
+            right_fall = np.where(clash & ~drop_left, -1, right_fall)
+            left_ok = left_rise < width
+            right_ok = right_fall >= 0
+
+        # marking stripes: consecutive fall -> rise pairs with dark inside, white outside
+        rows, cols = np.nonzero(rise | fall)
+        is_rise = rise[rows, cols]
+        narrow = np.zeros(n, dtype=np.int64)
+        wide = np.zeros(n, dtype=np.int64)
+        stripe_lo = np.full(n, width, dtype=np.int64)
+        stripe_hi = np.full(n, -1, dtype=np.int64)
+        if rows.size > 1:
+            a, b = cols[:-1], cols[1:]
+            pair = (rows[:-1] == rows[1:]) & ~is_rise[:-1] & is_rise[1:]
+            m = c.white_margin_px
+            white_left = np.zeros_like(white)
+            white_right = np.zeros_like(white)
+            for k in range(1, m + 1):
+                white_left |= _shift(white, k, False)  # white within m px to the left of i
+                white_right |= _shift(white, -k, False)
+            r = rows[:-1]
+            ok = (pair & white_left[r, a] & white_right[r, b]
+                  & (stripe_dark_cum[r, b + 1] - stripe_dark_cum[r, a] > 0))
+            if c.stripes_inside:
+                # (calibrated) the markings are on the track, between its boundaries
+                ok &= np.where(left_ok[r], a >= left_rise[r], True) & np.where(right_ok[r], b <= right_fall[r], True)
+            w = b - a
+            is_narrow = ok & (w >= c.narrow_px[0]) & (w <= c.narrow_px[1])
+            is_wide = ok & (w >= c.wide_px[0]) & (w <= c.wide_px[1])
+            narrow = np.bincount(r[is_narrow], minlength=n)
+            wide = np.bincount(r[is_wide], minlength=n)
+            stripe = is_narrow | is_wide
+            np.minimum.at(stripe_lo, r[stripe], a[stripe])
+            np.maximum.at(stripe_hi, r[stripe], b[stripe])
 
         decision = np.full(n, LOST, dtype=np.int64)
         decision[left_ok & right_ok] = STRAIGHT
@@ -345,7 +546,6 @@ class CVA:
         # into the edge lines its inner 3 look like EndSpeedLimit's, but the white
         # between them and the boundaries is broken by the merged stripes, where
         # EndSpeedLimit leaves ~18 px of clean white on each side
-        rows_n = np.arange(n)
         lo_l, hi_l = np.clip(left_rise, 0, width), np.clip(stripe_lo, 0, width)
         lo_r, hi_r = np.clip(stripe_hi + 1, 0, width), np.clip(right_fall + 1, 0, width)
         clean_l = (white_cum[rows_n, hi_l] - white_cum[rows_n, lo_l]) / np.maximum(hi_l - lo_l, 1)
@@ -364,7 +564,8 @@ class CVA:
         centre[only_l] = left_rise[only_l] + c.turn_offset_px + first
         marked = np.isin(decision, _MARKINGS) & ~both & (stripe_hi >= 0)
         centre[marked] = (stripe_lo[marked] + stripe_hi[marked]) / 2 + first
-        return FrameAnalysis(decision=decision, centre_px=centre, narrow=narrow, wide=wide, white_dn=white_dn)
+        return FrameAnalysis(decision=decision, centre_px=centre, narrow=narrow, wide=wide, white_dn=white_dn,
+                             left_px=np.where(left_ok, left_rise, -1), right_px=right_fall)
 
     # ------------------------------------------------------------------ streaming
 
@@ -394,7 +595,8 @@ class CVA:
         frame (:meth:`analyse` of ``(streams, 143)`` lines); returns what :meth:`update` returns."""
         dec = fa.decision.copy()
         prev = self.output
-        self.since_straight = np.where(prev == STRAIGHT, 0, self.since_straight + 1)
+        on_track = np.isin(prev, _TRACK) if self.config.crossing_after_turns else prev == STRAIGHT
+        self.since_straight = np.where(on_track, 0, self.since_straight + 1)
         self.crossing_frames = np.where(prev == CROSSING, self.crossing_frames + 1, 0)
         crossing_ok = ((self.since_straight <= self.config.crossing_memory_frames) | (prev == CROSSING)
                        | (prev == LOST)) & (self.crossing_frames < self.config.crossing_max_frames)
