@@ -72,7 +72,7 @@ from pathlib import Path
 import numpy as np
 
 from tinydrive.data.lut import raw_from_recorded
-from tinydrive.errors import ConfigError, SimError
+from tinydrive.errors import ConfigError, SimError, printable
 from tinydrive.states import LINE_WIDTH, NUM_STATES, STATE_INDEX
 
 CROSSING = STATE_INDEX["Crossing"]
@@ -235,13 +235,17 @@ class CVAConfig:
         """
         where = name or "CVA configuration"
         if isinstance(source, (str, Path)):
-            where = str(source)
+            from tinydrive.storage import os_reason
+            from tinydrive.validate import parse_json
+
+            where = printable(str(source))
             try:
-                source = json.loads(Path(source).read_text())
+                text = Path(source).read_bytes()
             except FileNotFoundError:
                 raise ConfigError(f"{where}: no such calibration file") from None
-            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-                raise ConfigError(f"{where}: not a JSON calibration file ({e})") from None
+            except OSError as e:
+                raise ConfigError(f"{where}: cannot be read ({os_reason(e)})") from None
+            source = parse_json(text, where, ConfigError)
         prefix = ""
         if isinstance(source, dict) and "cva" in source:
             fmt = source.get("format")
@@ -405,18 +409,25 @@ class CVA:
         x = lines[:, c.first_px:c.last_px + 1]
         return raw_from_recorded(x) if c.input == "published" else x.astype(np.float32)
 
-    def analyse(self, lines: np.ndarray) -> FrameAnalysis:
-        """The per-frame stage (steps 1-4 of the module docstring) on lines (N, 143), no history."""
-        c = self.config
+    def profile(self, lines: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Steps 1-2 on lines (N, 143): the flat-fielded, smoothed line ``s`` (N, width) in DN, its white level
+        (P95, N) and the derivative ``d_i = s_{i+1} - s_{i-1}`` (0 at both ends), all float32."""
         x = self._inner(lines) / self.gain[: lines.shape[0]]
         s = x.copy()
         s[:, 1:-1] = 0.25 * x[:, :-2] + 0.5 * x[:, 1:-1] + 0.25 * x[:, 2:]
-        n, width = s.shape
+        width = s.shape[1]
         k95 = int(round(0.95 * (width - 1)))
         white_dn = np.partition(s, k95, axis=1)[:, k95]
-        level = s / np.maximum(white_dn, 1.0)[:, None]
         d = np.zeros_like(s)
         d[:, 1:-1] = s[:, 2:] - s[:, :-2]
+        return s, white_dn, d
+
+    def analyse(self, lines: np.ndarray) -> FrameAnalysis:
+        """The per-frame stage (steps 1-4 of the module docstring) on lines (N, 143), no history."""
+        c = self.config
+        s, white_dn, d = self.profile(lines)
+        n, width = s.shape
+        level = s / np.maximum(white_dn, 1.0)[:, None]
         # the DN gate, or (calibrated) a fraction of the line's white if that is more: float32 as the C
         t = np.maximum(np.float32(c.edge_threshold_dn), np.float32(c.edge_contrast) * white_dn)[:, None]
         peak = np.maximum.reduce([_shift(d, k, -np.inf) for k in (-2, -1, 1, 2)])

@@ -4,8 +4,11 @@
 
 * :func:`published_accuracy` feeds a published split to one expert stream per
   state, frames in file-number order (each state was recorded as one
-  continuous run), after taking the flat field from the training split's
-  Crossing frames (uniform white, spec section 6).
+  continuous run), with the flat field of the configuration (a calibration
+  file's) or else the one taken from the training split's Crossing frames
+  (uniform white, spec section 6).
+* :func:`split_accuracy` does the same on a split already loaded, with a given
+  flat field (what ``tinydrive expert calibrate`` scores its choices with).
 """
 
 from __future__ import annotations
@@ -14,10 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tinydrive.data.dataset import Dataset
+from tinydrive.data.dataset import Dataset, Split
 from tinydrive.errors import DatasetError
-from tinydrive.expert.cva import CVA, CVAConfig
+from tinydrive.expert.cva import CVA, CVAConfig, run_streams
 from tinydrive.states import NUM_STATES, STATE_INDEX, STATES, confusion_matrix, recall
+
 
 @dataclass
 class ExpertScore:
@@ -47,32 +51,55 @@ class ExpertScore:
                 "confusion": self.confusion.tolist(), "states": list(STATES)}
 
 
+def state_streams(split: Split) -> list[np.ndarray]:
+    """The row indices of each state's stream in ``split`` (file-number order), one array per state."""
+    order = split.stream_order()
+    return [order[split.states[order] == state] for state in range(NUM_STATES)]
+
+
+def split_accuracy(split: Split, config: CVAConfig, gain: np.ndarray | None = None) -> ExpertScore:
+    """The expert on ``split``, one stream per state from its start, with the flat field ``gain`` (default: the
+    configuration's, else none)."""
+    if gain is None:
+        gain = CVA(1, config).gain[0]
+    confusion = np.zeros((NUM_STATES, NUM_STATES), dtype=np.int64)
+    rows = [r for r in state_streams(split) if r.size]
+    for r, predicted in zip(rows, run_streams(config, gain, [split.lines[r] for r in rows])):
+        confusion += confusion_matrix(split.states[r], predicted)
+    return ExpertScore(confusion)
+
+
+def crossing_flat_field(split: Split, config: CVAConfig, where: str = "the split") -> np.ndarray:
+    """The flat field (:meth:`CVA.calibrate`) from the Crossing frames of ``split``.
+
+    Raises:
+        DatasetError: the split has no Crossing frames.
+    """
+    white = split.lines[split.states == STATE_INDEX["Crossing"]]
+    if len(white) == 0:
+        raise DatasetError(f"{where} has no Crossing frames to take the expert's flat field from")
+    cva = CVA(1, config)
+    cva.calibrate(white)
+    return cva.gain[0]
+
+
 def published_accuracy(dataset: Dataset, split: str = "test", calibration_split: str = "training",
                        config: CVAConfig | None = None) -> ExpertScore:
     """Run the expert over a published split, one stream per state in file-number order.
 
-    The flat field is the p90 of the ``calibration_split``'s Crossing frames
-    (never the scored split unless asked). ``config`` defaults to
+    The flat field is the configuration's (a calibration file's) or else the p90 of the
+    ``calibration_split``'s Crossing frames (never the scored split unless asked). ``config`` defaults to
     ``CVAConfig(input="published")``: the lookup table is inverted first.
 
     Raises:
-        DatasetError: the dataset lacks the split or its calibration split has no Crossing frames.
+        DatasetError: the dataset lacks the split, or the configuration has no flat field and its calibration
+            split has no Crossing frames.
     """
     config = config or CVAConfig(input="published")
     scored = dataset.split(split)
-    calib = dataset.split(calibration_split)
-    white = calib.lines[calib.states == STATE_INDEX["Crossing"]]
-    if len(white) == 0:
-        raise DatasetError(f"{dataset.name}: the {calibration_split!r} split has no Crossing frames to take the "
-                           f"expert's flat field from")
-    confusion = np.zeros((NUM_STATES, NUM_STATES), dtype=np.int64)
-    order = scored.stream_order()
-    for state in range(NUM_STATES):
-        rows = order[scored.states[order] == state]
-        if rows.size == 0:
-            continue
-        cva = CVA(1, config)
-        cva.calibrate(white)
-        predicted = [cva.update(line[None, :])[0][0] for line in scored.lines[rows]]
-        confusion += confusion_matrix(scored.states[rows], predicted)
-    return ExpertScore(confusion)
+    if config.flat_field is not None:
+        gain = np.asarray(config.flat_field, dtype=np.float32)
+    else:
+        gain = crossing_flat_field(dataset.split(calibration_split), config,
+                                   f"{dataset.name}: the {calibration_split!r} split")
+    return split_accuracy(scored, config, gain)
