@@ -16,33 +16,86 @@ app = typer.Typer(help="The handcrafted expert (CVA): its accuracy on recordings
                   no_args_is_help=True)
 
 
+def calibration_option():
+    return typer.Option(None, "--calibration", help="A calibration file of `tinydrive expert calibrate`: the "
+                        "expert's thresholds, rules and flat field (default: the built-in thresholds, the flat field "
+                        "from the training split's Crossing frames).")
+
+
 @app.command("eval")
 def expert_eval(
     data: Optional[list[Path]] = typer.Option(None, "--data", "-d", help="Published-layout dataset(s); default: "
                                               "Dset-2.0, Dset-1.5 and Dset-1.0 from TINYDRIVE_DATA."),
     split: str = typer.Option("test", "--split", help="Split to score."),
     raw: bool = typer.Option(False, "--raw", help="The lines are raw sensor values (no published lookup table)."),
+    calibration: Optional[Path] = calibration_option(),
     skip_bad: bool = skip_bad_option(),
     as_json: bool = json_option(),
 ) -> None:
     """The expert (CVA) on recorded sets: one stream per state in file-number order, accuracy per state."""
     from tinydrive.data import LoadConfig, load_each
     from tinydrive.data.published import default_train_sets
-    from tinydrive.expert.cva import CVAConfig
+    from tinydrive.expert.calibrate import expert_config
     from tinydrive.expert.evaluate import published_accuracy
-    from tinydrive.states import STATES
 
+    config = expert_config(calibration, "raw" if raw else "published")
     paths = list(data) if data else default_train_sets()
-    config = CVAConfig(input="raw" if raw else "published")
-    results = [{"data": str(path), "name": ds.name, **published_accuracy(ds, split=split, config=config).to_json()}
+    results = [{"data": str(path), "name": ds.name, "calibration": None if calibration is None else str(calibration),
+                **published_accuracy(ds, split=split, config=config).to_json()}
                for path, ds in zip(paths, load_each(paths, LoadConfig(skip_bad=skip_bad)))]
     if as_json:
         print_json(results)
         return
-    typer.echo(f"{'set':<14}{'frames':>7}{'acc %':>8}  " + " ".join(f"{s[:8]:>8}" for s in STATES))
+    _table(results)
+
+
+def _table(results: list[dict]) -> None:
+    from tinydrive.states import STATES
+
+    typer.echo(f"{'set':<18}{'frames':>7}{'acc %':>8}  " + " ".join(f"{s[:8]:>8}" for s in STATES))
     for r in results:
         per = " ".join(f"{100 * v:8.1f}" if v is not None else f"{'-':>8}" for v in r["per_state"].values())
-        typer.echo(f"{r['name']:<14}{r['frames']:>7}{100 * r['accuracy']:8.2f}  {per}")
+        typer.echo(f"{r['name']:<18}{r['frames']:>7}{100 * r['accuracy']:8.2f}  {per}")
+
+
+@app.command("calibrate")
+def expert_calibrate(
+    data: list[Path] = typer.Option(..., "--data", "-d", help="The team's own recording(s), in the published "
+                                    "layout: <split>/<State>/<n>Image.jpeg, a folder per state of the seven (each "
+                                    "state one continuous run, n its frame number), Crossing and Straight at "
+                                    "least; a few hundred frames of each."),
+    out_file: Path = typer.Option(..., "--out", "-o", help="The calibration file to write (JSON)."),
+    split: str = typer.Option("training", "--split", help="The labelled split to fit on."),
+    raw: bool = typer.Option(False, "--raw", help="The lines are raw sensor values (no published lookup table)."),
+    skip_bad: bool = skip_bad_option(),
+    as_json: bool = json_option(),
+) -> None:
+    """Fit the expert's calibration on a team's own labelled recordings (run once per car and camera).
+
+    It measures the field of view (the bright border columns left out), the flat field (on the Crossing frames:
+    a uniform white surface), the edge gate (above the white surface's noise, chosen on the split's accuracy)
+    and the track width (on the Straight frames: the stripe widths and the boundaries' consistency follow), and
+    switches on the calibrated rules. Several --data are one car's recordings, fitted together. Use the file
+    with `tinydrive expert eval --calibration` and `tinydrive expert stream --calibration`.
+    """
+    from tinydrive.data import LoadConfig, load_each
+    from tinydrive.expert.calibrate import fit_calibration, write_calibration
+
+    recordings = [(ds.name, ds.split(split)) for ds in load_each(list(data), LoadConfig(skip_bad=skip_bad))]
+    calibration = fit_calibration(recordings, input="raw" if raw else "published")
+    write_calibration(calibration, out_file)
+    if as_json:
+        print_json(calibration.to_json())
+        return
+    c, m = calibration.config, calibration.measured
+    typer.echo(f"wrote {out_file}: field of view {c.first_px}..{c.last_px} px, edge gate {c.edge_contrast:.2f} of "
+               f"white (>= {c.edge_threshold_dn:.1f} DN), track {2 * c.half_width_px:.0f} px, stripes "
+               f"{c.narrow_px[0]}-{c.narrow_px[1]} / {c.wide_px[0]}-{c.wide_px[1]} px, flat field "
+               f"{min(c.flat_field):.2f}..{max(c.flat_field):.2f} (from {m['crossing_frames']} Crossing frames)")
+    typer.echo(f"accuracy on the {split!r} split, before -> after:")
+    rows = [{"name": f"{name} before", **b} for name, b in zip(calibration.sources, calibration.before) if b]
+    rows += [{"name": f"{name} after", **a} for name, a in zip(calibration.sources, calibration.after)]
+    _table(rows)
 
 
 @app.command("stream")
@@ -54,18 +107,24 @@ def expert_stream(
     seed: int = seed_option("the drive"),
     circuit: str = circuit_option(),
     light: Optional[str] = light_option("nominal 100, steady"),
+    calibration: Optional[Path] = typer.Option(None, "--calibration", help="A calibration file of `tinydrive "
+                                               "expert calibrate` fitted on raw lines (--raw): its thresholds and "
+                                               "rules; each car measures its own flat field at the start, as the "
+                                               "firmware does."),
     as_json: bool = json_option(),
 ) -> None:
     """The expert driving the simulated track: its accuracy against the map, on the stream."""
     from tinydrive.car.drive import DriveConfig
     from tinydrive.car.stream import fixed_exposure, stream_accuracy
+    from tinydrive.expert.calibrate import expert_config
 
-    world, drive = world_config(circuit, light, steady=True), DriveConfig()
+    world, drive = world_config(circuit, light, steady=True), DriveConfig(cva=expert_config(calibration, "raw"))
     if exposure_ms != "auto":
         world, drive = fixed_exposure(_fixed_ms(exposure_ms), drive, world)
     score = stream_accuracy(world, drive, cars=cars, frames=frames, seed=seed)
     if as_json:
-        print_json({"exposure_ms": exposure_ms, "light": light, **score.to_json()})
+        print_json({"exposure_ms": exposure_ms, "light": light,
+                    "calibration": None if calibration is None else str(calibration), **score.to_json()})
         return
     typer.echo(f"expert on {score.frames:,} frames ({cars} cars x {frames}), exposure {exposure_ms}: "
                f"{100 * score.accuracy:.2f} %")

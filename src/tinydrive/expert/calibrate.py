@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from tinydrive.data.dataset import Split
-from tinydrive.errors import DatasetError
+from tinydrive.errors import ConfigError, DatasetError, printable
 from tinydrive.expert.cva import CALIBRATION_FORMAT, CALIBRATION_VERSION, CVA, CVAConfig, STRAIGHT
 from tinydrive.expert.evaluate import ExpertScore, crossing_flat_field, split_accuracy
 from tinydrive.states import LINE_WIDTH, STATE_INDEX
@@ -260,3 +260,21 @@ def load_calibration(path: str | Path) -> CVAConfig:
         ConfigError: the file is missing, not JSON, or a field is wrong (named with the file).
     """
     return CVAConfig.from_json(Path(path))
+
+
+def expert_config(calibration: str | Path | None, input: str) -> CVAConfig:
+    """The expert's configuration for lines of ``input`` (``"raw"`` or ``"published"``): the calibration file's,
+    or the defaults without one.
+
+    Raises:
+        ConfigError: a bad calibration file (named with the field), or one fitted on the other kind of lines.
+    """
+    if calibration is None:
+        return CVAConfig(input=input)
+    config = load_calibration(calibration)
+    if config.input != input:
+        what = {"raw": "raw sensor values (fit the calibration on such lines, with --raw)",
+                "published": "lines through the published lookup table (fit the calibration without --raw)"}
+        raise ConfigError(f"{printable(str(calibration))}: field 'cva.input' = {config.input!r}: expected "
+                          f"{input!r}, the lines here are {what[input]}")
+    return config
