@@ -229,7 +229,8 @@ def _with_track_width(config: CVAConfig, straight: np.ndarray, base: CVAConfig, 
     track_px = float(np.median(widths))
     scale = track_px / (2 * base.half_width_px)
     return replace(config, min_track_px=int(round(settings.min_track_fraction * track_px)),
-                   half_width_px=track_px / 2, turn_offset_px=round(base.turn_offset_px * scale, 1),
+                   # the firmware reports centres in half pixels: an offset it can represent
+                   half_width_px=track_px / 2, turn_offset_px=round(2 * base.turn_offset_px * scale) / 2,
                    narrow_px=_scaled(base.narrow_px, scale), wide_px=_scaled(base.wide_px, scale)), widths
 
 

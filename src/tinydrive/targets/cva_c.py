@@ -109,6 +109,15 @@ def cva_header(cva: CVA, flat_field: bool = True) -> str:
         ("TD_END_OFFSET_PX", _f64(c.end_offset_px), "CVAConfig.end_offset_px (double)"),
         ("TD_END_CLEAN_WHITE", _f64(c.end_clean_white), "CVAConfig.end_clean_white (double)"),
         ("TD_MIN_WHITE_DN", _f32(c.min_white_dn), "CVAConfig.min_white_dn"),
+        ("TD_EDGE_CONTRAST", _f32(c.edge_contrast), "CVAConfig.edge_contrast"),
+        ("TD_BRIGHT_FLOOR_LINES", int(c.bright_floor_lines), "CVAConfig.bright_floor_lines"),
+        ("TD_BOUNDARY_WHITE_LEVEL_D", _f64(c.boundary_white_level),
+         "CVAConfig.boundary_white_level (double, against a mean level)"),
+        ("TD_MIN_TRACK_PX", c.min_track_px, "CVAConfig.min_track_px"),
+        ("TD_STRIPES_INSIDE", int(c.stripes_inside), "CVAConfig.stripes_inside"),
+        ("TD_STRIPE_DARK_LEVEL", _f32(c.dark_level if c.stripe_dark_level is None else c.stripe_dark_level),
+         "CVAConfig.stripe_dark_level (dark_level when None)"),
+        ("TD_CROSSING_AFTER_TURNS", int(c.crossing_after_turns), "CVAConfig.crossing_after_turns"),
         ("TD_HISTORY_INIT", "{" + ", ".join(["S_LOST"] * c.vote_frames) + "}", "the empty history (CVA.reset)"),
     ]
     states = ", ".join(f"S_{name} = {index}" for name, index in [

@@ -75,12 +75,12 @@ static int td_track(int s) { return s == S_STRAIGHT || s == S_LEFT || s == S_RIG
 int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
 {
     float x[W], s[W], level[W], d[W], sorted[W], level_cum[W + 1];
-    int rise[W], fall[W], white[W], track_white[W], dark[W];
-    int dark_cum[W + 1], white_cum[W + 1], fall_cum[W + 1], rise_cum[W + 1];
+    int rise[W], fall[W], white[W], track_white[W], dark[W], stripe_dark[W];
+    int dark_cum[W + 1], white_cum[W + 1], fall_cum[W + 1], rise_cum[W + 1], stripe_dark_cum[W + 1];
     int i, k, narrow = 0, wide = 0, stripe_lo = W, stripe_hi = -1, has_rise = 0, has_fall = 0;
     int left_rise = W, right_fall = -1, decision, prev, crossing_ok, counts[TD_STATES], best, voted, o, stripes;
     int holding, new_marking, upgrade, centre2 = -32768, left_ok, right_ok, both, last = -1, last_rise = 0;
-    float white_dn;
+    float white_dn, gate;
     double centre = 0.0;
     int centre_known = 0;
     TD_MARK("in");
@@ -100,12 +100,14 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
         const float norm = white_dn > 1.0f ? white_dn : 1.0f;
         for (i = 0; i < W; ++i) level[i] = s[i] / norm;
     }
-    /* 2. edges */
+    /* 2. edges: above the DN gate, or (calibrated) a fraction of the line's white if that is more */
     d[0] = 0.0f; d[W - 1] = 0.0f;
     for (i = 1; i < W - 1; ++i) d[i] = s[i + 1] - s[i - 1];
+    gate = TD_EDGE_CONTRAST * white_dn;
+    if (!(gate > TD_EDGE_THRESHOLD_DN)) gate = TD_EDGE_THRESHOLD_DN;
     for (i = 0; i < W; ++i) {
-        int up = d[i] > TD_EDGE_THRESHOLD_DN && (i == 0 || d[i] > d[i - 1]);
-        int down = d[i] < -TD_EDGE_THRESHOLD_DN && (i == 0 || d[i] < d[i - 1]);
+        int up = d[i] > gate && (i == 0 || d[i] > d[i - 1]);
+        int down = d[i] < -gate && (i == 0 || d[i] < d[i - 1]);
         for (k = -2; k <= 2; ++k) {
             if (k == 0 || i + k < 0 || i + k >= W) continue;
             if (up && !(d[i] >= d[i + k])) up = 0;
@@ -116,37 +118,17 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
         white[i] = level[i] > TD_WHITE_LEVEL;
         track_white[i] = level[i] > TD_BOUNDARY_WHITE_LEVEL;
         dark[i] = level[i] < TD_DARK_LEVEL;
+        stripe_dark[i] = level[i] < TD_STRIPE_DARK_LEVEL;
     }
-    dark_cum[0] = white_cum[0] = fall_cum[0] = rise_cum[0] = 0;
+    dark_cum[0] = white_cum[0] = fall_cum[0] = rise_cum[0] = stripe_dark_cum[0] = 0;
     level_cum[0] = 0.0f;
     for (i = 0; i < W; ++i) {
         dark_cum[i + 1] = dark_cum[i] + dark[i];
+        stripe_dark_cum[i + 1] = stripe_dark_cum[i] + stripe_dark[i];
         white_cum[i + 1] = white_cum[i] + track_white[i];
         fall_cum[i + 1] = fall_cum[i] + fall[i];
         rise_cum[i + 1] = rise_cum[i] + rise[i];
         level_cum[i + 1] = level_cum[i] + level[i];
-    }
-    /* 3. marking stripes: consecutive fall -> rise with dark inside and white just outside */
-    for (i = 0; i < W; ++i) {
-        if (!rise[i] && !fall[i]) continue;
-        if (last >= 0 && !last_rise && rise[i]) {
-            const int a = last, b = i, w = b - a;
-            int wl = 0, wr = 0;
-            for (k = 1; k <= TD_WHITE_MARGIN_PX; ++k) {
-                if (a - k >= 0 && white[a - k]) wl = 1;
-                if (b + k < W && white[b + k]) wr = 1;
-            }
-            if (wl && wr && dark_cum[b + 1] - dark_cum[a] > 0) {
-                const int is_narrow = w >= TD_NARROW_MIN_PX && w <= TD_NARROW_MAX_PX;
-                const int is_wide = w >= TD_WIDE_MIN_PX && w <= TD_WIDE_MAX_PX;
-                narrow += is_narrow; wide += is_wide;
-                if (is_narrow || is_wide) {
-                    if (a < stripe_lo) stripe_lo = a;
-                    if (b > stripe_hi) stripe_hi = b;
-                }
-            }
-        }
-        last = i; last_rise = rise[i];
     }
     /* 4. track boundaries */
     for (i = 0; i < W; ++i) {
@@ -158,6 +140,13 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
                 const double inner = td_mean(level_cum, i + 2, i + 10, &ok_m);
                 const double outer = td_mean(level_cum, i - TD_THIN_LINE_PX - 9, i - TD_THIN_LINE_PX - 1, &ok_n);
                 ok = ok_m && ok_n && inner > outer + TD_THIN_LINE_CONTRAST;
+#if TD_BRIGHT_FLOOR_LINES
+                /* (calibrated) or track white just inside it, whatever lies beyond */
+                if (!ok) {
+                    const double inner_white = td_mean(level_cum, i + 1, i + 4, &ok_m);
+                    ok = ok_m && inner_white > TD_BOUNDARY_WHITE_LEVEL_D;
+                }
+#endif
             }
             if (ok && i < left_rise) left_rise = i;
         }
@@ -168,11 +157,53 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
                 const double inner = td_mean(level_cum, i - 9, i - 1, &ok_m);
                 const double outer = td_mean(level_cum, i + TD_THIN_LINE_PX + 2, i + TD_THIN_LINE_PX + 10, &ok_n);
                 ok = ok_m && ok_n && inner > outer + TD_THIN_LINE_CONTRAST;
+#if TD_BRIGHT_FLOOR_LINES
+                if (!ok) {
+                    const double inner_white = td_mean(level_cum, i - 3, i, &ok_m);
+                    ok = ok_m && inner_white > TD_BOUNDARY_WHITE_LEVEL_D;
+                }
+#endif
             }
             if (ok && i > right_fall) right_fall = i;
         }
     }
-    left_ok = left_rise < W; right_ok = right_fall >= 0; both = left_ok && right_ok;
+    left_ok = left_rise < W; right_ok = right_fall >= 0;
+#if TD_MIN_TRACK_PX > 0
+    /* (calibrated) boundaries closer than the track is wide (or crossed): the one with less light inside goes */
+    if (left_ok && right_ok && left_rise + TD_MIN_TRACK_PX > right_fall) {
+        const double inner_left = (double)level_cum[W] - (double)level_cum[left_rise];
+        const double inner_right = (double)level_cum[right_fall + 1];
+        if (inner_left < inner_right) left_rise = W; else right_fall = -1;
+        left_ok = left_rise < W; right_ok = right_fall >= 0;
+    }
+#endif
+    both = left_ok && right_ok;
+    /* 4b. marking stripes: consecutive fall -> rise with dark inside and white just outside */
+    for (i = 0; i < W; ++i) {
+        if (!rise[i] && !fall[i]) continue;
+        if (last >= 0 && !last_rise && rise[i]) {
+            const int a = last, b = i, w = b - a;
+            int wl = 0, wr = 0, inside = 1;
+            for (k = 1; k <= TD_WHITE_MARGIN_PX; ++k) {
+                if (a - k >= 0 && white[a - k]) wl = 1;
+                if (b + k < W && white[b + k]) wr = 1;
+            }
+#if TD_STRIPES_INSIDE
+            /* (calibrated) the markings are on the track, between its boundaries */
+            inside = (!left_ok || a >= left_rise) && (!right_ok || b <= right_fall);
+#endif
+            if (wl && wr && stripe_dark_cum[b + 1] - stripe_dark_cum[a] > 0 && inside) {
+                const int is_narrow = w >= TD_NARROW_MIN_PX && w <= TD_NARROW_MAX_PX;
+                const int is_wide = w >= TD_WIDE_MIN_PX && w <= TD_WIDE_MAX_PX;
+                narrow += is_narrow; wide += is_wide;
+                if (is_narrow || is_wide) {
+                    if (a < stripe_lo) stripe_lo = a;
+                    if (b > stripe_hi) stripe_hi = b;
+                }
+            }
+        }
+        last = i; last_rise = rise[i];
+    }
     decision = S_LOST;
     if (both) decision = S_STRAIGHT;
     if (!left_ok && right_ok) decision = S_LEFT;
@@ -204,7 +235,11 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
     if (centre_known) centre2 = (int)(2.0 * centre + (centre >= 0 ? 0.5 : -0.5));
     /* 5. temporal context (CVA.update) */
     prev = TD_CVA(output);
+#if TD_CROSSING_AFTER_TURNS
+    TD_CVA(since_straight) = td_track(prev) ? 0 : TD_CVA(since_straight) + 1;
+#else
     TD_CVA(since_straight) = prev == S_STRAIGHT ? 0 : TD_CVA(since_straight) + 1;
+#endif
     TD_CVA(crossing_frames) = prev == S_CROSSING ? TD_CVA(crossing_frames) + 1 : 0;
     crossing_ok = (TD_CVA(since_straight) <= TD_CROSSING_MEMORY_FRAMES || prev == S_CROSSING || prev == S_LOST)
                   && TD_CVA(crossing_frames) < TD_CROSSING_MAX_FRAMES;
