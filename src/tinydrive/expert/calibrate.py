@@ -112,9 +112,9 @@ def bright_border(lines: np.ndarray, input: str, settings: CalibrationSettings |
     default = CVAConfig(input=input)
     raw = CVA(1, replace(default, first_px=0, last_px=LINE_WIDTH - 1))._inner(np.asarray(lines))
     step_in = np.median(raw[:, :-1] - raw[:, 1:], axis=0)  # column c minus column c + 1, frame by frame
-    k = settings.halo_search_px
-    left = [c for c in range(k) if step_in[c] > settings.halo_step_dn]
-    right = [c for c in range(LINE_WIDTH - k, LINE_WIDTH) if -step_in[c - 1] > settings.halo_step_dn]
+    k, lo, hi = settings.halo_search_px, default.first_px, default.last_px  # the columns that may be pixels
+    left = [c for c in range(lo, lo + k) if step_in[c] > settings.halo_step_dn]
+    right = [c for c in range(hi - k + 1, hi + 1) if -step_in[c - 1] > settings.halo_step_dn]
     first = max(default.first_px, max(left) + 1 + settings.halo_margin_px) if left else default.first_px
     last = min(default.last_px, min(right) - 1 - settings.halo_margin_px) if right else default.last_px
     return int(first), int(last)

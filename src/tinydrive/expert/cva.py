@@ -48,7 +48,9 @@ docs/expert.md):
   saturated 2.0 ms image);
 * ``min_track_px``: a left and a right boundary closer than this (or crossed)
   cannot both be the track's: the one with less light on its inner side is a
-  floor feature (a bright speck, a reflection) and is dropped;
+  floor feature (a bright speck, a reflection) and goes; when the pair is a
+  speck's rise and fall, the track begins at the next rise after it (or ends
+  at the last fall before it);
 * ``stripes_inside``: marking stripes count only between the track boundaries
   (the markings are on the track; a dark gap on the floor is not one);
 * ``stripe_dark_level``: how dark a stripe must get (the finish stripes of the
@@ -130,8 +132,9 @@ class CVAConfig:
             white level (0: the DN gate alone).
         bright_floor_lines: a thin dark line (``<= thin_line_px``) with track
             white just inside it is a boundary whatever lies beyond.
-        min_track_px: boundaries closer than this are inconsistent; the one
-            with less light on its inner side is dropped (0: boundaries as found).
+        min_track_px: boundaries closer than this are inconsistent: the one
+            with less light on its inner side is dropped, the other moved past a
+            speck (0: boundaries as found).
         stripes_inside: count marking stripes only between the track boundaries.
         stripe_dark_level: a stripe's darkest pixel must be below this fraction
             of white (None: ``dark_level``).
@@ -497,14 +500,26 @@ class CVA:
         right_ok = right_fall >= 0
         if c.min_track_px > 0:
             # (calibrated) the track lies between its boundaries and is wide: a pair
-            # closer than min_track_px (or crossed) holds one floor feature (a bright
-            # speck, a reflection); keep the one with more light on its inner side
+            # closer than min_track_px (or crossed) holds a floor feature (a bright
+            # speck, a reflection); the one with less light on its inner side goes.
+            # A speck's rise and fall (rise first): the track begins after the speck,
+            # at the next rise (or ends before it, at the last fall), if there is one
             clash = left_ok & right_ok & (left_rise + c.min_track_px > right_fall)
             inner_left = level_cum[rows_n, width] - level_cum[rows_n, np.clip(left_rise, 0, width)]
             inner_right = level_cum[rows_n, np.clip(right_fall + 1, 0, width)]
             drop_left = clash & (inner_left < inner_right)
-            left_rise = np.where(drop_left, width, left_rise)
-            right_fall = np.where(clash & ~drop_left, -1, right_fall)
+            drop_right = clash & ~drop_left
+            speck = clash & (left_rise < right_fall)
+            q, r = rise_pos[0][ok_rise], rise_pos[1][ok_rise]
+            after = np.full(n, width, dtype=np.int64)  # the first candidate rise after the dropped fall
+            later = r > right_fall[q]
+            np.minimum.at(after, q[later], r[later])
+            q, f = fall_pos[0][ok_fall], fall_pos[1][ok_fall]
+            before = np.full(n, -1, dtype=np.int64)  # the last candidate fall before the dropped rise
+            earlier = f < left_rise[q]
+            np.maximum.at(before, q[earlier], f[earlier])
+            left_rise = np.where(drop_left, width, np.where(drop_right & speck & (after < width), after, left_rise))
+            right_fall = np.where(drop_right, -1, np.where(drop_left & speck & (before >= 0), before, right_fall))
             left_ok = left_rise < width
             right_ok = right_fall >= 0
 

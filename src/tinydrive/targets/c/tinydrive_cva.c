@@ -75,7 +75,7 @@ static int td_track(int s) { return s == S_STRAIGHT || s == S_LEFT || s == S_RIG
 int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
 {
     float x[W], s[W], level[W], d[W], sorted[W], level_cum[W + 1];
-    int rise[W], fall[W], white[W], track_white[W], dark[W], stripe_dark[W];
+    int rise[W], fall[W], white[W], track_white[W], dark[W], stripe_dark[W], rise_ok[W], fall_ok[W];
     int dark_cum[W + 1], white_cum[W + 1], fall_cum[W + 1], rise_cum[W + 1], stripe_dark_cum[W + 1];
     int i, k, narrow = 0, wide = 0, stripe_lo = W, stripe_hi = -1, has_rise = 0, has_fall = 0;
     int left_rise = W, right_fall = -1, decision, prev, crossing_ok, counts[TD_STATES], best, voted, o, stripes;
@@ -133,6 +133,7 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
     /* 4. track boundaries */
     for (i = 0; i < W; ++i) {
         int ok_m, ok_n;
+        rise_ok[i] = fall_ok[i] = 0;
         if (rise[i]) {
             const int lo = td_clip(i - 2 - TD_BOUNDARY_WINDOW_PX), hi = td_clip(i - 1), lo_d = td_clip(i - 6);
             int ok = white_cum[hi] - white_cum[lo] == 0 && dark_cum[hi + 1] - dark_cum[lo_d] > 0;
@@ -148,6 +149,7 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
                 }
 #endif
             }
+            rise_ok[i] = ok;
             if (ok && i < left_rise) left_rise = i;
         }
         if (fall[i]) {
@@ -164,16 +166,29 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
                 }
 #endif
             }
+            fall_ok[i] = ok;
             if (ok && i > right_fall) right_fall = i;
         }
     }
     left_ok = left_rise < W; right_ok = right_fall >= 0;
 #if TD_MIN_TRACK_PX > 0
-    /* (calibrated) boundaries closer than the track is wide (or crossed): the one with less light inside goes */
+    /* (calibrated) boundaries closer than the track is wide (or crossed): the one with less light inside goes;
+       after a speck's rise and fall (rise first) the track begins at the next rise (ends at the last fall) */
     if (left_ok && right_ok && left_rise + TD_MIN_TRACK_PX > right_fall) {
         const double inner_left = (double)level_cum[W] - (double)level_cum[left_rise];
         const double inner_right = (double)level_cum[right_fall + 1];
-        if (inner_left < inner_right) left_rise = W; else right_fall = -1;
+        const int speck = left_rise < right_fall;
+        if (inner_left < inner_right) {
+            int before = -1;
+            if (speck) for (i = 0; i < left_rise; ++i) if (fall_ok[i]) before = i;
+            left_rise = W;
+            if (speck && before >= 0) right_fall = before;
+        } else {
+            int after = W;
+            if (speck) for (i = W - 1; i > right_fall; --i) if (rise_ok[i]) after = i;
+            right_fall = -1;
+            if (speck && after < W) left_rise = after;
+        }
         left_ok = left_rise < W; right_ok = right_fall >= 0;
     }
 #endif
