@@ -26,10 +26,13 @@ track width            Straight: the median distance between the two      ``min_
 =====================  ================================================  ==========================
 
 The rules switched on take no number from the data: a thin black line with
-track white inside it is a boundary (``bright_floor_lines``), stripes count on
-the track only (``stripes_inside``), a stripe is found by its edges and need
-only be darker than track white (``stripe_dark_level = boundary_white_level``),
-and a crossing may follow a turn (``crossing_after_turns``).
+track white inside it is a boundary (``bright_floor_lines``), a dark run that
+ends at a track boundary is not a stripe (``stripes_inside``), a stripe is found
+by its edges and need only be darker than track white (``stripe_dark_level =
+boundary_white_level``), and a crossing may follow a turn
+(``crossing_after_turns``). Each calibrated rule (:data:`RULES`) is then tried
+off, one at a time: one the recordings do not support (the training accuracy is
+better without it) is left off.
 
 The file :func:`write_calibration` writes holds the configuration (``"cva"``,
 read back by :meth:`CVAConfig.from_json`), what was measured and the
@@ -69,6 +72,8 @@ class CalibrationSettings:
         noise_percentile: which of the white lines' strongest edges (percentile over frames) sets the gate.
         noise_outlier_factor: white lines with an edge this many times the median's see something (left out).
         min_track_fraction: boundaries closer than this fraction of the measured track width are inconsistent.
+        rule_tolerance: a calibrated rule is switched off when the training accuracy without it is better by more
+            than this.
     """
 
     halo_step_dn: float = 4.0
@@ -80,6 +85,7 @@ class CalibrationSettings:
     min_track_fraction: float = 0.5
     edge_contrast_grid: tuple[float, ...] = (0.06, 0.08, 0.10, 0.12, 0.14, 0.17, 0.20, 0.24, 0.28)
     plateau_tolerance: float = 0.0025
+    rule_tolerance: float = 0.001
 
 
 @dataclass
@@ -187,6 +193,17 @@ def fit_calibration(recordings: list[tuple[str, Split]], input: str = "published
     plateau = [i for i, row in enumerate(search) if row[1] >= best - settings.plateau_tolerance]
     chosen = plateau[0] + 1 if plateau[0] + 1 in plateau else plateau[0]
     gate, _acc, config, widths = search[chosen]
+    # a rule the recordings do not support is left off: one at a time, in order, each
+    # switched off when the training accuracy is better without it
+    score = search[chosen][1]
+    rules = []
+    for rule in RULES:
+        off = replace(config, **_rule_off(rule, base))
+        off_score = ExpertScore(sum(split_accuracy(split, off).confusion for _name, split in recordings)).accuracy
+        kept = not off_score > score + settings.rule_tolerance
+        rules.append({"rule": rule, "on": score, "off": off_score, "kept": kept})
+        if not kept:
+            config, score = off, off_score
     track_px = 2 * config.half_width_px
     measured = {
         "field_of_view_px": [first, last],
@@ -195,6 +212,7 @@ def fit_calibration(recordings: list[tuple[str, Split]], input: str = "published
         "white_edge_noise": noise,
         "edge_contrast_search": [{"edge_contrast": g, "training_accuracy": acc} for g, acc, _c, _w in search],
         "edge_contrast": gate,
+        "rules": rules,
         "straight_frames": int(len(straight)),
         "track_width_px": {"median": track_px, "p10": float(np.percentile(widths, 10)),
                            "p90": float(np.percentile(widths, 90)), "frames": int(len(widths))},
@@ -209,6 +227,18 @@ def fit_calibration(recordings: list[tuple[str, Split]], input: str = "published
             before.append(_score(split_accuracy(split, base, crossing_flat_field(split, base, name))))
         after.append(_score(split_accuracy(split, config)))
     return Calibration(config, measured, before, after, [name for name, _split in recordings])
+
+
+#: The calibrated rules, in the order :func:`fit_calibration` tries them off.
+RULES = ("edge_contrast", "bright_floor_lines", "min_track_px", "stripes_inside", "stripe_dark_level",
+         "crossing_after_turns")
+
+
+def _rule_off(rule: str, base: CVAConfig) -> dict:
+    """The fields that switch ``rule`` off: back to ``base``'s (the relative edge gate takes the DN gate with it)."""
+    if rule == "edge_contrast":
+        return {"edge_contrast": base.edge_contrast, "edge_threshold_dn": base.edge_threshold_dn}
+    return {rule: getattr(base, rule)}
 
 
 def _with_track_width(config: CVAConfig, straight: np.ndarray, base: CVAConfig, settings: CalibrationSettings,

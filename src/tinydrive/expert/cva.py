@@ -51,8 +51,9 @@ docs/expert.md):
   floor feature (a bright speck, a reflection) and goes; when the pair is a
   speck's rise and fall, the track begins at the next rise after it (or ends
   at the last fall before it);
-* ``stripes_inside``: marking stripes count only between the track boundaries
-  (the markings are on the track; a dark gap on the floor is not one);
+* ``stripes_inside``: the markings are on the track: a dark run that ends at a
+  track boundary (the edge line and the floor beyond it, seen between a bright
+  speck and the line) is not a stripe;
 * ``stripe_dark_level``: how dark a stripe must get (the finish stripes of the
   published track are grey, not black);
 * ``flat_field``: the per-pixel gain, carried by the configuration (JSON) rather
@@ -135,7 +136,7 @@ class CVAConfig:
         min_track_px: boundaries closer than this are inconsistent: the one
             with less light on its inner side is dropped, the other moved past a
             speck (0: boundaries as found).
-        stripes_inside: count marking stripes only between the track boundaries.
+        stripes_inside: a dark run ending at a track boundary is not a stripe.
         stripe_dark_level: a stripe's darkest pixel must be below this fraction
             of white (None: ``dark_level``).
         crossing_after_turns: uniform frames soon after any track state (not
@@ -543,8 +544,10 @@ class CVA:
             ok = (pair & white_left[r, a] & white_right[r, b]
                   & (stripe_dark_cum[r, b + 1] - stripe_dark_cum[r, a] > 0))
             if c.stripes_inside:
-                # (calibrated) the markings are on the track, between its boundaries
-                ok &= np.where(left_ok[r], a >= left_rise[r], True) & np.where(right_ok[r], b <= right_fall[r], True)
+                # (calibrated) the markings are on the track: a dark run that ends at the
+                # track's boundary is its edge line and the floor beyond (seen between a
+                # bright speck and the line), not a stripe
+                ok &= ~(left_ok[r] & (b == left_rise[r])) & ~(right_ok[r] & (a == right_fall[r]))
             w = b - a
             is_narrow = ok & (w >= c.narrow_px[0]) & (w <= c.narrow_px[1])
             is_wide = ok & (w >= c.wide_px[0]) & (w <= c.wide_px[1])

@@ -204,8 +204,8 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
                 if (b + k < W && white[b + k]) wr = 1;
             }
 #if TD_STRIPES_INSIDE
-            /* (calibrated) the markings are on the track, between its boundaries */
-            inside = (!left_ok || a >= left_rise) && (!right_ok || b <= right_fall);
+            /* (calibrated) a dark run ending at a track boundary is its edge line and the floor beyond */
+            inside = !(left_ok && b == left_rise) && !(right_ok && a == right_fall);
 #endif
             if (wl && wr && stripe_dark_cum[b + 1] - stripe_dark_cum[a] > 0 && inside) {
                 const int is_narrow = w >= TD_NARROW_MIN_PX && w <= TD_NARROW_MAX_PX;
