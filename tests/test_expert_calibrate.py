@@ -11,6 +11,7 @@ import pytest
 from tinydrive.data.dataset import Split
 from tinydrive.errors import ConfigError, DatasetError
 from tinydrive.expert import CVA, CVAConfig
+from tinydrive.expert import calibrate
 from tinydrive.expert.calibrate import (
     CalibrationSettings,
     bright_border,
@@ -140,6 +141,8 @@ def test_calibration_improves_the_published_training_splits(published):
         cal = fit_calibration([(name, split)])
         assert cal.before[0]["accuracy"] < 0.9 < floor < cal.after[0]["accuracy"], (name, cal.before, cal.after)
         assert (cal.config.first_px, cal.config.last_px) != (2, 140)  # the JPEG halo of the constant columns
+        # every rule helps or is neutral there (each switched off alone)
+        assert all(r["off"] <= r["on"] + 0.001 for r in cal.measured["rules"]), cal.measured["rules"]
 
 
 @pytest.mark.parametrize("rule,state,lines", [
@@ -303,3 +306,26 @@ def test_the_c_twin_equals_the_python_expert_calibrated_on_a_published_training_
     lines = split.lines[np.concatenate([rows[::4] for rows in state_streams(split)])]
     _rules_matter(config, lines)
     _c_equals_python(config, lines, tmp_path)
+
+
+@pytest.mark.slow
+def test_calibrating_on_a_simulated_cars_own_recording_keeps_its_accuracy():
+    """A team's car in the simulator: 4000 frames of the expert driving (Cam-CVA, auto-exposure) and 200 of the
+    white target, labelled by the map. The calibration leaves out what the recording does not support."""
+    from tinydrive.car.drive import DriveConfig, ExpertDrive
+    from tinydrive.sim.camera import SceneRanges
+    from tinydrive.sim.world import VectorWorld, WorldConfig
+
+    drive = ExpertDrive(VectorWorld(1, WorldConfig().with_scene(SceneRanges.nominal()), seed=11), DriveConfig())
+    step = drive.reset()
+    lines, states = list(drive.world.calibration_lines(200)[:, 0]), [S["Crossing"]] * 200
+    for _ in range(4000):
+        lines.append(step.frame.expert[0])
+        states.append(int(step.frame.truth[0]))
+        step = drive.step()
+    frames = np.arange(len(lines))
+    split = Split(np.array(lines), np.array(states), [f"{i}Image.jpeg" for i in frames], frames)
+    cal = fit_calibration([("simulated car", split)], input="raw")
+    assert cal.after[0]["accuracy"] >= cal.before[0]["accuracy"] - 0.005, (cal.before, cal.after)
+    assert (cal.config.first_px, cal.config.last_px) == (1, 142)  # a raw camera: no bright border
+    assert [r["rule"] for r in cal.measured["rules"]] == list(calibrate.RULES)

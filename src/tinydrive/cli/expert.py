@@ -70,13 +70,8 @@ def expert_calibrate(
     skip_bad: bool = skip_bad_option(),
     as_json: bool = json_option(),
 ) -> None:
-    """Fit the expert's calibration on a team's own labelled recordings (run once per car and camera).
-
-    It measures the field of view (the bright border columns left out), the flat field (on the Crossing frames:
-    a uniform white surface), the edge gate (above the white surface's noise, chosen on the split's accuracy)
-    and the track width (on the Straight frames: the stripe widths and the boundaries' consistency follow), and
-    switches on the calibrated rules. Several --data are one car's recordings, fitted together. Use the file
-    with `tinydrive expert eval --calibration` and `tinydrive expert stream --calibration`.
+    """Fit the expert's calibration (field of view, flat field, edge gate, track width, rules) on a team's own
+    labelled recordings, once per car and camera; use the file with eval and stream --calibration (docs/expert.md).
     """
     from tinydrive.data import LoadConfig, load_each
     from tinydrive.expert.calibrate import fit_calibration, write_calibration

@@ -30,9 +30,9 @@ track white inside it is a boundary (``bright_floor_lines``), a dark run that
 ends at a track boundary is not a stripe (``stripes_inside``), a stripe is found
 by its edges and need only be darker than track white (``stripe_dark_level =
 boundary_white_level``), and a crossing may follow a turn
-(``crossing_after_turns``). Each calibrated rule (:data:`RULES`) is then tried
-off, one at a time: one the recordings do not support (the training accuracy is
-better without it) is left off.
+(``crossing_after_turns``). The file records the training accuracy with each
+calibrated rule (:data:`RULES`) switched off alone: a team can see which ones
+its recordings lean on (and switch one off in the file).
 
 The file :func:`write_calibration` writes holds the configuration (``"cva"``,
 read back by :meth:`CVAConfig.from_json`), what was measured and the
@@ -72,8 +72,6 @@ class CalibrationSettings:
         noise_percentile: which of the white lines' strongest edges (percentile over frames) sets the gate.
         noise_outlier_factor: white lines with an edge this many times the median's see something (left out).
         min_track_fraction: boundaries closer than this fraction of the measured track width are inconsistent.
-        rule_tolerance: a calibrated rule is switched off when the training accuracy without it is better by more
-            than this.
     """
 
     halo_step_dn: float = 4.0
@@ -85,7 +83,6 @@ class CalibrationSettings:
     min_track_fraction: float = 0.5
     edge_contrast_grid: tuple[float, ...] = (0.06, 0.08, 0.10, 0.12, 0.14, 0.17, 0.20, 0.24, 0.28)
     plateau_tolerance: float = 0.0025
-    rule_tolerance: float = 0.001
 
 
 @dataclass
@@ -193,17 +190,13 @@ def fit_calibration(recordings: list[tuple[str, Split]], input: str = "published
     plateau = [i for i, row in enumerate(search) if row[1] >= best - settings.plateau_tolerance]
     chosen = plateau[0] + 1 if plateau[0] + 1 in plateau else plateau[0]
     gate, _acc, config, widths = search[chosen]
-    # a rule the recordings do not support is left off: one at a time, in order, each
-    # switched off when the training accuracy is better without it
+    # what each rule does on these recordings (each switched off alone): a diagnostic,
+    # not a choice; one recording of one car is too narrow a sample to drop a rule on
+    # (on a simulated car's, rules that cost 0.3 point there gained on the stream)
     score = search[chosen][1]
-    rules = []
-    for rule in RULES:
-        off = replace(config, **_rule_off(rule, base))
-        off_score = ExpertScore(sum(split_accuracy(split, off).confusion for _name, split in recordings)).accuracy
-        kept = not off_score > score + settings.rule_tolerance
-        rules.append({"rule": rule, "on": score, "off": off_score, "kept": kept})
-        if not kept:
-            config, score = off, off_score
+    rules = [{"rule": rule, "on": score, "off": ExpertScore(sum(
+        split_accuracy(split, replace(config, **_rule_off(rule, base))).confusion
+        for _name, split in recordings)).accuracy} for rule in RULES]
     track_px = 2 * config.half_width_px
     measured = {
         "field_of_view_px": [first, last],
@@ -229,7 +222,7 @@ def fit_calibration(recordings: list[tuple[str, Split]], input: str = "published
     return Calibration(config, measured, before, after, [name for name, _split in recordings])
 
 
-#: The calibrated rules, in the order :func:`fit_calibration` tries them off.
+#: The calibrated rules (what :func:`fit_calibration` reports each one's effect of).
 RULES = ("edge_contrast", "bright_floor_lines", "min_track_px", "stripes_inside", "stripe_dark_level",
          "crossing_after_turns")
 
