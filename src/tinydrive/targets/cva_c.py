@@ -115,6 +115,7 @@ def cva_header(cva: CVA, flat_field: bool = True) -> str:
          "CVAConfig.boundary_white_level (double, against a mean level)"),
         ("TD_MIN_TRACK_PX", c.min_track_px, "CVAConfig.min_track_px"),
         ("TD_STRIPES_INSIDE", int(c.stripes_inside), "CVAConfig.stripes_inside"),
+        ("TD_STRIPE_DARK_OWN", int(c.stripe_dark_level is not None), "CVAConfig.stripe_dark_level is set"),
         ("TD_STRIPE_DARK_LEVEL", _f32(c.dark_level if c.stripe_dark_level is None else c.stripe_dark_level),
          "CVAConfig.stripe_dark_level (dark_level when None)"),
         ("TD_CROSSING_AFTER_TURNS", int(c.crossing_after_turns), "CVAConfig.crossing_after_turns"),

@@ -75,8 +75,16 @@ static int td_track(int s) { return s == S_STRAIGHT || s == S_LEFT || s == S_RIG
 int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
 {
     float x[W], s[W], level[W], d[W], sorted[W], level_cum[W + 1];
-    int rise[W], fall[W], white[W], track_white[W], dark[W], stripe_dark[W], rise_ok[W], fall_ok[W];
-    int dark_cum[W + 1], white_cum[W + 1], fall_cum[W + 1], rise_cum[W + 1], stripe_dark_cum[W + 1];
+    int rise[W], fall[W], white[W], track_white[W], dark[W];
+    int dark_cum[W + 1], white_cum[W + 1], fall_cum[W + 1], rise_cum[W + 1];
+#if TD_STRIPE_DARK_OWN
+    int stripe_dark[W], stripe_dark_cum[W + 1];
+#else
+#define stripe_dark_cum dark_cum /* CVAConfig.stripe_dark_level None: the stripes' darkness is dark_level */
+#endif
+#if TD_MIN_TRACK_PX > 0
+    int rise_ok[W], fall_ok[W];
+#endif
     int i, k, narrow = 0, wide = 0, stripe_lo = W, stripe_hi = -1, has_rise = 0, has_fall = 0;
     int left_rise = W, right_fall = -1, decision, prev, crossing_ok, counts[TD_STATES], best, voted, o, stripes;
     int holding, new_marking, upgrade, centre2 = -32768, left_ok, right_ok, both, last = -1, last_rise = 0;
@@ -118,13 +126,18 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
         white[i] = level[i] > TD_WHITE_LEVEL;
         track_white[i] = level[i] > TD_BOUNDARY_WHITE_LEVEL;
         dark[i] = level[i] < TD_DARK_LEVEL;
+#if TD_STRIPE_DARK_OWN
         stripe_dark[i] = level[i] < TD_STRIPE_DARK_LEVEL;
+#endif
     }
-    dark_cum[0] = white_cum[0] = fall_cum[0] = rise_cum[0] = stripe_dark_cum[0] = 0;
+    dark_cum[0] = white_cum[0] = fall_cum[0] = rise_cum[0] = 0;
     level_cum[0] = 0.0f;
+#if TD_STRIPE_DARK_OWN
+    stripe_dark_cum[0] = 0;
+    for (i = 0; i < W; ++i) stripe_dark_cum[i + 1] = stripe_dark_cum[i] + stripe_dark[i];
+#endif
     for (i = 0; i < W; ++i) {
         dark_cum[i + 1] = dark_cum[i] + dark[i];
-        stripe_dark_cum[i + 1] = stripe_dark_cum[i] + stripe_dark[i];
         white_cum[i + 1] = white_cum[i] + track_white[i];
         fall_cum[i + 1] = fall_cum[i] + fall[i];
         rise_cum[i + 1] = rise_cum[i] + rise[i];
@@ -133,7 +146,9 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
     /* 4. track boundaries */
     for (i = 0; i < W; ++i) {
         int ok_m, ok_n;
+#if TD_MIN_TRACK_PX > 0
         rise_ok[i] = fall_ok[i] = 0;
+#endif
         if (rise[i]) {
             const int lo = td_clip(i - 2 - TD_BOUNDARY_WINDOW_PX), hi = td_clip(i - 1), lo_d = td_clip(i - 6);
             int ok = white_cum[hi] - white_cum[lo] == 0 && dark_cum[hi + 1] - dark_cum[lo_d] > 0;
@@ -149,7 +164,9 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
                 }
 #endif
             }
+#if TD_MIN_TRACK_PX > 0
             rise_ok[i] = ok;
+#endif
             if (ok && i < left_rise) left_rise = i;
         }
         if (fall[i]) {
@@ -166,7 +183,9 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
                 }
 #endif
             }
+#if TD_MIN_TRACK_PX > 0
             fall_ok[i] = ok;
+#endif
             if (ok && i > right_fall) right_fall = i;
         }
     }
@@ -289,3 +308,6 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
     for (k = 3; k < TD_STATES; ++k) out[k] = 0;
     return out[0];
 }
+#ifdef stripe_dark_cum
+#undef stripe_dark_cum
+#endif
