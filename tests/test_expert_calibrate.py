@@ -190,7 +190,8 @@ def _file(tmp_path, cva: dict | None = None, **top) -> str:
     (lambda p: _file(p, {"min_track_px": True}), r"field 'cva\.min_track_px' = true: expected an integer"),
     (lambda p: _file(p, {"stripes_inside": 1}), r"field 'cva\.stripes_inside' = 1: expected true or false"),
     (lambda p: _file(p, {"narrow_px": [5, 8, 11]}), r"field 'cva\.narrow_px' = \[5, 8, 11\]: expected a list of 2"),
-    (lambda p: _file(p, {"edge_contrast": 1.5}), r"bad\.json: CVAConfig\.edge_contrast = 1\.5: expected 0 <= value < 1"),
+    (lambda p: _file(p, {"edge_contrast": 1.5}), r"bad\.json: CVAConfig\.edge_contrast = 1\.5: expected 0 <= value "
+                                                 r"< 1"),
     (lambda p: _file(p, {"flat_field": [1.0, 1.0, 1.0]}), r"bad\.json: CVAConfig\.flat_field has 3 values: expected "
                                                           r"142 \(first_px\.\.last_px = 1\.\.142\)"),
     (lambda p: _file(p, {"flat_field": [0.0] * 142}), r"CVAConfig\.flat_field: expected finite values > 0"),
