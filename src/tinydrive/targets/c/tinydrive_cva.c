@@ -77,10 +77,18 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
     float x[W], s[W], level[W], d[W], sorted[W], level_cum[W + 1];
     int rise[W], fall[W], white[W], track_white[W], dark[W];
     int dark_cum[W + 1], white_cum[W + 1], fall_cum[W + 1], rise_cum[W + 1];
+#if TD_STRIPE_DARK_OWN
+    int stripe_dark[W], stripe_dark_cum[W + 1];
+#else
+#define stripe_dark_cum dark_cum /* CVAConfig.stripe_dark_level None: the stripes' darkness is dark_level */
+#endif
+#if TD_MIN_TRACK_PX > 0
+    int rise_ok[W], fall_ok[W];
+#endif
     int i, k, narrow = 0, wide = 0, stripe_lo = W, stripe_hi = -1, has_rise = 0, has_fall = 0;
     int left_rise = W, right_fall = -1, decision, prev, crossing_ok, counts[TD_STATES], best, voted, o, stripes;
     int holding, new_marking, upgrade, centre2 = -32768, left_ok, right_ok, both, last = -1, last_rise = 0;
-    float white_dn;
+    float white_dn, gate;
     double centre = 0.0;
     int centre_known = 0;
     TD_MARK("in");
@@ -100,12 +108,14 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
         const float norm = white_dn > 1.0f ? white_dn : 1.0f;
         for (i = 0; i < W; ++i) level[i] = s[i] / norm;
     }
-    /* 2. edges */
+    /* 2. edges: above the DN gate, or (calibrated) a fraction of the line's white if that is more */
     d[0] = 0.0f; d[W - 1] = 0.0f;
     for (i = 1; i < W - 1; ++i) d[i] = s[i + 1] - s[i - 1];
+    gate = TD_EDGE_CONTRAST * white_dn;
+    if (!(gate > TD_EDGE_THRESHOLD_DN)) gate = TD_EDGE_THRESHOLD_DN;
     for (i = 0; i < W; ++i) {
-        int up = d[i] > TD_EDGE_THRESHOLD_DN && (i == 0 || d[i] > d[i - 1]);
-        int down = d[i] < -TD_EDGE_THRESHOLD_DN && (i == 0 || d[i] < d[i - 1]);
+        int up = d[i] > gate && (i == 0 || d[i] > d[i - 1]);
+        int down = d[i] < -gate && (i == 0 || d[i] < d[i - 1]);
         for (k = -2; k <= 2; ++k) {
             if (k == 0 || i + k < 0 || i + k >= W) continue;
             if (up && !(d[i] >= d[i + k])) up = 0;
@@ -116,9 +126,16 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
         white[i] = level[i] > TD_WHITE_LEVEL;
         track_white[i] = level[i] > TD_BOUNDARY_WHITE_LEVEL;
         dark[i] = level[i] < TD_DARK_LEVEL;
+#if TD_STRIPE_DARK_OWN
+        stripe_dark[i] = level[i] < TD_STRIPE_DARK_LEVEL;
+#endif
     }
     dark_cum[0] = white_cum[0] = fall_cum[0] = rise_cum[0] = 0;
     level_cum[0] = 0.0f;
+#if TD_STRIPE_DARK_OWN
+    stripe_dark_cum[0] = 0;
+    for (i = 0; i < W; ++i) stripe_dark_cum[i + 1] = stripe_dark_cum[i] + stripe_dark[i];
+#endif
     for (i = 0; i < W; ++i) {
         dark_cum[i + 1] = dark_cum[i] + dark[i];
         white_cum[i + 1] = white_cum[i] + track_white[i];
@@ -126,17 +143,90 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
         rise_cum[i + 1] = rise_cum[i] + rise[i];
         level_cum[i + 1] = level_cum[i] + level[i];
     }
-    /* 3. marking stripes: consecutive fall -> rise with dark inside and white just outside */
+    /* 4. track boundaries */
+    for (i = 0; i < W; ++i) {
+        int ok_m, ok_n;
+#if TD_MIN_TRACK_PX > 0
+        rise_ok[i] = fall_ok[i] = 0;
+#endif
+        if (rise[i]) {
+            const int lo = td_clip(i - 2 - TD_BOUNDARY_WINDOW_PX), hi = td_clip(i - 1), lo_d = td_clip(i - 6);
+            int ok = white_cum[hi] - white_cum[lo] == 0 && dark_cum[hi + 1] - dark_cum[lo_d] > 0;
+            if (!ok && fall_cum[i] - fall_cum[td_clip(i - TD_THIN_LINE_PX)] > 0) {
+                const double inner = td_mean(level_cum, i + 2, i + 10, &ok_m);
+                const double outer = td_mean(level_cum, i - TD_THIN_LINE_PX - 9, i - TD_THIN_LINE_PX - 1, &ok_n);
+                ok = ok_m && ok_n && inner > outer + TD_THIN_LINE_CONTRAST;
+#if TD_BRIGHT_FLOOR_LINES
+                /* (calibrated) or track white just inside it, whatever lies beyond */
+                if (!ok) {
+                    const double inner_white = td_mean(level_cum, i + 1, i + 4, &ok_m);
+                    ok = ok_m && inner_white > TD_BOUNDARY_WHITE_LEVEL_D;
+                }
+#endif
+            }
+#if TD_MIN_TRACK_PX > 0
+            rise_ok[i] = ok;
+#endif
+            if (ok && i < left_rise) left_rise = i;
+        }
+        if (fall[i]) {
+            const int lo = td_clip(i + 2), hi = td_clip(i + 3 + TD_BOUNDARY_WINDOW_PX), hi_d = td_clip(i + 6);
+            int ok = white_cum[hi] - white_cum[lo] == 0 && dark_cum[hi_d] - dark_cum[i] > 0;
+            if (!ok && rise_cum[td_clip(i + TD_THIN_LINE_PX + 1)] - rise_cum[i + 1] > 0) {
+                const double inner = td_mean(level_cum, i - 9, i - 1, &ok_m);
+                const double outer = td_mean(level_cum, i + TD_THIN_LINE_PX + 2, i + TD_THIN_LINE_PX + 10, &ok_n);
+                ok = ok_m && ok_n && inner > outer + TD_THIN_LINE_CONTRAST;
+#if TD_BRIGHT_FLOOR_LINES
+                if (!ok) {
+                    const double inner_white = td_mean(level_cum, i - 3, i, &ok_m);
+                    ok = ok_m && inner_white > TD_BOUNDARY_WHITE_LEVEL_D;
+                }
+#endif
+            }
+#if TD_MIN_TRACK_PX > 0
+            fall_ok[i] = ok;
+#endif
+            if (ok && i > right_fall) right_fall = i;
+        }
+    }
+    left_ok = left_rise < W; right_ok = right_fall >= 0;
+#if TD_MIN_TRACK_PX > 0
+    /* (calibrated) boundaries closer than the track is wide (or crossed): the one with less light inside goes;
+       after a speck's rise and fall (rise first) the track begins at the next rise (ends at the last fall) */
+    if (left_ok && right_ok && left_rise + TD_MIN_TRACK_PX > right_fall) {
+        const double inner_left = (double)level_cum[W] - (double)level_cum[left_rise];
+        const double inner_right = (double)level_cum[right_fall + 1];
+        const int speck = left_rise < right_fall;
+        if (inner_left < inner_right) {
+            int before = -1;
+            if (speck) for (i = 0; i < left_rise; ++i) if (fall_ok[i]) before = i;
+            left_rise = W;
+            if (speck && before >= 0) right_fall = before;
+        } else {
+            int after = W;
+            if (speck) for (i = W - 1; i > right_fall; --i) if (rise_ok[i]) after = i;
+            right_fall = -1;
+            if (speck && after < W) left_rise = after;
+        }
+        left_ok = left_rise < W; right_ok = right_fall >= 0;
+    }
+#endif
+    both = left_ok && right_ok;
+    /* 4b. marking stripes: consecutive fall -> rise with dark inside and white just outside */
     for (i = 0; i < W; ++i) {
         if (!rise[i] && !fall[i]) continue;
         if (last >= 0 && !last_rise && rise[i]) {
             const int a = last, b = i, w = b - a;
-            int wl = 0, wr = 0;
+            int wl = 0, wr = 0, inside = 1;
             for (k = 1; k <= TD_WHITE_MARGIN_PX; ++k) {
                 if (a - k >= 0 && white[a - k]) wl = 1;
                 if (b + k < W && white[b + k]) wr = 1;
             }
-            if (wl && wr && dark_cum[b + 1] - dark_cum[a] > 0) {
+#if TD_STRIPES_INSIDE
+            /* (calibrated) a dark run ending at a track boundary is its edge line and the floor beyond */
+            inside = !(left_ok && b == left_rise) && !(right_ok && a == right_fall);
+#endif
+            if (wl && wr && stripe_dark_cum[b + 1] - stripe_dark_cum[a] > 0 && inside) {
                 const int is_narrow = w >= TD_NARROW_MIN_PX && w <= TD_NARROW_MAX_PX;
                 const int is_wide = w >= TD_WIDE_MIN_PX && w <= TD_WIDE_MAX_PX;
                 narrow += is_narrow; wide += is_wide;
@@ -148,31 +238,6 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
         }
         last = i; last_rise = rise[i];
     }
-    /* 4. track boundaries */
-    for (i = 0; i < W; ++i) {
-        int ok_m, ok_n;
-        if (rise[i]) {
-            const int lo = td_clip(i - 2 - TD_BOUNDARY_WINDOW_PX), hi = td_clip(i - 1), lo_d = td_clip(i - 6);
-            int ok = white_cum[hi] - white_cum[lo] == 0 && dark_cum[hi + 1] - dark_cum[lo_d] > 0;
-            if (!ok && fall_cum[i] - fall_cum[td_clip(i - TD_THIN_LINE_PX)] > 0) {
-                const double inner = td_mean(level_cum, i + 2, i + 10, &ok_m);
-                const double outer = td_mean(level_cum, i - TD_THIN_LINE_PX - 9, i - TD_THIN_LINE_PX - 1, &ok_n);
-                ok = ok_m && ok_n && inner > outer + TD_THIN_LINE_CONTRAST;
-            }
-            if (ok && i < left_rise) left_rise = i;
-        }
-        if (fall[i]) {
-            const int lo = td_clip(i + 2), hi = td_clip(i + 3 + TD_BOUNDARY_WINDOW_PX), hi_d = td_clip(i + 6);
-            int ok = white_cum[hi] - white_cum[lo] == 0 && dark_cum[hi_d] - dark_cum[i] > 0;
-            if (!ok && rise_cum[td_clip(i + TD_THIN_LINE_PX + 1)] - rise_cum[i + 1] > 0) {
-                const double inner = td_mean(level_cum, i - 9, i - 1, &ok_m);
-                const double outer = td_mean(level_cum, i + TD_THIN_LINE_PX + 2, i + TD_THIN_LINE_PX + 10, &ok_n);
-                ok = ok_m && ok_n && inner > outer + TD_THIN_LINE_CONTRAST;
-            }
-            if (ok && i > right_fall) right_fall = i;
-        }
-    }
-    left_ok = left_rise < W; right_ok = right_fall >= 0; both = left_ok && right_ok;
     decision = S_LOST;
     if (both) decision = S_STRAIGHT;
     if (!left_ok && right_ok) decision = S_LEFT;
@@ -204,7 +269,11 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
     if (centre_known) centre2 = (int)(2.0 * centre + (centre >= 0 ? 0.5 : -0.5));
     /* 5. temporal context (CVA.update) */
     prev = TD_CVA(output);
+#if TD_CROSSING_AFTER_TURNS
+    TD_CVA(since_straight) = td_track(prev) ? 0 : TD_CVA(since_straight) + 1;
+#else
     TD_CVA(since_straight) = prev == S_STRAIGHT ? 0 : TD_CVA(since_straight) + 1;
+#endif
     TD_CVA(crossing_frames) = prev == S_CROSSING ? TD_CVA(crossing_frames) + 1 : 0;
     crossing_ok = (TD_CVA(since_straight) <= TD_CROSSING_MEMORY_FRAMES || prev == S_CROSSING || prev == S_LOST)
                   && TD_CVA(crossing_frames) < TD_CROSSING_MAX_FRAMES;
@@ -239,3 +308,6 @@ int TD_CVA_ENTRY(const uint8_t line[TD_LINE], int8_t out[TD_STATES])
     for (k = 3; k < TD_STATES; ++k) out[k] = 0;
     return out[0];
 }
+#ifdef stripe_dark_cum
+#undef stripe_dark_cum
+#endif
