@@ -52,15 +52,17 @@ def robustness_command(
 
 
 def _sim_cars(config, quiet: bool):
-    """The simulated other cars' test sets, or None where this installation has none."""
-    try:
+    """The simulated other cars' test sets as (name, dataset), generated once and cached."""
+    try:  # TEMPORARY until the simulator's branch lands
         from tinydrive.car.generate import other_car_sets
     except ImportError:
         return None
+    from tinydrive.data import load_dataset
     from tinydrive.progress import task_progress
 
     with task_progress(not quiet, "simulating other cars") as update:
-        return other_car_sets(on_progress=update)
+        folders = other_car_sets(on_progress=update)
+    return [(name, load_dataset(folder)) for name, folder in folders.items()]
 
 
 COMMANDS = {"robustness": robustness_command}

@@ -180,11 +180,6 @@ def shift_curves(models: dict[int, Predictor], split: Split, axes: tuple[str, ..
     return out
 
 
-def _overlaps(run_sources: list[dict[str, Any]], sets: Sets) -> bool:
-    hashes = {s.get("sha256") for s in run_sources}
-    return any(src.get("sha256") in hashes for src in sets.sources.values())
-
-
 def robustness(run_path: str | Path, datasets: list[Dataset], config: RobustnessConfig | None = None,
                out: str | Path | None = None, sim_cars: list[tuple[str, Dataset]] | None = None,
                on_progress: ProgressCallback | None = None) -> dict[str, Any]:
@@ -250,11 +245,12 @@ def robustness(run_path: str | Path, datasets: list[Dataset], config: Robustness
             "sets": {n: {"training_rows": len(sets.train[n]), "own_rows": len(sets.own[n]),
                          "other_rows": len(sets.other[n])} for n in sets.names}}
         # The run itself: as trained, unless it saw the rows validation mode holds out (then its recipe
-        # is trained again on every set's first part).
-        retrain = config.split == "validation" and _overlaps(float_run.meta["data"]["sources"], sets)
-        trained_on = tuple(n for n in sets.names
-                           if sets.sources[n].get("sha256") in {s.get("sha256") for s in float_run.meta["data"]["sources"]})
-        models = trained(tuple(sets.names)) if retrain else run.load_models()
+        # is trained again on the first part of the sets it trained on; its sources outside ``datasets``
+        # are not part of that).
+        hashes = {s.get("sha256") for s in float_run.meta["data"]["sources"]}
+        trained_on = tuple(n for n in sets.names if sets.sources[n].get("sha256") in hashes)
+        retrain = config.split == "validation" and bool(trained_on)
+        models = trained(trained_on) if retrain else run.load_models()
         report["own"] = {"retrained": retrain, "trained_on": list(trained_on),
                          "scores": score_sets(models, sets, trained_on)}
         report["folds"] = []
