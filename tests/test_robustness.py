@@ -36,10 +36,13 @@ def cam(**changes) -> AugmentConfig:
     return replace(AugmentConfig.preset("line"), **changes)
 
 
-def test_the_default_turns_on_the_camera_transforms_chosen_on_the_training_splits():
-    default = AugmentConfig()
-    assert default.camera and default.p_scale > 0 and default.p_black_level > 0
-    assert default.p_vignetting == default.p_flare == default.p_blur == 0  # measured to cost in-domain accuracy
+def test_the_camera_preset_turns_on_the_transforms_chosen_on_the_training_splits_and_the_default_does_not():
+    camera = AugmentConfig.preset("camera")
+    assert camera.camera and camera.p_scale > 0 and camera.p_black_level > 0 and camera.exposure_ratio == (0.5, 3.0)
+    assert camera.p_vignetting == camera.p_flare == camera.p_blur == 0  # measured to cost in-domain accuracy
+    # the default stays the line transforms: the camera preset cost 0.9 point on the Dset-1.0 test and
+    # left one LeNet5 seed untrained (docs/robustness.md)
+    assert AugmentConfig() == AugmentConfig.preset("line")
 
 
 def test_camera_augment_off_touches_neither_the_lines_nor_the_generator():
@@ -211,4 +214,5 @@ def test_a_run_recorded_before_the_camera_transforms_is_the_same_training_as_the
     now = TrainConfig(augment=AugmentConfig.preset("line")).to_json()["augment"]
     before = {k: v for k, v in now.items() if k not in CAMERA_FIELDS}
     assert augment_identity(before) == augment_identity(json.loads(json.dumps(now)))
-    assert augment_identity(TrainConfig().to_json()["augment"]) != augment_identity(before)
+    camera = TrainConfig(augment=AugmentConfig.preset("camera")).to_json()["augment"]
+    assert augment_identity(camera) != augment_identity(before)

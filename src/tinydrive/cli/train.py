@@ -31,10 +31,10 @@ def train(
     lr: Optional[float] = typer.Option(None, "--lr", help="Override the (peak) learning rate."),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", help="Override the batch size."),
     no_augment: bool = typer.Option(False, "--no-augment", help="Train on the lines as recorded."),
-    augment_preset: Optional[str] = typer.Option(None, "--augment-preset", help="default, line (the line "
-                                                 "transforms alone, with their earlier exposure range: how "
-                                                 "tinydrive trained before its other-camera transforms) or "
-                                                 "none."),
+    augment_preset: Optional[str] = typer.Option(None, "--augment-preset", help="default (the line transforms), "
+                                                 "camera (for another car: wider exposure, the track scaled, "
+                                                 "a lifted black level; docs/robustness.md), line (the line "
+                                                 "transforms alone) or none."),
     augment: Optional[list[str]] = typer.Option(None, "--augment", help="Change one augmentation setting, "
                                                 "FIELD=VALUE (ranges LO:HI), e.g. --augment p_scale=0.5 "
                                                 "--augment exposure_ratio=0.5:3; repeat for several."),

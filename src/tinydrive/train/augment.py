@@ -57,21 +57,21 @@ class AugmentConfig:
     p_mirror: float = 0.5
     p_shift: float = 0.5
     max_shift_px: int = 6
-    p_exposure: float = 0.8
-    exposure_ratio: tuple[float, float] = (0.5, 3.0)
+    p_exposure: float = 0.5
+    exposure_ratio: tuple[float, float] = (0.5, 1.3)
     p_gain: float = 0.5
     gain: tuple[float, float] = (0.85, 1.15)
     offset: tuple[float, float] = (-15.0, 15.0)
     p_noise: float = 0.5
     noise_sigma: tuple[float, float] = (0.0, 6.0)
-    p_scale: float = 0.5
+    p_scale: float = 0.0
     scale: tuple[float, float] = (0.5, 2.0)
     scale_centre_px: float = 12.0
     p_vignetting: float = 0.0
     vignetting: tuple[float, float] = (0.0, 0.6)
     p_flare: float = 0.0
     flare: tuple[float, float] = (0.0, 0.5)
-    p_black_level: float = 0.3
+    p_black_level: float = 0.0
     black_level_dn: tuple[float, float] = (0.0, 24.0)
     p_blur: float = 0.0
     blur_sigma_px: tuple[float, float] = (0.3, 3.0)
@@ -104,8 +104,10 @@ class AugmentConfig:
 
     @classmethod
     def preset(cls, name: str) -> "AugmentConfig":
-        """A named configuration: ``default`` (this class's defaults), ``line`` (the line transforms only, the
-        camera ones off: the default before issue 23) or ``none`` (no augmentation).
+        """A named configuration: ``default`` (this class's defaults: the line transforms), ``line`` (the line
+        transforms alone, the camera ones off, whatever the defaults), ``camera`` (for another car: the
+        exposure range widened to 0.5-3x at p 0.8, the track scaled 0.5-2x at p 0.5, the black level lifted
+        0-24 DN at p 0.3; chosen on the training splits, docs/robustness.md) or ``none`` (no augmentation).
 
         Raises:
             ConfigError: an unknown name (the names listed).
@@ -114,6 +116,8 @@ class AugmentConfig:
             return cls()
         if name == "line":
             return cls(**LEGACY_OFF, **LEGACY_LINE)
+        if name == "camera":
+            return cls(**CAMERA_PRESET)
         if name == "none":
             return cls(enabled=False, **LEGACY_OFF, **LEGACY_LINE)
         raise ConfigError(f"augmentation preset {name!r}: expected one of {', '.join(AUGMENT_PRESETS)}")
@@ -166,8 +170,11 @@ CAMERA_PROBABILITIES = ("p_scale", "p_vignetting", "p_flare", "p_black_level", "
 LEGACY_OFF = {name: 0.0 for name in CAMERA_PROBABILITIES}
 #: The line transforms' settings before issue 23 (the ``line`` preset).
 LEGACY_LINE = {"p_exposure": 0.5, "exposure_ratio": (0.5, 1.3)}
+#: The ``camera`` preset: what the selection on the training splits' tails chose (docs/robustness.md).
+CAMERA_PRESET = {"p_exposure": 0.8, "exposure_ratio": (0.5, 3.0), "p_scale": 0.5, "scale": (0.5, 2.0),
+                 "p_black_level": 0.3, "black_level_dn": (0.0, 24.0)}
 #: The names :meth:`AugmentConfig.preset` knows.
-AUGMENT_PRESETS = ("default", "line", "none")
+AUGMENT_PRESETS = ("default", "line", "camera", "none")
 #: The fields the camera transforms added (a run.json from before them lacks them all).
 CAMERA_FIELDS = CAMERA_PROBABILITIES + ("scale", "scale_centre_px", "vignetting", "flare", "black_level_dn",
                                         "blur_sigma_px")
