@@ -60,6 +60,7 @@ from tinydrive.data.reader import decode_line
 from tinydrive.data.writer import encode_line, write_dataset
 from tinydrive.errors import ConfigError, SimError
 from tinydrive.car.drive import DriveConfig, ExpertDrive
+from tinydrive.sim.camera import SceneRanges, range_fields
 from tinydrive.sim.track import PIECE_STATES, circuit_by_name
 from tinydrive.sim.world import MAX_CARS, VectorWorld, WorldConfig
 from tinydrive.states import LINE_WIDTH, NUM_STATES, STATES
@@ -89,7 +90,8 @@ class GenerateConfig:
 
     Attributes:
         exposure_ms: Cam-VNN's fixed exposure for the whole set.
-        per_class, test_per_class: frames per state in the training / test split.
+        per_class, test_per_class: frames per state in the training / test split (0: no such split;
+            not both).
         seed: everything random derives from it.
         cars: cars driving at once (sessions per split).
         stride: keep every ``stride``-th frame of a car (5 ms frames are nearly identical).
@@ -113,8 +115,10 @@ class GenerateConfig:
     drive: DriveConfig = field(default_factory=DriveConfig)
 
     def __post_init__(self) -> None:
-        check_int(self.per_class, "per_class", 1, MAX_PER_CLASS)
+        check_int(self.per_class, "per_class", 0, MAX_PER_CLASS)
         check_int(self.test_per_class, "test_per_class", 0, MAX_PER_CLASS)
+        if self.per_class == 0 and self.test_per_class == 0:
+            raise ConfigError("per_class = 0 and test_per_class = 0: expected frames in at least one split")
         if self.label not in LABELS:
             raise ConfigError(f"label = {self.label!r}: expected 'truth' or 'expert'")
         check_seed(self.seed, "seed")
@@ -362,6 +366,19 @@ def _generate_into(config: GenerateConfig, name: str, folder: Path, on_progress:
 #: The simulated stand-ins for the published training sets: (name, exposure ms, seed).
 SIM_SETS = (("Dset-2.0", 2.0, 10), ("Dset-1.5", 1.5, 11), ("Dset-1.0", 1.0, 12))
 
+#: The randomisation of the simulated training sets (:func:`default_sim_sets`): the simulator's defaults.
+TRAINING_SCENE = SceneRanges()
+
+
+def training_world() -> WorldConfig:
+    """Return the world the simulated training sets are generated in (:data:`TRAINING_SCENE`)."""
+    return WorldConfig().with_scene(TRAINING_SCENE)
+
+
+def training_configs() -> list[GenerateConfig]:
+    """Return the configurations of the simulated training sets, in :data:`SIM_SETS` order."""
+    return [GenerateConfig(exposure_ms=exposure, seed=seed, world=training_world()) for _, exposure, seed in SIM_SETS]
+
 
 #: The module whose import closure decides what a generated set holds (:func:`generation_sources`).
 GENERATOR = "tinydrive.car.generate"
@@ -459,7 +476,7 @@ def default_sim_sets(root: str | Path | None = None, on_progress: ProgressCallba
     """
     from tinydrive.paths import cache_dir
 
-    configs = [GenerateConfig(exposure_ms=exposure, seed=seed) for _, exposure, seed in SIM_SETS]
+    configs = training_configs()
     base = Path(root) if root is not None else cache_dir() / "sim-sets" / sim_sets_key(configs)
     paths = []
     for (name, _, _), config in zip(SIM_SETS, configs):
@@ -485,3 +502,139 @@ def default_training_sets(sim: bool = False, on_progress: ProgressCallback | Non
         log.warning("the published datasets are not in %s (set TINYDRIVE_DATA): training on simulated "
                     "Dset-2.0/1.5/1.0-like sets from the built-in track world instead", data_dir())
     return default_sim_sets(on_progress=on_progress)
+
+
+# ---------------------------------------------------------------------------------------------- other cars
+
+
+@dataclass(frozen=True)
+class OtherCar:
+    """Another team's car: the camera mounting, lens or sensor that differ from the training sets'.
+
+    Attributes:
+        name: how the car is called (``"high-mast"``).
+        what: what is different, in words.
+        scene: :class:`~tinydrive.sim.camera.SceneRanges` fields (``name: (low, high)``) that replace the
+            training scene's; each lies outside the range the training sets draw
+            (:func:`outside_training`).
+    """
+
+    name: str
+    what: str
+    scene: tuple[tuple[str, tuple[float, float]], ...]
+
+    def world(self, base: WorldConfig | None = None) -> WorldConfig:
+        """Return the world of this car: ``base`` (default :func:`training_world`) with its scene changes."""
+        base = base or training_world()
+        return base.with_scene(replace(base.scene, **dict(self.scene)))
+
+
+#: The simulated other cars of :func:`other_car_sets`, each outside the training ranges on one axis (the
+#: physical sources of the values: docs/sim.md, "Other cars").
+OTHER_CARS: tuple[OtherCar, ...] = (
+    OtherCar("high-mast", "camera 34-36 cm above the floor (the tall end of NXP Cup masts)",
+             (("camera_height_m", (0.34, 0.36)),)),
+    OtherCar("low-mast", "camera 14-16 cm above the floor (a short mast)", (("camera_height_m", (0.14, 0.16)),)),
+    OtherCar("far-pitch", "pitched up: the line meets the floor 60-70 cm ahead", (("lookahead_m", (0.60, 0.70)),)),
+    OtherCar("near-pitch", "pitched down: the line meets the floor 26-30 cm ahead",
+             (("lookahead_m", (0.26, 0.30)),)),
+    OtherCar("tilted", "camera rolled 4-6 deg about its axis: the line crosses the track at a slant",
+             (("camera_roll_deg", (4.0, 6.0)),)),
+    OtherCar("off-axis", "camera 6-8 cm left of the car's axis", (("camera_offset_m", (0.06, 0.08)),)),
+    OtherCar("soft-lens", "a lens out of focus: PSF sigma 1.8-2.2 px", (("psf_sigma_px", (1.8, 2.2)),)),
+    OtherCar("vignetted", "a lens that vignettes hard: 55-65 % lost at the ends, more on the right",
+             (("vignetting_quad", (0.55, 0.65)), ("vignetting_tilt", (0.15, 0.20)))),
+    OtherCar("dark-sensor", "half the sensor gain: 0.45-0.55 x the signal (and its shot noise)",
+             (("sensor_gain", (0.45, 0.55)),)),
+    OtherCar("lifted-black", "a black level of 15-25 DN (another ADC reference, stray light)",
+             (("black_level_dn", (15.0, 25.0)),)),
+    OtherCar("noisy-sensor", "read noise of 4-6 DN rms (a noisier sensor and ADC)", (("read_noise_dn", (4.0, 6.0)),)),
+)
+#: The names of :data:`OTHER_CARS`, in order.
+OTHER_CAR_NAMES = tuple(car.name for car in OTHER_CARS)
+
+
+def outside_training(car: OtherCar, training: SceneRanges | None = None) -> dict[str, bool]:
+    """Return, per field the car changes, whether its range lies wholly outside the one the training sets
+    draw (a None training range is the camera's fixed value, :func:`~tinydrive.sim.camera.range_fields`)."""
+    camera = replace(training_world().camera, scene=training or TRAINING_SCENE)
+    drawn = {row.name: (row.low, row.high) for row in range_fields(camera)}
+    return {name: span[0] > drawn[name][1] or span[1] < drawn[name][0] for name, span in car.scene}
+
+
+def other_car_configs(cars: tuple[str, ...] | list[str] | None = None, per_state: int = 300,
+                      exposure_ms: float = 1.0, seed: int = 20) -> dict[str, GenerateConfig]:
+    """Return the :class:`GenerateConfig` of each named car's test set (see :func:`other_car_sets`).
+
+    Raises:
+        ConfigError: an unknown car name (the names are listed), or a bad ``per_state`` / ``exposure_ms`` / ``seed``.
+    """
+    names = OTHER_CAR_NAMES if cars is None else tuple(cars)
+    unknown = [n for n in names if n not in OTHER_CAR_NAMES]
+    if unknown or not names:
+        raise ConfigError(f"cars = {list(names)!r}: expected names from {', '.join(OTHER_CAR_NAMES)}")
+    check_int(per_state, "per_state", 1, MAX_PER_CLASS)
+    by_name = {car.name: car for car in OTHER_CARS}
+    # the map labels every frame and drives the car: a soft lens or a dark sensor would blind the expert
+    drive = DriveConfig(steer_by="truth")
+    return {name: GenerateConfig(exposure_ms=exposure_ms, per_class=0, test_per_class=per_state,
+                                 seed=seed + i, world=by_name[name].world(), drive=drive)
+            for i, name in enumerate(names)}
+
+
+def other_car_sets(root: str | Path | None = None, cars: tuple[str, ...] | list[str] | None = None,
+                   per_state: int = 300, exposure_ms: float = 1.0, seed: int = 20,
+                   on_progress: ProgressCallback | None = None) -> dict[str, Path]:
+    """Simulated test sets seen through other cars' cameras, outside the training ranges; generated once, cached.
+
+    Each car is the training world (:func:`training_world`: the light, floor, tape and track of the
+    simulated training sets) with one camera axis moved out of the range the training sets draw
+    (:func:`outside_training` holds for each). The cars (:data:`OTHER_CARS`):
+
+    ============  =========================================================================
+    high-mast     camera height 0.34-0.36 m (training: 0.25 m)
+    low-mast      camera height 0.14-0.16 m
+    far-pitch     look-ahead 0.60-0.70 m, i.e. pitched up (training: 0.40 m)
+    near-pitch    look-ahead 0.26-0.30 m, pitched down
+    tilted        roll 4-6 deg about the optical axis (training: 0)
+    off-axis      camera 6-8 cm left of the car's axis (training: 0)
+    soft-lens     PSF sigma 1.8-2.2 px (training: 0.6-1.0)
+    vignetted     vignetting a 0.55-0.65, tilt 0.15-0.20 (training: 0.12-0.30, 0-0.10)
+    dark-sensor   analog gain x0.45-0.55 (training: x1)
+    lifted-black  black level 15-25 DN (training: 2 DN)
+    noisy-sensor  read noise 4-6 DN rms (training: 0.8 DN)
+    ============  =========================================================================
+
+    Every set has a ``test`` split only: ``per_state`` frames of each state at Cam-VNN's fixed
+    ``exposure_ms`` (1.0 ms: the Dset-1.0 setup), labelled from the map, the car steered along the true
+    centreline (the expert would be blinded by some of these cameras), stored like the published files
+    (lookup table, JPEG); car ``i`` of ``cars`` uses seed ``seed + i``. 300 frames per state take about
+    6 s a car on one core (docs/sim.md).
+
+    Args:
+        root: where the sets go (``root/<car>``); default ``$TINYDRIVE_CACHE/other-cars/<key>``, the key a
+            hash of the configurations and of the generating code (:func:`sim_sets_key`).
+        cars: names from :data:`OTHER_CAR_NAMES` (default: all, in that order).
+        per_state, exposure_ms, seed: as above.
+        on_progress: ``on_progress(label, kept, wanted)`` as frames are kept, ``label`` = ``"<car> test"``.
+
+    Returns:
+        ``{car name: dataset folder}`` in the order of ``cars``; load one with
+        :func:`tinydrive.data.load_dataset` and evaluate its ``test`` split.
+
+    Raises:
+        ConfigError: an unknown car or a bad argument. SimError, StorageError: as :func:`generate`.
+    """
+    from tinydrive.paths import cache_dir
+
+    configs = other_car_configs(cars, per_state, exposure_ms, seed)
+    base = Path(root) if root is not None else cache_dir() / "other-cars" / sim_sets_key(list(configs.values()))
+    paths = {}
+    for name, config in configs.items():
+        final = base / name
+        if not (final / "generate.json").is_file():
+            progress = None if on_progress is None else (
+                lambda split, kept, wanted, name=name: on_progress(f"{name} {split}", kept, wanted))
+            generate(config, final, on_progress=progress)
+        paths[name] = final
+    return paths

@@ -48,15 +48,42 @@ def _agreement_and_drops(summary: dict) -> str:
     return f"expert agrees with the map on {agreement}; frames dropped, not counted in the quotas: {dropped}"
 
 
+def _range_option(flag: str, what: str):
+    return typer.Option(None, flag, help=f"{what}: LO:HI drawn per car, or one number (fixed).")
+
+
 @app.command("generate")
 def sim_generate(
-    out_dir: Path = typer.Option(..., "--out", "-o", help="Output folder (the dataset root, e.g. sets/Dset-1.0)."),
+    out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Output folder (the dataset root, e.g. "
+                                           "sets/Dset-1.0); required unless --show-ranges."),
     exposure_ms: float = typer.Option(1.0, "--exposure-ms", help="Cam-VNN's fixed exposure for the set, in ms."),
     per_class: int = typer.Option(1000, "--per-class", help="Training frames per state."),
     test_per_class: int = typer.Option(300, "--test-per-class", help="Test frames per state (0: no test split)."),
     seed: int = seed_option("the set"),
     circuit: str = circuit_option(),
-    light: Optional[str] = light_option("85,125"),
+    light: Optional[str] = typer.Option(None, "--light", help="White level in DN per ms: LO:HI (or LO,HI) drawn "
+                                        "per session, or one number (fixed); default 85:125."),
+    camera_height_cm: Optional[str] = _range_option("--camera-height-cm", "Camera height above the floor, cm"),
+    lookahead_cm: Optional[str] = _range_option("--lookahead-cm", "Pitch, as the distance ahead where the scan "
+                                                "line meets the floor, cm"),
+    roll_deg: Optional[str] = _range_option("--roll-deg", "Camera roll about its optical axis, degrees"),
+    lateral_offset_cm: Optional[str] = _range_option("--lateral-offset-cm", "Camera offset from the car's axis "
+                                                     "(+: left), cm"),
+    psf_sigma_px: Optional[str] = _range_option("--psf-sigma-px", "Focus: the lens's Gaussian PSF sigma, pixels"),
+    vignetting: Optional[str] = _range_option("--vignetting", "Vignetting a of V(u) = 1 - a u^2 - b u"),
+    vignetting_tilt: Optional[str] = _range_option("--vignetting-tilt", "Vignetting tilt b (+: right darker)"),
+    black_level_dn: Optional[str] = _range_option("--black-level-dn", "Sensor black level, DN"),
+    sensor_gain: Optional[str] = _range_option("--sensor-gain", "Analog gain after the pixels, x"),
+    read_noise_dn: Optional[str] = _range_option("--read-noise-dn", "Read noise, DN rms"),
+    conversion_gain: Optional[str] = _range_option("--conversion-gain", "Conversion gain K (shot noise), DN/e-"),
+    floor_reflectance: Optional[str] = _range_option("--floor-reflectance", "Floor reflectance, of white"),
+    finish_reflectance: Optional[str] = _range_option("--finish-reflectance", "FinishLine stripes' reflectance, "
+                                                      "of white"),
+    ranges_file: Optional[Path] = typer.Option(None, "--ranges", help="YAML file of SceneRanges fields (name: "
+                                               "[low, high]) and a 'camera:' mapping of CameraConfig fields; the "
+                                               "options above override it."),
+    show_ranges: bool = typer.Option(False, "--show-ranges", help="Print every randomisation range (with the "
+                                     "overrides given) and exit."),
     cars: int = typer.Option(64, "--cars", help="Cars (recording sessions) per split."),
     stride: int = typer.Option(4, "--stride", help="Keep every n-th frame of a car."),
     label: Label = typer.Option("truth", "--label", help="State folders from the map (truth) or the expert."),
@@ -65,12 +92,28 @@ def sim_generate(
     quiet: bool = quiet_option(),
 ) -> None:
     """Write a dataset from the world in the published layout, with a manifest."""
+    from dataclasses import replace
+
     from tinydrive.car.generate import GenerateConfig, generate
     from tinydrive.progress import task_progress
+    from tinydrive.sim.ranges import format_ranges, with_ranges
 
+    overrides = {"--light": light, "--camera-height-cm": camera_height_cm, "--lookahead-cm": lookahead_cm,
+                 "--roll-deg": roll_deg, "--lateral-offset-cm": lateral_offset_cm, "--psf-sigma-px": psf_sigma_px,
+                 "--vignetting": vignetting, "--vignetting-tilt": vignetting_tilt,
+                 "--black-level-dn": black_level_dn, "--sensor-gain": sensor_gain, "--read-noise-dn": read_noise_dn,
+                 "--conversion-gain": conversion_gain, "--floor-reflectance": floor_reflectance,
+                 "--finish-reflectance": finish_reflectance}
+    world = world_config(circuit, None)
+    world = replace(world, camera=with_ranges(world.camera, ranges_file, overrides))
+    if show_ranges:
+        out(format_ranges(world.camera))
+        return
+    if out_dir is None:
+        raise typer.BadParameter("expected an output folder (or --show-ranges)", param_hint="'--out' / '-o'")
     config = GenerateConfig(exposure_ms=exposure_ms, per_class=per_class, test_per_class=test_per_class,
                             seed=seed, cars=cars, stride=stride, label=label.value, published_lut=not raw,
-                            world=world_config(circuit, light))
+                            world=world)
     start = time.perf_counter()
     with task_progress(not quiet, "collecting") as update:
         summary = generate(config, out_dir, on_progress=update)

@@ -40,6 +40,7 @@ from tinydrive.sim.camera import (
     blur,
     expose,
     flicker_gain,
+    ground_points,
     psf_weights,
 )
 from tinydrive.sim.track import BLACK, MARKING_CODES, PIECE_STATES, STRIPES, WHITE, Circuit, circuit_by_name
@@ -48,7 +49,7 @@ from tinydrive.states import STATE_INDEX
 
 _START = STATE_INDEX["StartSpeedLimit"]
 _STRAIGHT = STATE_INDEX["Straight"]
-_PAD_PX = 2  # pixels rendered beyond each end of the sensor (camera._PAD)
+_FINISH_CODE = MARKING_CODES["finish_line"]
 #: marking code in Circuit.stripe_map -> (state, number of stripes)
 _MARKINGS = {MARKING_CODES[t]: (STATE_INDEX[PIECE_STATES[t]], STRIPES[t][2]) for t in MARKING_CODES}
 _MARKING_STATES = tuple(state for state, _ in _MARKINGS.values())
@@ -157,7 +158,9 @@ class VectorWorld:
         self.circuit = circuit or circuit_by_name(self.config.circuit)
         self.num_cars = int(num_cars)
         cam = self.config.camera
-        self._offsets = cam.sample_offsets_m().astype(np.float32)
+        # pixels rendered beyond each end of the sensor: 2, more behind a soft lens (CameraConfig.pad_px)
+        self._pad = cam.pad_px(self.config.scene)
+        self._offsets = cam.sample_offsets_m(self._pad).astype(np.float32)
         self._res = self.circuit.resolution_m
         self._rows, self._cols = self.circuit.shape
         # floor map as per-cell codes that sum without carries over a pixel's
@@ -218,7 +221,7 @@ class VectorWorld:
         u = self._u[None, :]
         self._static_gain = ((1.0 - vq[:, None] * u ** 2 - vt[:, None] * u) *
                              (1.0 + g1[:, None] * u + g2[:, None] * u ** 2)).astype(np.float32)
-        self._psf = psf_weights(draw(sc.psf_sigma_px))
+        self._psf = psf_weights(draw(sc.psf_sigma_px), self._pad)
         self.shadow_on = rng.uniform(size=n) < sc.shadow_probability
         self.shadow_depth = draw(sc.shadow_depth) * self.shadow_on
         self.shadow_sigma = draw(sc.shadow_width_px) / 2.3548
@@ -240,6 +243,7 @@ class VectorWorld:
             self.lookahead_m = rng.uniform(sc.lookahead_m[0], sc.lookahead_m[1], n)
         # the ground footprint of a pixel grows with the slant distance to the scan line
         self.pixel_m = cam.pixel_m * np.hypot(height, self.lookahead_m) / cam.slant_m
+        self.height_m = height
         self.spot_on = np.zeros(n, dtype=bool)
         if sc.spot_probability > 0:
             self.spot_on = rng.uniform(size=n) < sc.spot_probability
@@ -247,7 +251,37 @@ class VectorWorld:
             self.spot_sigma = draw(sc.spot_width_px) / 2.3548
             self.spot_centre = rng.uniform(1, SENSOR_PIXELS, n).astype(np.float32)
             self.spot_velocity = np.zeros(n, dtype=np.float32)
+        self._draw_other_cars(rng, n, sc, cam)
         return self.observe()
+
+    def _draw_other_cars(self, rng: np.random.Generator, n: int, sc: SceneRanges, cam: CameraConfig) -> None:
+        """Each car's own roll, lateral offset, finish-line material and sensor (black level, gain, noise),
+        drawn after everything else and only for the ranges given, so that a world without them keeps its
+        random stream (and its frames) bit for bit."""
+        self.roll_deg = np.zeros(n)
+        self.offset_m = np.zeros(n)
+        self._ground = None  # (ahead, left) per subsample when some car is rolled
+        if sc.camera_roll_deg is not None:
+            self.roll_deg = rng.uniform(sc.camera_roll_deg[0], sc.camera_roll_deg[1], n)
+            ahead, left = ground_points(self.height_m, self.lookahead_m, self.roll_deg,
+                                        cam.focal_plane_m(self._pad), cam.focal_mm)
+            self._ground = (ahead.astype(np.float32), left.astype(np.float32))
+        if sc.camera_offset_m is not None:
+            self.offset_m = rng.uniform(sc.camera_offset_m[0], sc.camera_offset_m[1], n)
+        self.finish_refl = None
+        if sc.finish_reflectance is not None:
+            self.finish_refl = rng.uniform(sc.finish_reflectance[0], sc.finish_reflectance[1], (n, 2)
+                                           ).astype(np.float32)
+        per_car = {}
+        for name, attr in (("black_level_dn", "black_dn"), ("sensor_gain", "analog_gain"),
+                           ("read_noise_dn", "read_noise_dn"), ("gain_dn_per_e", "gain_dn_per_e")):
+            span = getattr(sc, name)
+            if span is not None:
+                per_car[attr] = rng.uniform(span[0], span[1], n).astype(np.float32)
+        # both cameras of a car are the same model on the same mounting: they share these
+        for sensor in (self.student_sensor, self.expert_sensor):
+            for attr, values in per_car.items():
+                setattr(sensor, attr, values)
 
     def place_on_track(self, cars: np.ndarray) -> None:
         """Put the cars of the boolean mask ``cars`` back on the centreline at the start of their current piece.
@@ -268,13 +302,33 @@ class VectorWorld:
 
     # ------------------------------------------------------------------ rendering
 
+    def _scan_centre(self) -> tuple[np.ndarray, np.ndarray]:
+        """Floor coordinates (m) of each car's image centre on the floor: ``lookahead_m`` ahead of the lens,
+        beside the car's axis by the camera's lateral offset."""
+        la = self.lookahead_m
+        c, s = np.cos(self.heading), np.sin(self.heading)
+        px, py = self.x + la * c, self.y + la * s
+        if np.any(self.offset_m):
+            px, py = px - self.offset_m * s, py + self.offset_m * c
+        return px, py
+
     def _scan_points(self) -> tuple[np.ndarray, np.ndarray]:
         """Floor-map cell coordinates (col, row) of every subsample of every car's scan line."""
         la = self.lookahead_m
         c, s = np.cos(self.heading), np.sin(self.heading)
         x0, y0 = self._origin
-        base_c = ((self.x + la * c - x0) / self._res).astype(np.float32)
-        base_r = ((self.y + la * s - y0) / self._res).astype(np.float32)
+        if self._ground is not None:  # rolled cameras: a slanted, unevenly spaced line (ground_points)
+            ahead, left = self._ground
+            left = left + self.offset_m[:, None].astype(np.float32)
+            cf, sf = c[:, None].astype(np.float32), s[:, None].astype(np.float32)
+            col = ((self.x - x0) / self._res).astype(np.float32)[:, None] + (ahead * cf - left * sf) / self._res
+            row = ((self.y - y0) / self._res).astype(np.float32)[:, None] + (ahead * sf + left * cf) / self._res
+            return col, row
+        base_x, base_y = self.x + la * c, self.y + la * s
+        if np.any(self.offset_m):
+            base_x, base_y = base_x - self.offset_m * s, base_y + self.offset_m * c
+        base_c = ((base_x - x0) / self._res).astype(np.float32)
+        base_r = ((base_y - y0) / self._res).astype(np.float32)
         scale = self.pixel_m / self.config.camera.pixel_m  # this car's mounting against the nominal one
         step_c = (-s * scale / self._res).astype(np.float32)
         step_r = (c * scale / self._res).astype(np.float32)
@@ -289,10 +343,10 @@ class VectorWorld:
         the expert's flat-field calibration) under the same optics and light,
         without the passing shadows (one calibrates in steady light).
         """
-        n = self.num_cars
+        n, pad = self.num_cars, self._pad
         k = self.config.camera.subsamples
         if uniform_white:
-            scene = np.ones((n, SENSOR_PIXELS + 4), dtype=np.float32)
+            scene = np.ones((n, SENSOR_PIXELS + 2 * pad), dtype=np.float32)
         else:
             col, row = self._scan_points()
             ci = col.astype(np.int32)
@@ -303,16 +357,23 @@ class VectorWorld:
             ri *= np.int32(self._cols)
             ri += ci
             codes = np.take(self._codes, ri)
-            centres = ri.reshape(n, SENSOR_PIXELS + 4, k)[:, _PAD_PX:-_PAD_PX, k // 2]
-            self._last_stripe_type = np.take(self._stripe_type, centres)
-            self._last_stripe_bit = np.take(self._stripe_bit, centres)
+            if self.finish_refl is None:
+                centres = ri.reshape(n, SENSOR_PIXELS + 2 * pad, k)[:, pad:-pad, k // 2]
+                self._last_stripe_type = np.take(self._stripe_type, centres)
+                self._last_stripe_bit = np.take(self._stripe_bit, centres)
+            else:  # the padded pixels' stripes too: they are drawn in the finish stripes' own material
+                centres = ri.reshape(n, SENSOR_PIXELS + 2 * pad, k)[:, :, k // 2]
+                stripe_type = np.take(self._stripe_type, centres)
+                stripe_bit = np.take(self._stripe_bit, centres)
+                self._last_stripe_type = stripe_type[:, pad:-pad]
+                self._last_stripe_bit = stripe_bit[:, pad:-pad]
             if k == 4:
                 # the 4 subsample codes of a pixel are 4 consecutive bytes: their sum
                 # is the top byte of (word * 0x01010101) (no byte sum exceeds 4 * 16 + 4)
                 words = codes.view(np.uint32)
                 sums = ((words * np.uint32(0x01010101)) >> np.uint32(24)).astype(np.uint8)
             else:
-                sums = codes.reshape(n, SENSOR_PIXELS + 4, k).sum(axis=2, dtype=np.uint8)
+                sums = codes.reshape(n, SENSOR_PIXELS + 2 * pad, k).sum(axis=2, dtype=np.uint8)
             self._last_sums = sums
             white = (sums & np.uint8(15)).astype(np.float32)
             black = (sums >> np.uint8(4)).astype(np.float32)
@@ -320,6 +381,11 @@ class VectorWorld:
             scene = white * ((1.0 - floor) / k)
             scene += black * ((self.tape_refl[:, None] - floor) / k)
             scene += floor
+            if self.finish_refl is not None:
+                # a pixel whose centre lies on a FinishLine stripe sees that stripe's material instead of tape
+                on = stripe_type == _FINISH_CODE
+                refl = np.where(stripe_bit == 2, self.finish_refl[:, 1:2], self.finish_refl[:, 0:1])
+                scene += np.where(on, black * ((refl - self.tape_refl[:, None]) / k), np.float32(0.0))
         irr = blur(scene, self._psf)
         irr *= self._static_gain
         shaded = np.flatnonzero(self.shadow_on & (not uniform_white))
@@ -348,9 +414,7 @@ class VectorWorld:
         of its stripes (3 of StartSpeedLimit's 5, 2 of EndSpeedLimit's 3, 1 of
         FinishLine's 2), whichever piece its centre is on.
         """
-        la = self.lookahead_m
-        px = self.x + la * np.cos(self.heading)
-        py = self.y + la * np.sin(self.heading)
+        px, py = self._scan_centre()
         piece, s, d = self.circuit.advance(self.piece, px, py, steps=4)
         # d: the scan-line centre lies d metres left of the centreline, so the
         # centreline is d metres to its right: a larger pixel index
@@ -359,10 +423,11 @@ class VectorWorld:
         k = self.config.camera.subsamples
         white = self._last_sums & np.uint8(15)
         black = self._last_sums >> np.uint8(4)
-        # output pixels 1..3 and 140..142 (the padded render starts at pixel -1);
+        # output pixels 1..3 and 140..142 (the padded render starts at pixel 1 - pad);
         # an edge line touching pixel 1 or 2 means the white does not reach the border
-        left_white = (white[:, 2:5].sum(axis=1) > 3 * k // 2) & (black[:, 2:4].sum(axis=1) == 0)
-        right_white = (white[:, -5:-2].sum(axis=1) > 3 * k // 2) & (black[:, -4:-2].sum(axis=1) == 0)
+        p = self._pad
+        left_white = (white[:, p:p + 3].sum(axis=1) > 3 * k // 2) & (black[:, p:p + 2].sum(axis=1) == 0)
+        right_white = (white[:, -3 - p:-p].sum(axis=1) > 3 * k // 2) & (black[:, -2 - p:-p].sum(axis=1) == 0)
         visual = np.where(left_white & ~right_white, _LEFT, np.where(right_white & ~left_white, _RIGHT,
                           np.where(left_white & right_white, piece_state, _STRAIGHT)))
         truth = np.where(np.isin(piece_state, (_STRAIGHT, _LEFT, _RIGHT, _CROSSING)), visual, piece_state)
