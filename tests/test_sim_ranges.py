@@ -152,6 +152,33 @@ def test_grey_finish_stripes_are_drawn_in_their_own_material():
     assert np.median(irr[on]) > 0.3  # tape would be ~0.04 of white
 
 
+def test_markings_laid_off_centre_move_their_stripes_and_not_the_edge_lines():
+    def dark_px(offset_m: float) -> list[np.ndarray]:
+        world = _world(seed=3, cars=512, marking_offset_m=(offset_m, offset_m))
+        frame = world.reset()
+        end = np.flatnonzero(frame.truth == STATES.index("EndSpeedLimit"))[:4]
+        assert end.size == 4
+        return [np.flatnonzero(frame.student[j, 1:] < 20) for j in end]
+
+    for centred, moved in zip(dark_px(0.0), dark_px(0.04)):
+        # the outer dark runs (edge lines) stay, the stripes between them move 4 cm (5.6 px) to the left
+        assert centred[0] == moved[0] and centred[-1] == moved[-1]
+        inner_c, inner_m = centred[(centred > centred[0] + 3) & (centred < centred[-1] - 3)], \
+            moved[(moved > moved[0] + 3) & (moved < moved[-1] - 3)]
+        assert np.mean(inner_c) - np.mean(inner_m) == pytest.approx(0.04 / CameraConfig().pixel_m, abs=1.5)
+
+
+def test_a_floor_patch_changes_the_floor_beside_the_track_only():
+    plain = _world(seed=6, cars=64)
+    patched = _world(seed=6, cars=64, floor_patch_probability=1.0, floor_patch_reflectance=(0.95, 0.95),
+                     floor_patch_width_px=(300.0, 300.0))
+    a, b = plain.render_irradiance(), patched.render_irradiance()
+    white = plain._last_sums[:, 2:-2] == 4  # pixels wholly on white track (4 white subsamples)
+    assert np.allclose(a[white], b[white], rtol=1e-5)
+    floor = plain._last_sums[:, 2:-2] == 0
+    assert np.median(b[floor] / a[floor]) > 1.3  # the floor under the patch is nearly white
+
+
 def test_a_soft_lens_renders_a_wider_border_and_blurs_more():
     soft = _world(seed=1, cars=8, psf_sigma_px=(2.5, 2.5))
     assert soft._pad == 5 and soft._psf.shape == (8, 11)

@@ -256,6 +256,12 @@ class SceneRanges:
         finish_reflectance: the FinishLine stripes' material, each of its two
             stripes drawn on its own (a dark grey or patterned material instead
             of black tape). None: ``tape_reflectance``.
+        marking_offset_m: the speed-limit and finish markings laid off the
+            centreline by this much (tape laid by hand), per session. None: 0.
+        floor_patch_probability: chance a session's floor has a patch of
+            another reflectance beside the track (only the floor changes: track
+            and tape keep theirs), drifting slowly across the line.
+        floor_patch_reflectance, floor_patch_width_px: its reflectance and width.
     """
 
     light_dn_per_ms: tuple[float, float] = _range(
@@ -316,6 +322,16 @@ class SceneRanges:
     finish_reflectance: tuple[float, float] | None = _range(
         None, "1", (0.0, 1.0), "FinishLine stripes' material, each stripe on its own (None: the tape's)",
         option="--finish-reflectance")
+
+    marking_offset_m: tuple[float, float] | None = _range(
+        None, "m", (-0.15, 0.15), "the markings' stripes laid beside the track's centreline (+: left)",
+        option="--marking-offset-cm", option_unit="cm", option_scale=0.01)
+    floor_patch_probability: float = _range(0.0, "probability", (0.0, 1.0),
+                                            "a session's floor has a patch of another floor (a mat, tiles, a "
+                                            "table's shadow) drifting through the view")
+    floor_patch_reflectance: tuple[float, float] = _range((0.10, 0.90), "1", (0.0, 1.0),
+                                                          "the patch's reflectance, relative to white track")
+    floor_patch_width_px: tuple[float, float] = _range((10.0, 60.0), "px", (1.0, 300.0), "the patch's width")
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -409,7 +425,7 @@ def range_fields(camera: "CameraConfig | None" = None) -> list[RangeField]:
 def _fixed_value(camera: "CameraConfig", name: str, fixed_by: str | None) -> float | tuple[float, float]:
     if name == "finish_reflectance":
         return camera.scene.tape_reflectance
-    if fixed_by in ("roll_deg", "offset_m"):
+    if fixed_by in ("roll_deg", "offset_m") or name == "marking_offset_m":
         return 0.0
     if fixed_by == "analog_gain":
         return 1.0

@@ -268,6 +268,18 @@ class VectorWorld:
             self._ground = (ahead.astype(np.float32), left.astype(np.float32))
         if sc.camera_offset_m is not None:
             self.offset_m = rng.uniform(sc.camera_offset_m[0], sc.camera_offset_m[1], n)
+        self.patch_on = np.zeros(n, dtype=bool)
+        if sc.floor_patch_probability > 0:
+            self.patch_on = rng.uniform(size=n) < sc.floor_patch_probability
+            self.patch_refl = rng.uniform(sc.floor_patch_reflectance[0], sc.floor_patch_reflectance[1], n
+                                          ).astype(np.float32)
+            self.patch_half_px = rng.uniform(sc.floor_patch_width_px[0], sc.floor_patch_width_px[1], n
+                                             ).astype(np.float32) / 2
+            self.patch_centre = rng.uniform(1, SENSOR_PIXELS, n).astype(np.float32)
+            self.patch_velocity = np.zeros(n, dtype=np.float32)
+        self.marking_offset_m = None
+        if sc.marking_offset_m is not None:
+            self.marking_offset_m = rng.uniform(sc.marking_offset_m[0], sc.marking_offset_m[1], n)
         self.finish_refl = None
         if sc.finish_reflectance is not None:
             self.finish_refl = rng.uniform(sc.finish_reflectance[0], sc.finish_reflectance[1], (n, 2)
@@ -357,14 +369,21 @@ class VectorWorld:
             ri *= np.int32(self._cols)
             ri += ci
             codes = np.take(self._codes, ri)
-            if self.finish_refl is None:
-                centres = ri.reshape(n, SENSOR_PIXELS + 2 * pad, k)[:, pad:-pad, k // 2]
+            stripes_at = ri  # the cells where the markings' stripes are looked up
+            if self.marking_offset_m is not None:
+                codes, stripes_at = self._offset_markings(col, row, ri)
+            if self.finish_refl is None and self.marking_offset_m is None:
+                centres = stripes_at.reshape(n, SENSOR_PIXELS + 2 * pad, k)[:, pad:-pad, k // 2]
                 self._last_stripe_type = np.take(self._stripe_type, centres)
                 self._last_stripe_bit = np.take(self._stripe_bit, centres)
             else:  # the padded pixels' stripes too: they are drawn in the finish stripes' own material
-                centres = ri.reshape(n, SENSOR_PIXELS + 2 * pad, k)[:, :, k // 2]
+                centres = stripes_at.reshape(n, SENSOR_PIXELS + 2 * pad, k)[:, :, k // 2]
                 stripe_type = np.take(self._stripe_type, centres)
                 stripe_bit = np.take(self._stripe_bit, centres)
+                if self.marking_offset_m is not None:  # a stripe is painted on the white track only
+                    painted = np.take(self._plain_codes, ri.reshape(n, SENSOR_PIXELS + 2 * pad, k)[:, :, k // 2]) == 1
+                    stripe_type = np.where(painted, stripe_type, np.uint8(0))
+                    stripe_bit = np.where(painted, stripe_bit, np.uint8(0))
                 self._last_stripe_type = stripe_type[:, pad:-pad]
                 self._last_stripe_bit = stripe_bit[:, pad:-pad]
             if k == 4:
@@ -378,6 +397,12 @@ class VectorWorld:
             white = (sums & np.uint8(15)).astype(np.float32)
             black = (sums >> np.uint8(4)).astype(np.float32)
             floor = self.floor_refl[:, None]
+            if np.any(self.patch_on):
+                # the floor under the patch (a soft-edged span of the line) has the patch's reflectance
+                padded = np.arange(1 - pad, SENSOR_PIXELS + 1 + pad, dtype=np.float32)[None, :]
+                edge = (np.abs(padded - self.patch_centre[:, None]) - self.patch_half_px[:, None]) / np.float32(1.5)
+                weight = np.where(self.patch_on[:, None], 1.0 / (1.0 + np.exp(np.clip(edge, -30, 30))), 0.0)
+                floor = (floor + weight * (self.patch_refl[:, None] - floor)).astype(np.float32)
             scene = white * ((1.0 - floor) / k)
             scene += black * ((self.tape_refl[:, None] - floor) / k)
             scene += floor
@@ -397,6 +422,32 @@ class VectorWorld:
             z = (self._pixel_index[None, :] - self.spot_centre[lit, None]) / self.spot_sigma[lit, None]
             irr[lit] *= 1.0 + self.spot_gain[lit, None] * np.exp(-0.5 * z * z)
         return irr
+
+    def _offset_markings(self, col: np.ndarray, row: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Floor codes of the sample ``cells`` with each car's markings laid ``marking_offset_m`` beside the
+        centreline, and the cells where their stripes are looked up.
+
+        The scan line runs across the track, so a marking laid ``o`` to the left shows the stripe found ``o``
+        to the right along the line; it is painted on the white track only (a stripe pushed past the edge
+        line is not drawn on the floor).
+        """
+        if not hasattr(self, "_plain_codes"):
+            # the track without its markings (stripe cells back to white), once per world
+            plain = np.where(self.circuit.stripe_map.ravel() > 0, WHITE, self.circuit.floor_map.ravel())
+            codes = np.zeros(3, dtype=np.uint8)
+            codes[WHITE], codes[BLACK] = 1, 16
+            self._plain_codes = codes[plain]
+        c, s = np.cos(self.heading), np.sin(self.heading)
+        shift = self.marking_offset_m / self._res
+        cs = (col + (s * shift).astype(np.float32)[:, None]).astype(np.int32)
+        rs = (row - (c * shift).astype(np.float32)[:, None]).astype(np.int32)
+        np.clip(cs, 0, self._cols - 1, out=cs)
+        np.clip(rs, 0, self._rows - 1, out=rs)
+        rs *= np.int32(self._cols)
+        rs += cs
+        plain = np.take(self._plain_codes, cells)
+        striped = (np.take(self._stripe_type, rs) > 0) & (plain == 1)
+        return np.where(striped, np.uint8(16), plain), rs
 
     def _truth(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """True state, piece state and centreline pixel of each car's scan line (after a render).
@@ -546,6 +597,10 @@ class VectorWorld:
         self.shadow_velocity = np.clip(self.shadow_velocity + 0.05 * rng.standard_normal(n, dtype=np.float32),
                                        -0.5, 0.5)
         self.shadow_centre = np.mod(self.shadow_centre + self.shadow_velocity, SENSOR_PIXELS + 40) - 20
+        if sc.floor_patch_probability > 0:
+            self.patch_velocity = np.clip(self.patch_velocity + 0.05 * rng.standard_normal(n, dtype=np.float32),
+                                          -0.5, 0.5)
+            self.patch_centre = np.mod(self.patch_centre + self.patch_velocity, SENSOR_PIXELS + 80) - 40
         if sc.spot_probability > 0:
             self.spot_velocity = np.clip(self.spot_velocity + 0.05 * rng.standard_normal(n, dtype=np.float32),
                                          -0.5, 0.5)
