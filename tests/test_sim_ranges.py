@@ -153,19 +153,20 @@ def test_grey_finish_stripes_are_drawn_in_their_own_material():
 
 
 def test_markings_laid_off_centre_move_their_stripes_and_not_the_edge_lines():
-    def dark_px(offset_m: float) -> list[np.ndarray]:
-        world = _world(seed=3, cars=512, marking_offset_m=(offset_m, offset_m))
+    def dark_px(offset: float) -> list[np.ndarray]:
+        world = _world(seed=3, cars=512, marking_offset=(offset, offset))
         frame = world.reset()
         end = np.flatnonzero(frame.truth == STATES.index("EndSpeedLimit"))[:4]
         assert end.size == 4
         return [np.flatnonzero(frame.student[j, 1:] < 20) for j in end]
 
-    for centred, moved in zip(dark_px(0.0), dark_px(0.04)):
-        # the outer dark runs (edge lines) stay, the stripes between them move 4 cm (5.6 px) to the left
+    room_m = 0.61 / 2 - 0.0254 - (3 * 0.058 + 2 * 0.065) / 2  # white beside EndSpeedLimit's stripes
+    for centred, moved in zip(dark_px(0.0), dark_px(0.3)):
+        # the outer dark runs (edge lines) stay, the stripes between them move 0.3 x 12.8 cm to the left
         assert centred[0] == moved[0] and centred[-1] == moved[-1]
         inner_c, inner_m = centred[(centred > centred[0] + 3) & (centred < centred[-1] - 3)], \
             moved[(moved > moved[0] + 3) & (moved < moved[-1] - 3)]
-        assert np.mean(inner_c) - np.mean(inner_m) == pytest.approx(0.04 / CameraConfig().pixel_m, abs=1.5)
+        assert np.mean(inner_c) - np.mean(inner_m) == pytest.approx(0.3 * room_m / CameraConfig().pixel_m, abs=1.5)
 
 
 def test_a_floor_patch_changes_the_floor_beside_the_track_only():
@@ -177,6 +178,15 @@ def test_a_floor_patch_changes_the_floor_beside_the_track_only():
     assert np.allclose(a[white], b[white], rtol=1e-5)
     floor = plain._last_sums[:, 2:-2] == 0
     assert np.median(b[floor] / a[floor]) > 1.3  # the floor under the patch is nearly white
+
+
+def test_a_lens_whose_focus_degrades_off_axis_blurs_the_ends_more_than_the_centre():
+    world = _world(seed=1, cars=4, psf_sigma_px=(0.5, 0.5), psf_edge_sigma_px=(2.0, 2.0))
+    weights = world._psf  # per car and pixel: the centre tap holds most at the centre, least at the ends
+    assert weights.shape == (4, 142, 9)
+    assert weights[0, 71, 4] > 0.7 > 0.3 > weights[0, 0, 4] and weights[0, 0, 4] == pytest.approx(weights[0, 141, 4],
+                                                                                                    rel=0.05)
+    assert np.allclose(weights.sum(axis=2), 1.0, atol=1e-5)
 
 
 def test_a_soft_lens_renders_a_wider_border_and_blurs_more():

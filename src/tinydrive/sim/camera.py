@@ -122,7 +122,8 @@ class CameraConfig:
     def pad_px(scene: "SceneRanges") -> int:
         """Pixels rendered beyond each end of the sensor so that the PSF has support there: 2, or 2 sigma of the
         widest PSF the scene draws (a soft lens)."""
-        return max(_PAD, math.ceil(2.0 * scene.psf_sigma_px[1]))
+        widest = max(scene.psf_sigma_px[1], scene.psf_edge_sigma_px[1] if scene.psf_edge_sigma_px else 0.0)
+        return max(_PAD, math.ceil(2.0 * widest))
 
     def sample_pixels(self, pad: int = _PAD) -> np.ndarray:
         """Output-pixel coordinate of every subsample, pixels ``1 - pad .. 142 + pad``, shape ``((142 + 2 pad) *
@@ -225,6 +226,10 @@ class SceneRanges:
         floor_reflectance, tape_reflectance: relative to the white track.
         vignetting_quad, vignetting_tilt: ``V(u) = 1 - a u^2 - b u``, u in [-1, 1] left to right.
         psf_sigma_px: optics blur, the lens's focus (spec 3.2: 0.6-1.0 px).
+        psf_edge_sigma_px: the PSF sigma at the ends of the line (u = +-1),
+            for a lens whose focus degrades off its axis: ``sigma(u) =
+            s0 + (s1 - s0) u^2`` with ``s0`` from ``psf_sigma_px``. None: the
+            same PSF across the line.
         gradient_linear, gradient_quad: spatial illumination ``1 + g1 u + g2 u^2``.
         shadow_probability: chance a session has a drifting soft shadow.
         shadow_depth, shadow_width_px: its depth (fraction) and FWHM.
@@ -256,8 +261,11 @@ class SceneRanges:
         finish_reflectance: the FinishLine stripes' material, each of its two
             stripes drawn on its own (a dark grey or patterned material instead
             of black tape). None: ``tape_reflectance``.
-        marking_offset_m: the speed-limit and finish markings laid off the
-            centreline by this much (tape laid by hand), per session. None: 0.
+        marking_offset: the speed-limit and finish markings laid off the
+            centreline (tape laid by hand), per session, as a share of the room
+            beside them: 1 puts the outer stripe against the edge line (0.15 m
+            for EndSpeedLimit's 3 stripes, 1.5 cm for StartSpeedLimit's 5, which
+            nearly fill the track). None: 0.
         floor_patch_probability: chance a session's floor has a patch of
             another reflectance beside the track (only the floor changes: track
             and tape keep theirs), drifting slowly across the line.
@@ -280,6 +288,9 @@ class SceneRanges:
                                                   option="--vignetting-tilt")
     psf_sigma_px: tuple[float, float] = _range((0.6, 1.0), "px", (0.05, 3.0),
                                                "focus: Gaussian PSF sigma of the lens", option="--psf-sigma-px")
+    psf_edge_sigma_px: tuple[float, float] | None = _range(
+        None, "px", (0.05, 3.0), "focus at the ends of the line (field curvature: the PSF grows as u^2 off the "
+        "axis)", option="--psf-edge-sigma-px")
     gradient_linear: tuple[float, float] = _range((-0.10, 0.10), "1", (-0.5, 0.5),
                                                   "illumination gradient g1 in 1 + g1 u + g2 u^2")
     gradient_quad: tuple[float, float] = _range((-0.05, 0.05), "1", (-0.5, 0.5), "illumination curvature g2")
@@ -323,9 +334,9 @@ class SceneRanges:
         None, "1", (0.0, 1.0), "FinishLine stripes' material, each stripe on its own (None: the tape's)",
         option="--finish-reflectance")
 
-    marking_offset_m: tuple[float, float] | None = _range(
-        None, "m", (-0.15, 0.15), "the markings' stripes laid beside the track's centreline (+: left)",
-        option="--marking-offset-cm", option_unit="cm", option_scale=0.01)
+    marking_offset: tuple[float, float] | None = _range(
+        None, "of the room", (-1.0, 1.0), "markings laid off the centreline, as a share of the white left beside "
+        "them (+: left)", option="--marking-offset")
     floor_patch_probability: float = _range(0.0, "probability", (0.0, 1.0),
                                             "a session's floor has a patch of another floor (a mat, tiles, a "
                                             "table's shadow) drifting through the view")
@@ -425,7 +436,9 @@ def range_fields(camera: "CameraConfig | None" = None) -> list[RangeField]:
 def _fixed_value(camera: "CameraConfig", name: str, fixed_by: str | None) -> float | tuple[float, float]:
     if name == "finish_reflectance":
         return camera.scene.tape_reflectance
-    if fixed_by in ("roll_deg", "offset_m") or name == "marking_offset_m":
+    if name == "psf_edge_sigma_px":
+        return camera.scene.psf_sigma_px
+    if fixed_by in ("roll_deg", "offset_m") or name == "marking_offset":
         return 0.0
     if fixed_by == "analog_gain":
         return 1.0
@@ -470,7 +483,13 @@ def psf_weights(sigma_px: np.ndarray, pad: int = _PAD) -> np.ndarray:
 
 
 def blur(scene: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Convolve padded pixel rows (N, 142 + 2 pad) with per-car PSF weights (N, 2 pad + 1) -> (N, 142)."""
+    """Convolve padded pixel rows (N, 142 + 2 pad) with PSF weights -> (N, 142): per car (N, 2 pad + 1), or per
+    car and pixel (N, 142, 2 pad + 1) for a PSF that changes across the field."""
+    if weights.ndim == 3:
+        out = weights[:, :, 0] * scene[:, 0:SENSOR_PIXELS]
+        for k in range(1, weights.shape[2]):
+            out += weights[:, :, k] * scene[:, k:k + SENSOR_PIXELS]
+        return out
     out = weights[:, 0:1] * scene[:, 0:SENSOR_PIXELS]
     for k in range(1, weights.shape[1]):
         out += weights[:, k:k + 1] * scene[:, k:k + SENSOR_PIXELS]

@@ -221,7 +221,8 @@ class VectorWorld:
         u = self._u[None, :]
         self._static_gain = ((1.0 - vq[:, None] * u ** 2 - vt[:, None] * u) *
                              (1.0 + g1[:, None] * u + g2[:, None] * u ** 2)).astype(np.float32)
-        self._psf = psf_weights(draw(sc.psf_sigma_px), self._pad)
+        self.psf_sigma_px = draw(sc.psf_sigma_px)
+        self._psf = psf_weights(self.psf_sigma_px, self._pad)
         self.shadow_on = rng.uniform(size=n) < sc.shadow_probability
         self.shadow_depth = draw(sc.shadow_depth) * self.shadow_on
         self.shadow_sigma = draw(sc.shadow_width_px) / 2.3548
@@ -268,6 +269,10 @@ class VectorWorld:
             self._ground = (ahead.astype(np.float32), left.astype(np.float32))
         if sc.camera_offset_m is not None:
             self.offset_m = rng.uniform(sc.camera_offset_m[0], sc.camera_offset_m[1], n)
+        if sc.psf_edge_sigma_px is not None:  # a PSF per pixel, growing as u^2 towards the ends of the line
+            edge = rng.uniform(sc.psf_edge_sigma_px[0], sc.psf_edge_sigma_px[1], n).astype(np.float32)
+            sigma = self.psf_sigma_px[:, None] + (edge - self.psf_sigma_px)[:, None] * self._u[None, :] ** 2
+            self._psf = psf_weights(sigma.ravel(), self._pad).reshape(n, SENSOR_PIXELS, 2 * self._pad + 1)
         self.patch_on = np.zeros(n, dtype=bool)
         if sc.floor_patch_probability > 0:
             self.patch_on = rng.uniform(size=n) < sc.floor_patch_probability
@@ -277,9 +282,9 @@ class VectorWorld:
                                              ).astype(np.float32) / 2
             self.patch_centre = rng.uniform(1, SENSOR_PIXELS, n).astype(np.float32)
             self.patch_velocity = np.zeros(n, dtype=np.float32)
-        self.marking_offset_m = None
-        if sc.marking_offset_m is not None:
-            self.marking_offset_m = rng.uniform(sc.marking_offset_m[0], sc.marking_offset_m[1], n)
+        self.marking_offset = None
+        if sc.marking_offset is not None:
+            self.marking_offset = rng.uniform(sc.marking_offset[0], sc.marking_offset[1], n)
         self.finish_refl = None
         if sc.finish_reflectance is not None:
             self.finish_refl = rng.uniform(sc.finish_reflectance[0], sc.finish_reflectance[1], (n, 2)
@@ -370,9 +375,9 @@ class VectorWorld:
             ri += ci
             codes = np.take(self._codes, ri)
             stripes_at = ri  # the cells where the markings' stripes are looked up
-            if self.marking_offset_m is not None:
+            if self.marking_offset is not None:
                 codes, stripes_at = self._offset_markings(col, row, ri)
-            if self.finish_refl is None and self.marking_offset_m is None:
+            if self.finish_refl is None and self.marking_offset is None:
                 centres = stripes_at.reshape(n, SENSOR_PIXELS + 2 * pad, k)[:, pad:-pad, k // 2]
                 self._last_stripe_type = np.take(self._stripe_type, centres)
                 self._last_stripe_bit = np.take(self._stripe_bit, centres)
@@ -380,7 +385,7 @@ class VectorWorld:
                 centres = stripes_at.reshape(n, SENSOR_PIXELS + 2 * pad, k)[:, :, k // 2]
                 stripe_type = np.take(self._stripe_type, centres)
                 stripe_bit = np.take(self._stripe_bit, centres)
-                if self.marking_offset_m is not None:  # a stripe is painted on the white track only
+                if self.marking_offset is not None:  # a stripe is painted on the white track only
                     painted = np.take(self._plain_codes, ri.reshape(n, SENSOR_PIXELS + 2 * pad, k)[:, :, k // 2]) == 1
                     stripe_type = np.where(painted, stripe_type, np.uint8(0))
                     stripe_bit = np.where(painted, stripe_bit, np.uint8(0))
@@ -424,12 +429,12 @@ class VectorWorld:
         return irr
 
     def _offset_markings(self, col: np.ndarray, row: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Floor codes of the sample ``cells`` with each car's markings laid ``marking_offset_m`` beside the
-        centreline, and the cells where their stripes are looked up.
+        """Floor codes of the sample ``cells`` with each car's markings laid off the centreline
+        (``marking_offset`` x the room beside the marking under the line's centre), and the cells where
+        their stripes are looked up.
 
         The scan line runs across the track, so a marking laid ``o`` to the left shows the stripe found ``o``
-        to the right along the line; it is painted on the white track only (a stripe pushed past the edge
-        line is not drawn on the floor).
+        to the right along the line; it is painted on the white track only.
         """
         if not hasattr(self, "_plain_codes"):
             # the track without its markings (stripe cells back to white), once per world
@@ -437,8 +442,13 @@ class VectorWorld:
             codes = np.zeros(3, dtype=np.uint8)
             codes[WHITE], codes[BLACK] = 1, 16
             self._plain_codes = codes[plain]
+            inner = self.circuit.track_width_m / 2 - self.circuit.line_width_m
+            room = {t: inner - (count * w + (count - 1) * gap) / 2 for t, (w, gap, count) in STRIPES.items()}
+            self._marking_room_m = np.array([room.get(p.type, 0.0) for p in self.circuit.pieces])
+        px, py = self._scan_centre()
+        piece, _, _ = self.circuit.advance(self.piece, px, py, steps=4)
         c, s = np.cos(self.heading), np.sin(self.heading)
-        shift = self.marking_offset_m / self._res
+        shift = self.marking_offset * self._marking_room_m[piece] / self._res
         cs = (col + (s * shift).astype(np.float32)[:, None]).astype(np.int32)
         rs = (row - (c * shift).astype(np.float32)[:, None]).astype(np.int32)
         np.clip(cs, 0, self._cols - 1, out=cs)
