@@ -153,20 +153,19 @@ def test_grey_finish_stripes_are_drawn_in_their_own_material():
 
 
 def test_markings_laid_off_centre_move_their_stripes_and_not_the_edge_lines():
-    def dark_px(offset: float) -> list[np.ndarray]:
-        world = _world(seed=3, cars=512, marking_offset=(offset, offset))
+    def dark_px(offset_m: float) -> list[np.ndarray]:
+        world = _world(seed=3, cars=512, marking_offset_m=(offset_m, offset_m))
         frame = world.reset()
         end = np.flatnonzero(frame.truth == STATES.index("EndSpeedLimit"))[:4]
         assert end.size == 4
         return [np.flatnonzero(frame.student[j, 1:] < 20) for j in end]
 
-    room_m = 0.61 / 2 - 0.0254 - (3 * 0.058 + 2 * 0.065) / 2  # white beside EndSpeedLimit's stripes
-    for centred, moved in zip(dark_px(0.0), dark_px(0.3)):
-        # the outer dark runs (edge lines) stay, the stripes between them move 0.3 x 12.8 cm to the left
+    for centred, moved in zip(dark_px(0.0), dark_px(0.04)):
+        # the outer dark runs (edge lines) stay, the stripes between them move 4 cm (5.6 px) to the left
         assert centred[0] == moved[0] and centred[-1] == moved[-1]
         inner_c, inner_m = centred[(centred > centred[0] + 3) & (centred < centred[-1] - 3)], \
             moved[(moved > moved[0] + 3) & (moved < moved[-1] - 3)]
-        assert np.mean(inner_c) - np.mean(inner_m) == pytest.approx(0.3 * room_m / CameraConfig().pixel_m, abs=1.5)
+        assert np.mean(inner_c) - np.mean(inner_m) == pytest.approx(0.04 / CameraConfig().pixel_m, abs=1.5)
 
 
 def test_a_floor_patch_changes_the_floor_beside_the_track_only():

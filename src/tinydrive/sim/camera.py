@@ -261,11 +261,10 @@ class SceneRanges:
         finish_reflectance: the FinishLine stripes' material, each of its two
             stripes drawn on its own (a dark grey or patterned material instead
             of black tape). None: ``tape_reflectance``.
-        marking_offset: the speed-limit and finish markings laid off the
-            centreline (tape laid by hand), per session, as a share of the room
-            beside them: 1 puts the outer stripe against the edge line (0.15 m
-            for EndSpeedLimit's 3 stripes, 1.5 cm for StartSpeedLimit's 5, which
-            nearly fill the track). None: 0.
+        marking_offset_m: the speed-limit and finish markings laid off the
+            centreline (tape laid by hand), per session; a stripe pushed onto an
+            edge line merges with it (StartSpeedLimit's five stripes leave only
+            1.5 cm beside them), one pushed past it is not drawn. None: 0.
         floor_patch_probability: chance a session's floor has a patch of
             another reflectance beside the track (only the floor changes: track
             and tape keep theirs), drifting slowly across the line.
@@ -334,9 +333,9 @@ class SceneRanges:
         None, "1", (0.0, 1.0), "FinishLine stripes' material, each stripe on its own (None: the tape's)",
         option="--finish-reflectance")
 
-    marking_offset: tuple[float, float] | None = _range(
-        None, "of the room", (-1.0, 1.0), "markings laid off the centreline, as a share of the white left beside "
-        "them (+: left)", option="--marking-offset")
+    marking_offset_m: tuple[float, float] | None = _range(
+        None, "m", (-0.15, 0.15), "markings laid off the centreline (+: left), their stripes painted over the edge "
+        "lines, not the floor", option="--marking-offset-cm", option_unit="cm", option_scale=0.01)
     floor_patch_probability: float = _range(0.0, "probability", (0.0, 1.0),
                                             "a session's floor has a patch of another floor (a mat, tiles, a "
                                             "table's shadow) drifting through the view")
@@ -438,7 +437,7 @@ def _fixed_value(camera: "CameraConfig", name: str, fixed_by: str | None) -> flo
         return camera.scene.tape_reflectance
     if name == "psf_edge_sigma_px":
         return camera.scene.psf_sigma_px
-    if fixed_by in ("roll_deg", "offset_m") or name == "marking_offset":
+    if fixed_by in ("roll_deg", "offset_m") or name == "marking_offset_m":
         return 0.0
     if fixed_by == "analog_gain":
         return 1.0

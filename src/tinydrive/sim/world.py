@@ -282,9 +282,9 @@ class VectorWorld:
                                              ).astype(np.float32) / 2
             self.patch_centre = rng.uniform(1, SENSOR_PIXELS, n).astype(np.float32)
             self.patch_velocity = np.zeros(n, dtype=np.float32)
-        self.marking_offset = None
-        if sc.marking_offset is not None:
-            self.marking_offset = rng.uniform(sc.marking_offset[0], sc.marking_offset[1], n)
+        self.marking_offset_m = None
+        if sc.marking_offset_m is not None:
+            self.marking_offset_m = rng.uniform(sc.marking_offset_m[0], sc.marking_offset_m[1], n)
         self.finish_refl = None
         if sc.finish_reflectance is not None:
             self.finish_refl = rng.uniform(sc.finish_reflectance[0], sc.finish_reflectance[1], (n, 2)
@@ -375,9 +375,9 @@ class VectorWorld:
             ri += ci
             codes = np.take(self._codes, ri)
             stripes_at = ri  # the cells where the markings' stripes are looked up
-            if self.marking_offset is not None:
+            if self.marking_offset_m is not None:
                 codes, stripes_at = self._offset_markings(col, row, ri)
-            if self.finish_refl is None and self.marking_offset is None:
+            if self.finish_refl is None and self.marking_offset_m is None:
                 centres = stripes_at.reshape(n, SENSOR_PIXELS + 2 * pad, k)[:, pad:-pad, k // 2]
                 self._last_stripe_type = np.take(self._stripe_type, centres)
                 self._last_stripe_bit = np.take(self._stripe_bit, centres)
@@ -385,7 +385,7 @@ class VectorWorld:
                 centres = stripes_at.reshape(n, SENSOR_PIXELS + 2 * pad, k)[:, :, k // 2]
                 stripe_type = np.take(self._stripe_type, centres)
                 stripe_bit = np.take(self._stripe_bit, centres)
-                if self.marking_offset is not None:  # a stripe is painted on the white track only
+                if self.marking_offset_m is not None:  # a stripe is painted on the white track only
                     painted = np.take(self._plain_codes, ri.reshape(n, SENSOR_PIXELS + 2 * pad, k)[:, :, k // 2]) == 1
                     stripe_type = np.where(painted, stripe_type, np.uint8(0))
                     stripe_bit = np.where(painted, stripe_bit, np.uint8(0))
@@ -429,12 +429,12 @@ class VectorWorld:
         return irr
 
     def _offset_markings(self, col: np.ndarray, row: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Floor codes of the sample ``cells`` with each car's markings laid off the centreline
-        (``marking_offset`` x the room beside the marking under the line's centre), and the cells where
-        their stripes are looked up.
+        """Floor codes of the sample ``cells`` with each car's markings laid ``marking_offset_m`` beside the
+        centreline, and the cells where their stripes are looked up.
 
         The scan line runs across the track, so a marking laid ``o`` to the left shows the stripe found ``o``
-        to the right along the line; it is painted on the white track only.
+        to the right along the line. A stripe is painted on the track: over the white and the edge lines
+        (where it merges with the line), not on the floor beyond.
         """
         if not hasattr(self, "_plain_codes"):
             # the track without its markings (stripe cells back to white), once per world
@@ -442,13 +442,8 @@ class VectorWorld:
             codes = np.zeros(3, dtype=np.uint8)
             codes[WHITE], codes[BLACK] = 1, 16
             self._plain_codes = codes[plain]
-            inner = self.circuit.track_width_m / 2 - self.circuit.line_width_m
-            room = {t: inner - (count * w + (count - 1) * gap) / 2 for t, (w, gap, count) in STRIPES.items()}
-            self._marking_room_m = np.array([room.get(p.type, 0.0) for p in self.circuit.pieces])
-        px, py = self._scan_centre()
-        piece, _, _ = self.circuit.advance(self.piece, px, py, steps=4)
         c, s = np.cos(self.heading), np.sin(self.heading)
-        shift = self.marking_offset * self._marking_room_m[piece] / self._res
+        shift = self.marking_offset_m / self._res
         cs = (col + (s * shift).astype(np.float32)[:, None]).astype(np.int32)
         rs = (row - (c * shift).astype(np.float32)[:, None]).astype(np.int32)
         np.clip(cs, 0, self._cols - 1, out=cs)
