@@ -71,6 +71,24 @@ def test_show_ranges_reflects_the_overrides_in_their_fields_units():
     assert rows["light_dn_per_ms"] == ["40", "60", "DN/ms", "per"]
 
 
+def test_every_option_show_ranges_names_is_accepted_by_sim_generate():
+    for option, name in RANGE_OPTIONS.items():
+        meta = next(r for r in range_fields() if r.name == name)
+        lo, hi = (v / meta.option_scale for v in meta.limits)
+        value = round(lo + 0.25 * (hi - lo), 3)  # a quarter into the physical limits, in the option's unit
+        result = runner.invoke(app, ["sim", "generate", "--show-ranges", option, str(value)])
+        assert result.exit_code == 0, (option, result.output, result.exception)
+        row = next(line for line in result.output.splitlines() if line.startswith(name + " "))
+        assert row.split()[1] == f"{value * meta.option_scale:.4g}", (option, row)
+
+
+def test_the_training_world_is_what_show_ranges_prints_with_training_world():
+    result = runner.invoke(app, ["sim", "generate", "--show-ranges", "--training-world"])
+    rows = {line.split()[0]: line.split()[1:3] for line in result.output.splitlines()[1:]}
+    for r in range_fields(replace(CameraConfig(), scene=TRAINING_SCENE)):
+        assert rows[r.name] == [f"{r.low:.4g}", f"{r.high:.4g}"], r.name
+
+
 def test_every_main_axis_has_an_option():
     for name in ("camera_height_m", "lookahead_m", "camera_roll_deg", "camera_offset_m", "psf_sigma_px",
                  "vignetting_quad", "black_level_dn", "sensor_gain", "read_noise_dn", "light_dn_per_ms"):

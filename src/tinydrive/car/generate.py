@@ -62,6 +62,7 @@ from tinydrive.errors import ConfigError, SimError
 from tinydrive.car.drive import DriveConfig, ExpertDrive
 from tinydrive.sim.camera import SceneRanges, range_fields
 from tinydrive.sim.track import PIECE_STATES, circuit_by_name
+from tinydrive.sim.vehicle import VehicleConfig
 from tinydrive.sim.world import MAX_CARS, VectorWorld, WorldConfig
 from tinydrive.states import LINE_WIDTH, NUM_STATES, STATES
 from tinydrive.storage import require_new_output, staged_directory, write_atomic, write_json
@@ -366,13 +367,23 @@ def _generate_into(config: GenerateConfig, name: str, folder: Path, on_progress:
 #: The simulated stand-ins for the published training sets: (name, exposure ms, seed).
 SIM_SETS = (("Dset-2.0", 2.0, 10), ("Dset-1.5", 1.5, 11), ("Dset-1.0", 1.0, 12))
 
-#: The randomisation of the simulated training sets (:func:`default_sim_sets`): the simulator's defaults.
-TRAINING_SCENE = SceneRanges()
+#: The randomisation of the simulated training sets (:func:`default_sim_sets`): the simulator's defaults
+#: widened where the published training splits showed the simulator too narrow, each choice validated on
+#: those splits (never a test split; docs/sim.md, "The training world"): the FinishLine stripes of a grey
+#: material, floors up to 0.9 of white, the lens's stronger and tilted vignetting, markings laid up to 6 cm
+#: off the centreline.
+TRAINING_SCENE = replace(SceneRanges(), finish_reflectance=(0.03, 0.70), floor_reflectance=(0.25, 0.90),
+                         vignetting_quad=(0.12, 0.45), vignetting_tilt=(0.0, 0.15), marking_offset_m=(-0.06, 0.06))
+#: The car of the simulated training sets: it sways across the lane as much as the published cars (the track
+#: centre's std on the Dset-1.5 training split's Straight and marking frames is 12-13 px; 6-9 px with the
+#: default 6 px aim sway, 9-11 px with 12 px).
+TRAINING_VEHICLE = VehicleConfig(sway_px=12.0)
 
 
 def training_world() -> WorldConfig:
-    """Return the world the simulated training sets are generated in (:data:`TRAINING_SCENE`)."""
-    return WorldConfig().with_scene(TRAINING_SCENE)
+    """Return the world the simulated training sets are generated in (:data:`TRAINING_SCENE`,
+    :data:`TRAINING_VEHICLE`)."""
+    return WorldConfig(vehicle=TRAINING_VEHICLE).with_scene(TRAINING_SCENE)
 
 
 def training_configs() -> list[GenerateConfig]:
@@ -543,7 +554,7 @@ OTHER_CARS: tuple[OtherCar, ...] = (
     OtherCar("off-axis", "camera 6-8 cm left of the car's axis", (("camera_offset_m", (0.06, 0.08)),)),
     OtherCar("soft-lens", "a lens out of focus: PSF sigma 1.8-2.2 px", (("psf_sigma_px", (1.8, 2.2)),)),
     OtherCar("vignetted", "a lens that vignettes hard: 55-65 % lost at the ends, more on the right",
-             (("vignetting_quad", (0.55, 0.65)), ("vignetting_tilt", (0.15, 0.20)))),
+             (("vignetting_quad", (0.55, 0.65)), ("vignetting_tilt", (0.20, 0.25)))),
     OtherCar("dark-sensor", "half the sensor gain: 0.45-0.55 x the signal (and its shot noise)",
              (("sensor_gain", (0.45, 0.55)),)),
     OtherCar("lifted-black", "a black level of 15-25 DN (another ADC reference, stray light)",
@@ -599,7 +610,7 @@ def other_car_sets(root: str | Path | None = None, cars: tuple[str, ...] | list[
     tilted        roll 4-6 deg about the optical axis (training: 0)
     off-axis      camera 6-8 cm left of the car's axis (training: 0)
     soft-lens     PSF sigma 1.8-2.2 px (training: 0.6-1.0)
-    vignetted     vignetting a 0.55-0.65, tilt 0.15-0.20 (training: 0.12-0.30, 0-0.10)
+    vignetted     vignetting a 0.55-0.65, tilt 0.20-0.25 (training: 0.12-0.45, 0-0.15)
     dark-sensor   analog gain x0.45-0.55 (training: x1)
     lifted-black  black level 15-25 DN (training: 2 DN)
     noisy-sensor  read noise 4-6 DN rms (training: 0.8 DN)

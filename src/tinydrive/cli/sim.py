@@ -79,11 +79,18 @@ def sim_generate(
     floor_reflectance: Optional[str] = _range_option("--floor-reflectance", "Floor reflectance, of white"),
     finish_reflectance: Optional[str] = _range_option("--finish-reflectance", "FinishLine stripes' reflectance, "
                                                       "of white"),
+    psf_edge_sigma_px: Optional[str] = _range_option("--psf-edge-sigma-px", "Focus at the ends of the line: the "
+                                                     "PSF sigma there, pixels"),
+    marking_offset_cm: Optional[str] = _range_option("--marking-offset-cm", "Markings laid off the centreline "
+                                                     "(+: left), cm"),
     ranges_file: Optional[Path] = typer.Option(None, "--ranges", help="YAML file of SceneRanges fields (name: "
                                                "[low, high]) and a 'camera:' mapping of CameraConfig fields; the "
                                                "options above override it."),
     show_ranges: bool = typer.Option(False, "--show-ranges", help="Print every randomisation range (with the "
                                      "overrides given) and exit."),
+    training_world: bool = typer.Option(False, "--training-world", help="Start from the world of the simulated "
+                                        "training sets (`train --sim`: wider ranges, a swaying car) instead of the "
+                                        "simulator's defaults."),
     cars: int = typer.Option(64, "--cars", help="Cars (recording sessions) per split."),
     stride: int = typer.Option(4, "--stride", help="Keep every n-th frame of a car."),
     label: Label = typer.Option("truth", "--label", help="State folders from the map (truth) or the expert."),
@@ -103,8 +110,13 @@ def sim_generate(
                  "--vignetting": vignetting, "--vignetting-tilt": vignetting_tilt,
                  "--black-level-dn": black_level_dn, "--sensor-gain": sensor_gain, "--read-noise-dn": read_noise_dn,
                  "--conversion-gain": conversion_gain, "--floor-reflectance": floor_reflectance,
-                 "--finish-reflectance": finish_reflectance}
+                 "--finish-reflectance": finish_reflectance, "--psf-edge-sigma-px": psf_edge_sigma_px,
+                 "--marking-offset-cm": marking_offset_cm}
     world = world_config(circuit, None)
+    if training_world:
+        from tinydrive.car.generate import training_world as training
+
+        world = replace(training(), circuit=world.circuit)
     world = replace(world, camera=with_ranges(world.camera, ranges_file, overrides))
     if show_ranges:
         out(format_ranges(world.camera))
