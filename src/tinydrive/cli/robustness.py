@@ -53,10 +53,7 @@ def robustness_command(
 
 def _sim_cars(config, quiet: bool):
     """The simulated other cars' test sets as (name, dataset), generated once and cached."""
-    try:  # TEMPORARY until the simulator's branch lands
-        from tinydrive.car.generate import other_car_sets
-    except ImportError:
-        return None
+    from tinydrive.car.generate import other_car_sets
     from tinydrive.data import load_dataset
     from tinydrive.progress import task_progress
 
