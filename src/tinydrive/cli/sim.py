@@ -99,11 +99,9 @@ def sim_generate(
     quiet: bool = quiet_option(),
 ) -> None:
     """Write a dataset from the world in the published layout, with a manifest."""
-    from dataclasses import replace
-
     from tinydrive.car.generate import GenerateConfig, generate
     from tinydrive.progress import task_progress
-    from tinydrive.sim.ranges import format_ranges, with_ranges
+    from tinydrive.sim.ranges import format_ranges
 
     overrides = {"--light": light, "--camera-height-cm": camera_height_cm, "--lookahead-cm": lookahead_cm,
                  "--roll-deg": roll_deg, "--lateral-offset-cm": lateral_offset_cm, "--psf-sigma-px": psf_sigma_px,
@@ -112,12 +110,7 @@ def sim_generate(
                  "--conversion-gain": conversion_gain, "--floor-reflectance": floor_reflectance,
                  "--finish-reflectance": finish_reflectance, "--psf-edge-sigma-px": psf_edge_sigma_px,
                  "--marking-offset-cm": marking_offset_cm}
-    world = world_config(circuit, None)
-    if training_world:
-        from tinydrive.car.generate import training_world as training
-
-        world = replace(training(), circuit=world.circuit)
-    world = replace(world, camera=with_ranges(world.camera, ranges_file, overrides))
+    world = _generate_world(circuit, training_world, ranges_file, overrides)
     if show_ranges:
         out(format_ranges(world.camera))
         return
@@ -132,6 +125,21 @@ def sim_generate(
     err(f"wrote {summary['files']} files to {out_dir} in {time.perf_counter() - start:.1f} s "
         f"({_agreement_and_drops(summary)}; see generate.json)")
     out(str(out_dir))
+
+
+def _generate_world(circuit: str, training_world: bool, ranges_file: Optional[Path], overrides: dict):
+    """The world of ``sim generate``: the simulator's defaults or the training sets' world, on ``circuit``,
+    with the ranges file and the range options applied."""
+    from dataclasses import replace
+
+    from tinydrive.sim.ranges import with_ranges
+
+    world = world_config(circuit, None)
+    if training_world:
+        from tinydrive.car.generate import training_world as training
+
+        world = replace(training(), circuit=world.circuit)
+    return replace(world, camera=with_ranges(world.camera, ranges_file, overrides))
 
 
 @app.command("show")
