@@ -370,10 +370,11 @@ SIM_SETS = (("Dset-2.0", 2.0, 10), ("Dset-1.5", 1.5, 11), ("Dset-1.0", 1.0, 12))
 #: The randomisation of the simulated training sets (:func:`default_sim_sets`): the simulator's defaults
 #: widened where the published training splits showed the simulator too narrow, each choice validated on
 #: those splits (never a test split; docs/sim.md, "The training world"): the FinishLine stripes of a grey
-#: material, floors up to 0.9 of white, the lens's stronger and tilted vignetting, markings laid up to 6 cm
-#: off the centreline.
+#: material, floors up to 0.9 of white, the lens's stronger and tilted vignetting, markings laid up to 9 cm
+#: off the centreline, a lens sharper on its axis and softer at the ends of the line.
 TRAINING_SCENE = replace(SceneRanges(), finish_reflectance=(0.03, 0.70), floor_reflectance=(0.25, 0.90),
-                         vignetting_quad=(0.12, 0.45), vignetting_tilt=(0.0, 0.15), marking_offset_m=(-0.06, 0.06))
+                         vignetting_quad=(0.12, 0.45), vignetting_tilt=(0.0, 0.15), marking_offset_m=(-0.09, 0.09),
+                         psf_sigma_px=(0.4, 0.9), psf_edge_sigma_px=(1.0, 1.8))
 #: The car of the simulated training sets: it sways across the lane as much as the published cars (the track
 #: centre's std on the Dset-1.5 training split's Straight and marking frames is 12-13 px; 6-9 px with the
 #: default 6 px aim sway, 9-11 px with 12 px).
@@ -552,7 +553,8 @@ OTHER_CARS: tuple[OtherCar, ...] = (
     OtherCar("tilted", "camera rolled 4-6 deg about its axis: the line crosses the track at a slant",
              (("camera_roll_deg", (4.0, 6.0)),)),
     OtherCar("off-axis", "camera 6-8 cm left of the car's axis", (("camera_offset_m", (0.06, 0.08)),)),
-    OtherCar("soft-lens", "a lens out of focus: PSF sigma 1.8-2.2 px", (("psf_sigma_px", (1.8, 2.2)),)),
+    OtherCar("soft-lens", "a lens out of focus: PSF sigma 2.0-2.4 px across the line",
+             (("psf_sigma_px", (2.0, 2.4)), ("psf_edge_sigma_px", (2.0, 2.4)))),
     OtherCar("vignetted", "a lens that vignettes hard: 55-65 % lost at the ends, more on the right",
              (("vignetting_quad", (0.55, 0.65)), ("vignetting_tilt", (0.20, 0.25)))),
     OtherCar("dark-sensor", "half the sensor gain: 0.45-0.55 x the signal (and its shot noise)",
@@ -609,7 +611,7 @@ def other_car_sets(root: str | Path | None = None, cars: tuple[str, ...] | list[
     near-pitch    look-ahead 0.26-0.30 m, pitched down
     tilted        roll 4-6 deg about the optical axis (training: 0)
     off-axis      camera 6-8 cm left of the car's axis (training: 0)
-    soft-lens     PSF sigma 1.8-2.2 px (training: 0.6-1.0)
+    soft-lens     PSF sigma 2.0-2.4 px across the line (training: 0.4-0.9 on the axis, 1.0-1.8 at the ends)
     vignetted     vignetting a 0.55-0.65, tilt 0.20-0.25 (training: 0.12-0.45, 0-0.15)
     dark-sensor   analog gain x0.45-0.55 (training: x1)
     lifted-black  black level 15-25 DN (training: 2 DN)
