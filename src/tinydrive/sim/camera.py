@@ -16,7 +16,13 @@ Everything here follows reference/track-camera-expert.md ("the spec"):
 * sensor (section 4, EMVA 1288 linear model): shot noise with variance
   ``K * signal``, dark current, read noise, DSNU, PRNU, rounding, saturation;
 * the published recordings' contrast lookup table and JPEG quality-75 round
-  trip, as options (section 0.2-0.3).
+  trip, as options (section 0.2-0.3);
+* another team's car (docs/sim.md): each car may draw its own mounting (height,
+  pitch, roll about the optical axis, offset from the car's axis; the exact
+  pinhole geometry of a rolled camera in :func:`ground_points`), lens (focus on
+  and off the axis, vignetting) and sensor (black level, analog gain, read
+  noise, conversion gain), from the ranges of :class:`SceneRanges`, whose
+  fields carry their unit, physical limits and meaning (:func:`range_fields`).
 
 Signals are in digital numbers (DN). ``light_dn_per_ms`` is the mean raw
 level a white surface gives at the image centre per millisecond of exposure
