@@ -1,10 +1,14 @@
 """Sim-to-real: VNN4 trained only on simulated sets, evaluated on the published test sets.
 
 Usage: python benchmarks/sim_to_real.py [--sim runs/sim2real] [--seeds 0,1,2] [--model vnn4]
+       [--world training|default]
 
-Generates (once, under --sim) three sets with ``tinydrive sim generate``
-defaults: Dset-2.0-, Dset-1.5- and Dset-1.0-like (exposures 2.0 / 1.5 / 1.0
-ms; 1000 training frames per state each, labelled from the map), trains the
+Generates (once, under --sim/<world>) three sets: Dset-2.0-, Dset-1.5- and
+Dset-1.0-like (exposures 2.0 / 1.5 / 1.0 ms; 1000 training frames per state
+each, labelled from the map), from the world ``tinydrive train --sim`` uses
+(``--world training``, :func:`tinydrive.car.generate.training_configs`, the
+default) or from ``tinydrive sim generate``'s defaults (``--world default``,
+the simulator before its training world was widened), trains the
 network on their training splits exactly as ``tinydrive train`` does (fast
 schedule, augmentation on), and evaluates it on the published Dset-2.0 / 1.5
 / 1.0 test sets it never saw. Goal (issue 3): >= 80 % on each, stretch 90 %.
@@ -20,11 +24,16 @@ from pathlib import Path
 from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset, load_datasets
 from tinydrive.data.published import published_set
-from tinydrive.car.generate import GenerateConfig, generate
+from tinydrive.car.generate import SIM_SETS, GenerateConfig, generate, training_configs
 from tinydrive.train import TrainConfig, load_run, train
 from tinydrive.train.evaluate import evaluate_run
 
-SETS = (("Dset-2.0", 2.0, 10), ("Dset-1.5", 1.5, 11), ("Dset-1.0", 1.0, 12))
+
+def configs(world: str) -> list[GenerateConfig]:
+    """The three sets' configurations in ``SIM_SETS`` order, from the training world or the defaults."""
+    if world == "training":
+        return training_configs()
+    return [GenerateConfig(exposure_ms=exposure, seed=seed) for _, exposure, seed in SIM_SETS]
 
 
 def main() -> int:
@@ -33,14 +42,15 @@ def main() -> int:
     parser.add_argument("--sim", default="runs/sim2real")
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--model", default="vnn4")
+    parser.add_argument("--world", choices=("training", "default"), default="training")
     args = parser.parse_args()
-    sim, root = Path(args.sim), Path(args.data)
+    sim, root = Path(args.sim) / args.world, Path(args.data)
     start = time.perf_counter()
     paths = []
-    for name, exposure, seed in SETS:
+    for (name, _, _), config in zip(SIM_SETS, configs(args.world)):
         out = sim / name
         if not (out / "generate.json").is_file():
-            generate(GenerateConfig(exposure_ms=exposure, seed=seed), out)
+            generate(config, out)
         paths.append(out)
     generated = time.perf_counter() - start
     seeds = tuple(int(s) for s in args.seeds.split(","))
@@ -50,9 +60,10 @@ def main() -> int:
     else:
         run = train(TrainConfig(model=args.model, seeds=seeds), load_datasets(paths, name="sim"), run_dir,
                     resume=(run_dir / "run.json").is_file(), progress=False)
-    tests = [(name, load_dataset(published_set(name, root))) for name, _, _ in SETS]
+    tests = [(name, load_dataset(published_set(name, root))) for name, _, _ in SIM_SETS]
     report = evaluate_run(run, tests)
-    print(f"{args.model} trained on simulated Dset-2.0/1.5/1.0-like sets only (seeds {list(seeds)}; "
+    print(f"{args.model} trained on simulated Dset-2.0/1.5/1.0-like sets of the {args.world} world only "
+          f"(seeds {list(seeds)}; "
           f"generation {generated:.0f} s), published test sets:")
     for r in report["results"]:
         per = "  ".join(f"{s[:8]} {100 * v['accuracy_mean']:.1f}" for s, v in r["per_state"].items())

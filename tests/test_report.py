@@ -104,16 +104,15 @@ def test_the_demo_runs_the_whole_flow_resumes_at_once_and_its_report_renders(tmp
         return rules(self, state)
 
     monkeypatch.setattr(Demo, "_rules", watched)
-    start = time.perf_counter()
+    # how long it takes is measured by benchmarks/demo_time.py, not here: a wall-clock bound in a test that
+    # shares two cores with the rest of the suite fails on a slow or busy machine, not on a slower demo
     code, stdout, err = run_cli(capsys, "demo", "--out", out, "-q")
-    first = time.perf_counter() - start
     assert code == 0, err
     assert stdout.strip().endswith("report.html")
     state = read_demo(out)
     assert [s for s in STAGES if state["stages"][s]["status"] == "complete"] == list(STAGES)
     for stage in STAGES:  # one line per finished stage with its time
         assert re.search(rf"^{stage}: done in \d+ s$", err, re.M), err
-    assert first < 600, f"the demo took {first:.0f} s"
     early = seen["md"]
     assert "The closed loop (Fig. 3A, 3B)" in early and "Still to come" in early
     assert all(f"`{s}`" in early for s in ("rules", "deploy", "targets")) and "The students as Cortex-M4 firmware" not in early

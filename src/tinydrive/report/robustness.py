@@ -10,8 +10,9 @@ on what it scores:
 2. **Synthetic camera shifts** (:mod:`tinydrive.data.shifts`): the run's own models on shifted lines,
    one axis at a time over five severities, scored as the corruption benchmarks do (the mean over
    severities per axis), with the curves as PNG.
-3. **Simulated cars** (:func:`tinydrive.car.generate.other_car_sets`, when available): test sets from
-   cars whose mounting, lens or sensor lie outside the simulator's training ranges.
+3. **Simulated cars** (:func:`tinydrive.car.generate.other_car_sets`, generated once and cached; left
+   out with ``--no-sim-cars``): test sets from cars whose mounting, lens or sensor lie outside the
+   simulator's training ranges.
 
 Two modes (``RobustnessConfig.split``):
 
