@@ -205,7 +205,7 @@ def robustness(run_path: str | Path, datasets: list[Dataset], config: Robustness
     import tempfile
 
     from tinydrive.quant.quantize import QuantConfig
-    from tinydrive.quant.store import QuantRun, load_any_run, quantize_run
+    from tinydrive.quant.store import QuantRun, load_any_run, load_quant_run, quantize_run
     from tinydrive.train import load_run, train
     from tinydrive.train.trainer import TrainConfig
 
@@ -234,8 +234,6 @@ def robustness(run_path: str | Path, datasets: list[Dataset], config: Robustness
         int8 = folder / f"int8-{quant.scheme}"
         if not (int8 / "quant.json").is_file():
             quantize_run(fold_run, data, quant, int8)
-        from tinydrive.quant.store import load_quant_run
-
         return load_quant_run(int8).load_models()
 
     try:
@@ -262,10 +260,9 @@ def robustness(run_path: str | Path, datasets: list[Dataset], config: Robustness
             pool = Split.concatenate([sets.own[n] if n in trained_on else sets.other[n] for n in sets.names])
             report["shifts"] = shift_curves(models, pool, config.axes, config.shift_seed, on_progress)
         if sim_cars and config.sim_cars:
-            report["sim_cars"] = {name: {"n": len(d.split("test")),
-                                         **seed_summary(_accuracy(models, d.split("test").lines,
-                                                                  d.split("test").states))}
-                                  for name, d in sim_cars}
+            tests = {name: d.split("test") for name, d in sim_cars}
+            report["sim_cars"] = {name: {"n": len(t), **seed_summary(_accuracy(models, t.lines, t.states))}
+                                  for name, t in tests.items()}
         if out is not None:
             (base / "robustness.json").write_text(json.dumps(report, indent=1))
             if config.shifts:

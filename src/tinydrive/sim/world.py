@@ -331,7 +331,6 @@ class VectorWorld:
 
     def _scan_points(self) -> tuple[np.ndarray, np.ndarray]:
         """Floor-map cell coordinates (col, row) of every subsample of every car's scan line."""
-        la = self.lookahead_m
         c, s = np.cos(self.heading), np.sin(self.heading)
         x0, y0 = self._origin
         if self._ground is not None:  # rolled cameras: a slanted, unevenly spaced line (ground_points)
@@ -341,9 +340,7 @@ class VectorWorld:
             col = ((self.x - x0) / self._res).astype(np.float32)[:, None] + (ahead * cf - left * sf) / self._res
             row = ((self.y - y0) / self._res).astype(np.float32)[:, None] + (ahead * sf + left * cf) / self._res
             return col, row
-        base_x, base_y = self.x + la * c, self.y + la * s
-        if np.any(self.offset_m):
-            base_x, base_y = base_x - self.offset_m * s, base_y + self.offset_m * c
+        base_x, base_y = self._scan_centre()
         base_c = ((base_x - x0) / self._res).astype(np.float32)
         base_r = ((base_y - y0) / self._res).astype(np.float32)
         scale = self.pixel_m / self.config.camera.pixel_m  # this car's mounting against the nominal one

@@ -184,9 +184,8 @@ def augment_identity(augment: dict) -> dict:
     """What decides a training's augmentation in a stored ``augment`` record: the record without the camera
     fields when every camera probability is 0 (absent or 0 in a run.json from before them), so that such
     a run and the same run recorded now compare equal."""
-    if all(not augment.get(name) for name in CAMERA_PROBABILITIES):
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in augment.items() if k not in CAMERA_FIELDS}
-    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in augment.items()}
+    dropped = CAMERA_FIELDS if all(not augment.get(name) for name in CAMERA_PROBABILITIES) else ()
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in augment.items() if k not in dropped}
 
 
 #: The (low, high) fields.
