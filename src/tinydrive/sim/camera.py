@@ -405,12 +405,6 @@ class RangeField:
     option_unit: str
     option_scale: float
 
-    def to_json(self) -> dict[str, Any]:
-        """Return the row as a JSON object."""
-        return {"name": self.name, "low": self.low, "high": self.high, "unit": self.unit, "models": self.models,
-                "limits": list(self.limits), "source": self.source, "option": self.option,
-                "option_unit": self.option_unit}
-
 
 def range_fields(camera: "CameraConfig | None" = None) -> list[RangeField]:
     """Return every field of ``camera.scene`` (default: the default camera) with the range it draws.
