@@ -13,7 +13,7 @@ import pytest
 from tinydrive.data import Dataset, Split, load_dataset, mix
 from tinydrive.data.dataset import row_hashes
 from tinydrive.errors import ConfigError
-from tinydrive.report.robustness import RobustnessConfig, carve_validation, folds, robustness
+from tinydrive.report.robustness import RobustnessConfig, carve_validation, folds, render_robustness, robustness
 from tinydrive.train.augment import AugmentConfig, camera_augment
 from tinydrive.train.schedule import Schedule
 from tinydrive.train.trainer import TrainConfig
@@ -165,6 +165,33 @@ def test_validation_mode_never_reads_a_test_split(published, tmp_path, monkeypat
     assert stored["config"]["augment"]["p_scale"] == 0.5
     assert (tmp_path / "rob" / "shifts.png").stat().st_size > 1000
     assert len(report["shifts"]["axes"]["scale"]["severities"]) == 5
+
+
+def test_a_mixed_runs_folds_mix_in_the_same_share_of_its_simulated_sources(published, tmp_path):
+    """--sim-mix is part of the recipe the folds train again; a mixed run whose simulated sources are gone
+    is refused by name, before any fold trains."""
+    from tinydrive.errors import DatasetError
+    from tinydrive.train import train
+
+    d20, d10, stand_in = (load_dataset(published / f"{n}.tar.gz") for n in ("Dset-2.0", "Dset-1.0", "Dset-1.5"))
+    recipe = TrainConfig(model="vnn1", seeds=(0,), schedule=Schedule(epochs=1))
+    run = train(recipe, mix(d10, stand_in, 0.25, seed=3), tmp_path / "run", progress=False)
+    config = RobustnessConfig(shifts=False, sim_cars=False)
+    report = robustness(run.path, [d20, d10], config, tmp_path / "rob")
+    assert report["sim_mix"]["fraction"] == 0.25 and report["sim_mix"]["seed"] == 3
+    assert "recipe mixes simulated rows: 25 %" in render_robustness(report)
+    for name, fold in (("Dset-2.0", d20), ("Dset-1.0", d10)):
+        stored = json.loads((tmp_path / "rob" / "folds" / f"test-{name}+sim25%" / "float" / "run.json").read_text())
+        real = len(fold.splits["training"])
+        assert stored["data"]["rows"] == real + round(0.25 * real / 0.75)
+        assert stored["data"]["sources"][-1]["sim_mix"] == {"fraction": 0.25, "seed": 3,
+                                                            "rows": round(0.25 * real / 0.75)}
+    meta = json.loads((run.path / "run.json").read_text())
+    meta["data"]["sources"][-1]["path"] = str(tmp_path / "gone.tar.gz")
+    (run.path / "run.json").write_text(json.dumps(meta))
+    with pytest.raises(DatasetError, match="run.json: the run was trained with --sim-mix 0.25.*gone.tar.gz"):
+        robustness(run.path, [d20, d10], config, tmp_path / "rob2")
+    assert not (tmp_path / "rob2" / "folds").exists()
 
 
 def test_robustness_on_the_command_line_scores_an_int8_run(published, tmp_path):

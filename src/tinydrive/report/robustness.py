@@ -6,7 +6,9 @@ on what it scores:
 
 1. **Leave-one-set-out** on the published recordings (Dset-2.0, 1.5 and 1.0: three exposures, the
    closest thing to three cameras we have). The recipe is trained again on each pair, scored on the
-   third, and on each set alone, scored on the other two; every fold also scores its own sets.
+   third, and on each set alone, scored on the other two; every fold also scores its own sets. A run
+   trained with ``--sim-mix`` is part of its recipe: each fold mixes the same share of the same
+   simulated sources into its real rows (:func:`tinydrive.data.mix`, the run's seed).
 2. **Synthetic camera shifts** (:mod:`tinydrive.data.shifts`): the run's own models on shifted lines,
    one axis at a time over five severities, scored as the corruption benchmarks do (the mean over
    severities per axis), with the curves as PNG.
@@ -41,11 +43,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-from tinydrive.data.dataset import Dataset, Split
+from tinydrive.data.dataset import Dataset, Split, mix
 from tinydrive.data.shifts import SEVERITIES, SHIFT_AXES, shift_lines
 from tinydrive.errors import ConfigError
 from tinydrive.progress import ProgressCallback
 from tinydrive.train.evaluate import Predictor, seed_summary
+from tinydrive.train.resume import stored_sim_mix
 
 #: The modes of :class:`RobustnessConfig`.
 MODES = ("test", "validation")
@@ -217,14 +220,22 @@ def robustness(run_path: str | Path, datasets: list[Dataset], config: Robustness
     if isinstance(run, QuantRun):
         cal = run.meta["calibration"]
         quant = QuantConfig(scheme=run.scheme, calibration=cal["method"], percentile=cal["percentile"])
+    sim_mix = stored_sim_mix(float_run.meta)
+    simulated: list[Dataset] = []  # the run's simulated sources, loaded by the first fold that mixes them
     sets = Sets.of(datasets, config)
     temporary = tempfile.TemporaryDirectory(prefix="tinydrive-robustness-") if out is None else None
     base = Path(temporary.name if temporary else out)
     base.mkdir(parents=True, exist_ok=True)
 
     def trained(names: tuple[str, ...]) -> dict[int, Predictor]:
-        folder = base / "folds" / (config.split + "-" + "+".join(names))
         data = sets.dataset(names)
+        label = config.split + "-" + "+".join(names)
+        if sim_mix is not None:
+            if not simulated:
+                simulated.append(_load_simulated(sim_mix, float_run.path))
+            data = mix(data, simulated[0], sim_mix["fraction"], sim_mix["seed"])
+            label += f"+sim{round(100 * sim_mix['fraction'])}%"
+        folder = base / "folds" / label
         runs = folder / "float"
         if not (runs / "run.json").is_file() or load_run(runs).meta.get("status") != "complete":
             train(recipe, data, runs, resume=(runs / "run.json").is_file(), progress=on_progress is not None)
@@ -241,6 +252,7 @@ def robustness(run_path: str | Path, datasets: list[Dataset], config: Robustness
             "run": str(run.path), "model": run.model, "seeds": list(run.seeds),
             "int8": None if quant is None else asdict(quant), "split": config.split,
             "config": {**asdict(config), "axes": list(config.axes)}, "recipe": recipe.to_json(),
+            "sim_mix": None if sim_mix is None else {**sim_mix, "paths": [str(p) for p in sim_mix["paths"]]},
             "sets": {n: {"training_rows": len(sets.train[n]), "own_rows": len(sets.own[n]),
                          "other_rows": len(sets.other[n])} for n in sets.names}}
         # The run itself: as trained, unless it saw the rows validation mode holds out (then its recipe
@@ -271,6 +283,19 @@ def robustness(run_path: str | Path, datasets: list[Dataset], config: Robustness
     finally:
         if temporary is not None:
             temporary.cleanup()
+
+
+def _load_simulated(sim_mix: dict[str, Any], run: Path) -> Dataset:
+    """The simulated sources a mixed run was trained with, combined (its folds mix them in again)."""
+    from tinydrive.data import load_combined
+    from tinydrive.errors import DatasetError
+
+    try:
+        return load_combined(sim_mix["paths"])
+    except DatasetError as error:
+        raise DatasetError(f"{run}/run.json: the run was trained with --sim-mix {sim_mix['fraction']}, and its "
+                           f"folds mix in the same simulated sources, which do not load: {error.message}",
+                           error.problems) from error
 
 
 def robustness_of_runs(runs: list[Path], datasets: list[Dataset], config: RobustnessConfig,
@@ -343,7 +368,11 @@ def render_robustness(report: dict[str, Any]) -> str:
     kind = "int8 " + report["int8"]["scheme"] if report["int8"] else "float"
     where = ("published test splits" if report["split"] == "test"
              else "held-out tails of the training splits (selection mode: no test row read)")
-    lines = [f"{report['model']} ({kind}) seeds {report['seeds']}  run {report['run']}", f"scored on: {where}", ""]
+    lines = [f"{report['model']} ({kind}) seeds {report['seeds']}  run {report['run']}", f"scored on: {where}"]
+    if report.get("sim_mix"):
+        lines.append(f"recipe mixes simulated rows: {round(100 * report['sim_mix']['fraction'])} % of every "
+                     "fold's training rows")
+    lines.append("")
     width = max(16, *(len(n) + 4 for n in names))
     header = f"{'trained on':<28}" + "".join(f"{n:>{width}}" for n in names)
     lines.append(header)

@@ -105,13 +105,18 @@ def train_setup(options: TrainOptions, out: str | Path | None = None, resume: bo
     if options.engine != "auto":
         config.backend = options.engine
     sources = stored["data"]["sources"]
-    mixed = [s for s in sources if "sim_mix" in s]
-    sim_mix = None
-    if mixed:
-        sim_mix = {"paths": [Path(s["path"]) for s in mixed], "fraction": mixed[0]["sim_mix"]["fraction"],
-                   "seed": mixed[0]["sim_mix"]["seed"]}
     return TrainSetup(config, [Path(s["path"]) for s in sources if "sim_mix" not in s],
-                      options.allow_missing_states or config.allow_missing_states, sim_mix)
+                      options.allow_missing_states or config.allow_missing_states, stored_sim_mix(stored))
+
+
+def stored_sim_mix(meta: dict) -> dict | None:
+    """How a run's training data had simulated rows mixed in: ``{"paths", "fraction", "seed"}`` from its
+    run.json ``meta`` (the sources :func:`tinydrive.data.mix` marked), None for a run without ``--sim-mix``."""
+    mixed = [s for s in meta["data"]["sources"] if "sim_mix" in s]
+    if not mixed:
+        return None
+    return {"paths": [Path(s["path"]) for s in mixed], "fraction": mixed[0]["sim_mix"]["fraction"],
+            "seed": mixed[0]["sim_mix"]["seed"]}
 
 
 def training_data(setup: TrainSetup, data: list[Path], load: "LoadConfig",
@@ -150,4 +155,5 @@ def default_run_dir(model: str) -> Path:
     return Path("runs") / f"{model}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
-__all__ = ["STORED_OPTIONS", "TrainOptions", "TrainSetup", "default_run_dir", "train_setup", "training_data"]
+__all__ = ["STORED_OPTIONS", "TrainOptions", "TrainSetup", "default_run_dir", "stored_sim_mix", "train_setup",
+           "training_data"]
