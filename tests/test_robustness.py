@@ -219,6 +219,31 @@ def test_robustness_on_the_command_line_scores_an_int8_run(published, tmp_path):
     assert bad.returncode == 1 and "shift axis 'warp': expected one of scale" in bad.stderr
 
 
+def test_selection_mode_on_the_command_line_scores_the_simulated_cars_too(published, tmp_path, monkeypatch):
+    """--split validation reads no published test row, and still scores the simulated other cars (simulated
+    data may choose settings), as the report mode does."""
+    from typer.testing import CliRunner
+
+    from tinydrive.cli import app
+    from tinydrive.cli import robustness as command
+
+    d10 = str(published / "Dset-1.0.tar.gz")
+    car = Dataset("tiny-car", {"test": _split(70, seed=5)})
+    monkeypatch.setattr(command, "_sim_cars", lambda config, quiet: [("tiny-car", car)])
+    runner = CliRunner()
+    result = runner.invoke(app, ["train", "--model", "vnn1", "--seeds", "0", "--epochs", "1", "--data", d10,
+                                 "--out", str(tmp_path / "run"), "--quiet"])
+    assert result.exit_code == 0, result.output
+    result = runner.invoke(app, ["robustness", str(tmp_path / "run"), "--data", d10, "--split", "validation",
+                                 "--no-loso", "--axes", "none", "--quiet", "--json"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["split"] == "validation" and report["sim_cars"]["tiny-car"]["n"] == 70
+    result = runner.invoke(app, ["robustness", str(tmp_path / "run"), "--data", d10, "--split", "validation",
+                                 "--no-loso", "--axes", "none", "--no-sim-cars", "--quiet", "--json"])
+    assert "sim_cars" not in json.loads(result.stdout)
+
+
 def test_augmentation_presets_and_changes_from_the_command_line():
     from tinydrive.train.resume import TrainOptions
 

@@ -23,7 +23,8 @@ def robustness_command(
     singles: bool = typer.Option(True, "--singles/--no-singles", help="Also train each set alone."),
     axes: Optional[str] = typer.Option(None, "--axes", help="Comma-separated shift axes (default all; "
                                        "--axes none for no shifts)."),
-    sim_cars: bool = typer.Option(True, "--sim-cars/--no-sim-cars", help="Score simulated other cars."),
+    sim_cars: bool = typer.Option(True, "--sim-cars/--no-sim-cars", help="Score simulated other cars (in both "
+                                   "modes: simulated, never a published split)."),
     out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Keep the folds' runs, robustness.json and "
                                            "shifts.png here (one subfolder per run when several)."),
     skip_bad: bool = skip_bad_option(),
@@ -42,7 +43,7 @@ def robustness_command(
     config = RobustnessConfig(split=split, validation_fraction=validation_fraction, loso=loso, singles=singles,
                               shifts=bool(chosen), axes=chosen or tuple(SHIFT_AXES), sim_cars=sim_cars)
     datasets = load_each(list(data) if data else default_train_sets(), LoadConfig(skip_bad=skip_bad))
-    cars = _sim_cars(config, quiet) if sim_cars and config.split == "test" else None
+    cars = _sim_cars(config, quiet) if sim_cars else None
     out_dir = out_dir and check_output_path(out_dir)
     reports = robustness_of_runs(runs, datasets, config, out_dir, cars, progress=not quiet)
     if as_json:
