@@ -3,9 +3,10 @@
 Usage: python benchmarks/sim_to_real.py [--sim runs/sim2real] [--seeds 0,1,2] [--model vnn4]
        [--world training|default]
 
-Generates (once, under --sim/<world>) three sets: Dset-2.0-, Dset-1.5- and
-Dset-1.0-like (exposures 2.0 / 1.5 / 1.0 ms; 1000 training frames per state
-each, labelled from the map), from the world ``tinydrive train --sim`` uses
+Generates (once, under --sim/<world>-<key>, the key a hash of the configurations and of the
+generating code) three sets: Dset-2.0-, Dset-1.5- and Dset-1.0-like (exposures 2.0 / 1.5 / 1.0 ms;
+labelled from the map; 2,000 training frames per state from 128 cars in the training world, 1,000
+from 64 in the default one), from the world ``tinydrive train --sim`` uses
 (``--world training``, :func:`tinydrive.car.generate.training_configs`, the
 default) or from ``tinydrive sim generate``'s defaults (``--world default``,
 the simulator before its training world was widened), trains the
@@ -24,7 +25,7 @@ from pathlib import Path
 from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset, load_datasets
 from tinydrive.data.published import published_set
-from tinydrive.car.generate import SIM_SETS, GenerateConfig, generate, training_configs
+from tinydrive.car.generate import SIM_SETS, GenerateConfig, generate, sim_sets_key, training_configs
 from tinydrive.train import TrainConfig, load_run, train
 from tinydrive.train.evaluate import evaluate_run
 
@@ -44,10 +45,12 @@ def main() -> int:
     parser.add_argument("--model", default="vnn4")
     parser.add_argument("--world", choices=("training", "default"), default="training")
     args = parser.parse_args()
-    sim, root = Path(args.sim) / args.world, Path(args.data)
+    chosen = configs(args.world)
+    # one folder per configuration and generating code (a changed simulator never reuses old sets)
+    sim, root = Path(args.sim) / f"{args.world}-{sim_sets_key(chosen)}", Path(args.data)
     start = time.perf_counter()
     paths = []
-    for (name, _, _), config in zip(SIM_SETS, configs(args.world)):
+    for (name, _, _), config in zip(SIM_SETS, chosen):
         out = sim / name
         if not (out / "generate.json").is_file():
             generate(config, out)

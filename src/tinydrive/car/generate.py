@@ -381,6 +381,15 @@ TRAINING_SCENE = replace(SceneRanges(), finish_reflectance=(0.03, 0.70), floor_r
 TRAINING_VEHICLE = VehicleConfig(sway_px=12.0)
 
 
+#: How much the simulated training sets hold: 128 cars (each its own camera, lens, sensor and floor drawn from
+#: :data:`TRAINING_SCENE`) and 2,000 lines per state in each set. Chosen on the published training splits
+#: (VNN4 trained on the simulated sets alone, 3 seeds; mean of the three splits, two generation seeds):
+#: 64 cars x 1,000 lines 97.99 / 96.63 %, 128 x 2,000 98.30 / 98.45 % (its worst seed 97.4 / 97.7 %
+#: against 96.3 / 94.9 %); 256 x 1,000 96.46 %, 64 x 2,000 98.02 %, 128 x 4,000 95.71 % (docs/sim.md).
+TRAINING_CARS = 128
+TRAINING_PER_CLASS = 2000
+
+
 def training_world() -> WorldConfig:
     """Return the world the simulated training sets are generated in (:data:`TRAINING_SCENE`,
     :data:`TRAINING_VEHICLE`)."""
@@ -389,7 +398,8 @@ def training_world() -> WorldConfig:
 
 def training_configs() -> list[GenerateConfig]:
     """Return the configurations of the simulated training sets, in :data:`SIM_SETS` order."""
-    return [GenerateConfig(exposure_ms=exposure, seed=seed, world=training_world()) for _, exposure, seed in SIM_SETS]
+    return [GenerateConfig(exposure_ms=exposure, seed=seed, world=training_world(), cars=TRAINING_CARS,
+                           per_class=TRAINING_PER_CLASS) for _, exposure, seed in SIM_SETS]
 
 
 #: The module whose import closure decides what a generated set holds (:func:`generation_sources`).
