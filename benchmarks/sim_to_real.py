@@ -25,7 +25,7 @@ from pathlib import Path
 from tinydrive.paths import data_dir
 from tinydrive.data import load_dataset, load_datasets
 from tinydrive.data.published import published_set
-from tinydrive.car.generate import SIM_SETS, GenerateConfig, generate, sim_sets_key, training_configs
+from tinydrive.car.generate import SIM_SETS, GenerateConfig, default_sim_sets, sim_sets_key, training_configs
 from tinydrive.train import TrainConfig, load_run, train
 from tinydrive.train.evaluate import evaluate_run
 
@@ -49,12 +49,7 @@ def main() -> int:
     # one folder per configuration and generating code (a changed simulator never reuses old sets)
     sim, root = Path(args.sim) / f"{args.world}-{sim_sets_key(chosen)}", Path(args.data)
     start = time.perf_counter()
-    paths = []
-    for (name, _, _), config in zip(SIM_SETS, chosen):
-        out = sim / name
-        if not (out / "generate.json").is_file():
-            generate(config, out)
-        paths.append(out)
+    paths = default_sim_sets(sim, configs=chosen)
     generated = time.perf_counter() - start
     seeds = tuple(int(s) for s in args.seeds.split(","))
     run_dir = sim / f"{args.model}-seeds{'-'.join(map(str, seeds))}"

@@ -487,18 +487,20 @@ def sim_sets_key(configs: list[GenerateConfig], package: Path | None = None) -> 
     return digest.hexdigest()[:16]
 
 
-def default_sim_sets(root: str | Path | None = None, on_progress: ProgressCallback | None = None) -> list[Path]:
+def default_sim_sets(root: str | Path | None = None, on_progress: ProgressCallback | None = None,
+                     configs: list[GenerateConfig] | None = None) -> list[Path]:
     """Simulated Dset-2.0/1.5/1.0-like sets with the default configuration, generated once and cached.
 
     They live under ``root`` (default ``$TINYDRIVE_CACHE/sim-sets/<key>``,
     :func:`sim_sets_key`: a hash of the configurations and of the code that
     generates them); each is generated like ``tinydrive sim generate`` (into
     a hidden sibling, renamed when complete), so an interrupted run never
-    leaves half a set behind. Returns their folders.
+    leaves half a set behind. ``configs``: other configurations, in
+    :data:`SIM_SETS` order (default :func:`training_configs`). Returns their folders.
     """
     from tinydrive.paths import cache_dir
 
-    configs = training_configs()
+    configs = training_configs() if configs is None else configs
     base = Path(root) if root is not None else cache_dir() / "sim-sets" / sim_sets_key(configs)
     paths = []
     for (name, _, _), config in zip(SIM_SETS, configs):

@@ -35,6 +35,7 @@ Layout of ``--out`` (when given)::
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from dataclasses import asdict, dataclass, field
@@ -221,7 +222,11 @@ def robustness(run_path: str | Path, datasets: list[Dataset], config: Robustness
         cal = run.meta["calibration"]
         quant = QuantConfig(scheme=run.scheme, calibration=cal["method"], percentile=cal["percentile"])
     sim_mix = stored_sim_mix(float_run.meta)
-    simulated: list[Dataset] = []  # the run's simulated sources, loaded by the first fold that mixes them
+
+    @functools.cache
+    def simulated() -> Dataset:  # the run's simulated sources, loaded by the first fold that mixes them
+        return _load_simulated(sim_mix, float_run.path)
+
     sets = Sets.of(datasets, config)
     temporary = tempfile.TemporaryDirectory(prefix="tinydrive-robustness-") if out is None else None
     base = Path(temporary.name if temporary else out)
@@ -231,9 +236,7 @@ def robustness(run_path: str | Path, datasets: list[Dataset], config: Robustness
         data = sets.dataset(names)
         label = config.split + "-" + "+".join(names)
         if sim_mix is not None:
-            if not simulated:
-                simulated.append(_load_simulated(sim_mix, float_run.path))
-            data = mix(data, simulated[0], sim_mix["fraction"], sim_mix["seed"])
+            data = mix(data, simulated(), sim_mix["fraction"], sim_mix["seed"])
             label += f"+sim{round(100 * sim_mix['fraction'])}%"
         folder = base / "folds" / label
         runs = folder / "float"
