@@ -46,7 +46,7 @@ import numpy as np
 
 from tinydrive.data.dataset import Dataset, Split, mix
 from tinydrive.data.shifts import SEVERITIES, SHIFT_AXES, shift_lines
-from tinydrive.errors import ConfigError
+from tinydrive.errors import ConfigError, DatasetError
 from tinydrive.progress import ProgressCallback
 from tinydrive.train.evaluate import Predictor, seed_summary
 from tinydrive.train.resume import stored_sim_mix
@@ -291,7 +291,6 @@ def robustness(run_path: str | Path, datasets: list[Dataset], config: Robustness
 def _load_simulated(sim_mix: dict[str, Any], run: Path) -> Dataset:
     """The simulated sources a mixed run was trained with, combined (its folds mix them in again)."""
     from tinydrive.data import load_combined
-    from tinydrive.errors import DatasetError
 
     try:
         return load_combined(sim_mix["paths"])
