@@ -41,7 +41,7 @@ def test_the_camera_preset_turns_on_the_transforms_chosen_on_the_training_splits
     assert camera.camera and camera.p_scale > 0 and camera.p_black_level > 0 and camera.exposure_ratio == (0.5, 3.0)
     assert camera.p_vignetting == camera.p_flare == camera.p_blur == 0  # measured to cost in-domain accuracy
     # the default stays the line transforms: the camera preset cost 0.9 point on the Dset-1.0 test and
-    # left one LeNet5 seed untrained (docs/robustness.md)
+    # one LeNet5 seed collapsed under it (docs/robustness.md)
     assert AugmentConfig() == AugmentConfig.preset("line")
 
 
@@ -120,6 +120,22 @@ def test_mix_keeps_every_real_row_and_adds_the_asked_share_of_simulated_ones():
     assert len(mix(real, sim, 0.5).split("training")) == 600  # the simulated rows repeated when too few
     with pytest.raises(ConfigError, match="between 0 and 1"):
         mix(real, sim, 1.0)
+
+
+def test_a_run_or_fold_whose_seeds_end_at_chance_is_named_in_the_report(tmp_path):
+    """The lines of these sets say nothing about their states: no seed of the run or of its folds can learn,
+    and the report names each, so that their means are not read as the network's figures."""
+    from tinydrive.train import train
+
+    sets = [Dataset(name, {"training": _split(350, seed=k), "test": _split(70, seed=k + 10)},
+                    sources=[{"path": name, "sha256": name}]) for k, name in enumerate(("A", "B"))]
+    recipe = TrainConfig(model="vnn1", seeds=(0, 1), schedule=Schedule(epochs=2))
+    run = train(recipe, sets[0], tmp_path / "run", progress=False)
+    report = robustness(run.path, sets, RobustnessConfig(shifts=False, sim_cars=False), tmp_path / "rob")
+    assert set(report["seeds_at_chance"]) == {"this run", "test-A", "test-B"}
+    assert all(set(seeds) == {"0", "1"} for seeds in report["seeds_at_chance"].values())
+    text = render_robustness(report)
+    assert text.count("ended its training at chance") == 6 and "test-B: warning: seed 1" in text
 
 
 def test_validation_tails_hold_the_last_frames_of_every_state():

@@ -161,3 +161,50 @@ def test_cli_train_then_resume_then_eval_json(tmp_path):
     assert set(res["per_state"]) == {"Crossing", "EndSpeedLimit", "FinishLine", "LeftTurn", "RightTurn",
                                      "StartSpeedLimit", "Straight"}
     assert res["dedupe"] == {"used": False, "dropped": 0}
+
+
+def test_a_seed_that_ends_at_chance_is_named_by_train_and_eval_and_one_that_learned_is_not(toy, tmp_path):
+    from conftest import synthetic_line
+    from tinydrive.data.writer import encode_line
+    from tinydrive.states import STATES
+
+    learned = train(_config("auto"), toy, tmp_path / "learned", progress=False)
+    assert learned.seeds_at_chance() == {} and "seeds_at_chance" not in learned.describe()
+    # every state's folder holds lines of one state: nothing tells the states apart, so no seed can learn
+    rng = np.random.default_rng(1)
+    for split, count in (("training", 30), ("test", 5)):
+        for state in STATES:
+            (tmp_path / "same" / split / state).mkdir(parents=True)
+            for n in range(count):
+                (tmp_path / "same" / split / state / f"{n}Image.jpeg").write_bytes(encode_line(synthetic_line(0, rng)))
+    out, base = tmp_path / "run", [sys.executable, "-m", "tinydrive.cli"]
+    done = subprocess.run(base + ["train", "--model", "vnn1", "--data", str(tmp_path / "same"), "--out", str(out),
+                                  "--epochs", "2", "--seeds", "3,4", "--quiet"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    for seed in (3, 4):
+        assert f"warning: seed {seed} ended its training at chance" in done.stderr, done.stderr
+    assert done.stderr.count("it never learned") == 2 and "a uniform guess 1.946" in done.stderr
+    shown = subprocess.run(base + ["eval", str(out), "--data", str(tmp_path / "same")], capture_output=True,
+                           text=True)
+    assert shown.returncode == 0 and shown.stdout.count("ended its training at chance") == 2, shown.stderr
+    report = json.loads(subprocess.run(base + ["eval", str(out), "--data", str(tmp_path / "same"), "--json"],
+                                       capture_output=True, text=True).stdout)
+    assert set(report["seeds_at_chance"]) == {"3", "4"}
+    assert all(s["final_loss"] >= 0.9 * np.log(7) for s in report["seeds_at_chance"].values())
+
+
+def test_a_seed_that_learned_and_collapsed_is_named_with_its_best_epoch(tmp_path):
+    from tinydrive.states import STATES
+    from tinydrive.train.run import Run, chance_notes
+
+    # the history of docs/robustness.md's LeNet5 run under the camera preset, shortened: seed 2 learned to
+    # 67 % by epoch 2, then collapsed to ln 7 for good; seed 0 learned
+    losses = [(1.93, 1.94), (0.81, 0.81), (0.60, 1.963), (0.55, 1.946)]
+    history = [{"epoch": e + 1, "loss": list(pair), "accuracy": [0.9, 0.671 if e == 1 else 0.14]}
+               for e, pair in enumerate(losses)]
+    run = Run(path=tmp_path, meta={"seeds": [0, 2], "history": history, "data": {"states": dict.fromkeys(STATES)}})
+    chance = run.seeds_at_chance()
+    assert list(chance) == [2] and chance[2]["best_epoch"] == 2 and chance[2]["best_accuracy"] == 0.671
+    (note,) = chance_notes(chance)
+    assert "seed 2" in note and "it had reached 67.1 % (loss 0.810) at epoch 2 and collapsed" in note
+

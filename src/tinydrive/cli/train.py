@@ -62,6 +62,7 @@ def train(
     from tinydrive.storage import check_output_path
     from tinydrive.train import train as run_training
     from tinydrive.train.resume import TrainOptions, default_run_dir, train_setup, training_data
+    from tinydrive.train.run import chance_notes
 
     options = TrainOptions(model=value(model), seeds=parse_seeds(seeds), schedule=value(schedule), epochs=epochs,
                            lr=lr, batch_size=batch_size, no_augment=no_augment, augment_preset=augment_preset,
@@ -78,6 +79,8 @@ def train(
     sps = metrics.get("samples_per_second")
     err(f"done: {out_dir} ({run.meta['engine']} engine, {metrics.get('train_seconds', 0):.1f} s"
         + (f", {sps:,.0f} samples/s" if sps else "") + ")")
+    for note in chance_notes(run.seeds_at_chance()):
+        err(note)
     out(str(out_dir))
 
 

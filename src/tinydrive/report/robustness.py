@@ -50,6 +50,7 @@ from tinydrive.errors import ConfigError, DatasetError
 from tinydrive.progress import ProgressCallback
 from tinydrive.train.evaluate import Predictor, seed_summary
 from tinydrive.train.resume import stored_sim_mix
+from tinydrive.train.run import chance_notes
 
 #: The modes of :class:`RobustnessConfig`.
 MODES = ("test", "validation")
@@ -200,7 +201,9 @@ def robustness(run_path: str | Path, datasets: list[Dataset], config: Robustness
 
     Returns:
         ``{"run", "model", "seeds", "int8", "split", "recipe", "own": {set: ...}, "folds": [{"train",
-        "scores"}], "shifts": ..., "sim_cars": {...}}``.
+        "scores"}], "shifts": ..., "sim_cars": {...}, "seeds_at_chance": {"this run" or a fold's folder:
+        {seed: ...}}}`` (the last as :meth:`tinydrive.train.run.Run.seeds_at_chance`, empty when every seed
+        of every run learned).
 
     Raises:
         RunError: the run is incomplete or damaged; ConfigError: bad configuration;
@@ -232,6 +235,12 @@ def robustness(run_path: str | Path, datasets: list[Dataset], config: Robustness
     base = Path(temporary.name if temporary else out)
     base.mkdir(parents=True, exist_ok=True)
 
+    chance: dict[str, dict[str, Any]] = {}  # the runs (this one, the folds) with seeds that ended at chance
+
+    def note_chance(label: str, of: Any) -> None:
+        if found := of.seeds_at_chance():
+            chance[label] = {str(seed): entry for seed, entry in found.items()}
+
     def trained(names: tuple[str, ...]) -> dict[int, Predictor]:
         data = sets.dataset(names)
         label = config.split + "-" + "+".join(names)
@@ -243,6 +252,7 @@ def robustness(run_path: str | Path, datasets: list[Dataset], config: Robustness
         if not (runs / "run.json").is_file() or load_run(runs).meta.get("status") != "complete":
             train(recipe, data, runs, resume=(runs / "run.json").is_file(), progress=on_progress is not None)
         fold_run = load_run(runs)
+        note_chance(label, fold_run)
         if quant is None:
             return fold_run.load_models()
         int8 = folder / f"int8-{quant.scheme}"
@@ -265,6 +275,8 @@ def robustness(run_path: str | Path, datasets: list[Dataset], config: Robustness
         trained_on = tuple(n for n in sets.names if sets.sources[n].get("sha256") in hashes)
         retrain = config.split == "validation" and bool(trained_on)
         models = trained(trained_on) if retrain else run.load_models()
+        if not retrain:
+            note_chance("this run", float_run)
         report["own"] = {"retrained": retrain, "trained_on": list(trained_on),
                          "scores": score_sets(models, sets, trained_on)}
         report["folds"] = []
@@ -278,6 +290,7 @@ def robustness(run_path: str | Path, datasets: list[Dataset], config: Robustness
             tests = {name: d.split("test") for name, d in sim_cars}
             report["sim_cars"] = {name: {"n": len(t), **seed_summary(_accuracy(models, t.lines, t.states))}
                                   for name, t in tests.items()}
+        report["seeds_at_chance"] = chance
         if out is not None:
             (base / "robustness.json").write_text(json.dumps(report, indent=1))
             if config.shifts:
@@ -374,6 +387,8 @@ def render_robustness(report: dict[str, Any]) -> str:
     if report.get("sim_mix"):
         lines.append(f"recipe mixes simulated rows: {round(100 * report['sim_mix']['fraction'])} % of every "
                      "fold's training rows")
+    for label, seeds in report.get("seeds_at_chance", {}).items():
+        lines += [f"{label}: {note}" for note in chance_notes(seeds)]
     lines.append("")
     width = max(16, *(len(n) + 4 for n in names))
     header = f"{'trained on':<28}" + "".join(f"{n:>{width}}" for n in names)

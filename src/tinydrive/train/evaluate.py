@@ -18,6 +18,7 @@ import numpy as np
 from tinydrive.data.dataset import Dataset, Split, row_hashes
 from tinydrive.errors import RunError
 from tinydrive.states import STATES, confusion_matrix, recall
+from tinydrive.train.run import chance_notes
 
 
 def mean_std(values: list[float]) -> tuple[float, float]:
@@ -155,6 +156,7 @@ def evaluate_run(run: EvaluatedRun, datasets: list[tuple[str, Dataset]], split: 
 def render_eval(report: dict[str, Any]) -> str:
     """Return an evaluation report as text: accuracy, per state, confusion matrix."""
     lines = [f"{report['model']}  seeds {report['seeds']}  run {report['run']}"]
+    lines += chance_notes(report.get("seeds_at_chance", {}))
     for res in report["results"]:
         pct = f"{100 * res['accuracy_mean']:.2f} % +- {100 * res['accuracy_std']:.2f}"
         dd = res["dedupe"]

@@ -50,6 +50,13 @@ TRAIN_ROWS = "train-rows.safetensors"
 RUN_STATUSES = ("running", "complete")
 #: run.json is a few kilobytes per hundred epochs; anything near this is not one.
 MAX_RUN_JSON_BYTES = 64 << 20
+#: A seed "ends at chance" when its last epoch's training loss is at or above this share of ln K (K the
+#: states it trained on): ln K is the loss of a uniform guess, and a guess by the states' shares is no
+#: better on balanced sets. A seed that learned, even poorly, ends far below it (LeNet5 at 79 % training
+#: accuracy under the camera preset: 0.60). The seed this catches (run of docs/robustness.md, LeNet5 seed 2
+#: under the camera preset) reached 67 % by epoch 5, then collapsed at epoch 6 to 1.963 and stayed at
+#: 1.946 = ln 7 to epoch 40.
+CHANCE_LOSS_SHARE = 0.9
 
 
 def checkpoint_name(epoch: int) -> str:
@@ -124,8 +131,31 @@ class Run(RunRecord):
         return paths
 
     def describe(self) -> dict[str, Any]:
-        """Return what an evaluation report says about the models beyond model and seeds (nothing: float)."""
-        return {}
+        """Return what an evaluation report says about the models beyond model and seeds: the seeds whose
+        training ended at chance (:meth:`seeds_at_chance`), when there are any."""
+        chance = self.seeds_at_chance()
+        return {"seeds_at_chance": {str(k): v for k, v in chance.items()}} if chance else {}
+
+    def seeds_at_chance(self) -> dict[int, dict[str, float]]:
+        """The seeds whose training ended at chance, from the stored history: ``{seed: {"final_loss",
+        "chance_loss", "best_epoch", "best_loss", "best_accuracy"}}`` for each seed whose last epoch's
+        training loss is at or above :data:`CHANCE_LOSS_SHARE` x ln K (K the states of the training split):
+        it never learned, or it learned and collapsed (``best_*``: its best epoch). Such a seed predicts next
+        to nothing; it pulls a mean over seeds down and its std up. Empty when every seed learned, or
+        before any epoch."""
+        history = [h for h in self.meta.get("history") or [] if len(h.get("loss", [])) == len(self.seeds)]
+        states = self.meta.get("data", {}).get("states") or self.meta.get("classes") or ()
+        chance = float(np.log(max(2, len(states))))
+        out = {}
+        for i, seed in enumerate(self.seeds):
+            if not history or history[-1]["loss"][i] < CHANCE_LOSS_SHARE * chance:
+                continue
+            best = min(range(len(history)), key=lambda e: history[e]["loss"][i])
+            out[seed] = {"final_loss": float(history[-1]["loss"][i]), "chance_loss": chance,
+                         "best_epoch": int(history[best].get("epoch", best + 1)),
+                         "best_loss": float(history[best]["loss"][i]),
+                         "best_accuracy": float(history[best]["accuracy"][i])}
+        return out
 
     def train_row_hashes(self) -> np.ndarray:
         """Return the hashes of the training rows (for ``--dedupe``).
@@ -140,6 +170,20 @@ class Run(RunRecord):
         if "row_hashes" not in tensors:
             raise RunError(f"{printable(str(file))}: holds no tensor 'row_hashes'")
         return tensors["row_hashes"]
+
+
+def chance_notes(seeds_at_chance: dict[Any, dict[str, float]]) -> list[str]:
+    """One warning line per seed of :meth:`Run.seeds_at_chance` (keys int or str), naming its final and
+    best training loss and what to do."""
+    lines = []
+    for seed, s in seeds_at_chance.items():
+        learned = s["best_loss"] < CHANCE_LOSS_SHARE * s["chance_loss"]
+        how = (f"it had reached {100 * s['best_accuracy']:.1f} % (loss {s['best_loss']:.3f}) at epoch "
+               f"{s['best_epoch']} and collapsed" if learned else "it never learned")
+        lines.append(f"warning: seed {seed} ended its training at chance (training loss {s['final_loss']:.3f}, "
+                     f"a uniform guess {s['chance_loss']:.3f}): {how}. Its figures pull the mean over seeds "
+                     "down; train it again with another seed (--seeds) or a lower --lr")
+    return lines
 
 
 def load_run(path: str | Path) -> Run:
