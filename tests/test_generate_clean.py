@@ -172,16 +172,3 @@ def test_cli_generate_says_what_it_dropped(tmp_path):
     dropped = json.loads((out / "generate.json").read_text())["dropped"]
     n = sum(dropped["training"]["flat"].values())
     assert n > 0 and f"training 0 black, {n} flat, 0 repeat" in result.output
-
-
-@pytest.mark.slow
-def test_the_demos_simulated_sets_audit_with_no_repeated_row_and_no_test_row_from_training(tmp_path):
-    """Issue 19: the demo's audit of its simulated Dset-2.0 showed 757 repeated rows and 174 leaked test rows."""
-    from tinydrive.loop.imitation import ImitationLoop
-
-    sets = ImitationLoop(tmp_path / "loop", progress=False)._sets()  # the sets `tinydrive demo` generates
-    report = audit(sorted(set(sets.values())))
-    for d in report.datasets:
-        assert [x["rows"] for x in d.duplicates_within] == [0, 0], (d.name, d.duplicates_within)
-        assert [x["rows"] for x in d.duplicates_across] == [0], (d.name, d.duplicates_across)
-    assert report.across_datasets == [] and report.ok

@@ -129,6 +129,16 @@ def test_the_demo_runs_the_whole_flow_resumes_at_once_and_its_report_renders(tmp
     # the rule loops copied the first loop's sets instead of generating them again
     assert (out / "rules" / "every" / "sets" / "initial" / "generate.json").read_text() == \
         (out / "loop" / "sets" / "initial" / "generate.json").read_text()
+    # issue 19: the demo's audit of its simulated Dset-2.0 showed 757 repeated rows and 174 leaked test rows
+    from tinydrive.data.audit import audit
+
+    sets = sorted(p for p in (out / "loop" / "sets").iterdir() if (p / "generate.json").is_file())
+    assert {p.name for p in sets} == {"initial", "deployment-test", "sim-2.0", "sim-1.5"}
+    report = audit(sets)
+    for d in report.datasets:
+        assert [x["rows"] for x in d.duplicates_within] == [0, 0], (d.name, d.duplicates_within)
+        assert [x["rows"] for x in d.duplicates_across] == [0], (d.name, d.duplicates_across)
+    assert report.across_datasets == [] and report.ok
     start = time.perf_counter()
     code, _stdout, err = run_cli(capsys, "demo", "--out", out, "-q")
     assert code == 0 and time.perf_counter() - start < 30
