@@ -183,7 +183,7 @@ def test_a_seed_that_ends_at_chance_is_named_by_train_and_eval_and_one_that_lear
     assert done.returncode == 0, done.stderr
     for seed in (3, 4):
         assert f"warning: seed {seed} ended its training at chance" in done.stderr, done.stderr
-    assert done.stderr.count("it never learned") == 2 and "a uniform guess 1.946" in done.stderr
+    assert done.stderr.count("it never learned") == 2 and "a guess by the states' shares 1.946" in done.stderr
     shown = subprocess.run(base + ["eval", str(out), "--data", str(tmp_path / "same")], capture_output=True,
                            text=True)
     assert shown.returncode == 0 and shown.stdout.count("ended its training at chance") == 2, shown.stderr
@@ -207,4 +207,11 @@ def test_a_seed_that_learned_and_collapsed_is_named_with_its_best_epoch(tmp_path
     assert list(chance) == [2] and chance[2]["best_epoch"] == 2 and chance[2]["best_accuracy"] == 0.671
     (note,) = chance_notes(chance)
     assert "seed 2" in note and "it had reached 67.1 % (loss 0.810) at epoch 2 and collapsed" in note
+    # on a set of two states in shares 0.9 / 0.1, guessing by the shares costs 0.325, not ln 7: a seed that
+    # stays there learned nothing, one well below it did
+    guessing = [{"epoch": 1, "loss": [0.33, 0.05], "accuracy": [0.9, 0.99]}]
+    skewed = Run(path=tmp_path, meta={"seeds": [0, 1], "history": guessing,
+                                      "data": {"states": {"Straight": 900, "Crossing": 100}}})
+    assert list(skewed.seeds_at_chance()) == [0]
+    assert skewed.seeds_at_chance()[0]["chance_loss"] == pytest.approx(-(0.9 * np.log(0.9) + 0.1 * np.log(0.1)))
 

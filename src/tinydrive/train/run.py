@@ -50,9 +50,9 @@ TRAIN_ROWS = "train-rows.safetensors"
 RUN_STATUSES = ("running", "complete")
 #: run.json is a few kilobytes per hundred epochs; anything near this is not one.
 MAX_RUN_JSON_BYTES = 64 << 20
-#: A seed "ends at chance" when its last epoch's training loss is at or above this share of ln K (K the
-#: states it trained on): ln K is the loss of a uniform guess, and a guess by the states' shares is no
-#: better on balanced sets. A seed that learned, even poorly, ends far below it (LeNet5 at 79 % training
+#: A seed "ends at chance" when its last epoch's training loss is at or above this share of the loss of a
+#: guess by the states' shares in its training split (their entropy: ln K for K balanced states, ln 7 =
+#: 1.946 on the published sets). A seed that learned, even poorly, ends far below it (LeNet5 at 79 % training
 #: accuracy under the camera preset: 0.60). The seed this catches (run of docs/robustness.md, LeNet5 seed 2
 #: under the camera preset) reached 67 % by epoch 5, then collapsed at epoch 6 to 1.963 and stayed at
 #: 1.946 = ln 7 to epoch 40.
@@ -139,13 +139,13 @@ class Run(RunRecord):
     def seeds_at_chance(self) -> dict[int, dict[str, float]]:
         """The seeds whose training ended at chance, from the stored history: ``{seed: {"final_loss",
         "chance_loss", "best_epoch", "best_loss", "best_accuracy"}}`` for each seed whose last epoch's
-        training loss is at or above :data:`CHANCE_LOSS_SHARE` x ln K (K the states of the training split):
-        it never learned, or it learned and collapsed (``best_*``: its best epoch). Such a seed predicts next
+        training loss is at or above :data:`CHANCE_LOSS_SHARE` x the loss of a guess by the states' shares
+        in the training split (``chance_loss``, their entropy; ln K when K states are balanced): it never
+        learned, or it learned and collapsed (``best_*``: its best epoch). Such a seed predicts next
         to nothing; it pulls a mean over seeds down and its std up. Empty when every seed learned, or
         before any epoch."""
         history = [h for h in self.meta.get("history") or [] if len(h.get("loss", [])) == len(self.seeds)]
-        states = self.meta.get("data", {}).get("states") or self.meta.get("classes") or ()
-        chance = float(np.log(max(2, len(states))))
+        chance = _guess_loss(self.meta)
         out = {}
         for i, seed in enumerate(self.seeds):
             if not history or history[-1]["loss"][i] < CHANCE_LOSS_SHARE * chance:
@@ -172,6 +172,17 @@ class Run(RunRecord):
         return tensors["row_hashes"]
 
 
+def _guess_loss(meta: dict[str, Any]) -> float:
+    """The training loss of a guess by the states' shares in a run's training split: their entropy (ln K
+    when the K states are balanced; ln 7 when run.json holds no counts)."""
+    counts = np.array([c for c in (meta.get("data", {}).get("states") or {}).values()
+                       if isinstance(c, (int, float)) and c > 0], dtype=float)
+    if len(counts) < 2:
+        return float(np.log(len(meta.get("classes") or ()) or 7))
+    shares = counts / counts.sum()
+    return float(-(shares * np.log(shares)).sum())
+
+
 def chance_notes(seeds_at_chance: dict[Any, dict[str, float]]) -> list[str]:
     """One warning line per seed of :meth:`Run.seeds_at_chance` (keys int or str), naming its final and
     best training loss and what to do."""
@@ -181,7 +192,7 @@ def chance_notes(seeds_at_chance: dict[Any, dict[str, float]]) -> list[str]:
         how = (f"it had reached {100 * s['best_accuracy']:.1f} % (loss {s['best_loss']:.3f}) at epoch "
                f"{s['best_epoch']} and collapsed" if learned else "it never learned")
         lines.append(f"warning: seed {seed} ended its training at chance (training loss {s['final_loss']:.3f}, "
-                     f"a uniform guess {s['chance_loss']:.3f}): {how}. Its figures pull the mean over seeds "
+                     f"a guess by the states' shares {s['chance_loss']:.3f}): {how}. Its figures pull the mean over seeds "
                      "down; train it again with another seed (--seeds) or a lower --lr")
     return lines
 
