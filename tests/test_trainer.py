@@ -191,6 +191,13 @@ def test_a_seed_that_ends_at_chance_is_named_by_train_and_eval_and_one_that_lear
                                        capture_output=True, text=True).stdout)
     assert set(report["seeds_at_chance"]) == {"3", "4"}
     assert all(s["final_loss"] >= 0.9 * np.log(7) for s in report["seeds_at_chance"].values())
+    # its int8 models say it too, from the training run they came from
+    from tinydrive.quant.quantize import QuantConfig
+    from tinydrive.quant.store import load_quant_run, quantize_run
+
+    same = load_dataset(tmp_path / "same", LoadConfig(cache=False))
+    quantize_run(load_run(out), same, QuantConfig(), tmp_path / "int8")
+    assert set(load_quant_run(tmp_path / "int8").describe()["seeds_at_chance"]) == {"3", "4"}
 
 
 def test_a_seed_that_learned_and_collapsed_is_named_with_its_best_epoch(tmp_path):

@@ -173,8 +173,17 @@ class QuantRun(RunRecord):
         return paths
 
     def describe(self) -> dict[str, Any]:
-        """Return what an evaluation report says beyond model and seeds: the int8 scheme."""
-        return {"int8": {"scheme": self.scheme}}
+        """Return what an evaluation report says beyond model and seeds: the int8 scheme, and the seeds whose
+        float training ended at chance (:meth:`Run.seeds_at_chance`) when the training run is still there
+        and has any."""
+        out: dict[str, Any] = {"int8": {"scheme": self.scheme}}
+        try:
+            chance = self.float_run().seeds_at_chance()
+        except RunError:  # the training run moved or gone: the int8 models are evaluated all the same
+            chance = {}
+        if mine := {str(seed): entry for seed, entry in chance.items() if seed in self.seeds}:
+            out["seeds_at_chance"] = mine
+        return out
 
 
 def load_quant_run(path: str | Path) -> QuantRun:
