@@ -87,6 +87,28 @@ def test_chromium_loads_every_figure_of_a_report(tmp_path):
     assert render_in_chromium(bad, tmp_path / "bad.png")[:2] == (3, 1)
 
 
+def test_the_loop_reports_name_a_student_whose_training_ended_at_chance(tmp_path):
+    """The demo's loop once showed VNN1 at 14.3 % on both tests at +25 % and said nothing: its training had
+    never left a guess by the states' shares. Now the loop's pages name it."""
+    import numpy as np
+
+    from tinydrive.data import Dataset, Split
+    from tinydrive.report.loop import students_at_chance
+    from tinydrive.train import Schedule, TrainConfig, train
+
+    rng = np.random.default_rng(0)
+    lines = rng.integers(0, 256, (420, 143), dtype=np.uint8)  # nothing in a line tells its state
+    rows = Split(lines, np.arange(420) % 7, [f"{k}.jpeg" for k in range(420)], np.arange(420))
+    data = Dataset("noise", {"training": rows}, sources=[{"path": "noise", "sha256": "0"}])
+    train(TrainConfig(model="vnn1", seeds=(0,), schedule=Schedule(epochs=2)), data,
+          tmp_path / "points" / "02-plus-25pc" / "vnn1", progress=False)
+    manifest = {"config": {"models": ["vnn1", "vnn2"]},  # vnn2's run is not on disk: passed over
+                "points": [{"name": "+25%", "status": "complete", "folder": "points/02-plus-25pc"},
+                           {"name": "+50%", "status": "running", "folder": "points/03-plus-50pc"}]}
+    (note,) = students_at_chance(tmp_path, manifest)
+    assert note.startswith("vnn1 at +25%: warning: seed 0 ended its training at chance") and "never learned" in note
+
+
 @pytest.mark.slow
 @needs_chromium
 def test_the_demo_runs_the_whole_flow_resumes_at_once_and_its_report_renders(tmp_path, capsys, monkeypatch):
@@ -123,6 +145,11 @@ def test_the_demo_runs_the_whole_flow_resumes_at_once_and_its_report_renders(tmp
     for name in ("report.md", "report.html", "loop/fig3a.png", "targets/pareto.png", "targets/check-paper.json"):
         assert (out / name).is_file(), name
     md = (out / "report.md").read_text()
+    from tinydrive.report.loop import students_at_chance
+
+    # every student whose training ended at chance is named on the page, beside the loop's table
+    assert all(note in md for note in students_at_chance(out / "loop", json.loads((out / "loop" / "loop.json")
+                                                                                   .read_text())))
     rules = re.search(r"^\| rule \|.*\n\|.*\n((?:\|.*\n)+)", md, re.M)
     assert rules and {line.split("|")[1].strip() for line in rules.group(1).splitlines()} == \
         {"disagreement", "every", "low-confidence", "random"}  # the rules table, one loop per rule

@@ -258,7 +258,7 @@ def _prerequisite_blocks(state: dict[str, Any]) -> list[Block]:
 
 def _loop_blocks(out: Path, manifest: dict[str, Any]) -> list[Block]:
     """The loop stage's sections: the simulated sets, the loop's table and figures, float against int8."""
-    from tinydrive.report.loop import write_loop_report
+    from tinydrive.report.loop import students_at_chance, write_loop_report
 
     _once(("loop report", out / "loop" / "loop.json"), lambda: write_loop_report(out / "loop", manifest),
           out / "loop" / "fig3a.png", out / "loop" / "fig3b.png")
@@ -280,6 +280,7 @@ def _loop_blocks(out: Path, manifest: dict[str, Any]) -> list[Block]:
          [[p["name"], p.get("visited", 0), p.get("kept", 0), f"{sum(p['seconds'].values()):.0f}",
            *[_pct(p["accuracy"]["deployment"][m]["int8"]["mean"]) for m in models],
            *[_pct(p["accuracy"]["sim-1.0"][m]["int8"]["mean"]) for m in models]] for p in points]),
+        *[("p", f"**{note}**") for note in students_at_chance(out / "loop", manifest)],
         ("img", out / "loop" / "fig3a.png", "Fig. 3A: every network's int8 accuracy at every point"),
         ("img", out / "loop" / "fig3b.png", "Fig. 3B: the deployed network on the 1.0 and 2.0 ms tests"),
     ]

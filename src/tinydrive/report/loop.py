@@ -40,6 +40,26 @@ def _label(manifest: dict[str, Any], base: dict[str, Any]) -> str:
     return ", ".join(diff) or "same configuration"
 
 
+def students_at_chance(run_dir: str | Path, manifest: dict[str, Any]) -> list[str]:
+    """One line per student of a finished point whose training ended at chance (its training run's
+    :meth:`~tinydrive.train.run.Run.seeds_at_chance`): ``"vnn1 at +25%: warning: seed 0 ..."``. Its
+    figures at that point are a guess, not the loop's effect. A point whose runs are not on disk (a
+    manifest read elsewhere) is passed over."""
+    from tinydrive.errors import RunError
+    from tinydrive.train.run import chance_notes, load_run
+
+    lines = []
+    for point in _points(manifest):
+        for model in manifest["config"]["models"]:
+            folder = Path(run_dir) / point.get("folder", "") / model
+            try:
+                chance = load_run(folder).seeds_at_chance() if point.get("folder") else {}
+            except RunError:
+                continue
+            lines += [f"{model} at {point['name']}: {note}" for note in chance_notes(chance)]
+    return lines
+
+
 def write_loop_report(run_dir: str | Path, manifest: dict[str, Any],
                       compare: list[dict[str, Any]] | None = None) -> list[Path]:
     """Write ``fig3a.png``, ``fig3b.png`` and ``report.md`` into the loop run; return their paths.
@@ -112,6 +132,8 @@ def write_loop_report(run_dir: str | Path, manifest: dict[str, Any],
     for p in manifest["points"]:
         if p.get("status") == "stopped":
             lines += ["", f"Point {p['name']} stopped collecting: {p.get('stopped', '')}"]
+    for note in students_at_chance(run_dir, manifest):
+        lines += ["", note]
     lines += ["", "Expert (CVA, its own camera under its PID) on the same test frames: "
               + ", ".join(f"{k} {100 * v:.1f} %" for k, v in expert.items()), "",
               "![Fig. 3A](fig3a.png)", "", "![Fig. 3B](fig3b.png)", ""]

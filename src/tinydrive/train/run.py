@@ -192,8 +192,9 @@ def chance_notes(seeds_at_chance: dict[Any, dict[str, float]]) -> list[str]:
         how = (f"it had reached {100 * s['best_accuracy']:.1f} % (loss {s['best_loss']:.3f}) at epoch "
                f"{s['best_epoch']} and collapsed" if learned else "it never learned")
         lines.append(f"warning: seed {seed} ended its training at chance (training loss {s['final_loss']:.3f}, "
-                     f"a guess by the states' shares {s['chance_loss']:.3f}): {how}. Its figures pull the mean over seeds "
-                     "down; train it again with another seed (--seeds) or a lower --lr")
+                     f"a guess by the states' shares {s['chance_loss']:.3f}): {how}. Its figures are a guess's, and a "
+                     "mean over seeds that holds them is not the network's; train it again with another seed or a "
+                     "lower learning rate")
     return lines
 
 
