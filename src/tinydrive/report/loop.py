@@ -49,11 +49,10 @@ def students_at_chance(run_dir: str | Path, manifest: dict[str, Any]) -> list[st
     from tinydrive.train.run import chance_notes, load_run
 
     lines = []
-    for point in _points(manifest):
+    for point in (p for p in _points(manifest) if p.get("folder")):
         for model in manifest["config"]["models"]:
-            folder = Path(run_dir) / point.get("folder", "") / model
             try:
-                chance = load_run(folder).seeds_at_chance() if point.get("folder") else {}
+                chance = load_run(Path(run_dir) / point["folder"] / model).seeds_at_chance()
             except RunError:
                 continue
             lines += [f"{model} at {point['name']}: {note}" for note in chance_notes(chance)]
