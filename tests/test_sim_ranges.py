@@ -296,3 +296,25 @@ def test_other_car_sets_are_test_splits_of_every_state_and_report_progress(tmp_p
 def test_an_unknown_other_car_is_refused_with_the_names():
     with pytest.raises(ConfigError, match="cars = \\['blue-car'\\]: expected names from high-mast"):
         other_car_configs(["blue-car"])
+
+
+def test_a_neighbouring_track_lies_on_the_floor_beside_the_cars_own_track_at_its_gap():
+    gap_m = 0.08
+    plain = _world(seed=6, cars=64)
+    near = _world(seed=6, cars=64, neighbour_probability=1.0, neighbour_gap_m=(gap_m, gap_m))
+    a, b = plain.render_irradiance(), near.render_irradiance()
+    own = plain._last_sums[:, 2:-2] == 4  # pixels wholly on the car's own white track
+    assert np.allclose(a[own], b[own], rtol=1e-5)  # the neighbour covers floor only
+    other = (near._last_sums[:, 2:-2] == 4) & (plain._last_sums[:, 2:-2] == 0)
+    on_straight = near.circuit.arrays["state"][near.piece] == STATES.index("Straight")
+    gaps, sides = [], []
+    for car in np.flatnonzero(on_straight & other.any(axis=1) & own.any(axis=1)):
+        mine, theirs = np.flatnonzero(own[car]), np.flatnonzero(other[car])
+        right = near.neighbour_shift_m[car] < 0  # the line's pixels run from the car's left to its right
+        sides.append(theirs.min() > mine.max() if right else theirs.max() < mine.min())
+        gaps.append(theirs.min() - mine.max() if right else mine.min() - theirs.max())
+    assert len(gaps) >= 5 and all(sides)
+    # between the two white surfaces: this car's edge line, the floor's gap and the neighbour's edge line
+    expected_px = (gap_m + 2 * near.circuit.line_width_m) / CameraConfig().pixel_m
+    assert np.median(gaps) == pytest.approx(expected_px, abs=2.5)
+    assert _world(seed=6, cars=8).neighbour_shift_m is None  # off by default: nothing drawn

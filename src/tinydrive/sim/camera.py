@@ -275,6 +275,10 @@ class SceneRanges:
             another reflectance beside the track (only the floor changes: track
             and tape keep theirs), drifting slowly across the line.
         floor_patch_reflectance, floor_patch_width_px: its reflectance and width.
+        neighbour_probability: chance a session's track has another track
+            beside it, parallel and in view (a section of the same circuit
+            coming back, or a second circuit), on the left or the right.
+        neighbour_gap_m: the floor between the two tracks' outer edges.
     """
 
     light_dn_per_ms: tuple[float, float] = _range(
@@ -348,6 +352,11 @@ class SceneRanges:
     floor_patch_reflectance: tuple[float, float] = _range((0.10, 0.90), "1", (0.0, 1.0),
                                                           "the patch's reflectance, relative to white track")
     floor_patch_width_px: tuple[float, float] = _range((10.0, 60.0), "px", (1.0, 300.0), "the patch's width")
+    neighbour_probability: float = _range(0.0, "probability", (0.0, 1.0),
+                                          "a session's track has another track beside it, in view (a section of "
+                                          "the circuit coming back)")
+    neighbour_gap_m: tuple[float, float] = _range((0.10, 0.50), "m", (0.0, 2.0),
+                                                  "the floor between the two tracks' outer edges")
 
     def __post_init__(self) -> None:
         for f in fields(self):

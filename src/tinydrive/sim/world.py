@@ -299,6 +299,12 @@ class VectorWorld:
         for sensor in (self.student_sensor, self.expert_sensor):
             for attr, values in per_car.items():
                 setattr(sensor, attr, values)
+        self.neighbour_shift_m = None
+        if sc.neighbour_probability > 0:  # another track laid parallel, its centreline this far to the left
+            on = rng.uniform(size=n) < sc.neighbour_probability
+            gap = rng.uniform(sc.neighbour_gap_m[0], sc.neighbour_gap_m[1], n)
+            side = np.where(rng.uniform(size=n) < 0.5, -1.0, 1.0)
+            self.neighbour_shift_m = np.where(on, side * (self.circuit.track_width_m + gap), 0.0)
 
     def place_on_track(self, cars: np.ndarray) -> None:
         """Put the cars of the boolean mask ``cars`` back on the centreline at the start of their current piece.
@@ -374,6 +380,8 @@ class VectorWorld:
             stripes_at = ri  # the cells where the markings' stripes are looked up
             if self.marking_offset_m is not None:
                 codes, stripes_at = self._offset_markings(col, row, ri)
+            if self.neighbour_shift_m is not None:
+                codes = self._with_neighbour(col, row, codes)
             if self.finish_refl is None and self.marking_offset_m is None:
                 centres = stripes_at.reshape(n, SENSOR_PIXELS + 2 * pad, k)[:, pad:-pad, k // 2]
                 self._last_stripe_type = np.take(self._stripe_type, centres)
@@ -383,7 +391,7 @@ class VectorWorld:
                 stripe_type = np.take(self._stripe_type, centres)
                 stripe_bit = np.take(self._stripe_bit, centres)
                 if self.marking_offset_m is not None:  # a stripe is painted on the white track only
-                    painted = np.take(self._plain_codes, ri.reshape(n, SENSOR_PIXELS + 2 * pad, k)[:, :, k // 2]) == 1
+                    painted = np.take(self.plain_codes, ri.reshape(n, SENSOR_PIXELS + 2 * pad, k)[:, :, k // 2]) == 1
                     stripe_type = np.where(painted, stripe_type, np.uint8(0))
                     stripe_bit = np.where(painted, stripe_bit, np.uint8(0))
                 self._last_stripe_type = stripe_type[:, pad:-pad]
@@ -425,6 +433,40 @@ class VectorWorld:
             irr[lit] *= 1.0 + self.spot_gain[lit, None] * np.exp(-0.5 * z * z)
         return irr
 
+    @property
+    def plain_codes(self) -> np.ndarray:
+        """Subsample code of each floor-map cell for the track without its markings (stripes back to white)."""
+        if not hasattr(self, "_plain_codes"):  # once per world
+            plain = np.where(self.circuit.stripe_map.ravel() > 0, WHITE, self.circuit.floor_map.ravel())
+            codes = np.zeros(3, dtype=np.uint8)
+            codes[WHITE], codes[BLACK] = 1, 16
+            self._plain_codes = codes[plain]
+        return self._plain_codes
+
+    def _shifted_cells(self, col: np.ndarray, row: np.ndarray, left_m: np.ndarray) -> np.ndarray:
+        """Flat floor-map cells ``left_m`` (per car) to the right of the sample points across each car's heading:
+        where a copy of the floor laid ``left_m`` to the left shows what those cells hold."""
+        c, s = np.cos(self.heading), np.sin(self.heading)
+        shift = left_m / self._res
+        cs = (col + (s * shift).astype(np.float32)[:, None]).astype(np.int32)
+        rs = (row - (c * shift).astype(np.float32)[:, None]).astype(np.int32)
+        np.clip(cs, 0, self._cols - 1, out=cs)
+        np.clip(rs, 0, self._rows - 1, out=rs)
+        rs *= np.int32(self._cols)
+        rs += cs
+        return rs
+
+    def _with_neighbour(self, col: np.ndarray, row: np.ndarray, codes: np.ndarray) -> np.ndarray:
+        """The sample codes with each car's neighbouring track drawn on the floor beside its own.
+
+        The neighbour is the circuit's own track (without markings) laid ``neighbour_shift_m`` across the car's
+        heading: parallel to the track while the car runs along a straight. It covers floor only; the car's own
+        track stays on top.
+        """
+        other = np.take(self.plain_codes, self._shifted_cells(col, row, self.neighbour_shift_m))
+        on = (self.neighbour_shift_m != 0)[:, None]
+        return np.where(on & (codes == 0), other, codes)
+
     def _offset_markings(self, col: np.ndarray, row: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Floor codes of the sample ``cells`` with each car's markings laid ``marking_offset_m`` beside the
         centreline, and the cells where their stripes are looked up.
@@ -433,21 +475,8 @@ class VectorWorld:
         to the right along the line. A stripe is painted on the track: over the white and the edge lines
         (where it merges with the line), not on the floor beyond.
         """
-        if not hasattr(self, "_plain_codes"):
-            # the track without its markings (stripe cells back to white), once per world
-            plain = np.where(self.circuit.stripe_map.ravel() > 0, WHITE, self.circuit.floor_map.ravel())
-            codes = np.zeros(3, dtype=np.uint8)
-            codes[WHITE], codes[BLACK] = 1, 16
-            self._plain_codes = codes[plain]
-        c, s = np.cos(self.heading), np.sin(self.heading)
-        shift = self.marking_offset_m / self._res
-        cs = (col + (s * shift).astype(np.float32)[:, None]).astype(np.int32)
-        rs = (row - (c * shift).astype(np.float32)[:, None]).astype(np.int32)
-        np.clip(cs, 0, self._cols - 1, out=cs)
-        np.clip(rs, 0, self._rows - 1, out=rs)
-        rs *= np.int32(self._cols)
-        rs += cs
-        plain = np.take(self._plain_codes, cells)
+        rs = self._shifted_cells(col, row, self.marking_offset_m)
+        plain = np.take(self.plain_codes, cells)
         striped = (np.take(self._stripe_type, rs) > 0) & (plain == 1)
         return np.where(striped, np.uint8(16), plain), rs
 
