@@ -154,3 +154,65 @@ def test_a_kill_during_collection_loses_no_committed_sample_and_retrains_no_fini
     assert (after.lines[:n] == before.lines).all() and after.phase[:n] == before.phase  # kept, once, in place
     assert initial_run.stat().st_mtime_ns == stamp  # the finished point was not retrained
     assert all(p["status"] == "complete" for p in read_manifest(out)["points"])
+
+
+def _noise(n: int = 420):
+    """A training set in which nothing in a line tells its state: every network trained on it ends at chance."""
+    import numpy as np
+
+    from tinydrive.data import Dataset, Split
+
+    lines = np.random.default_rng(0).integers(0, 256, (n, 143), dtype=np.uint8)
+    rows = Split(lines, np.arange(n) % 7, [f"{k}.jpeg" for k in range(n)], np.arange(n))
+    return Dataset("noise", {"training": rows}, sources=[{"path": "noise", "sha256": "0"}])
+
+
+def test_a_student_whose_training_ends_at_chance_is_drawn_again_once_kept_beside_and_named(tmp_path):
+    """The demo's loop once handed the car a VNN1 at 14.3 % (1 in 7): seed 0 of that point never left a
+    guess's loss. The loop now trains such a seed again from another draw before it quantizes and evaluates
+    the point, keeps the first training, records it, and its report names both."""
+    from tinydrive.report.loop import students_at_chance
+    from tinydrive.train import load_run
+
+    stages: list[str] = []
+    config = LoopConfig(models=("vnn1",), deployed="vnn1", seeds=(0, 1), epochs=2)
+    loop = ImitationLoop(tmp_path / "loop", config, progress=False, on_stage=stages.append)
+    folder = tmp_path / "loop" / "points" / "02-plus-25pc"
+    record: dict = {}
+    loop._train(_noise(), folder, record)
+    first, again = load_run(folder / "vnn1-at-chance"), load_run(folder / "vnn1")
+    assert first.seeds == [0, 1] and sorted(first.seeds_at_chance()) == [0, 1]
+    assert again.seeds == [1000, 1001] and again.complete
+    assert (folder / "vnn1-int8" / "quant.json").is_file()  # the redrawn run is the one quantized
+    assert json.loads((folder / "vnn1-int8" / "quant.json").read_text())["seeds"] == [1000, 1001]
+    redrawn = record["redrawn"]["vnn1"]
+    assert redrawn["seeds"] == [1000, 1001] and sorted(redrawn["seeds_at_chance"]) == ["0", "1"]
+    assert redrawn["still_at_chance"] == [1000, 1001]  # noise: the second draw does not learn either, and says so
+    assert any("seed(s) 0, 1 ended the training at chance; training again with seeds 1000, 1001" in s for s in stages)
+    # a second pass (a resumed loop) trains nothing again and records the same
+    stamp = (folder / "vnn1" / "run.json").stat().st_mtime_ns
+    again_record: dict = {}
+    loop._train(_noise(), folder, again_record)
+    assert (folder / "vnn1" / "run.json").stat().st_mtime_ns == stamp and again_record == record
+    manifest = {"config": {"models": ["vnn1"]},
+                "points": [{"name": "+25%", "status": "complete", "folder": "points/02-plus-25pc"}]}
+    notes = students_at_chance(tmp_path / "loop", manifest)
+    assert notes[0].startswith("vnn1 at +25%: seed 0 ended its first training at chance (training loss ")
+    assert notes[0].endswith("never learned); the loop drew it again as seed 1000, whose figures these are")
+    assert any(n.startswith("vnn1 at +25%: warning: seed 1000 ended its training at chance") for n in notes)
+
+
+def test_a_redrawn_seed_is_the_seed_plus_the_offset_and_never_another_seed_of_the_run():
+    from tinydrive.loop.imitation import _redrawn
+
+    assert _redrawn((0, 1, 2), {1: {}}) == (0, 1001, 2)
+    assert _redrawn((0, 1000, 2), {0: {}}) == (2000, 1000, 2)  # never one of the other seeds
+
+
+def test_with_redraw_off_the_first_training_stays(tmp_path):
+    config = LoopConfig(models=("vnn1",), deployed="vnn1", seeds=(0,), epochs=1, redraw_at_chance=False)
+    folder = tmp_path / "loop" / "points" / "02-plus-25pc"
+    record: dict = {}
+    ImitationLoop(tmp_path / "loop", config, progress=False)._train(_noise(), folder, record)
+    assert not (folder / "vnn1-at-chance").exists() and "redrawn" not in record
+    assert json.loads((folder / "vnn1" / "run.json").read_text())["seeds"] == [0]

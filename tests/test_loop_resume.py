@@ -303,7 +303,9 @@ def test_a_collection_resumed_mid_session_is_judged_only_where_an_uninterrupted_
     out = tmp_path / "run"
     shutil.copytree(reference, out, ignore=shutil.ignore_patterns("01-a", "02-b"))
     expected = [r for r in _rows(reference) if r[1] == "a"]
-    cut = expected[len(expected) // 2]
+    middle = expected[len(expected) // 2]
+    # the last row of that fleet step: a step's kept frames are committed together, so a kill leaves all or none
+    cut = [r for r in expected if r[4] == middle[4]][-1]
     db = sqlite3.connect(out / "samples.sqlite")
     db.execute("DELETE FROM samples WHERE id > ?", (cut[0],))
     db.execute("DELETE FROM collection")

@@ -49,6 +49,9 @@ def loop_run(
     seeds: Optional[str] = seeds_option("Comma-separated seeds, one student each (default 0,1,2).", None),
     no_augment: bool = typer.Option(False, "--no-augment", help="Train every student on the lines as recorded."),
     epochs: Optional[int] = typer.Option(None, "--epochs", help="Override the training schedule's epochs."),
+    keep_at_chance: bool = typer.Option(False, "--keep-at-chance", help="Keep a student whose training ended at "
+                                        "chance as trained (default: its seed is drawn again once, + 1000, and "
+                                        "the first training kept beside it as <model>-at-chance)."),
     cars: Optional[int] = typer.Option(None, "--cars", help="Fleet size while collecting (default 64)."),
     rule: Optional[Rule] = typer.Option(None, "--rule", help="Which frames to keep (default disagreement)."),
     driver: Optional[Driver] = typer.Option(None, "--driver", help="Who drives the collection: the expert (the "
@@ -87,6 +90,7 @@ def loop_run(
         raise typer.BadParameter("give --out RUN for a new loop, or --out RUN --resume to continue one")
     given = {"models": parse_models(models), "deployed": value(deploy), "seeds": parse_seeds(seeds),
              "augment": False if no_augment else None, "epochs": epochs, "cars": cars, "rule": value(rule),
+             "redraw_at_chance": False if keep_at_chance else None,
              "driver": value(driver), "dagger_beta": dagger_beta, "rehearsal": rehearsal, "seed": seed, "car": car}
     loop = open_loop(out_dir, resume, given, schedule_file, data, max_visits_per_sample, progress=not quiet,
                      on_stage=err)

@@ -72,6 +72,7 @@ from tinydrive.quant.store import load_quant_run, pick_seed, quantize_run
 from tinydrive.sim.world import VectorWorld, WorldConfig
 from tinydrive.storage import RunFolder, claim_folder, open_run_folder, read_format_json, write_json
 from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, load_run
+from tinydrive.train.run import Run
 from tinydrive.train.evaluate import seed_summary
 from tinydrive.train.trainer import same_training
 from tinydrive.validate import Fields, check_int, check_seed, check_seeds, finite_number
@@ -87,6 +88,10 @@ SAMPLES = "samples.sqlite"
 SESSION_STEPS = 1500
 #: The LoopConfig fields that bound a collection (when it gives up), which ``--resume`` may change.
 STOP_BOUNDS = ("max_collect_steps", "max_visits_per_sample")
+#: What a student seed whose training ended at chance becomes when it is drawn again (LoopConfig.redraw_at_chance).
+REDRAW_OFFSET = 1000
+#: The folder beside a point's ``<model>`` run that keeps a first training which ended at chance.
+AT_CHANCE_SUFFIX = "-at-chance"
 #: A collection may always look at this many frames before its rate is judged (one session of 16 cars,
 #: stride 4, so that a small fleet's first session is never cut short).
 MIN_VISITS_BOUND = 6000
@@ -125,6 +130,14 @@ class LoopConfig:
             up (before its next session) once its rate so far says it needs more
             (:data:`tinydrive.loop.rules.MAX_VISITS_PER_SAMPLE`). ``--resume`` may change it and
             ``max_collect_steps``: they decide when a collection stops, not what it keeps.
+        redraw_at_chance: a student seed whose training ended at chance (its run's
+            :meth:`~tinydrive.train.run.Run.seeds_at_chance`: it never learned, or collapsed) is drawn
+            once more as seed + :data:`REDRAW_OFFSET` and that network is trained again, before its
+            point is quantized and evaluated; the first training is kept beside it
+            (``<model>-at-chance``) and the point's record says so (``redrawn``). No person is there
+            to see the warning between two trainings of the loop, and the car would be given a
+            network that guesses. False: keep and evaluate it as trained (its point is then named
+            in the loop's report).
         car: where the collections drive: ``"process"`` (the in-process fleet) or ``"qemu"`` (one car
             of two emulated boards, :mod:`tinydrive.car.qemu`: the controller and accelerator firmware,
             the samples received over the link, the student pushed over it before every collection;
@@ -147,6 +160,7 @@ class LoopConfig:
     seed: int = 0
     max_collect_steps: int = 200_000
     max_visits_per_sample: int = MAX_VISITS_PER_SAMPLE
+    redraw_at_chance: bool = True
     car: str = "process"
 
     def __post_init__(self) -> None:
@@ -340,7 +354,7 @@ class ImitationLoop:
 
     # -- one point ---------------------------------------------------------
 
-    def _train(self, dataset: Dataset, folder: Path) -> dict[str, float]:
+    def _train(self, dataset: Dataset, folder: Path, record: dict[str, Any] | None = None) -> dict[str, float]:
         cfg = self.config
         seconds = {"train": 0.0, "quantize": 0.0}
         schedule = Schedule() if cfg.epochs is None else Schedule(epochs=cfg.epochs)
@@ -350,18 +364,40 @@ class ImitationLoop:
             start = time.perf_counter()
             train_config = TrainConfig(model=model, seeds=cfg.seeds, schedule=schedule,
                                        augment=AugmentConfig.preset("line" if cfg.augment else "none"))
-            done = (run_dir / "run.json").is_file() and load_run(run_dir).complete
-            if not done and not run_dir.exists() and self._trained_before(run_dir, train_config, dataset):
-                done = True
-            run = load_run(run_dir) if done else Trainer(train_config, dataset, run_dir,
-                                                          resume=(run_dir / "run.json").is_file(),
-                                                          progress=self.progress).fit()
+            first = folder / f"{model}{AT_CHANCE_SUFFIX}"
+            if cfg.redraw_at_chance and not first.is_dir():
+                self._trained_before(first, train_config, dataset)  # the source loop's own first training
+            if first.is_dir():  # this point's first training ended at chance: its redrawn seeds
+                train_config = replace(train_config, seeds=_redrawn(cfg.seeds, load_run(first).seeds_at_chance()))
+            run = self._fit(run_dir, train_config, dataset)
+            chance = run.seeds_at_chance()
+            if cfg.redraw_at_chance and chance and not first.is_dir():
+                seeds = _redrawn(cfg.seeds, chance)
+                self.on_stage(f"{folder.name}/{model}: seed(s) {', '.join(map(str, chance))} ended the training at "
+                              f"chance; training again with seeds {', '.join(map(str, seeds))} (the first training "
+                              f"kept in {first.name})")
+                run_dir.rename(first)
+                run = self._fit(run_dir, replace(train_config, seeds=seeds), dataset)
+            if first.is_dir() and record is not None:
+                record.setdefault("redrawn", {})[model] = {
+                    "seeds_at_chance": {str(k): v for k, v in load_run(first).seeds_at_chance().items()},
+                    "seeds": list(run.seeds), "still_at_chance": sorted(run.seeds_at_chance())}
             seconds["train"] += time.perf_counter() - start
             start = time.perf_counter()
             if not (int8_dir / "quant.json").is_file():
                 quantize_run(run, calibration, QuantConfig(scheme="tflite"), int8_dir)
             seconds["quantize"] += time.perf_counter() - start
         return seconds
+
+    def _fit(self, run_dir: Path, config: TrainConfig, dataset: Dataset) -> Run:
+        """The training ``config`` in ``run_dir``: as it is when complete, copied from the source loop when that
+        holds the same training, resumed when interrupted, else trained."""
+        if (run_dir / "run.json").is_file() and load_run(run_dir).complete:
+            return load_run(run_dir)
+        if not run_dir.exists() and self._trained_before(run_dir, config, dataset):
+            return load_run(run_dir)
+        return Trainer(config, dataset, run_dir, resume=(run_dir / "run.json").is_file(),
+                       progress=self.progress).fit()
 
     def _trained_before(self, run_dir: Path, config: TrainConfig, dataset: Dataset) -> bool:
         """Copy the same training from the loop the sets came from (``sets_from``), if it holds one
@@ -729,7 +765,7 @@ class ImitationLoop:
         self._save(run.manifest)
         self.on_stage(f"{point.name}: training {', '.join(cfg.models)} x "
                       f"{len(cfg.seeds)} seeds on {record['training_rows']} lines")
-        seconds.update(self._train(dataset, folder))
+        seconds.update(self._train(dataset, folder, record))
         start = time.perf_counter()
         record["accuracy"] = self._evaluate(folder, run.tests)
         seconds["evaluate"] = time.perf_counter() - start
@@ -742,6 +778,19 @@ class ImitationLoop:
                       + f"); {cfg.deployed} int8 on the deployment test "
                       f"{100 * deployed['mean']:.1f} +- {100 * deployed['std']:.1f} % (expert "
                       f"{100 * run.manifest['expert']['deployment']:.1f} %)")
+
+def _redrawn(seeds: tuple[int, ...], at_chance: dict[int, Any]) -> tuple[int, ...]:
+    """``seeds`` with each seed of ``at_chance`` drawn again: + :data:`REDRAW_OFFSET` (again, until it is
+    not one of the others)."""
+    out: list[int] = []
+    for seed in seeds:
+        if seed in at_chance:
+            seed += REDRAW_OFFSET
+            while seed in seeds or seed in out:
+                seed += REDRAW_OFFSET
+        out.append(seed)
+    return tuple(out)
+
 
 def _generate_once(config: GenerateConfig, out: Path) -> None:
     """:func:`generate` ``out``, unless it is there already (a worker finished it before its pool broke)."""

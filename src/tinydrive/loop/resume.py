@@ -25,7 +25,8 @@ from tinydrive.validate import refuse_on_resume
 STORED_OPTIONS = {"models": "--models", "deployed": "--deploy", "seeds": "--seeds", "augment": "--no-augment",
                   "epochs": "--epochs", "cars": "--cars", "rule": "--rule", "driver": "--driver",
                   "dagger_beta": "--dagger-beta", "rehearsal": "--rehearsal", "seed": "--seed",
-                  "schedule_file": "--schedule-file", "data": "--data", "car": "--car"}
+                  "schedule_file": "--schedule-file", "data": "--data", "car": "--car",
+                  "redraw_at_chance": "--keep-at-chance"}
 
 
 def open_loop(out: str | Path, resume: bool, given: dict[str, Any], schedule_file: str | Path | None = None,

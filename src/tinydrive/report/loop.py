@@ -43,18 +43,30 @@ def _label(manifest: dict[str, Any], base: dict[str, Any]) -> str:
 def students_at_chance(run_dir: str | Path, manifest: dict[str, Any]) -> list[str]:
     """One line per student of a finished point whose training ended at chance (its training run's
     :meth:`~tinydrive.train.run.Run.seeds_at_chance`): ``"vnn1 at +25%: warning: seed 0 ..."``. Its
-    figures at that point are a guess, not the loop's effect. A point whose runs are not on disk (a
-    manifest read elsewhere) is passed over."""
+    figures at that point are a guess, not the loop's effect. A seed the loop drew again
+    (``LoopConfig.redraw_at_chance``: its first training kept in ``<model>-at-chance``) is named with the
+    seed that replaced it. A point whose runs are not on disk (a manifest read elsewhere) is passed over."""
     from tinydrive.errors import RunError
-    from tinydrive.train.run import chance_notes, load_run
+    from tinydrive.loop.imitation import AT_CHANCE_SUFFIX
+    from tinydrive.train.run import chance_notes, chance_story, load_run
 
     lines = []
     for point in (p for p in _points(manifest) if p.get("folder")):
         for model in manifest["config"]["models"]:
+            folder = Path(run_dir) / point["folder"]
             try:
-                chance = load_run(Path(run_dir) / point["folder"] / model).seeds_at_chance()
+                chance = load_run(folder / model).seeds_at_chance()
+                first = load_run(folder / f"{model}{AT_CHANCE_SUFFIX}") if (
+                    folder / f"{model}{AT_CHANCE_SUFFIX}").is_dir() else None
             except RunError:
                 continue
+            if first is not None:
+                now = load_run(folder / model).seeds
+                for seed, s in first.seeds_at_chance().items():
+                    again = now[first.seeds.index(seed)] if len(now) == len(first.seeds) else "another seed"
+                    lines.append(f"{model} at {point['name']}: seed {seed} ended its first training at chance "
+                                 f"({chance_story(s)}); the loop drew it again as seed {again}, whose figures "
+                                 "these are")
             lines += [f"{model} at {point['name']}: {note}" for note in chance_notes(chance)]
     return lines
 

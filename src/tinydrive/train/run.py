@@ -183,16 +183,22 @@ def _guess_loss(meta: dict[str, Any]) -> float:
     return float(-(shares * np.log(shares)).sum())
 
 
+def chance_story(at_chance: dict[str, float]) -> str:
+    """How one seed of :meth:`Run.seeds_at_chance` ended at chance, in words: its final loss against a guess's,
+    and whether it never learned or learned and collapsed (its best epoch)."""
+    s = at_chance
+    learned = s["best_loss"] < CHANCE_LOSS_SHARE * s["chance_loss"]
+    how = (f"it had reached {100 * s['best_accuracy']:.1f} % (loss {s['best_loss']:.3f}) at epoch "
+           f"{s['best_epoch']} and collapsed" if learned else "it never learned")
+    return f"training loss {s['final_loss']:.3f}, a guess by the states' shares {s['chance_loss']:.3f}: {how}"
+
+
 def chance_notes(seeds_at_chance: dict[Any, dict[str, float]]) -> list[str]:
     """One warning line per seed of :meth:`Run.seeds_at_chance` (keys int or str), naming its final and
     best training loss and what to do."""
     lines = []
     for seed, s in seeds_at_chance.items():
-        learned = s["best_loss"] < CHANCE_LOSS_SHARE * s["chance_loss"]
-        how = (f"it had reached {100 * s['best_accuracy']:.1f} % (loss {s['best_loss']:.3f}) at epoch "
-               f"{s['best_epoch']} and collapsed" if learned else "it never learned")
-        lines.append(f"warning: seed {seed} ended its training at chance (training loss {s['final_loss']:.3f}, "
-                     f"a guess by the states' shares {s['chance_loss']:.3f}): {how}. Its figures are a guess's, and a "
+        lines.append(f"warning: seed {seed} ended its training at chance ({chance_story(s)}). Its figures are a guess's, and a "
                      "mean over seeds that holds them is not the network's; train it again with another seed or a "
                      "lower learning rate")
     return lines
