@@ -194,6 +194,33 @@ def test_a_student_whose_training_ends_at_chance_is_drawn_again_once_kept_beside
     again_record: dict = {}
     loop._train(_noise(), folder, again_record)
     assert (folder / "vnn1" / "run.json").stat().st_mtime_ns == stamp and again_record == record
+    # killed after the first training was set aside, before the second was written: resumed, the same seeds,
+    # the same weights, bit for bit
+    import shutil
+
+    def weights_of(run_dir):  # every tensor of every seed's weights (a file's metadata order may differ)
+        return {seed: {k: v.tolist() for k, v in net.state_dict().items()}
+                for seed, net in load_run(run_dir).load_models().items()}
+
+    weights = weights_of(folder / "vnn1")
+
+    shutil.rmtree(folder / "vnn1")
+    shutil.rmtree(folder / "vnn1-int8")
+    resumed_record: dict = {}
+    loop._train(_noise(), folder, resumed_record)
+    assert load_run(folder / "vnn1").seeds == [1000, 1001] and resumed_record == record
+    assert weights_of(folder / "vnn1") == weights
+    # a loop of the same scenario (the demo's rule loops) copies both trainings instead of training them again
+    copied: list[str] = []
+    other = ImitationLoop(tmp_path / "other", config, progress=False, on_stage=copied.append,
+                          sets_from=tmp_path / "loop")
+    other_folder = tmp_path / "other" / "points" / "02-plus-25pc"
+    other_record: dict = {}
+    other._train(_noise(), other_folder, other_record)
+    assert sum("copied" in s for s in copied) == 2 and not any("training again" in s for s in copied)
+    assert other_record == record and load_run(other_folder / "vnn1").seeds == [1000, 1001]
+    assert (other_folder / "vnn1-at-chance" / "run.json").read_bytes() == (
+        folder / "vnn1-at-chance" / "run.json").read_bytes()
     manifest = {"config": {"models": ["vnn1"]},
                 "points": [{"name": "+25%", "status": "complete", "folder": "points/02-plus-25pc"}]}
     notes = students_at_chance(tmp_path / "loop", manifest)
@@ -216,3 +243,20 @@ def test_with_redraw_off_the_first_training_stays(tmp_path):
     ImitationLoop(tmp_path / "loop", config, progress=False)._train(_noise(), folder, record)
     assert not (folder / "vnn1-at-chance").exists() and "redrawn" not in record
     assert json.loads((folder / "vnn1" / "run.json").read_text())["seeds"] == [0]
+
+
+def test_a_loop_started_before_the_redraw_existed_goes_on_without_it(finished, tmp_path):
+    """Its points were trained keeping a student at chance; resumed, the rest of them are too."""
+    import shutil
+
+    from tinydrive.loop.resume import open_loop
+
+    out = tmp_path / "old"
+    shutil.copytree(finished, out)
+    manifest = json.loads((out / "loop.json").read_text())
+    del manifest["config"]["redraw_at_chance"]
+    (out / "loop.json").write_text(json.dumps(manifest))
+    loop = open_loop(out, True, {}, progress=False)
+    assert loop.config.redraw_at_chance is False
+    loop.run()  # the stored configuration and this one agree: nothing refused, nothing redone
+    assert read_manifest(out)["config"]["redraw_at_chance"] is False

@@ -298,12 +298,19 @@ class Demo(_Job):
 
     def _students(self, folder: Path) -> dict[str, Any]:
         """The int8 students (first seed) of the loop point in ``folder``, by network."""
-        from tinydrive.quant.store import pick_seed
+        return {model: student for model, (_, student) in self._picked(folder).items()}
 
-        students = {}
+    def _picked(self, folder: Path) -> dict[str, tuple[int, Any]]:
+        """By network, the int8 student of :func:`~tinydrive.quant.store.pick_seed` (the lowest seed) of the loop
+        point in ``folder`` and its place among the run's seeds (the order of the point's ``per_seed`` figures:
+        a seed the loop drew again, + 1000, keeps its place)."""
+        from tinydrive.quant.store import load_quantized, pick_seed
+
+        picked = {}
         for model in self.config.models:
-            students[model] = pick_seed(folder / f"{model}-int8")[1]
-        return students
+            seed, student = pick_seed(folder / f"{model}-int8")
+            picked[model] = (list(load_quantized(folder / f"{model}-int8")).index(seed), student)
+        return picked
 
     def _deploy(self, state: dict[str, Any]) -> dict[str, Any]:
         from tinydrive.data import load_dataset
@@ -337,10 +344,11 @@ class Demo(_Job):
 
         manifest, folder = self._last_point()
         last = [p for p in manifest["points"] if p.get("status") == "complete"][-1]
-        students = self._students(folder)
+        picked = self._picked(folder)
+        students = {m: q for m, (_, q) in picked.items()}
         test_lines, _source = estimate_lines(self.out / "loop" / "sets" / "initial")
-        accuracies = {(m, q.scheme): last["accuracy"]["sim-1.0"][m]["int8"]["per_seed"][0]
-                      for m, q in students.items()}
+        accuracies = {(m, q.scheme): last["accuracy"]["sim-1.0"][m]["int8"]["per_seed"][place]
+                      for m, (place, q) in picked.items()}
         return self._write_targets(list(students.values()), accuracies, test_lines, cva_k64f_ms(),
                                    title="Fig. 4 (demo): accuracy on the simulated Dset-1.0 test vs latency, balloon "
                                          "area = energy")

@@ -26,6 +26,8 @@ The schedule (:class:`~tinydrive.loop.schedule.LoopSchedule`) and the keep rule
                                 labelled by the map, fixed before the loop starts
       points/NN-NAME/MODEL/     each point's float run per network (a training run directory)
       points/NN-NAME/MODEL-int8/  its int8 models (a quantized run directory)
+      points/NN-NAME/MODEL-at-chance/  a first training in which some seed ended at chance, kept when
+                                that seed was drawn again (LoopConfig.redraw_at_chance)
       wheel.json                the test drives of ``tinydrive loop wheel`` (tinydrive.loop.wheel)
       fig3a.png, fig3b.png, report.md   written by ``tinydrive loop report``
 
@@ -75,7 +77,7 @@ from tinydrive.train import AugmentConfig, Schedule, TrainConfig, Trainer, load_
 from tinydrive.train.run import Run
 from tinydrive.train.evaluate import seed_summary
 from tinydrive.train.trainer import same_training
-from tinydrive.validate import Fields, check_int, check_seed, check_seeds, finite_number
+from tinydrive.validate import MAX_SEED, Fields, check_int, check_seed, check_seeds, finite_number
 
 log = logging.getLogger("tinydrive")
 
@@ -90,6 +92,9 @@ SESSION_STEPS = 1500
 STOP_BOUNDS = ("max_collect_steps", "max_visits_per_sample")
 #: What a student seed whose training ended at chance becomes when it is drawn again (LoopConfig.redraw_at_chance).
 REDRAW_OFFSET = 1000
+#: What a loop started before a LoopConfig field existed did, where that is not the field's default: resumed, it
+#: goes on doing it (a loop's points are trained one way).
+BEFORE_THE_FIELD = {"redraw_at_chance": False}
 #: The folder beside a point's ``<model>`` run that keeps a first training which ended at chance.
 AT_CHANCE_SUFFIX = "-at-chance"
 #: A collection may always look at this many frames before its rate is judged (one session of 16 cars,
@@ -281,7 +286,7 @@ class ImitationLoop:
         started is its default, and the bounds on a collection are this run's (they decide only when it gives
         up, never which samples it keeps: a resume may raise them, and a stopped collection goes on)."""
         manifest = read_manifest(out)
-        defaults = LoopConfig().to_json()
+        defaults = {**LoopConfig().to_json(), **BEFORE_THE_FIELD}
         stored = manifest.get("config")
         if isinstance(stored, dict):
             manifest["config"] = {**{k: defaults[k] for k in defaults if k not in stored}, **stored}
@@ -365,7 +370,7 @@ class ImitationLoop:
             train_config = TrainConfig(model=model, seeds=cfg.seeds, schedule=schedule,
                                        augment=AugmentConfig.preset("line" if cfg.augment else "none"))
             first = folder / f"{model}{AT_CHANCE_SUFFIX}"
-            if cfg.redraw_at_chance and not first.is_dir():
+            if cfg.redraw_at_chance and not first.is_dir() and not run_dir.exists():
                 self._trained_before(first, train_config, dataset)  # the source loop's own first training
             if first.is_dir():  # this point's first training ended at chance: its redrawn seeds
                 train_config = replace(train_config, seeds=_redrawn(cfg.seeds, load_run(first).seeds_at_chance()))
@@ -386,6 +391,9 @@ class ImitationLoop:
             start = time.perf_counter()
             if not (int8_dir / "quant.json").is_file():
                 quantize_run(run, calibration, QuantConfig(scheme="tflite"), int8_dir)
+            elif load_quant_run(int8_dir).seeds != run.seeds:
+                raise RunError(f"{printable(str(int8_dir))}: quantizes seeds {load_quant_run(int8_dir).seeds}, not "
+                               f"the seeds {run.seeds} of {printable(str(run_dir))}; remove it and resume")
             seconds["quantize"] += time.perf_counter() - start
         return seconds
 
@@ -393,7 +401,11 @@ class ImitationLoop:
         """The training ``config`` in ``run_dir``: as it is when complete, copied from the source loop when that
         holds the same training, resumed when interrupted, else trained."""
         if (run_dir / "run.json").is_file() and load_run(run_dir).complete:
-            return load_run(run_dir)
+            run = load_run(run_dir)
+            if run.seeds != list(config.seeds):
+                raise RunError(f"{printable(str(run_dir))}: a training of seeds {run.seeds}, where this point trains "
+                               f"seeds {list(config.seeds)}; remove it and resume")
+            return run
         if not run_dir.exists() and self._trained_before(run_dir, config, dataset):
             return load_run(run_dir)
         return Trainer(config, dataset, run_dir, resume=(run_dir / "run.json").is_file(),
@@ -781,13 +793,13 @@ class ImitationLoop:
 
 def _redrawn(seeds: tuple[int, ...], at_chance: dict[int, Any]) -> tuple[int, ...]:
     """``seeds`` with each seed of ``at_chance`` drawn again: + :data:`REDRAW_OFFSET` (again, until it is
-    not one of the others)."""
+    not one of the others), modulo the seeds' range."""
     out: list[int] = []
     for seed in seeds:
         if seed in at_chance:
-            seed += REDRAW_OFFSET
+            seed = (seed + REDRAW_OFFSET) % (MAX_SEED + 1)
             while seed in seeds or seed in out:
-                seed += REDRAW_OFFSET
+                seed = (seed + REDRAW_OFFSET) % (MAX_SEED + 1)
         out.append(seed)
     return tuple(out)
 
@@ -885,7 +897,8 @@ _LOOP_TESTS = ("deployment", "sim-1.0", "sim-2.0")
 
 
 def _manifest_config(top: Fields) -> LoopConfig:
-    """Return loop.json's ``config`` as a :class:`LoopConfig` (absent fields: the defaults), types checked."""
+    """Return loop.json's ``config`` as a :class:`LoopConfig` (absent fields: the defaults, or what a loop did
+    before the field, :data:`BEFORE_THE_FIELD`), types checked."""
     stored = top.mapping("config")
     kinds = {f.name: f.type for f in dataclass_fields(LoopConfig)}
     values: dict[str, Any] = {}
@@ -910,7 +923,7 @@ def _manifest_config(top: Fields) -> LoopConfig:
             value = stored.integer(key)
         values[key] = value
     try:
-        return LoopConfig(**values)
+        return LoopConfig(**{**BEFORE_THE_FIELD, **values})
     except TinydriveError as exc:
         raise RunError(f"{top.where}: field 'config': {exc}") from None
 

@@ -55,13 +55,16 @@ def students_at_chance(run_dir: str | Path, manifest: dict[str, Any]) -> list[st
         for model in manifest["config"]["models"]:
             folder = Path(run_dir) / point["folder"]
             try:
-                chance = load_run(folder / model).seeds_at_chance()
+                now = load_run(folder / model)
+            except RunError:
+                continue
+            try:
                 first = load_run(folder / f"{model}{AT_CHANCE_SUFFIX}") if (
                     folder / f"{model}{AT_CHANCE_SUFFIX}").is_dir() else None
             except RunError:
-                continue
+                first = None
+            chance, now = now.seeds_at_chance(), now.seeds
             if first is not None:
-                now = load_run(folder / model).seeds
                 for seed, s in first.seeds_at_chance().items():
                     again = now[first.seeds.index(seed)] if len(now) == len(first.seeds) else "another seed"
                     lines.append(f"{model} at {point['name']}: seed {seed} ended its first training at chance "
