@@ -305,7 +305,9 @@ def test_a_neighbouring_track_lies_on_the_floor_beside_the_cars_own_track_at_its
     a, b = plain.render_irradiance(), near.render_irradiance()
     own = plain._last_sums[:, 2:-2] == 4  # pixels wholly on the car's own white track
     assert np.allclose(a[own], b[own], rtol=1e-5)  # the neighbour covers floor only
-    other = (near._last_sums[:, 2:-2] == 4) & (plain._last_sums[:, 2:-2] == 0)
+    other = (near._last_seen_sums[:, 2:-2] == 4) & (plain._last_sums[:, 2:-2] == 0)
+    # the true state is the car's own track's: a neighbour whose white reaches the border makes no turn
+    assert np.array_equal(near._truth()[0], plain._truth()[0]) and np.any(other[:, :3].any(axis=1))
     on_straight = near.circuit.arrays["state"][near.piece] == STATES.index("Straight")
     gaps, sides = [], []
     for car in np.flatnonzero(on_straight & other.any(axis=1) & own.any(axis=1)):

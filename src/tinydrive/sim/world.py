@@ -380,6 +380,7 @@ class VectorWorld:
             stripes_at = ri  # the cells where the markings' stripes are looked up
             if self.marking_offset_m is not None:
                 codes, stripes_at = self._offset_markings(col, row, ri)
+            own = codes  # the car's own track: what the true state is read from
             if self.neighbour_shift_m is not None:
                 codes = self._with_neighbour(col, row, codes)
             if self.finish_refl is None and self.marking_offset_m is None:
@@ -396,14 +397,10 @@ class VectorWorld:
                     stripe_bit = np.where(painted, stripe_bit, np.uint8(0))
                 self._last_stripe_type = stripe_type[:, pad:-pad]
                 self._last_stripe_bit = stripe_bit[:, pad:-pad]
-            if k == 4:
-                # the 4 subsample codes of a pixel are 4 consecutive bytes: their sum
-                # is the top byte of (word * 0x01010101) (no byte sum exceeds 4 * 16 + 4)
-                words = codes.view(np.uint32)
-                sums = ((words * np.uint32(0x01010101)) >> np.uint32(24)).astype(np.uint8)
-            else:
-                sums = codes.reshape(n, SENSOR_PIXELS + 2 * pad, k).sum(axis=2, dtype=np.uint8)
-            self._last_sums = sums
+            sums = self._pixel_sums(codes)
+            # the true state reads the car's own track: a neighbour's white at the border is no turn
+            self._last_sums = sums if codes is own else self._pixel_sums(own)
+            self._last_seen_sums = sums
             white = (sums & np.uint8(15)).astype(np.float32)
             black = (sums >> np.uint8(4)).astype(np.float32)
             floor = self.floor_refl[:, None]
@@ -432,6 +429,17 @@ class VectorWorld:
             z = (self._pixel_index[None, :] - self.spot_centre[lit, None]) / self.spot_sigma[lit, None]
             irr[lit] *= 1.0 + self.spot_gain[lit, None] * np.exp(-0.5 * z * z)
         return irr
+
+    def _pixel_sums(self, codes: np.ndarray) -> np.ndarray:
+        """Per rendered pixel, the sum of its subsamples' codes: white count in the low nibble, black count in the
+        high one."""
+        k = self.config.camera.subsamples
+        if k == 4:
+            # the 4 subsample codes of a pixel are 4 consecutive bytes: their sum
+            # is the top byte of (word * 0x01010101) (no byte sum exceeds 4 * 16 + 4)
+            words = codes.view(np.uint32)
+            return ((words * np.uint32(0x01010101)) >> np.uint32(24)).astype(np.uint8)
+        return codes.reshape(self.num_cars, SENSOR_PIXELS + 2 * self._pad, k).sum(axis=2, dtype=np.uint8)
 
     @property
     def plain_codes(self) -> np.ndarray:
