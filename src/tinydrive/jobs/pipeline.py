@@ -304,12 +304,12 @@ class Demo(_Job):
         """By network, the int8 student of :func:`~tinydrive.quant.store.pick_seed` (the lowest seed) of the loop
         point in ``folder`` and its place among the run's seeds (the order of the point's ``per_seed`` figures:
         a seed the loop drew again, + 1000, keeps its place)."""
-        from tinydrive.quant.store import load_quantized, pick_seed
+        from tinydrive.quant.store import load_quant_run, pick_seed
 
         picked = {}
         for model in self.config.models:
             seed, student = pick_seed(folder / f"{model}-int8")
-            picked[model] = (list(load_quantized(folder / f"{model}-int8")).index(seed), student)
+            picked[model] = (load_quant_run(folder / f"{model}-int8").seeds.index(seed), student)
         return picked
 
     def _deploy(self, state: dict[str, Any]) -> dict[str, Any]:

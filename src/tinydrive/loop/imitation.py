@@ -286,11 +286,8 @@ class ImitationLoop:
         started is its default, and the bounds on a collection are this run's (they decide only when it gives
         up, never which samples it keeps: a resume may raise them, and a stopped collection goes on)."""
         manifest = read_manifest(out)
-        defaults = {**LoopConfig().to_json(), **BEFORE_THE_FIELD}
-        stored = manifest.get("config")
-        if isinstance(stored, dict):
-            manifest["config"] = {**{k: defaults[k] for k in defaults if k not in stored}, **stored}
-            manifest["config"].update({k: self.config.to_json()[k] for k in STOP_BOUNDS})
+        manifest["config"] = stored_config(manifest, out).to_json()
+        manifest["config"].update({k: self.config.to_json()[k] for k in STOP_BOUNDS})
         return manifest
 
     def _save(self, manifest: dict[str, Any]) -> None:
@@ -372,20 +369,22 @@ class ImitationLoop:
             first = folder / f"{model}{AT_CHANCE_SUFFIX}"
             if cfg.redraw_at_chance and not first.is_dir() and not run_dir.exists():
                 self._trained_before(first, train_config, dataset)  # the source loop's own first training
-            if first.is_dir():  # this point's first training ended at chance: its redrawn seeds
-                train_config = replace(train_config, seeds=_redrawn(cfg.seeds, load_run(first).seeds_at_chance()))
+            # this point's first training, when it ended at chance: its seeds at chance
+            first_chance = load_run(first).seeds_at_chance() if first.is_dir() else None
+            if first_chance is not None:
+                train_config = replace(train_config, seeds=_redrawn(cfg.seeds, first_chance))
             run = self._fit(run_dir, train_config, dataset)
-            chance = run.seeds_at_chance()
-            if cfg.redraw_at_chance and chance and not first.is_dir():
+            if cfg.redraw_at_chance and first_chance is None and (chance := run.seeds_at_chance()):
                 seeds = _redrawn(cfg.seeds, chance)
                 self.on_stage(f"{folder.name}/{model}: seed(s) {', '.join(map(str, chance))} ended the training at "
                               f"chance; training again with seeds {', '.join(map(str, seeds))} (the first training "
                               f"kept in {first.name})")
                 run_dir.rename(first)
+                first_chance = chance
                 run = self._fit(run_dir, replace(train_config, seeds=seeds), dataset)
-            if first.is_dir() and record is not None:
+            if first_chance is not None and record is not None:
                 record.setdefault("redrawn", {})[model] = {
-                    "seeds_at_chance": {str(k): v for k, v in load_run(first).seeds_at_chance().items()},
+                    "seeds_at_chance": {str(k): v for k, v in first_chance.items()},
                     "seeds": list(run.seeds), "still_at_chance": sorted(run.seeds_at_chance())}
             seconds["train"] += time.perf_counter() - start
             start = time.perf_counter()
@@ -894,6 +893,17 @@ def read_manifest(out: str | Path) -> dict[str, Any]:
 
 #: The test sets every point of a loop is scored on (``ImitationLoop._tests``; ``--data`` adds more).
 _LOOP_TESTS = ("deployment", "sim-1.0", "sim-2.0")
+
+
+def stored_config(manifest: dict[str, Any], out: str | Path) -> LoopConfig:
+    """The configuration of a loop run's manifest (:func:`read_manifest`'s, of the run in ``out``): its fields,
+    and for a field added since the run was started the default, or what a loop did before the field
+    (:data:`BEFORE_THE_FIELD`).
+
+    Raises:
+        RunError: a field of the wrong type or out of range (file and field named).
+    """
+    return _manifest_config(Fields(manifest, printable(str(Path(out) / LOOP_JSON)), RunError))
 
 
 def _manifest_config(top: Fields) -> LoopConfig:

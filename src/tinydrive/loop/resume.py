@@ -15,7 +15,7 @@ from typing import Any, Callable
 
 from tinydrive.data.writer import write_dataset
 from tinydrive.errors import ConfigError
-from tinydrive.loop.imitation import BEFORE_THE_FIELD, SAMPLES, ImitationLoop, LoopConfig, read_manifest
+from tinydrive.loop.imitation import SAMPLES, ImitationLoop, LoopConfig, read_manifest, stored_config
 from tinydrive.loop.schedule import LoopSchedule, load_schedule, schedule_from_json
 from tinydrive.loop.store import SampleStore
 from tinydrive.storage import check_output_path, require_new_output, staged_directory
@@ -51,8 +51,7 @@ def open_loop(out: str | Path, resume: bool, given: dict[str, Any], schedule_fil
         refuse_on_resume({**given, "schedule_file": schedule_file, "data": data or None}, STORED_OPTIONS, folder,
                          "start a new loop with --out NEW")
         manifest = read_manifest(folder)
-        stored = {**BEFORE_THE_FIELD, **manifest["config"]}  # a loop from before a field goes on as it was
-        config = LoopConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in stored.items()})
+        config = stored_config(manifest, folder)
         plan = schedule_from_json(manifest["schedule"], str(folder / "loop.json"))
         config, data = replace(config, **bound), [Path(p) for p in manifest.get("data", [])]
     else:

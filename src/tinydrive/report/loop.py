@@ -55,7 +55,7 @@ def students_at_chance(run_dir: str | Path, manifest: dict[str, Any]) -> list[st
         for model in manifest["config"]["models"]:
             folder = Path(run_dir) / point["folder"]
             try:
-                now = load_run(folder / model)
+                run = load_run(folder / model)
             except RunError:
                 continue
             try:
@@ -63,10 +63,11 @@ def students_at_chance(run_dir: str | Path, manifest: dict[str, Any]) -> list[st
                     folder / f"{model}{AT_CHANCE_SUFFIX}").is_dir() else None
             except RunError:
                 first = None
-            chance, now = now.seeds_at_chance(), now.seeds
+            chance = run.seeds_at_chance()
             if first is not None:
                 for seed, s in first.seeds_at_chance().items():
-                    again = now[first.seeds.index(seed)] if len(now) == len(first.seeds) else "another seed"
+                    again = run.seeds[first.seeds.index(seed)] if len(run.seeds) == len(first.seeds) \
+                        else "another seed"
                     lines.append(f"{model} at {point['name']}: seed {seed} ended its first training at chance "
                                  f"({chance_story(s)}); the loop drew it again as seed {again}, whose figures "
                                  "these are")
