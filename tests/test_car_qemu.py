@@ -16,6 +16,7 @@ from tinydrive.car.testdrive import drive_laps
 from tinydrive.data.lut import apply_published_lut
 from tinydrive.deploy.host import int8_predictor
 from tinydrive.errors import CarError
+from tinydrive.expert.cva import CVAConfig
 from tinydrive.nets.models import build
 from tinydrive.quant.quantize import quantize
 from tinydrive.sim.world import VectorWorld, WorldConfig
@@ -112,7 +113,15 @@ def test_a_processor_that_stops_ends_the_drive_with_one_line_naming_it_and_keeps
     assert "\n" not in str(caught.value) and drive.samples[:len(kept)] == kept and step.frame is not None
 
 
+#: An expert as a team's calibration makes it (tinydrive.expert.calibrate: its rules on, its own gates), which
+#: drives the simulated track as well as the default one (99.2 % against 99.1 % on 16 cars x 1500 frames).
+CALIBRATED = CVAConfig(input="raw", edge_contrast=0.25, bright_floor_lines=True, stripes_inside=True,
+                       crossing_after_turns=True, stripe_dark_level=0.8, min_track_px=40, vote_frames=5)
+
+
 def test_loop_with_the_emulated_car_equals_the_in_process_loop_in_samples_and_students(tmp_path):
+    """With a team's calibrated expert: the car's controller firmware labels what the in-process expert does,
+    and the calibration is what labels (the default expert's loop collects other samples)."""
     from safetensors.numpy import load_file
 
     from tinydrive.loop.imitation import ImitationLoop, LoopConfig, read_manifest
@@ -123,18 +132,23 @@ def test_loop_with_the_emulated_car_equals_the_in_process_loop_in_samples_and_st
                        points=(Point("initial", "initial"), Point("+25%", "collect", 0.25),
                                Point("+50%", "collect", 0.5)))
     runs = {}
-    for car in ("process", "qemu"):
+    for name, car, expert in (("process", "process", CALIBRATED), ("qemu", "qemu", CALIBRATED),
+                              ("default", "process", None)):
         config = LoopConfig(models=("vnn1",), deployed="vnn1", seeds=(0,), epochs=2, cars=1, test_per_class=10,
-                            car=car)
-        out = tmp_path / car
+                            car=car, expert=expert)
+        out = tmp_path / name
         ImitationLoop(out, config, schedule, progress=False,
-                      sets_from=tmp_path / "process" if car == "qemu" else None).run()
+                      sets_from=tmp_path / "process" if name != "process" else None).run()
         with SampleStore(out / "samples.sqlite") as store:
-            runs[car] = (store.read(), read_manifest(out))
+            runs[name] = (store.read(), read_manifest(out))
     (samples, _), (car_samples, manifest) = runs["process"], runs["qemu"]
     assert len(samples.lines) == 70
     for name in vars(samples):
         assert np.array_equal(getattr(samples, name), getattr(car_samples, name)), name
+    assert manifest["config"]["expert"] == CALIBRATED.to_json()
+    default = runs["default"][0]
+    assert not np.array_equal(default.lines, samples.lines) and not np.array_equal(default.expert_state,
+                                                                                   samples.expert_state)
     for point in manifest["points"][1:]:  # pushed over the link before the collection, into the other slot
         assert point["car"]["pushed"] and point["car"]["status"]["active_version"] == point["car"]["version"]
     assert [p["car"]["status"]["active_slot"] for p in manifest["points"][1:]] == [0, 1]
@@ -172,6 +186,21 @@ def test_car_drive_and_car_build_on_the_command_line(model, tmp_path):
     assert built["flash"].startswith("pyocd flash -t k64f ") and os.path.getsize(built["bin"]) > 10_000
     two = tinydrive("car", "build", str(quantized), "--out", str(tmp_path / "qemu"))
     assert os.path.isfile(two["controller"]) and os.path.isfile(two["accelerator"])
+    assert two["expert"] == CVAConfig().to_json()
+    # a team's calibration (a bare configuration is a calibration file too) goes into the controller's expert
+    (tmp_path / "car-cva.json").write_text(json.dumps(CALIBRATED.to_json()))
+    calibrated = tinydrive("car", "build", str(quantized), "--calibration", str(tmp_path / "car-cva.json"),
+                           "--out", str(tmp_path / "calibrated"))
+    assert calibrated["expert"] == CALIBRATED.to_json()
+    header = next((tmp_path / "calibrated").rglob("tinydrive_cva_config.h")).read_text()
+    assert f"#define TD_EDGE_CONTRAST {float(np.float32(0.25)).hex()}f " in header
+    assert "#define TD_MIN_TRACK_PX 40 " in header and "#define VOTE 5 " in header
+    (tmp_path / "published-cva.json").write_text(json.dumps(CVAConfig(input="published").to_json()))
+    refused = subprocess.run([sys.executable, "-m", "tinydrive.cli", "car", "build", str(quantized),
+                              "--calibration", str(tmp_path / "published-cva.json"), "--out", str(tmp_path / "no")],
+                             capture_output=True, text=True, timeout=600)
+    assert refused.returncode != 0 and "published-cva.json: field 'cva.input' = 'published': expected 'raw'" in \
+        refused.stderr and not (tmp_path / "no").exists()
 
 
 def test_a_refused_update_leaves_the_car_on_its_model_and_the_loops_phase_unpushed_with_the_reason(model, tmp_path):

@@ -13,7 +13,7 @@ from dataclasses import replace
 import pytest
 
 from test_hardening import run_cli
-from tinydrive.errors import RunError
+from tinydrive.errors import ConfigError, RunError
 from tinydrive.loop.imitation import ImitationLoop, LoopConfig, read_manifest
 from tinydrive.loop.schedule import LoopSchedule, Point
 from tinydrive.loop.store import SampleStore
@@ -110,6 +110,40 @@ def test_a_loop_into_a_folder_holding_something_else_or_resuming_nothing_is_refu
     code, _, err = run_cli(capsys, "loop", "--out", tmp_path / "busy", "--resume")
     assert code == 1 and "no loop.json; not a directory written by `tinydrive loop`" in err
     assert (tmp_path / "busy" / "notes.txt").read_text() == "mine"
+
+
+def test_a_loops_calibrated_expert_is_kept_in_loop_json_and_read_back_and_a_bad_one_is_refused(finished, tmp_path,
+                                                                                                capsys):
+    """`loop --calibration FILE` (a team's raw-line calibration) becomes the stored LoopConfig.expert."""
+    import shutil
+
+    from tinydrive.car.drive import DriveConfig
+    from tinydrive.expert.cva import CVAConfig
+    from tinydrive.loop.imitation import stored_config
+
+    calibrated = CVAConfig(input="raw", edge_contrast=0.25, min_track_px=40, flat_field=(1.0,) * 142)
+    out = tmp_path / "kept"
+    shutil.copytree(finished, out)
+    manifest = json.loads((out / "loop.json").read_text())
+    assert manifest["config"]["expert"] is None and SMALL.drive == DriveConfig()  # the default expert
+    manifest["config"]["expert"] = replace(SMALL, expert=calibrated).to_json()["expert"]
+    config = stored_config(manifest, out)
+    assert config.expert == calibrated and config.drive == DriveConfig(cva=calibrated)
+    manifest["config"]["expert"]["min_track_px"] = "forty"
+    with pytest.raises(RunError, match=r"kept/loop\.json: field 'config\.expert': field 'min_track_px' = "
+                                       r'"forty": expected an integer'):
+        stored_config(manifest, out)
+    with pytest.raises(ConfigError, match=r"expert\.input = 'published': the loop's expert reads the car's raw lines"):
+        replace(SMALL, expert=CVAConfig(input="published"))
+    # on the command line: a calibration of published lines is refused before anything is written; a resumed
+    # loop keeps its own expert
+    (tmp_path / "published.json").write_text(json.dumps(CVAConfig(input="published").to_json()))
+    code, _, err = run_cli(capsys, "loop", "--out", tmp_path / "new", "--calibration", tmp_path / "published.json")
+    assert code == 1 and "published.json: field 'cva.input' = 'published': expected 'raw'" in err
+    assert not (tmp_path / "new").exists()
+    (tmp_path / "car.json").write_text(json.dumps(calibrated.to_json()))
+    code, _, err = run_cli(capsys, "loop", "--out", out, "--resume", "--calibration", tmp_path / "car.json")
+    assert code == 1 and "drop --calibration" in err
 
 
 DRIVER = r"""

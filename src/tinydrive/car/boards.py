@@ -156,7 +156,7 @@ def build_car(model, settings: ControllerSettings, board: str, out: str | Path) 
         spec = board_spec(board)
     out = Path(out)
     result = {"network": model.model, "driver": settings.driver, "rule": settings.rule, "stride": settings.stride,
-              "board": board}
+              "board": board, "expert": settings.drive.cva.to_json()}
     with claim_folder(out):
         if board == "mps2-an386":
             from tinydrive.car.firmware import build_controller

@@ -21,7 +21,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from tinydrive.car.drive import ExpertDrive, FleetDrive
+from tinydrive.car.drive import DriveConfig, ExpertDrive, FleetDrive
 from tinydrive.car.drivers import StudentDriver
 from tinydrive.sim.world import VectorWorld, WorldConfig
 
@@ -90,16 +90,21 @@ def max_steps_for(world: WorldConfig, laps: int, max_lap_s: float) -> int:
 
 
 def expert_laps(world: WorldConfig, cars: int, seed: int, laps: int, max_lap_s: float,
-                on_progress: LapProgress | None = None, label: str = "expert") -> dict[str, Any]:
-    """The expert (CVA on Cam-CVA under its auto-exposure) drives ``cars`` sessions of ``world`` for ``laps`` laps."""
-    drive = ExpertDrive(VectorWorld(cars, world, seed=seed))
+                on_progress: LapProgress | None = None, label: str = "expert",
+                config: DriveConfig | None = None) -> dict[str, Any]:
+    """The expert (CVA on Cam-CVA under its auto-exposure; ``config``'s, default :class:`DriveConfig`) drives
+    ``cars`` sessions of ``world`` for ``laps`` laps."""
+    drive = ExpertDrive(VectorWorld(cars, world, seed=seed), config)
     return drive_laps(drive, laps, max_steps_for(world, laps, max_lap_s), on_progress, label)
 
 
 def student_laps(student: Callable[[np.ndarray], np.ndarray], world: WorldConfig, cars: int, seed: int, laps: int,
-                 max_lap_s: float, on_progress: LapProgress | None = None, label: str = "student") -> dict[str, Any]:
-    """The student (int8 logits of Cam-VNN lines, no safety override) drives the same sessions as :func:`expert_laps`."""
-    drive = FleetDrive(VectorWorld(cars, world, seed=seed), student, StudentDriver(), safety_px=None, seed=seed)
+                 max_lap_s: float, on_progress: LapProgress | None = None, label: str = "student",
+                 config: DriveConfig | None = None) -> dict[str, Any]:
+    """The student (int8 logits of Cam-VNN lines, no safety override) drives the same sessions as :func:`expert_laps`
+    (``config``'s expert finds the centre on Cam-VNN)."""
+    drive = FleetDrive(VectorWorld(cars, world, seed=seed), student, StudentDriver(), safety_px=None, seed=seed,
+                       config=config)
     return drive_laps(drive, laps, max_steps_for(world, laps, max_lap_s), on_progress, label)
 
 

@@ -30,22 +30,28 @@ def car_build(
                               "one-board car, the student built in beside the controller; writes an ELF and a "
                               ".bin to flash, e.g. `pyocd flash -t k64f controller.bin`)."),
     seed: Optional[int] = model_seed_option(),
+    calibration: Optional[Path] = typer.Option(None, "--calibration", help="The car's expert: a calibration "
+                                               "file of `tinydrive expert calibrate --raw` fitted on the car's "
+                                               "own raw recordings (its thresholds and rules; the controller "
+                                               "measures the flat field on the white target at start-up). "
+                                               "Default: a loop run's expert, else the built-in one."),
     as_json: bool = json_option(),
 ) -> None:
     """Build the car's firmware: the two images of the emulated car, or the one-board car for a real board."""
     from tinydrive.car.boards import BOARDS, build_car
+    from tinydrive.car.drive import DriveConfig
     from tinydrive.car.firmware import ControllerSettings
+    from tinydrive.expert.calibrate import expert_config
+    from tinydrive.loop.cardrive import CarDriveConfig, source_drive, student_and_world
     from tinydrive.quant.store import pick_seed
 
     if board != "mps2-an386" and board not in BOARDS:
         raise typer.BadParameter(f"--board {board!r}: expected mps2-an386, {', '.join(BOARDS)}")
-    if (quantized / "loop.json").is_file():
-        from tinydrive.loop.cardrive import CarDriveConfig, student_and_world
-
-        model = student_and_world(quantized, CarDriveConfig())[0]
-    else:
-        model = pick_seed(quantized, seed)[1]
-    result = build_car(model, ControllerSettings(driver=driver, rule=rule, stride=stride), board, out_dir)
+    is_loop = (quantized / "loop.json").is_file()
+    model = student_and_world(quantized, CarDriveConfig())[0] if is_loop else pick_seed(quantized, seed)[1]
+    drive = DriveConfig(cva=expert_config(calibration, "raw")) if calibration is not None else source_drive(quantized)
+    result = build_car(model, ControllerSettings(driver=driver, rule=rule, stride=stride, drive=drive), board,
+                       out_dir)
     if as_json:
         print_json(result)
     elif "flash" in result:

@@ -79,11 +79,16 @@ def loop_run(
                                       "fleet, the default) or qemu (one car of two emulated boards, the controller "
                                       "and accelerator firmware: the samples come over the link and the student "
                                       "is pushed over it before every collection; needs --cars 1)."),
+    calibration: Optional[Path] = typer.Option(None, "--calibration", help="The expert that labels the "
+                                               "collections: a calibration file of `tinydrive expert calibrate "
+                                               "--raw` (a team's car; kept in loop.json). Default: the built-in "
+                                               "expert."),
     quiet: bool = quiet_option(),
 ) -> None:
     """Run the closed imitation loop (the paper's Fig. 3A) into a run directory."""
     if ctx.invoked_subcommand is not None:
         return
+    from tinydrive.expert.calibrate import expert_config
     from tinydrive.loop.resume import open_loop
 
     if out_dir is None:
@@ -91,7 +96,9 @@ def loop_run(
     given = {"models": parse_models(models), "deployed": value(deploy), "seeds": parse_seeds(seeds),
              "augment": False if no_augment else None, "epochs": epochs, "cars": cars, "rule": value(rule),
              "redraw_at_chance": False if keep_at_chance else None,
-             "driver": value(driver), "dagger_beta": dagger_beta, "rehearsal": rehearsal, "seed": seed, "car": car}
+             "driver": value(driver), "dagger_beta": dagger_beta, "rehearsal": rehearsal, "seed": seed, "car": car,
+             # resumed, the run keeps its own expert: --calibration is refused by name, its file not read
+             "expert": calibration if resume or calibration is None else expert_config(calibration, "raw")}
     loop = open_loop(out_dir, resume, given, schedule_file, data, max_visits_per_sample, progress=not quiet,
                      on_stage=err)
     start = time.perf_counter()

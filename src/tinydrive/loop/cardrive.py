@@ -22,6 +22,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from tinydrive.car.drive import DriveConfig
 from tinydrive.car.firmware import ControllerSettings
 from tinydrive.car.qemu import QemuCar, QemuDrive, command_log, record_steps
 from tinydrive.car.testdrive import drive_laps
@@ -112,6 +113,21 @@ def student_and_world(source: str | Path, config: CarDriveConfig) -> tuple[Any, 
     return model, world, label
 
 
+def source_drive(source: str | Path) -> DriveConfig:
+    """The expert of a drive from ``source``: a loop run's (:attr:`LoopConfig.drive`, a team's calibration when
+    the loop was given one), the default for a quantized run.
+
+    Raises:
+        RunError: a loop run whose loop.json is not one (file and field named).
+    """
+    from tinydrive.loop.imitation import read_manifest, stored_config
+
+    source = Path(source)
+    if not (source / "loop.json").is_file():
+        return DriveConfig()
+    return stored_config(read_manifest(source), source).drive
+
+
 def car_drive(source: str | Path, config: CarDriveConfig | None = None, out: str | Path | None = None,
               progress=None) -> dict[str, Any]:
     """Drive the emulated car (see the module docstring); return the result (and write it, with the samples'
@@ -125,8 +141,10 @@ def car_drive(source: str | Path, config: CarDriveConfig | None = None, out: str
     """
     config = config or CarDriveConfig()
     model, world_config, label = student_and_world(source, config)
+    drive_config = source_drive(source)
     steps = int(round(config.seconds / world_config.vehicle.dt_s))
-    settings = ControllerSettings(driver="student", safety_px=None, watchdog_ms=config.watchdog_ms)
+    settings = ControllerSettings(driver="student", safety_px=None, watchdog_ms=config.watchdog_ms,
+                                  drive=drive_config)
     out = Path(out) if out is not None else None
     store = None
     with claim_folder(out) if out is not None else contextlib.nullcontext():
@@ -172,7 +190,8 @@ def car_drive(source: str | Path, config: CarDriveConfig | None = None, out: str
                                              "cable_faults": relay, "decoders": decoders,
                                              "commands": drive.counts.commands}}
         if config.check:
-            result["equal_to_in_process"] = _check(model, world_config, config.seed, steps, record, drive)
+            result["equal_to_in_process"] = _check(model, world_config, config.seed, steps, record, drive,
+                                                   drive_config)
         if out is not None:
             write_json(out / DRIVE_JSON, {"format": DRIVE_FORMAT, **result})
     return result
@@ -190,7 +209,8 @@ def _corrupted(model, received) -> int:
     return int(sum((not r.line_as_shown) or r.sample.student_state != int(s) for r, s in zip(received, states)))
 
 
-def _check(model, world_config: WorldConfig, seed: int, steps: int, record: dict[str, Any], drive: QemuDrive) -> bool:
+def _check(model, world_config: WorldConfig, seed: int, steps: int, record: dict[str, Any], drive: QemuDrive,
+           drive_config: DriveConfig) -> bool:
     """Whether the in-process car's drive of the same session is the emulated car's, state for state (the
     record) and command for command (state, aim, exposure at every step)."""
     from tinydrive.car.drive import FleetDrive
@@ -199,8 +219,8 @@ def _check(model, world_config: WorldConfig, seed: int, steps: int, record: dict
 
     world = VectorWorld(1, world_config, seed=seed)
     log = record_steps(world)
-    reference = drive_laps(FleetDrive(world, int8_predictor(model), StudentDriver(), safety_px=None, seed=seed),
-                           10_000, steps)
+    reference = drive_laps(FleetDrive(world, int8_predictor(model), StudentDriver(), safety_px=None, seed=seed,
+                                      config=drive_config), 10_000, steps)
     reference.pop("seconds", None)
     return reference == record and command_log(drive.commands[:len(log)]) == log
 
@@ -211,4 +231,4 @@ def _stepper(drive: QemuDrive, progress, steps: int):
     return lambda label, laps, wanted: progress("steps", drive.step_count, steps, f"{laps} laps")
 
 
-__all__ = ["CarDriveConfig", "DRIVE_PHASE", "car_drive", "student_and_world"]
+__all__ = ["CarDriveConfig", "DRIVE_PHASE", "car_drive", "source_drive", "student_and_world"]

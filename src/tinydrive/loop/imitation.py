@@ -58,10 +58,11 @@ from tinydrive.data.dataset import Dataset
 from tinydrive.data.lut import apply_published_lut
 from tinydrive.deploy.host import int8_predictor
 from tinydrive.errors import CollectionError, ConfigError, RunError, TinydriveError, printable
-from tinydrive.car.drive import DriveStep, drive_for
+from tinydrive.car.drive import DriveConfig, DriveStep, drive_for
 from tinydrive.car.drivers import Driver, check_probability, driver, who_drove
 from tinydrive.car.generate import GenerateConfig, generate
 from tinydrive.car.firmware import RULES as DEVICE_RULES
+from tinydrive.expert.cva import CVAConfig
 from tinydrive.loop.rules import MAX_VISITS_PER_SAMPLE, KeepRule, keep_rule, int8_margin
 from tinydrive.loop.schedule import POINT_KINDS, LoopSchedule, Point, schedule_from_json
 from tinydrive.loop.store import CollectPosition, SampleBatch, SampleStore, samples_batch
@@ -147,6 +148,13 @@ class LoopConfig:
             of two emulated boards, :mod:`tinydrive.car.qemu`: the controller and accelerator firmware,
             the samples received over the link, the student pushed over it before every collection;
             one car, the expert driving, a rule the device applies).
+        expert: the expert that labels the collections and drives the wheel test, both on
+            Cam-CVA and as the student's centre finder (raw lines; for example a team's
+            calibration, ``tinydrive expert calibrate --raw``): the in-process fleet's and the
+            emulated car's controller firmware alike. Its flat field is measured on the white
+            target when a drive starts, as the car measures it. None: the default expert. The
+            simulated sets the loop starts from are labelled by the default expert whatever
+            this is (they stand for the published recordings).
     """
 
     models: tuple[str, ...] = MODEL_NAMES
@@ -167,6 +175,7 @@ class LoopConfig:
     max_visits_per_sample: int = MAX_VISITS_PER_SAMPLE
     redraw_at_chance: bool = True
     car: str = "process"
+    expert: CVAConfig | None = None
 
     def __post_init__(self) -> None:
         for name in self.models:
@@ -201,6 +210,15 @@ class LoopConfig:
             if self.rule not in DEVICE_RULES:
                 raise ConfigError(f"rule = {self.rule!r}: the emulated car's controller applies "
                                   f"{', '.join(DEVICE_RULES)} (the random rule needs the PC's generator)")
+        if self.expert is not None and self.expert.input != "raw":
+            raise ConfigError(f"expert.input = {self.expert.input!r}: the loop's expert reads the car's raw lines "
+                              "(a calibration fitted with --raw)")
+
+    @property
+    def drive(self) -> DriveConfig:
+        """How the collections' and the wheel test's expert drives: :attr:`expert` (or the default) under
+        the default auto-exposure."""
+        return DriveConfig() if self.expert is None else DriveConfig(cva=self.expert)
 
     @property
     def driver_policy(self) -> Driver:
@@ -515,7 +533,7 @@ class ImitationLoop:
         cfg = self.config
         try:
             if self._car is None:
-                settings = ControllerSettings(driver="expert", rule=cfg.rule, stride=cfg.stride)
+                settings = ControllerSettings(driver="expert", rule=cfg.rule, stride=cfg.stride, drive=cfg.drive)
                 self._car = QemuCar(model, settings, version=version).__enter__()
                 transfer = self._car.transfers[-1]
             else:
@@ -559,7 +577,7 @@ class ImitationLoop:
             drive = QemuDrive(self._car, world)
         else:
             drive = drive_for(collection.policy, world, collection.deployed, collection.number,
-                              safety_px=cfg.safety_px, seed=seed)
+                              safety_px=cfg.safety_px, seed=seed, config=cfg.drive)
         step = drive.reset()
         looked = position.frame  # a resumed session: the frames up to here are counted and stored
         for t in range(SESSION_STEPS):
@@ -929,6 +947,8 @@ def _manifest_config(top: Fields) -> LoopConfig:
             value = stored.text(key)
         elif kind == "float":
             value = stored.number(key)
+        elif kind == "CVAConfig | None":
+            value = None if value is None else _stored_expert(value, top.where)
         elif value is not None or "None" not in kind:
             value = stored.integer(key)
         values[key] = value
@@ -936,6 +956,14 @@ def _manifest_config(top: Fields) -> LoopConfig:
         return LoopConfig(**{**BEFORE_THE_FIELD, **values})
     except TinydriveError as exc:
         raise RunError(f"{top.where}: field 'config': {exc}") from None
+
+
+def _stored_expert(value: Any, where: str) -> CVAConfig:
+    """loop.json's ``config.expert``: a CVA configuration (:meth:`CVAConfig.to_json`)."""
+    try:
+        return CVAConfig.from_json(value, f"{where}: field 'config.expert'")
+    except ConfigError as exc:
+        raise RunError(str(exc)) from None
 
 
 def _check_point(point: Fields, config: LoopConfig) -> str:

@@ -26,7 +26,7 @@ STORED_OPTIONS = {"models": "--models", "deployed": "--deploy", "seeds": "--seed
                   "epochs": "--epochs", "cars": "--cars", "rule": "--rule", "driver": "--driver",
                   "dagger_beta": "--dagger-beta", "rehearsal": "--rehearsal", "seed": "--seed",
                   "schedule_file": "--schedule-file", "data": "--data", "car": "--car",
-                  "redraw_at_chance": "--keep-at-chance"}
+                  "redraw_at_chance": "--keep-at-chance", "expert": "--calibration"}
 
 
 def open_loop(out: str | Path, resume: bool, given: dict[str, Any], schedule_file: str | Path | None = None,

@@ -14,7 +14,7 @@ from typing import Any
 
 from tinydrive.errors import ConfigError, RunError, printable
 from tinydrive.car.testdrive import expert_laps, student_laps
-from tinydrive.loop.imitation import read_manifest
+from tinydrive.loop.imitation import read_manifest, stored_config
 from tinydrive.loop.schedule import schedule_from_json
 from tinydrive.progress import task_progress
 from tinydrive.deploy.host import int8_predictor
@@ -82,14 +82,16 @@ def wheel_test(run_dir: str | Path, point: str | None = None, config: WheelConfi
     if config.environment not in environments:
         raise RunError(f"--environment {config.environment!r}: expected one of {', '.join(environments)}")
     world_config = replace(environments[config.environment].world(), student_exposure_ms=schedule.initial_exposure_ms)
+    drive = stored_config(manifest, run_dir).drive  # the loop's expert (a team's calibration, or the default)
     with claim_folder(run_dir), task_progress(progress, "wheel") as update:
         drives = read_wheel(run_dir)
         # the expert's drive depends only on the run's schedule and the test's configuration: driven once
         expert = next((d["expert"] for d in drives.values() if d.get("config") == asdict(config)), None)
         if expert is None:
-            expert = expert_laps(world_config, config.cars, config.seed, config.laps, config.max_lap_s, update)
+            expert = expert_laps(world_config, config.cars, config.seed, config.laps, config.max_lap_s, update,
+                                 config=drive)
         learner = student_laps(int8_predictor(student), world_config, config.cars, config.seed, config.laps,
-                               config.max_lap_s, update, f"{deployed} int8 ({record['name']})")
+                               config.max_lap_s, update, f"{deployed} int8 ({record['name']})", config=drive)
         result = {"point": record["name"], "model": deployed, "seed": seed, "config": asdict(config),
                   "expert": expert, "student": learner}
         where = "" if config.environment == "deployment" else f" @ {config.environment}"

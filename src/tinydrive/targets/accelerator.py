@@ -134,6 +134,26 @@ int td_runtime_entry(const uint8_t *line, int8_t *logits)
                          scheme=model.scheme)
 
 
+#: The kernel's table of UNIX sockets (Linux, proc(5)) and the flag of a socket that listens
+#: (``__SO_ACCEPTCON``, include/uapi/linux/net.h: 1 << 16, printed in hexadecimal).
+_PROC_NET_UNIX = Path("/proc/net/unix")
+_ACCEPTCON = 0x10000
+
+
+def _listening(paths: list[Path]) -> bool:
+    """Whether every socket in ``paths`` accepts connections. QEMU binds a socket (its file appears) before it
+    listens on it: a client in between is refused. Where the kernel's table cannot be read, the files suffice."""
+    if not all(p.exists() for p in paths):
+        return False
+    try:
+        rows = _PROC_NET_UNIX.read_text().splitlines()[1:]
+    except OSError:
+        return True
+    fields = (row.split(None, 7) for row in rows)  # the path last, as bound (it may hold spaces)
+    listening = {f[7] for f in fields if len(f) == 8 and int(f[3], 16) & _ACCEPTCON}
+    return all(str(p) in listening for p in paths)
+
+
 class Board:
     """One ``mps2-an386`` running a firmware (anything with an ``elf`` path) in QEMU, its UARTs on UNIX
     sockets in ``folder``; a UART listed in ``connect`` is wired instead to another board's socket (QEMU as
@@ -183,7 +203,8 @@ class Board:
                                         stderr=subprocess.PIPE, text=True,
                                         preexec_fn=functools.partial(die_with_parent, os.getpid()))
         deadline = time.monotonic() + self.start_timeout_s
-        while not all(self.socket(u).exists() for u in range(self.uarts) if u not in self.connect):
+        served = [self.socket(u) for u in range(self.uarts) if u not in self.connect]
+        while not _listening(served):
             if self.process.poll() is not None:
                 error = self.process.stderr.read().strip()[:500]
                 raise TargetError(f"{self.firmware.elf}: QEMU stopped at start (status {self.process.returncode}): "
