@@ -124,3 +124,24 @@ def test_the_accelerators_dsp_kernels_with_tables_from_the_image_equal_the_engin
         # the image prepared on the device (a refused one gives logits of -101 or -102 everywhere)
         assert np.array_equal(count.logits, run(model, lines)), (network, scheme)
         assert count.stages["prepare"] > count.cycles * 0.02  # the tables were filled, once
+
+
+def test_a_board_waits_for_a_socket_that_listens_not_one_only_bound(tmp_path):
+    """QEMU binds its UART's socket before it listens: a client in between is refused. ``_listening`` tells
+    the two apart from the kernel's table (a directory with a space in its name too)."""
+    import socket
+
+    from tinydrive.targets.accelerator import _listening
+
+    folder = tmp_path / "a board"
+    folder.mkdir()
+    path = folder / "uart0.sock"
+    assert not _listening([path])  # not there yet
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        server.bind(str(path))
+        assert not _listening([path])  # bound, its file there, not listening
+        server.listen(1)
+        assert _listening([path])
+    finally:
+        server.close()

@@ -188,7 +188,8 @@ def test_car_drive_and_car_build_on_the_command_line(model, tmp_path):
     assert os.path.isfile(two["controller"]) and os.path.isfile(two["accelerator"])
     assert two["expert"] == CVAConfig().to_json()
     # a team's calibration (a bare configuration is a calibration file too) goes into the controller's expert
-    (tmp_path / "car-cva.json").write_text(json.dumps(CALIBRATED.to_json()))
+    # with the gains of its flat field, which the controller measures itself at start-up (not built in)
+    (tmp_path / "car-cva.json").write_text(json.dumps(replace(CALIBRATED, flat_field=(1.1,) * 142).to_json()))
     calibrated = tinydrive("car", "build", str(quantized), "--calibration", str(tmp_path / "car-cva.json"),
                            "--out", str(tmp_path / "calibrated"))
     assert calibrated["expert"] == CALIBRATED.to_json()
@@ -199,7 +200,7 @@ def test_car_drive_and_car_build_on_the_command_line(model, tmp_path):
     refused = subprocess.run([sys.executable, "-m", "tinydrive.cli", "car", "build", str(quantized),
                               "--calibration", str(tmp_path / "published-cva.json"), "--out", str(tmp_path / "no")],
                              capture_output=True, text=True, timeout=600)
-    assert refused.returncode != 0 and "published-cva.json: field 'cva.input' = 'published': expected 'raw'" in \
+    assert refused.returncode != 0 and "published-cva.json: field 'input' = 'published': expected 'raw'" in \
         refused.stderr and not (tmp_path / "no").exists()
 
 

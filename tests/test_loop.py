@@ -10,6 +10,7 @@ import sys
 import time
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from test_hardening import run_cli
@@ -133,18 +134,53 @@ def test_a_loops_calibrated_expert_is_kept_in_loop_json_and_read_back_and_a_bad_
     with pytest.raises(RunError, match=r"kept/loop\.json: field 'config\.expert': field 'min_track_px' = "
                                        r'"forty": expected an integer'):
         stored_config(manifest, out)
+    manifest["config"]["expert"] = str(tmp_path / "car.json")  # a path is not an expert: nothing is read from it
+    with pytest.raises(RunError, match=r"kept/loop\.json: field 'config\.expert' = \".*car\.json\": expected an "
+                                       r"object of the expert's fields \(CVAConfig\) or null"):
+        stored_config(manifest, out)
     with pytest.raises(ConfigError, match=r"expert\.input = 'published': the loop's expert reads the car's raw lines"):
         replace(SMALL, expert=CVAConfig(input="published"))
     # on the command line: a calibration of published lines is refused before anything is written; a resumed
     # loop keeps its own expert
     (tmp_path / "published.json").write_text(json.dumps(CVAConfig(input="published").to_json()))
     code, _, err = run_cli(capsys, "loop", "--out", tmp_path / "new", "--calibration", tmp_path / "published.json")
-    assert code == 1 and "published.json: field 'cva.input' = 'published': expected 'raw'" in err
+    assert code == 1 and "published.json: field 'input' = 'published': expected 'raw'" in err
     assert not (tmp_path / "new").exists()
     (tmp_path / "car.json").write_text(json.dumps(calibrated.to_json()))
     code, _, err = run_cli(capsys, "loop", "--out", out, "--resume", "--calibration", tmp_path / "car.json")
     assert code == 1 and "drop --calibration" in err
 
+
+
+def test_a_calibrated_expert_labels_the_loops_collections_and_a_resume_and_the_car_keep_it(finished, tmp_path,
+                                                                                           capsys):
+    """The loop's collections are labelled by its LoopConfig.expert (not the default expert); a resume without
+    --calibration keeps it, and a car built from the run, or from one of its points' int8 runs, takes it."""
+    from tinydrive.car.drive import DriveConfig
+    from tinydrive.expert.cva import CVAConfig
+    from tinydrive.loop.cardrive import source_drive
+
+    # a noisier sensor's calibration: the edge gate from its white surface's noise (80 DN, not 50), which tells
+    # apart some of the first frames of the sessions (the first samples; a team's rules alone label them alike)
+    calibrated = CVAConfig(input="raw", edge_threshold_dn=80.0)
+    out = tmp_path / "calibrated"
+    schedule = replace(SCHEDULE, points=SCHEDULE.points[:2])  # the default loop's, up to its first collection
+    ImitationLoop(out, replace(SMALL, expert=calibrated), schedule, progress=False, sets_from=finished).run()
+    with SampleStore(out / "samples.sqlite") as store:
+        mine = store.read(["+25%"])
+    with SampleStore(finished / "samples.sqlite") as store:
+        default = store.read(["+25%"])
+    # the same sets, the same deployed student, the same sessions: only the expert differs, and so do the labels
+    assert len(mine.lines) == len(default.lines) > 0
+    assert (mine.expert_state != default.expert_state).any()
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("run.json")}
+    code, _, err = run_cli(capsys, "loop", "--out", out, "--resume", "--quiet")
+    assert code == 0, err
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("run.json")} == before
+    assert read_manifest(out)["config"]["expert"] == calibrated.to_json()
+    point = out / read_manifest(out)["points"][-1]["folder"] / "vnn1-int8"
+    assert source_drive(out) == source_drive(point) == DriveConfig(cva=calibrated)
+    assert source_drive(finished) == source_drive(finished / "points") == DriveConfig()
 
 DRIVER = r"""
 import sys

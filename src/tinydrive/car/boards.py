@@ -20,8 +20,9 @@ does), counting one cycle an instruction, about.
 from __future__ import annotations
 
 import subprocess
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 from tinydrive.car.firmware import ControllerSettings, car_header, compile_controller
 from tinydrive.deploy.csource import copy_c_sources
@@ -140,6 +141,13 @@ def build_board(model, settings: ControllerSettings, board: str, out: str | Path
     return BoardFirmware(elf=elf, bin=image, board=board, network=model.model, settings=settings)
 
 
+def _built_expert(settings: ControllerSettings) -> dict[str, Any]:
+    """The expert the controller is built with, as car.json records it: every threshold and rule, the flat
+    field null (the firmware measures it on the white target at start-up; a calibration's gains are not built
+    in)."""
+    return replace(settings.drive.cva, flat_field=None).to_json()
+
+
 def build_car(model, settings: ControllerSettings, board: str, out: str | Path) -> dict:
     """``tinydrive car build``: the emulated car's two images (``board="mps2-an386"``: ``out/controller``,
     ``out/accelerator``, the model's image ``out/model.img``) or the one-board car for a real board; writes
@@ -156,7 +164,7 @@ def build_car(model, settings: ControllerSettings, board: str, out: str | Path) 
         spec = board_spec(board)
     out = Path(out)
     result = {"network": model.model, "driver": settings.driver, "rule": settings.rule, "stride": settings.stride,
-              "board": board, "expert": settings.drive.cva.to_json()}
+              "board": board, "expert": _built_expert(settings)}
     with claim_folder(out):
         if board == "mps2-an386":
             from tinydrive.car.firmware import build_controller

@@ -34,7 +34,8 @@ def car_build(
                                                "file of `tinydrive expert calibrate --raw` fitted on the car's "
                                                "own raw recordings (its thresholds and rules; the controller "
                                                "measures the flat field on the white target at start-up). "
-                                               "Default: a loop run's expert, else the built-in one."),
+                                               "Default: the expert of the loop run Q is or "
+                                               "belongs to (a point's int8 run), else the built-in one."),
     as_json: bool = json_option(),
 ) -> None:
     """Build the car's firmware: the two images of the emulated car, or the one-board car for a real board."""

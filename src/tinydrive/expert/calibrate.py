@@ -41,6 +41,7 @@ training-split accuracy before and after, per recording.
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -286,6 +287,16 @@ def load_calibration(path: str | Path) -> CVAConfig:
     return CVAConfig.from_json(Path(path))
 
 
+def _wrapped(path: str | Path) -> bool:
+    """Whether the configuration file at ``path`` (already read once) is a calibration file, its configuration
+    under ``"cva"``, rather than a bare configuration."""
+    try:
+        source = json.loads(Path(path).read_bytes())
+    except (OSError, ValueError):
+        return False
+    return isinstance(source, dict) and "cva" in source
+
+
 def expert_config(calibration: str | Path | None, input: str) -> CVAConfig:
     """The expert's configuration for lines of ``input`` (``"raw"`` or ``"published"``): the calibration file's,
     or the defaults without one.
@@ -299,6 +310,7 @@ def expert_config(calibration: str | Path | None, input: str) -> CVAConfig:
     if config.input != input:
         what = {"raw": "raw sensor values (fit the calibration on such lines, with --raw)",
                 "published": "lines through the published lookup table (fit the calibration without --raw)"}
-        raise ConfigError(f"{printable(str(calibration))}: field 'cva.input' = {config.input!r}: expected "
+        field = "cva.input" if _wrapped(calibration) else "input"
+        raise ConfigError(f"{printable(str(calibration))}: field '{field}' = {config.input!r}: expected "
                           f"{input!r}, the lines here are {what[input]}")
     return config

@@ -113,19 +113,32 @@ def student_and_world(source: str | Path, config: CarDriveConfig) -> tuple[Any, 
     return model, world, label
 
 
+def owning_loop(source: str | Path) -> Path | None:
+    """The loop run ``source`` belongs to: itself, or the run whose point it is part of (a point's quantized
+    run ``RUN/points/<point>/<model>-int8``, or a file in it); None for a run outside any loop."""
+    source = Path(source)
+    if (source / "loop.json").is_file():
+        return source
+    for ancestor in list(source.parents)[1:4]:
+        inside = source.relative_to(ancestor).parts
+        if inside[0] == "points" and (ancestor / "loop.json").is_file():
+            return ancestor
+    return None
+
+
 def source_drive(source: str | Path) -> DriveConfig:
-    """The expert of a drive from ``source``: a loop run's (:attr:`LoopConfig.drive`, a team's calibration when
-    the loop was given one), the default for a quantized run.
+    """The expert of a drive from ``source``: the loop's it belongs to (:func:`owning_loop`;
+    :attr:`LoopConfig.drive`, a team's calibration when the loop was given one), else the default.
 
     Raises:
         RunError: a loop run whose loop.json is not one (file and field named).
     """
     from tinydrive.loop.imitation import read_manifest, stored_config
 
-    source = Path(source)
-    if not (source / "loop.json").is_file():
+    run = owning_loop(source)
+    if run is None:
         return DriveConfig()
-    return stored_config(read_manifest(source), source).drive
+    return stored_config(read_manifest(run), run).drive
 
 
 def car_drive(source: str | Path, config: CarDriveConfig | None = None, out: str | Path | None = None,
@@ -231,4 +244,4 @@ def _stepper(drive: QemuDrive, progress, steps: int):
     return lambda label, laps, wanted: progress("steps", drive.step_count, steps, f"{laps} laps")
 
 
-__all__ = ["CarDriveConfig", "DRIVE_PHASE", "car_drive", "source_drive", "student_and_world"]
+__all__ = ["CarDriveConfig", "DRIVE_PHASE", "car_drive", "owning_loop", "source_drive", "student_and_world"]

@@ -959,7 +959,13 @@ def _manifest_config(top: Fields) -> LoopConfig:
 
 
 def _stored_expert(value: Any, where: str) -> CVAConfig:
-    """loop.json's ``config.expert``: a CVA configuration (:meth:`CVAConfig.to_json`)."""
+    """loop.json's ``config.expert``: a CVA configuration (:meth:`CVAConfig.to_json`), an object of its fields
+    (never a path: the run's expert is kept in the run, not read from a file beside it)."""
+    if not isinstance(value, dict) or "cva" in value:
+        shown = json.dumps(value)
+        shown = printable(shown) if len(shown) <= 200 else f"a {type(value).__name__} of {len(shown)} characters"
+        raise RunError(f"{where}: field 'config.expert' = {shown}: expected an object of the expert's fields "
+                       "(CVAConfig) or null")
     try:
         return CVAConfig.from_json(value, f"{where}: field 'config.expert'")
     except ConfigError as exc:

@@ -36,8 +36,16 @@ def _points(manifest: dict[str, Any]) -> list[dict[str, Any]]:
 def _label(manifest: dict[str, Any], base: dict[str, Any]) -> str:
     """How ``manifest``'s configuration differs from ``base``'s, in a few words."""
     mine, theirs = manifest["config"], base["config"]
-    diff = [f"{k} {mine.get(k)}" for k in sorted(mine) if mine.get(k) != theirs.get(k)]
+    diff = [f"{k} {_shown(k, mine.get(k))}" for k in sorted(mine) if mine.get(k) != theirs.get(k)]
     return ", ".join(diff) or "same configuration"
+
+
+def _shown(key: str, value: Any) -> Any:
+    """A configuration value as a label shows it: the expert (every field of a calibration) as calibrated or
+    default."""
+    if key == "expert":
+        return "default" if value is None else "calibrated"
+    return value
 
 
 def students_at_chance(run_dir: str | Path, manifest: dict[str, Any]) -> list[str]:

@@ -149,9 +149,19 @@ def _listening(paths: list[Path]) -> bool:
         rows = _PROC_NET_UNIX.read_text().splitlines()[1:]
     except OSError:
         return True
-    fields = (row.split(None, 7) for row in rows)  # the path last, as bound (it may hold spaces)
-    listening = {f[7] for f in fields if len(f) == 8 and int(f[3], 16) & _ACCEPTCON}
-    return all(str(p) in listening for p in paths)
+    listed, listening = set(), set()
+    for fields in (row.split(None, 7) for row in rows):  # the path last, as bound (it may hold spaces)
+        if len(fields) != 8:
+            continue
+        try:
+            flags = int(fields[3], 16)
+        except ValueError:
+            continue
+        listed.add(fields[7])
+        if flags & _ACCEPTCON:
+            listening.add(fields[7])
+    # a socket the table does not list at all (a kernel or sandbox that leaves paths out): its file suffices
+    return all(str(p) in listening or str(p) not in listed for p in paths)
 
 
 class Board:
