@@ -155,7 +155,8 @@ def test_a_loops_calibrated_expert_is_kept_in_loop_json_and_read_back_and_a_bad_
 def test_a_calibrated_expert_labels_the_loops_collections_and_a_resume_and_the_car_keep_it(finished, tmp_path,
                                                                                            capsys):
     """The loop's collections are labelled by its LoopConfig.expert (not the default expert); a resume without
-    --calibration keeps it, and a car built from the run, or from one of its points' int8 runs, takes it."""
+    --calibration keeps it, a car built from the run, or from one of its points' int8 runs, takes it, and the
+    wheel test's expert laps are driven by it."""
     from tinydrive.car.drive import DriveConfig
     from tinydrive.expert.cva import CVAConfig
     from tinydrive.loop.cardrive import source_drive
@@ -181,6 +182,17 @@ def test_a_calibrated_expert_labels_the_loops_collections_and_a_resume_and_the_c
     point = out / read_manifest(out)["points"][-1]["folder"] / "vnn1-int8"
     assert source_drive(out) == source_drive(point) == DriveConfig(cva=calibrated)
     assert source_drive(finished) == source_drive(finished / "points") == DriveConfig()
+    # the wheel test's expert laps: the same schedule, cars and sessions, driven by each run's own expert
+    import shutil
+
+    from tinydrive.loop.wheel import WheelConfig, wheel_test
+
+    shutil.copytree(finished, tmp_path / "default")
+    wheel = WheelConfig(laps=1, cars=2, max_lap_s=4.0)  # 4 s of driving: the first stretch of each session
+    calibrated_laps, default_laps = (wheel_test(run, "+25%", wheel, progress=False)["expert"]
+                                     for run in (out, tmp_path / "default"))
+    assert calibrated_laps["frames"] == default_laps["frames"] > 0
+    assert calibrated_laps["state_accuracy"] != default_laps["state_accuracy"]
 
 DRIVER = r"""
 import sys
