@@ -147,3 +147,49 @@ def test_published_archive_loads_every_row(published):
     assert set(ds.split("test").counts()) == set(STATES)
     assert ds.metadata["acquisition_ms"] == 1.0
     assert ds.split("training").lines.dtype == np.uint8
+
+
+def _raw_tree(root, per_state: int = 3, seed: int = 0):
+    """A recording of raw sensor values: a dark floor, a white track whose level spans the table's knee,
+    black edge lines (what a car's camera gives before any table)."""
+    from tinydrive.data.writer import encode_line
+
+    rng = np.random.default_rng(seed)
+    for split in ("training", "test"):
+        for state in STATES:
+            (root / split / state).mkdir(parents=True, exist_ok=True)
+            for n in range(per_state):
+                line = np.full(143, 20.0)
+                white = rng.uniform(60, 200)
+                line[30:110] = np.linspace(white * 0.7, white, 80)
+                line[30:34] = line[106:110] = 15
+                (root / split / state / f"{n}Image.jpeg").write_bytes(
+                    encode_line(np.clip(line + rng.normal(0, 2, 143), 0, 255).astype(np.uint8)))
+    return root
+
+
+def test_a_raw_recording_is_passed_through_the_published_table_and_a_passed_one_is_refused(tmp_path, capsys):
+    """`tinydrive data lut RAW --out SET`: every line through apply_published_lut (JPEG's loss aside), states
+    and file names kept; a set that looks passed through already, and an existing file, are refused."""
+    from test_hardening import run_cli
+    from tinydrive.data.lut import apply_published_lut, looks_through_table
+
+    raw = load_dataset(_raw_tree(tmp_path / "raw"), LoadConfig(cache=False))
+    assert not looks_through_table(raw.split("training").lines)
+    code, out, err = run_cli(capsys, "data", "lut", tmp_path / "raw", "--out", tmp_path / "pub")
+    assert code == 0 and "42 lines through the table (training 21, test 21)" in out, err
+    passed = load_dataset(tmp_path / "pub", LoadConfig(cache=False))
+    for split in ("training", "test"):
+        np.testing.assert_array_equal(passed.split(split).states, raw.split(split).states)
+        assert [f.split("/", 1)[1] for f in passed.split(split).files] == \
+            [f.split("/", 1)[1] for f in raw.split(split).files]
+        diff = np.abs(passed.split(split).lines.astype(int) - apply_published_lut(raw.split(split).lines).astype(int))
+        assert diff[:, 2:142].max() <= 12  # a second JPEG round trip (quality 75)
+    assert looks_through_table(passed.split("training").lines)
+    code, _, err = run_cli(capsys, "data", "lut", tmp_path / "pub", "--out", tmp_path / "twice")
+    assert code == 1 and "pub: its lines look passed through the table already" in err
+    assert not (tmp_path / "twice").exists()
+    before = {p: p.read_bytes() for p in (tmp_path / "pub").rglob("*.jpeg")}
+    code, _, err = run_cli(capsys, "data", "lut", tmp_path / "raw", "--out", tmp_path / "pub")
+    assert code == 1 and "already exist; refusing to overwrite" in err
+    assert {p: p.read_bytes() for p in (tmp_path / "pub").rglob("*.jpeg")} == before

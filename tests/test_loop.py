@@ -179,6 +179,9 @@ def test_a_calibrated_expert_labels_the_loops_collections_and_a_resume_and_the_c
     assert code == 0, err
     assert {p: p.stat().st_mtime_ns for p in out.rglob("run.json")} == before
     assert read_manifest(out)["config"]["expert"] == calibrated.to_json()
+    code, _, err = run_cli(capsys, "loop", "report", out)  # the report says whose expert scores the test sets
+    report = (out / "report.md").read_text()
+    assert code == 0 and "'expert': 'calibrated'" in report and "The default expert (CVA" in report, err
     point = out / read_manifest(out)["points"][-1]["folder"] / "vnn1-int8"
     assert source_drive(out) == source_drive(point) == DriveConfig(cva=calibrated)
     assert source_drive(finished) == source_drive(finished / "points") == DriveConfig()

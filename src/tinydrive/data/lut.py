@@ -38,3 +38,45 @@ def apply_published_lut(raw: np.ndarray) -> np.ndarray:
     out = np.where(raw < LUT_KNEE, raw, np.minimum(255, raw.astype(np.int16) + LUT_OFFSET)).astype(np.uint8)
     out[..., list(LUT_CONSTANT_COLUMNS)] = 255
     return out
+
+
+def looks_through_table(lines: np.ndarray) -> bool:
+    """Whether recorded ``lines`` look passed through the table already: almost nothing in the band it leaves
+    empty (95..187; under 5 % of the pixels, JPEG's ringing aside: 0 to 1.3 % in the published sets, 31 % in
+    a raw simulated set) while its offset has lifted the white above it (over 5 %; 39 to 73 % in the
+    published sets). A dark raw recording, all of it below the band, is raw."""
+    pixels = np.asarray(lines)[..., LUT_CONSTANT_COLUMNS[1] + 1:LUT_CONSTANT_COLUMNS[2]]
+    if not pixels.size:
+        return False
+    band = float(((pixels >= 95) & (pixels <= 187)).mean())
+    return band < 0.05 and float((pixels > 187).mean()) > 0.05
+
+
+def write_through_table(source, out) -> dict:
+    """Write the dataset at ``source`` (raw sensor values, the published layout) to ``out`` with every line
+    passed through the table (:func:`apply_published_lut`), as the published recordings were: the lines a
+    student trains on and reads on the car. Splits, states and file names are kept.
+
+    Returns:
+        ``{"source", "out", "files", "per_split"}``.
+
+    Raises:
+        DatasetError: the source cannot be read (file named), its lines look passed through the table
+            already, or a file in ``out`` exists (nothing is overwritten).
+    """
+    from dataclasses import replace
+    from pathlib import Path
+
+    from tinydrive.data.reader import LoadConfig, load_dataset
+    from tinydrive.data.writer import write_dataset
+    from tinydrive.errors import DatasetError, printable
+
+    dataset = load_dataset(source, LoadConfig(cache=False, allow_missing_states=True))
+    lines = np.concatenate([split.lines for split in dataset.splits.values()])
+    if looks_through_table(lines):
+        raise DatasetError(f"{printable(str(source))}: its lines look passed through the table already (almost "
+                           "nothing in 95..187, the white above it): expected raw sensor values")
+    splits = {name: replace(split, lines=apply_published_lut(split.lines)) for name, split in dataset.splits.items()}
+    written = write_dataset(replace(dataset, splits=splits), out)
+    return {"source": str(source), "out": str(Path(out)), "files": len(written),
+            "per_split": {name: len(split.lines) for name, split in splits.items()}}

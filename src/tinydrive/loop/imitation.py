@@ -182,7 +182,8 @@ class LoopConfig:
             architecture(name)
         architecture(self.deployed)
         if self.deployed not in self.models:
-            raise ConfigError(f"deployed model {self.deployed!r}: expected one of the models trained "
+            given = "" if self.deployed != LoopConfig.deployed else " (the default; --deploy)"
+            raise ConfigError(f"deployed model {self.deployed!r}{given}: expected one of the models trained "
                               f"({', '.join(self.models)})")
         check_seeds(self.seeds)
         check_seed(self.seed, "seed")
@@ -805,7 +806,8 @@ class ImitationLoop:
         self.on_stage(f"{point.name}: done in {sum(seconds.values()):.0f} s ("
                       + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items())
                       + f"); {cfg.deployed} int8 on the deployment test "
-                      f"{100 * deployed['mean']:.1f} +- {100 * deployed['std']:.1f} % (expert "
+                      f"{100 * deployed['mean']:.1f} +- {100 * deployed['std']:.1f} % ("
+                      f"{'the default expert' if cfg.expert is not None else 'expert'} "
                       f"{100 * run.manifest['expert']['deployment']:.1f} %)")
 
 def _redrawn(seeds: tuple[int, ...], at_chance: dict[int, Any]) -> tuple[int, ...]:

@@ -141,7 +141,7 @@ def write_loop_report(run_dir: str | Path, manifest: dict[str, Any],
     written.append(write_atomic(run_dir / "fig3b.png", _figure_png(fig)))
     plt.close(fig)
 
-    lines = ["# Closed loop report", "", f"Configuration: `{manifest['config']}`", "",
+    lines = ["# Closed loop report", "", f"Configuration: `{ {k: _shown(k, v) for k, v in manifest['config'].items()} }`", "",
              "| point | visited | kept | discovery rate | seconds | " + " | ".join(
                  f"{m} {t} int8 %" for t in FIG_3A_TESTS for m in models) + " |",
              "|---|---|---|---|---|" + "---|" * (len(FIG_3A_TESTS) * len(models))]
@@ -157,7 +157,10 @@ def write_loop_report(run_dir: str | Path, manifest: dict[str, Any],
             lines += ["", f"Point {p['name']} stopped collecting: {p.get('stopped', '')}"]
     for note in students_at_chance(run_dir, manifest):
         lines += ["", note]
-    lines += ["", "Expert (CVA, its own camera under its PID) on the same test frames: "
+    whose = ("The default expert (CVA, its own camera under its PID; it generated the test sets: the loop's "
+             "calibrated expert, which labels the collections, is not scored on them)"
+             if manifest["config"].get("expert") is not None else "Expert (CVA, its own camera under its PID)")
+    lines += ["", f"{whose} on the same test frames: "
               + ", ".join(f"{k} {100 * v:.1f} %" for k, v in expert.items()), "",
               "![Fig. 3A](fig3a.png)", "", "![Fig. 3B](fig3b.png)", ""]
     if compare:
