@@ -330,3 +330,20 @@ def test_calibrating_on_a_simulated_cars_own_recording_keeps_its_accuracy():
     assert cal.after[0]["accuracy"] >= cal.before[0]["accuracy"] - 0.005, (cal.before, cal.after)
     assert (cal.config.first_px, cal.config.last_px) == (1, 142)  # a raw camera: no bright border
     assert [r["rule"] for r in cal.measured["rules"]] == list(calibrate.RULES)
+
+
+def test_a_recording_of_the_other_kind_of_lines_than_asked_is_warned_of_by_name():
+    """Raw lines fitted as published ones (without --raw), or the reverse, give a poor calibration: named."""
+    from tinydrive.data.lut import apply_published_lut
+    from tinydrive.expert.calibrate import lines_kind_warning
+
+    rng = np.random.default_rng(0)
+    raw = np.full((50, 143), 20, np.uint8)
+    raw[:, 30:110] = rng.uniform(60, 200, (50, 1)) * np.linspace(0.7, 1.0, 80)  # the track's white spans the knee
+    split = Split(raw, np.zeros(50, np.int64), [f"{i}Image.jpeg" for i in range(50)], np.arange(50))
+    through = Split(apply_published_lut(raw), split.states, split.files, split.frames)
+    assert lines_kind_warning([("MYCAR", split)], "raw") is None
+    assert lines_kind_warning([("MYCAR", through)], "published") is None
+    assert "MYCAR: its lines look raw" in lines_kind_warning([("MYCAR", split)], "published")
+    assert "MYCAR: its lines look passed through the published table" in \
+        lines_kind_warning([("MYCAR", through)], "raw")

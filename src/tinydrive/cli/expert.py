@@ -7,7 +7,8 @@ from typing import Optional
 
 import typer
 
-from tinydrive.cli.options import circuit_option, json_option, light_option, print_json, seed_option, skip_bad_option
+from tinydrive.cli.options import (circuit_option, err, json_option, light_option, print_json, seed_option,
+                                  skip_bad_option)
 from tinydrive.cli.sim import world_config
 from tinydrive.errors import ConfigError
 
@@ -74,9 +75,11 @@ def expert_calibrate(
     labelled recordings, once per car and camera; use the file with eval and stream --calibration (docs/expert.md).
     """
     from tinydrive.data import LoadConfig, load_each
-    from tinydrive.expert.calibrate import fit_calibration, write_calibration
+    from tinydrive.expert.calibrate import fit_calibration, lines_kind_warning, write_calibration
 
     recordings = [(ds.name, ds.split(split)) for ds in load_each(list(data), LoadConfig(skip_bad=skip_bad))]
+    if (warning := lines_kind_warning(recordings, "raw" if raw else "published")) is not None:
+        err(warning)
     calibration = fit_calibration(recordings, input="raw" if raw else "published")
     write_calibration(calibration, out_file)
     if as_json:

@@ -144,6 +144,23 @@ def _training(recordings: list[tuple[str, Split]], state: str) -> np.ndarray:
     return np.concatenate([split.lines[split.states == STATE_INDEX[state]] for _name, split in recordings])
 
 
+def lines_kind_warning(recordings: list[tuple[str, Split]], input: str) -> str | None:
+    """A warning when the recordings' lines do not look like ``input`` (``"raw"`` or ``"published"``,
+    :func:`~tinydrive.data.lut.looks_through_table`): a calibration fitted on the wrong kind is poor. None when
+    they do."""
+    from tinydrive.data.lut import looks_through_table
+
+    for name, split in recordings:
+        through = looks_through_table(split.lines)
+        if input == "published" and not through:
+            return (f"warning: {printable(name)}: its lines look raw (sensor values, not through the published "
+                    "table); if they are, fit with --raw")
+        if input == "raw" and through:
+            return (f"warning: {printable(name)}: its lines look passed through the published table; if they "
+                    "are, fit without --raw")
+    return None
+
+
 def fit_calibration(recordings: list[tuple[str, Split]], input: str = "published",
                     settings: CalibrationSettings | None = None) -> Calibration:
     """Fit the expert's calibration (module docstring) on labelled recordings ``[(name, split), ...]``.

@@ -141,7 +141,8 @@ def write_loop_report(run_dir: str | Path, manifest: dict[str, Any],
     written.append(write_atomic(run_dir / "fig3b.png", _figure_png(fig)))
     plt.close(fig)
 
-    lines = ["# Closed loop report", "", f"Configuration: `{ {k: _shown(k, v) for k, v in manifest['config'].items()} }`", "",
+    shown = {k: _shown(k, v) for k, v in manifest["config"].items()}
+    lines = ["# Closed loop report", "", f"Configuration: `{shown}`", "",
              "| point | visited | kept | discovery rate | seconds | " + " | ".join(
                  f"{m} {t} int8 %" for t in FIG_3A_TESTS for m in models) + " |",
              "|---|---|---|---|---|" + "---|" * (len(FIG_3A_TESTS) * len(models))]
