@@ -17,6 +17,8 @@ LUT_KNEE = 89
 LUT_OFFSET = 106
 #: Midpoint of the empty band 95..187: below it a recorded value is raw.
 LUT_SPLIT = 141
+#: The band of recorded values the table leaves empty (module docstring), bounds included.
+LUT_EMPTY_BAND = (95, 187)
 #: Columns the published files hold at 255.
 LUT_CONSTANT_COLUMNS = (0, 1, LINE_WIDTH - 1)
 
@@ -48,8 +50,9 @@ def looks_through_table(lines: np.ndarray) -> bool:
     pixels = np.asarray(lines)[..., LUT_CONSTANT_COLUMNS[1] + 1:LUT_CONSTANT_COLUMNS[2]]
     if not pixels.size:
         return False
-    band = float(((pixels >= 95) & (pixels <= 187)).mean())
-    return band < 0.05 and float((pixels > 187).mean()) > 0.05
+    low, high = LUT_EMPTY_BAND
+    band = float(((pixels >= low) & (pixels <= high)).mean())
+    return band < 0.05 and float((pixels > high).mean()) > 0.05
 
 
 def write_through_table(source, out) -> dict:
